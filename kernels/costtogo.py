@@ -1,0 +1,136 @@
+"""Backward cost-to-go fields and TD sweeps on the 8-connected grid.
+
+An edge (u, v) is valid iff both ends are free; with ``corner_cutting=False`` a diagonal edge also
+needs both cardinal cells beside it free. Edge cost is 1 (cardinal) or sqrt(2) (diagonal).
+
+``sweep_kernel``: Bellman-Ford relaxation ordered as alternating row sweeps (Gauss-Seidel). A
+downward sweep relaxes row r from row r-1 and then along row r in both directions, so one sweep
+settles every shortest path that is monotone in the row; up and down sweeps alternate until a full
+round changes nothing, which is the Bellman-Ford fixed point, i.e. the exact shortest distances.
+Parallel over the maps of a batch; each map is swept by one thread, in cache order.
+
+``td_step_kernel``: one Jacobi Bellman step, parallel over every cell of every map:
+h'(v) = min over valid successors v' of (cost(v, v') + h(v')), h'(goal) = 0, inf at blocked cells.
+It is the TD update of the paper (eq. 5), and iterated to its fixed point it is also a fully parallel
+backward cost-to-go for devices with many threads.
+"""
+import functools
+
+import taichi as ti
+
+from kernels.common import BIG, OFFSETS, SQRT2, GridConfig
+
+
+def _edge_valid_func(corner_cutting: bool):
+    @ti.func
+    def edge_valid(free: ti.template(), b: ti.i32, r: ti.i32, c: ti.i32, dr: ti.template(), dc: ti.template()) -> ti.i32:
+        """1 iff the edge from free cell (r, c) to (r+dr, c+dc) is valid."""
+        H, W = free.shape[1], free.shape[2]
+        nr, nc = r + dr, c + dc
+        ok = 0
+        if 0 <= nr < H and 0 <= nc < W:
+            if free[b, nr, nc] != 0:
+                ok = 1
+                if ti.static(not corner_cutting and dr != 0 and dc != 0):
+                    if free[b, r + dr, c] == 0 or free[b, r, c + dc] == 0:
+                        ok = 0
+        return ok
+
+    return edge_valid
+
+
+@functools.lru_cache(maxsize=None)
+def sweep_kernel(cfg: GridConfig):
+    """cost_to_go(free u8 (B,H,W), goals i32 (B,2), dist f64 (B,H,W), rounds i32 (B,)).
+
+    Writes the exact backward cost-to-go of each map to ``dist`` (>= BIG where unreachable) and the
+    number of up+down rounds it took to ``rounds``.
+    """
+    edge_valid = _edge_valid_func(cfg.corner_cutting)
+
+    @ti.kernel
+    def cost_to_go(
+        free: ti.types.ndarray(dtype=ti.u8, ndim=3),
+        goals: ti.types.ndarray(dtype=ti.i32, ndim=2),
+        dist: ti.types.ndarray(dtype=ti.f64, ndim=3),
+        rounds: ti.types.ndarray(dtype=ti.i32, ndim=1),
+    ):
+        B, H, W = free.shape[0], free.shape[1], free.shape[2]
+        for b in range(B):
+            for r, c in ti.ndrange(H, W):
+                dist[b, r, c] = BIG
+            gr, gc = goals[b, 0], goals[b, 1]
+            n_rounds = 0
+            if free[b, gr, gc] != 0:
+                dist[b, gr, gc] = 0.0
+                changed = True
+                while changed:
+                    changed = False
+                    n_rounds += 1
+                    for pass_ in ti.static(range(2)):
+                        for k in range(H):
+                            # pass 0 sweeps down (row r from row r-1), pass 1 sweeps up
+                            r = k * ti.static(1 - 2 * pass_) + ti.static(pass_) * (H - 1)
+                            drow = ti.static(2 * pass_ - 1)
+                            pr = r + drow
+                            if 0 <= pr < H:
+                                for c in range(W):
+                                    if free[b, r, c] != 0:
+                                        best = dist[b, r, c]
+                                        for dc in ti.static(range(-1, 2)):
+                                            if edge_valid(free, b, r, c, drow, dc):
+                                                cand = dist[b, pr, c + dc] + ti.f64(ti.static(1.0 if dc == 0 else SQRT2))
+                                                if cand < best:
+                                                    best = cand
+                                        if best < dist[b, r, c]:
+                                            dist[b, r, c] = best
+                                            changed = True
+                            for c in range(1, W):
+                                if free[b, r, c] != 0 and free[b, r, c - 1] != 0:
+                                    cand = dist[b, r, c - 1] + ti.f64(1.0)
+                                    if cand < dist[b, r, c]:
+                                        dist[b, r, c] = cand
+                                        changed = True
+                            for j in range(1, W):
+                                c = W - 1 - j
+                                if free[b, r, c] != 0 and free[b, r, c + 1] != 0:
+                                    cand = dist[b, r, c + 1] + ti.f64(1.0)
+                                    if cand < dist[b, r, c]:
+                                        dist[b, r, c] = cand
+                                        changed = True
+            rounds[b] = n_rounds
+
+    return cost_to_go
+
+
+@functools.lru_cache(maxsize=None)
+def td_step_kernel(cfg: GridConfig):
+    """td_step(free u8 (B,H,W), goals i32 (B,2), src f32 (B,H,W), dst f32 (B,H,W)).
+
+    One Bellman step: dst(v) = min over valid successors (cost + src(v')); dst(goal) = 0; inf at
+    blocked cells and at free cells with no valid successor.
+    """
+    edge_valid = _edge_valid_func(cfg.corner_cutting)
+
+    @ti.kernel
+    def td_step(
+        free: ti.types.ndarray(dtype=ti.u8, ndim=3),
+        goals: ti.types.ndarray(dtype=ti.i32, ndim=2),
+        src: ti.types.ndarray(dtype=ti.f32, ndim=3),
+        dst: ti.types.ndarray(dtype=ti.f32, ndim=3),
+    ):
+        B, H, W = free.shape[0], free.shape[1], free.shape[2]
+        for b, r, c in ti.ndrange(B, H, W):
+            out = ti.math.inf
+            if free[b, r, c] != 0:
+                if r == goals[b, 0] and c == goals[b, 1]:
+                    out = 0.0
+                else:
+                    for i in ti.static(range(8)):
+                        dr, dc = ti.static(OFFSETS[i][0], OFFSETS[i][1])
+                        if edge_valid(free, b, r, c, dr, dc):
+                            cand = src[b, r + dr, c + dc] + ti.static(1.0 if (dr == 0 or dc == 0) else SQRT2)
+                            out = ti.min(out, cand)
+            dst[b, r, c] = out
+
+    return td_step

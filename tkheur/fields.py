@@ -1,0 +1,139 @@
+"""Dense fields on grids: obstacle distance, goal distance, backward cost-to-go, TD sweeps.
+
+Thin, checked wrappers over the Taichi kernels in ``kernels/``: they validate the input, allocate
+the outputs and call the kernel.
+"""
+import numpy as np
+
+from kernels.common import BIG, GridConfig
+from kernels.costtogo import sweep_kernel, td_step_kernel
+from kernels.distance import edt_kernels, goal_distance_kernel
+from tkheur import runtime
+from tkheur.validate import as_cell, as_free, as_free_batch
+
+
+def _u8(free: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(free).view(np.uint8)
+
+
+def obstacle_distance(free) -> np.ndarray:
+    """Exact Euclidean distance from the nearest obstacle, float32, (H, W) or (B, H, W).
+
+    Equals ``scipy.ndimage.distance_transform_edt(free)``; 0 on obstacles; inf on a map with no
+    obstacle at all.
+    """
+    runtime.ensure_init()
+    single = np.ndim(free) == 2
+    fb = as_free_batch(free)
+    B, H, W = fb.shape
+    g = np.empty((B, H, W), np.float32)
+    v = np.empty((B, H, W), np.int32)
+    z = np.empty((B, H, W + 1), np.float64)
+    out = np.empty((B, H, W), np.float32)
+    column_pass, row_pass = edt_kernels()
+    column_pass(_u8(fb), g)
+    row_pass(g, v, z, out)
+    return out[0] if single else out
+
+
+def goal_distance(shape, goals) -> np.ndarray:
+    """Euclidean distance (in cells) of every cell to the goal, float32.
+
+    ``shape`` is (H, W) with ``goals`` one (row, col), or (B, H, W) with ``goals`` (B, 2).
+    """
+    runtime.ensure_init()
+    single = len(shape) == 2
+    g = np.asarray(goals, np.int32).reshape(-1, 2)
+    B = 1 if single else shape[0]
+    H, W = shape[-2:]
+    if g.shape[0] != B:
+        raise ValueError(f"goals: expected {B} goals, got {g.shape[0]}")
+    out = np.empty((B, H, W), np.float32)
+    goal_distance_kernel()(np.ascontiguousarray(g), out)
+    return out[0] if single else out
+
+
+def _check_goals(goals, fb: np.ndarray) -> np.ndarray:
+    g = np.asarray(goals)
+    if g.ndim == 1:
+        g = g[None]
+    if g.shape != (fb.shape[0], 2):
+        raise ValueError(f"goals: expected shape ({fb.shape[0]}, 2), got {g.shape}")
+    for i in range(g.shape[0]):
+        as_cell(tuple(g[i].tolist()), fb.shape[1:], f"goals[{i}]")
+    return np.ascontiguousarray(g, np.int32)
+
+
+def cost_to_go_batch(free, goals, corner_cutting: bool = True, return_rounds: bool = False):
+    """Backward cost-to-go of B maps at once: float32 (B, H, W), inf where the goal is unreachable.
+
+    ``free`` bool (B, H, W), ``goals`` int (B, 2). The maps are relaxed in parallel, one per thread
+    (see ``kernels/costtogo.py``). A blocked goal gives inf everywhere.
+    """
+    runtime.ensure_init()
+    fb = as_free_batch(free)
+    g = _check_goals(goals, fb)
+    B, H, W = fb.shape
+    dist = np.empty((B, H, W), np.float64)
+    rounds = np.empty((B,), np.int32)
+    sweep_kernel(GridConfig(bool(corner_cutting)))(_u8(fb), g, dist, rounds)
+    out = dist.astype(np.float32)
+    out[dist >= BIG / 2] = np.inf
+    return (out, rounds) if return_rounds else out
+
+
+def cost_to_go(free, goal, corner_cutting: bool = True) -> np.ndarray:
+    """Backward cost-to-go to ``goal`` of every cell: float32 (H, W), inf where unreachable.
+
+    This is the "BD" field of the paper, the ``optimal`` heuristic and the dense training target,
+    over the 8-connected grid of the evaluation protocol (see README).
+    """
+    fr = as_free(free)
+    r, c = as_cell(goal, fr.shape, "goal")
+    return cost_to_go_batch(fr[None], np.array([[r, c]]), corner_cutting)[0]
+
+
+def cost_to_go_jacobi(free, goals, corner_cutting: bool = True, check_every: int = 32) -> np.ndarray:
+    """Backward cost-to-go by iterating the fully parallel Bellman step to its fixed point.
+
+    Same result as :func:`cost_to_go_batch`; this form has one thread per cell, for devices with
+    many threads (CUDA). float32 (B, H, W).
+    """
+    runtime.ensure_init()
+    fb = as_free_batch(free)
+    g = _check_goals(goals, fb)
+    a = np.full(fb.shape, np.inf, np.float32)
+    b = np.empty_like(a)
+    step = td_step_kernel(GridConfig(bool(corner_cutting)))
+    fu = _u8(fb)
+    while True:
+        prev = a.copy()
+        for _ in range(check_every):
+            step(fu, g, a, b)
+            a, b = b, a
+        if np.array_equal(prev, a):
+            return a
+
+
+def td_sweep(h, free, goals, steps: int = 3, corner_cutting: bool = True) -> np.ndarray:
+    """``steps`` TD updates of eq. 5 of the paper, float32 (B, H, W) (or (H, W) for one map).
+
+    h~ starts from ``h`` with h~(goal) = 0 and inf at blocked cells; each step sets
+    h~(v) = min over valid successors v' of (cost(v, v') + h~(v')).
+    """
+    runtime.ensure_init()
+    single = np.ndim(free) == 2
+    fb = as_free_batch(free)
+    g = _check_goals(goals, fb)
+    hb = np.array(h, np.float32, copy=True).reshape(fb.shape)
+    if steps < 0:
+        raise ValueError(f"steps: must be >= 0, got {steps}")
+    hb[~fb] = np.inf
+    hb[np.arange(fb.shape[0]), g[:, 0], g[:, 1]] = np.where(fb[np.arange(fb.shape[0]), g[:, 0], g[:, 1]], 0.0, np.inf)
+    other = np.empty_like(hb)
+    step = td_step_kernel(GridConfig(bool(corner_cutting)))
+    fu = _u8(fb)
+    for _ in range(steps):
+        step(fu, g, hb, other)
+        hb, other = other, hb
+    return hb[0] if single else hb

@@ -1,0 +1,141 @@
+"""Maps: PNG occupancy grids, dataset folders, and Moving AI benchmark files."""
+import os
+import re
+from pathlib import Path
+from typing import List, NamedTuple
+
+import numpy as np
+
+ENVS = (
+    "alternating_gaps",
+    "bugtrap_forest",
+    "forest",
+    "gaps_and_forest",
+    "mazes",
+    "multiple_bugtraps",
+    "shifting_gaps",
+    "single_bugtrap",
+)
+SPLITS = ("train", "validation", "test")
+FREE_THRESHOLD = 128  # 8-bit gray value at or above which a cell is free
+
+
+class MapError(ValueError):
+    """A map file or dataset folder that cannot be used; the message names it."""
+
+
+def load_map(path) -> np.ndarray:
+    """Load a PNG (gray, RGB or RGBA; any image Pillow reads) as a bool (H, W) grid, True = free.
+
+    The image is converted to 8-bit gray; a cell is free iff its value is >= 128.
+    """
+    from PIL import Image, UnidentifiedImageError
+
+    p = Path(path)
+    if not p.exists():
+        raise MapError(f"{p}: no such file")
+    if p.is_dir():
+        raise MapError(f"{p}: is a folder, not a map image")
+    try:
+        with Image.open(p) as im:
+            im.load()
+            if im.mode in ("RGBA", "LA", "PA") or (im.mode == "P" and "transparency" in im.info):
+                im = im.convert("RGBA").convert("RGB")  # drop alpha, keep the colour channels
+            gray = np.asarray(im.convert("L"))
+    except UnidentifiedImageError:
+        raise MapError(f"{p}: not an image file") from None
+    except (OSError, SyntaxError, ValueError) as e:
+        raise MapError(f"{p}: unreadable image ({e})") from None
+    if gray.ndim != 2:
+        raise MapError(f"{p}: not a 2D image after conversion to gray (shape {gray.shape})")
+    if gray.size == 0:
+        raise MapError(f"{p}: empty image")
+    return np.ascontiguousarray(gray >= FREE_THRESHOLD)
+
+
+def _numeric_key(p: Path):
+    m = re.match(r"(\d+)", p.stem)
+    return (0, int(m.group(1)), p.name) if m else (1, 0, p.name)
+
+
+def dataset_files(root, env: str, split: str) -> List[Path]:
+    """The map PNGs of ``root/env/split/`` in numeric order (0.png, 1.png, ..., 10.png, ...)."""
+    if env not in ENVS:
+        raise MapError(f"env: unknown environment {env!r}; choose from {', '.join(ENVS)}")
+    root = Path(root)
+    if not root.is_dir():
+        raise MapError(f"{root}: no such dataset folder")
+    folder = root / env / split
+    if not folder.is_dir():
+        raise MapError(f"{folder}: no such folder (expected <data-dir>/<env>/<split>/<n>.png)")
+    files = sorted((f for f in folder.iterdir() if f.suffix.lower() == ".png"), key=_numeric_key)
+    if not files:
+        raise MapError(f"{folder}: holds no .png maps")
+    return files
+
+
+def load_dataset(root, env: str, split: str = "validation", limit=None) -> List[np.ndarray]:
+    """Load the maps of ``root/env/split/`` in numeric order, the first ``limit`` if given."""
+    files = dataset_files(root, env, split)
+    if limit is not None:
+        files = files[:limit]
+    return [load_map(f) for f in files]
+
+
+def data_dir(explicit=None):
+    """The dataset folder: ``explicit`` if given, else ``$TKHEUR_DATA``, else None."""
+    d = explicit if explicit else os.environ.get("TKHEUR_DATA") or None
+    return Path(d) if d else None
+
+
+class Scenario(NamedTuple):
+    """One Moving AI scenario line; cells as (row, col)."""
+
+    bucket: int
+    map_name: str
+    width: int
+    height: int
+    start: tuple
+    goal: tuple
+    optimal: float
+
+
+def read_movingai_map(path) -> np.ndarray:
+    """Read a Moving AI ``.map`` file as a bool (H, W) grid; '.' and 'G' are free, the rest blocked."""
+    p = Path(path)
+    if not p.is_file():
+        raise MapError(f"{p}: no such file")
+    lines = p.read_text().splitlines()
+    try:
+        header = {}
+        i = 0
+        while lines[i].strip() != "map":
+            k, v = lines[i].split(None, 1)
+            header[k] = v.strip()
+            i += 1
+        H, W = int(header["height"]), int(header["width"])
+        rows = lines[i + 1 : i + 1 + H]
+    except (IndexError, KeyError, ValueError):
+        raise MapError(f"{p}: not a Moving AI map (expected 'type', 'height', 'width', 'map' header lines)") from None
+    if len(rows) != H or any(len(r) < W for r in rows):
+        raise MapError(f"{p}: map body is not {H} rows of {W} cells")
+    grid = np.array([[ch in ".G" for ch in r[:W]] for r in rows], bool)
+    return grid
+
+
+def read_movingai_scen(path) -> List[Scenario]:
+    """Read a Moving AI ``.scen`` file; stops at the first line that is not a scenario."""
+    p = Path(path)
+    if not p.is_file():
+        raise MapError(f"{p}: no such file")
+    out = []
+    for line in p.read_text().splitlines()[1:]:
+        parts = line.split("\t") if "\t" in line else line.split()
+        if len(parts) != 9:
+            break
+        try:
+            b, name, w, h, sx, sy, gx, gy, opt = parts
+            out.append(Scenario(int(b), name, int(w), int(h), (int(sy), int(sx)), (int(gy), int(gx)), float(opt)))
+        except ValueError:
+            break
+    return out

@@ -1,0 +1,168 @@
+"""Planning on grids: the paper's Algorithm 1 (compiled) behind :func:`plan`, and its heuristics."""
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from kernels.common import COSTS, OFFSETS, GridConfig
+from kernels.search import MODE_ASTAR, MODE_DIJKSTRA, MODE_GREEDY, search_kernel
+from tkheur import runtime
+from tkheur.fields import cost_to_go
+from tkheur.validate import as_free, as_free_cell
+
+PLANNERS = {"dijkstra": MODE_DIJKSTRA, "astar": MODE_ASTAR, "greedy": MODE_GREEDY}
+HEURISTICS = ("euclid", "octile", "optimal", "zero")
+
+
+class SearchResult(NamedTuple):
+    """What a search returns.
+
+    found: whether the goal was closed.
+    path: int64 (K, 2) of (row, col), start first; (0, 2) when not found.
+    cost: sum of edge costs along ``path``; inf when not found.
+    expanded: vertices closed, re-expansions, start and goal included (the search cost).
+    evaluated: score evaluations, i.e. pushes, the start's included.
+    """
+
+    found: bool
+    path: np.ndarray
+    cost: float
+    expanded: int
+    evaluated: int
+
+
+def euclid_heuristic(shape, goal) -> np.ndarray:
+    """Straight-line distance to ``goal`` in cells, float64 (H, W)."""
+    rr, cc = np.indices(shape, dtype=np.float64)
+    return np.hypot(rr - goal[0], cc - goal[1])
+
+
+def octile_heuristic(shape, goal) -> np.ndarray:
+    """Octile distance to ``goal`` (8-connected, diagonal sqrt(2), no obstacles), float64 (H, W)."""
+    rr, cc = np.indices(shape, dtype=np.float64)
+    dr, dc = np.abs(rr - goal[0]), np.abs(cc - goal[1])
+    return np.maximum(dr, dc) + (math.sqrt(2.0) - 1.0) * np.minimum(dr, dc)
+
+
+def heuristic_map(free: np.ndarray, goal, heuristic, corner_cutting: bool = True) -> np.ndarray:
+    """The heuristic as a float64 (H, W) array: a name from ``HEURISTICS`` or an array checked here.
+
+    A heuristic array must have the map's shape, a real dtype and no NaN. inf marks a dead cell:
+    the search never pushes it. Negative values are used as they are (greedy pops the lowest first;
+    astar with negative values is no longer guaranteed optimal).
+    """
+    if isinstance(heuristic, str):
+        if heuristic == "euclid":
+            return euclid_heuristic(free.shape, goal)
+        if heuristic == "octile":
+            return octile_heuristic(free.shape, goal)
+        if heuristic == "zero":
+            return np.zeros(free.shape, np.float64)
+        if heuristic == "optimal":
+            return cost_to_go(free, goal, corner_cutting).astype(np.float64)
+        raise ValueError(f"heuristic: unknown heuristic {heuristic!r}; choose one of {', '.join(HEURISTICS)} or pass an array")
+    h = np.asarray(heuristic)
+    if h.shape != free.shape:
+        raise ValueError(f"heuristic: expected shape {free.shape} (the map's), got {h.shape}")
+    if not (np.issubdtype(h.dtype, np.floating) or np.issubdtype(h.dtype, np.integer)):
+        raise ValueError(f"heuristic: expected a float array, got dtype {h.dtype}")
+    h = np.ascontiguousarray(h, np.float64)
+    if np.isnan(h).any():
+        raise ValueError(f"heuristic: holds {int(np.isnan(h).sum())} NaN values")
+    return h
+
+
+def path_cost(path: np.ndarray) -> float:
+    """Sum of edge costs (1 cardinal, sqrt(2) diagonal) along a (K, 2) path."""
+    if len(path) < 2:
+        return 0.0
+    d = np.abs(np.diff(np.asarray(path, np.int64), axis=0))
+    diag = (d[:, 0] == 1) & (d[:, 1] == 1)
+    return float(np.count_nonzero(~diag) + math.sqrt(2.0) * np.count_nonzero(diag))
+
+
+def plan(
+    free,
+    start,
+    goal,
+    planner: str = "greedy",
+    heuristic="euclid",
+    reopen: bool = True,
+    corner_cutting: bool = True,
+    max_expansions=None,
+) -> SearchResult:
+    """Search ``free`` (bool (H, W), True = free) from ``start`` to ``goal``, both (row, col).
+
+    planner: "dijkstra" (score g), "astar" (g + h) or "greedy" (h), Algorithm 1 of the paper.
+    heuristic: "euclid", "octile", "optimal" (the BD cost-to-go), "zero", or a float (H, W) array.
+    reopen: re-open closed vertices whose cost-so-far improves (Algorithm 1); False skips them.
+    max_expansions: stop, with found=False, after this many expansions.
+    An unreachable goal is not an error: the result has found=False.
+    """
+    if planner not in PLANNERS:
+        raise ValueError(f"planner: unknown planner {planner!r}; choose one of {', '.join(PLANNERS)}")
+    fr = as_free(free)
+    s = as_free_cell(start, fr, "start")
+    g = as_free_cell(goal, fr, "goal")
+    if max_expansions is not None and (not isinstance(max_expansions, (int, np.integer)) or max_expansions < 1):
+        raise ValueError(f"max_expansions: must be a positive integer or None, got {max_expansions!r}")
+    h = np.zeros(fr.shape, np.float64) if planner == "dijkstra" else heuristic_map(fr, g, heuristic, corner_cutting)
+    return run_search(fr, s, g, PLANNERS[planner], h, reopen, corner_cutting, max_expansions)
+
+
+def run_search(free, start, goal, mode, h, reopen=True, corner_cutting=True, max_expansions=None) -> SearchResult:
+    """Run the compiled search on checked inputs (see :func:`plan`). ``h`` is float64 (H, W)."""
+    runtime.ensure_init()
+    H, W = free.shape
+    n = H * W
+    kernel = search_kernel(GridConfig(bool(corner_cutting)))
+    fu = np.ascontiguousarray(free).view(np.uint8)
+    query = np.array([start[0], start[1], goal[0], goal[1]], np.int32)
+    params = np.array([mode, int(bool(reopen)), 0 if max_expansions is None else int(max_expansions)], np.int64)
+    g = np.empty(n, np.float64)
+    parent = np.empty(n, np.int32)
+    closed = np.empty(n, np.uint8)
+    path = np.empty((n, 2), np.int32)
+    stats = np.zeros(6, np.int64)
+    cap = max(1024, 2 * n)
+    while True:
+        heap_key = np.empty(cap, np.float64)
+        heap_ord = np.empty(cap, np.int32)
+        heap_v = np.empty(cap, np.int32)
+        kernel(fu, h, query, params, g, parent, closed, heap_key, heap_ord, heap_v, path, stats)
+        if stats[4] == 0:
+            break
+        cap *= 2  # the heap was full: rerun with twice the room (rare: needs > 2 pushes per cell)
+    found = bool(stats[0])
+    if found:
+        p = path[: int(stats[3])][::-1].astype(np.int64)
+        return SearchResult(True, p, path_cost(p), int(stats[1]), int(stats[2]))
+    return SearchResult(False, np.zeros((0, 2), np.int64), math.inf, int(stats[1]), int(stats[2]))
+
+
+def is_valid_path(free, path, start, goal, corner_cutting: bool = True) -> bool:
+    """True iff ``path`` runs from start to goal over free cells along valid 8-connected edges."""
+    free = np.asarray(free, bool)
+    p = np.asarray(path, np.int64)
+    if p.ndim != 2 or p.shape[1] != 2 or len(p) == 0:
+        return False
+    if tuple(p[0]) != tuple(start) or tuple(p[-1]) != tuple(goal):
+        return False
+    H, W = free.shape
+    if (p[:, 0] < 0).any() or (p[:, 0] >= H).any() or (p[:, 1] < 0).any() or (p[:, 1] >= W).any():
+        return False
+    if not free[p[:, 0], p[:, 1]].all():
+        return False
+    d = np.diff(p, axis=0)
+    if (np.abs(d) > 1).any() or (np.abs(d).sum(axis=1) == 0).any():
+        return False
+    if not corner_cutting:
+        diag = (d[:, 0] != 0) & (d[:, 1] != 0)
+        a = p[:-1][diag]
+        dd = d[diag]
+        if not (free[a[:, 0] + dd[:, 0], a[:, 1]].all() and free[a[:, 0], a[:, 1] + dd[:, 1]].all()):
+            return False
+    return True
+
+
+__all__ = ["SearchResult", "plan", "run_search", "heuristic_map", "path_cost", "is_valid_path", "OFFSETS", "COSTS"]

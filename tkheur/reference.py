@@ -1,0 +1,131 @@
+"""Plain-Python / numpy / scipy references for every kernel, used by the tests.
+
+They are slow and simple on purpose: each mirrors one compiled kernel line for line where it can.
+"""
+import heapq
+import math
+
+import numpy as np
+
+from kernels.common import COSTS, OFFSETS
+from tkheur.planning import SearchResult, path_cost
+
+
+def _valid(free, r, c, dr, dc, corner_cutting):
+    H, W = free.shape
+    nr, nc = r + dr, c + dc
+    if not (0 <= nr < H and 0 <= nc < W) or not free[nr, nc]:
+        return False
+    if not corner_cutting and dr != 0 and dc != 0:
+        return bool(free[r + dr, c] and free[r, c + dc])
+    return True
+
+
+def search(free, start, goal, mode: str, h, reopen=True, corner_cutting=True, max_expansions=None) -> SearchResult:
+    """Algorithm 1 with heapq; ``mode`` is "dijkstra", "astar" or "greedy"; ``h`` a (H, W) array."""
+    free = np.asarray(free, bool)
+    g = {tuple(start): 0.0}
+    parent = {}
+    closed = set()
+    hs = float(h[start])
+    heap = [(0.0 if mode == "dijkstra" else hs, 0, tuple(start))]
+    pushes, expanded, found = 1, 0, False
+    while heap:
+        _, _, v = heapq.heappop(heap)
+        if v in closed:
+            continue
+        closed.add(v)
+        expanded += 1
+        if v == tuple(goal):
+            found = True
+            break
+        if max_expansions is not None and expanded >= max_expansions:
+            break
+        for (dr, dc), cost in zip(OFFSETS, COSTS):
+            if not _valid(free, v[0], v[1], dr, dc, corner_cutting):
+                continue
+            u = (v[0] + dr, v[1] + dc)
+            ng = g[v] + cost
+            hu = float(h[u])
+            if not ng < g.get(u, math.inf) or not hu < 1e30 or (not reopen and u in closed):
+                continue
+            g[u] = ng
+            parent[u] = v
+            key = {"dijkstra": ng, "astar": ng + hu, "greedy": hu}[mode]
+            heapq.heappush(heap, (key, pushes, u))
+            pushes += 1
+            closed.discard(u)
+    if not found:
+        return SearchResult(False, np.zeros((0, 2), np.int64), math.inf, expanded, pushes)
+    path = [tuple(goal)]
+    while path[-1] != tuple(start):
+        path.append(parent[path[-1]])
+    p = np.array(path[::-1], np.int64)
+    return SearchResult(True, p, path_cost(p), expanded, pushes)
+
+
+def grid_graph(free, corner_cutting=True):
+    """The protocol's 8-connected grid as a scipy CSR matrix over flattened cells."""
+    from scipy.sparse import csr_matrix
+
+    free = np.asarray(free, bool)
+    H, W = free.shape
+    idx = np.arange(H * W).reshape(H, W)
+    rows, cols, vals = [], [], []
+    for (dr, dc), cost in zip(OFFSETS, COSTS):
+        r0, r1 = max(0, -dr), H - max(0, dr)
+        c0, c1 = max(0, -dc), W - max(0, dc)
+        a = free[r0:r1, c0:c1]
+        b = free[r0 + dr : r1 + dr, c0 + dc : c1 + dc]
+        ok = a & b
+        if not corner_cutting and dr != 0 and dc != 0:
+            ok &= free[r0 + dr : r1 + dr, c0:c1] & free[r0:r1, c0 + dc : c1 + dc]
+        rows.append(idx[r0:r1, c0:c1][ok])
+        cols.append(idx[r0 + dr : r1 + dr, c0 + dc : c1 + dc][ok])
+        vals.append(np.full(int(ok.sum()), cost))
+    n = H * W
+    return csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+
+
+def cost_to_go(free, goal, corner_cutting=True) -> np.ndarray:
+    """scipy Dijkstra from the goal over :func:`grid_graph`: float64 (H, W), inf where unreachable."""
+    from scipy.sparse.csgraph import dijkstra
+
+    free = np.asarray(free, bool)
+    H, W = free.shape
+    if not free[goal]:
+        return np.full((H, W), np.inf)
+    d = dijkstra(grid_graph(free, corner_cutting), directed=True, indices=goal[0] * W + goal[1])
+    d = d.reshape(H, W)
+    d[~free] = np.inf
+    return d
+
+
+def obstacle_distance(free) -> np.ndarray:
+    """scipy's exact EDT of the free cells: distance of each cell to the nearest obstacle."""
+    from scipy.ndimage import distance_transform_edt
+
+    return distance_transform_edt(np.asarray(free, bool))
+
+
+def td_sweep(h, free, goal, steps, corner_cutting=True) -> np.ndarray:
+    """numpy loop version of ``tkheur.fields.td_sweep`` for one map."""
+    free = np.asarray(free, bool)
+    H, W = free.shape
+    cur = np.array(h, np.float64)
+    cur[~free] = np.inf
+    cur[goal] = 0.0 if free[goal] else np.inf
+    for _ in range(steps):
+        nxt = np.full((H, W), np.inf)
+        for r in range(H):
+            for c in range(W):
+                if not free[r, c]:
+                    continue
+                if (r, c) == tuple(goal):
+                    nxt[r, c] = 0.0
+                    continue
+                for (dr, dc), cost in zip(OFFSETS, COSTS):
+                    if _valid(free, r, c, dr, dc, corner_cutting):
+                        nxt[r, c] = min(nxt[r, c], cost + cur[r + dr, c + dc])
+        cur = nxt
+    return cur

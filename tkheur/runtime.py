@@ -1,0 +1,49 @@
+"""Taichi runtime set-up: one ``ti.init`` per process, called by entry points and test fixtures.
+
+Library functions call :func:`ensure_init`, which initialises Taichi on the CPU only when nothing
+has initialised it yet, so the library also works when imported on its own.
+"""
+import taichi as ti
+from taichi.lang import impl
+
+DEVICES = ("auto", "cpu", "cuda")
+
+
+def is_initialized() -> bool:
+    """True when Taichi has a live program in this process."""
+    return impl.get_runtime().prog is not None
+
+
+def init(device: str = "cpu", offline_cache: bool = True) -> str:
+    """Initialise Taichi for ``device`` ("auto", "cpu" or "cuda") and return the arch in use.
+
+    "auto" tries CUDA then falls back to the CPU. "cuda" on a machine without CUDA raises
+    ``ValueError``. Calling it again after Taichi is up returns the current arch and changes nothing.
+    """
+    if device not in DEVICES:
+        raise ValueError(f"device: unknown device {device!r}; choose one of {', '.join(DEVICES)}")
+    if is_initialized():
+        return current_arch()
+    kw = dict(offline_cache=offline_cache, log_level=ti.ERROR, default_fp=ti.f32, fast_math=False)
+    if device == "cpu":
+        ti.init(arch=ti.cpu, **kw)
+    elif device == "cuda":
+        ti.init(arch=ti.cuda, **kw)
+        if current_arch() != "cuda":
+            raise ValueError("device: 'cuda' was asked for but CUDA is not available on this machine")
+    else:
+        ti.init(arch=[ti.cuda, ti.cpu], **kw)
+    return current_arch()
+
+
+def ensure_init() -> str:
+    """Initialise Taichi on the CPU if no one has yet; return the arch in use."""
+    if not is_initialized():
+        return init("cpu")
+    return current_arch()
+
+
+def current_arch() -> str:
+    """The Taichi arch of this process as "cuda" or "cpu"."""
+    arch = impl.current_cfg().arch
+    return "cuda" if arch == ti.cuda else "cpu"
