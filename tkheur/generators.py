@@ -11,7 +11,7 @@ with ``size``):
 - forest: two fixed 11x71 bars (rows 40-50 left edge, rows 140-150 right edge) and clustered 21x21 squares.
 - bugtrap_forest: one large C trap (walls 11 thick) and about 8 scattered 21x21 squares.
 - gaps_and_forest: two 31-wide vertical walls (cols 45-75, 125-155) with a 19-cell gap each, plus squares.
-- mazes: two L-shaped wall systems (5 thick) that close the (0,0) and (H-1,W-1) corners into rooms.
+- mazes: two L-shaped wall systems (6 thick) that close the (0,0) and (H-1,W-1) corners into rooms.
 
 Everything except gaps_and_forest and mazes is redrawn until (0, 0) and (H-1, W-1) are connected,
 as every real map of those types is; gaps_and_forest keeps its unsolvable draws (about one in ten of
@@ -139,13 +139,13 @@ def _gaps_and_forest(rng, size):
 
 def _mazes(rng, size):
     cv = _Canvas(size)
-    t = 5
+    t = 6
     a = float(rng.uniform(55, 76))  # left vertical wall column
     b = float(rng.uniform(125, 146))  # right vertical wall column
-    ya = float(rng.uniform(100, 171))  # bottom of the top-left room
-    yb = float(rng.uniform(30, ya - 25))  # branch from the left wall to the right wall's column
-    yc = float(rng.uniform(30, 111))  # top of the bottom-right room
-    yd = float(rng.uniform(max(yc + 25, 120), 176))  # branch back from the right wall
+    yb = float(rng.uniform(30, 81))  # branch from the left wall towards the right wall's column
+    yc = float(rng.uniform(yb + 20, 121))  # top of the bottom-right room; a door above it at column b
+    ya = float(rng.uniform(max(yb + 25, 90), 151))  # bottom of the top-left room
+    yd = float(rng.uniform(max(ya, yc) + 20, 186))  # branch back from the right wall; a door below ya
     cv.rect(0, ya + t, a, a + t)  # top-left room: wall down from the top ...
     cv.rect(ya, ya + t, 0, a + t)  # ... and across to the left edge
     cv.rect(yb, yb + t, a, b)  # branch to the right

@@ -3,6 +3,10 @@
 Library functions call :func:`ensure_init`, which initialises Taichi on the CPU only when nothing
 has initialised it yet, so the library also works when imported on its own.
 """
+import contextlib
+import sys
+
+import kernels  # noqa: F401  (banner off)
 import taichi as ti
 from taichi.lang import impl
 
@@ -25,14 +29,15 @@ def init(device: str = "cpu", offline_cache: bool = True) -> str:
     if is_initialized():
         return current_arch()
     kw = dict(offline_cache=offline_cache, log_level=ti.ERROR, default_fp=ti.f32, fast_math=False)
-    if device == "cpu":
-        ti.init(arch=ti.cpu, **kw)
-    elif device == "cuda":
-        ti.init(arch=ti.cuda, **kw)
-        if current_arch() != "cuda":
-            raise ValueError("device: 'cuda' was asked for but CUDA is not available on this machine")
-    else:
-        ti.init(arch=[ti.cuda, ti.cpu], **kw)
+    with contextlib.redirect_stdout(sys.stderr):  # Taichi's "Starting on arch" line
+        if device == "cpu":
+            ti.init(arch=ti.cpu, **kw)
+        elif device == "cuda":
+            ti.init(arch=ti.cuda, **kw)
+        else:
+            ti.init(arch=[ti.cuda, ti.cpu], **kw)
+    if device == "cuda" and current_arch() != "cuda":
+        raise ValueError("device: 'cuda' was asked for but CUDA is not available on this machine")
     return current_arch()
 
 

@@ -1,0 +1,1 @@
+"""``python -m eval``: evaluate planners and heuristics under the protocol (see README)."""

@@ -1,0 +1,151 @@
+"""The compiled search (Algorithm 1) against the Python reference, and the protocol's guarantees."""
+import math
+import time
+
+import numpy as np
+import pytest
+
+import tkheur
+from tkheur import reference as ref
+from tkheur.generators import generate_maps
+from tkheur.planning import heuristic_map, is_valid_path
+from tests.conftest import random_map
+
+CASES = [
+    ("greedy", "euclid"),
+    ("greedy", "octile"),
+    ("greedy", "optimal"),
+    ("greedy", "noise"),
+    ("astar", "euclid"),
+    ("astar", "octile"),
+    ("astar", "noise"),
+    ("dijkstra", "zero"),
+]
+
+
+def _heuristic(rng, free, goal, name, cc):
+    if name == "noise":  # a learned-like heuristic: noisy, with ties, negative values and dead cells
+        h = np.round(rng.normal(0, 3, free.shape) + heuristic_map(free, goal, "euclid")) / 2
+        h[rng.random(free.shape) < 0.03] = np.inf
+        return h
+    return heuristic_map(free, goal, name, cc)
+
+
+@pytest.mark.parametrize("planner,hname", CASES)
+@pytest.mark.parametrize("reopen", [True, False])
+@pytest.mark.parametrize("corner_cutting", [True, False])
+def test_compiled_equals_reference(rng, planner, hname, reopen, corner_cutting):
+    for trial in range(6):
+        h_, w_ = int(rng.integers(2, 24)), int(rng.integers(2, 24))
+        free = random_map(rng, h_, w_, float(rng.uniform(0, 0.45)))
+        s = (int(rng.integers(h_)), int(rng.integers(w_)))
+        g = (int(rng.integers(h_)), int(rng.integers(w_)))
+        free[s] = free[g] = True
+        h = _heuristic(rng, free, g, hname, corner_cutting)
+        got = tkheur.plan(free, s, g, planner, h, reopen=reopen, corner_cutting=corner_cutting)
+        want = ref.search(free, s, g, planner, h, reopen, corner_cutting)
+        assert (got.found, got.expanded, got.evaluated) == (want.found, want.expanded, want.evaluated)
+        np.testing.assert_array_equal(got.path, want.path)
+        assert got.cost == pytest.approx(want.cost) if want.found else math.isinf(got.cost)
+
+
+def test_compiled_equals_reference_on_generated_maps():
+    for env in ("forest", "single_bugtrap"):
+        free = generate_maps(env, 1, seed=2)[0]
+        for planner, hname in [("greedy", "euclid"), ("astar", "euclid"), ("greedy", "optimal")]:
+            h = heuristic_map(free, (200, 200), hname)
+            got = tkheur.plan(free, (0, 0), (200, 200), planner, h)
+            want = ref.search(free, (0, 0), (200, 200), planner, h)
+            assert (got.expanded, got.evaluated) == (want.expanded, want.evaluated)
+            np.testing.assert_array_equal(got.path, want.path)
+
+
+def test_ties_pop_earliest_push_first():
+    # One row, start in the middle, constant heuristic: FIFO pops W (0,1) before E (0,3), then (0,0),
+    # then the goal (0,4): 5 expansions. A LIFO queue would expand only 3.
+    free = np.ones((1, 5), bool)
+    res = tkheur.plan(free, (0, 2), (0, 4), "greedy", np.zeros((1, 5)))
+    assert res.expanded == 5 and res.evaluated == 5
+
+
+@pytest.mark.parametrize("corner_cutting", [True, False])
+def test_optimal_planners_match_cost_to_go_and_paths_are_valid(rng, corner_cutting):
+    for env in ("forest", "bugtrap_forest", "gaps_and_forest"):
+        for free in generate_maps(env, 2, seed=11):
+            s, g = (0, 0), (200, 200)
+            if not (free[s] and free[g]):
+                continue
+            ctg = tkheur.cost_to_go(free, g, corner_cutting)
+            for planner, h in [("astar", "euclid"), ("astar", "octile"), ("dijkstra", "zero"), ("greedy", "euclid"), ("greedy", "optimal")]:
+                res = tkheur.plan(free, s, g, planner, h, corner_cutting=corner_cutting)
+                assert res.found == np.isfinite(ctg[s])
+                if not res.found:
+                    continue
+                assert is_valid_path(free, res.path, s, g, corner_cutting)
+                assert res.expanded >= len(res.path)
+                if planner != "greedy":
+                    assert res.cost == pytest.approx(float(ctg[s]), abs=1e-3)
+                else:
+                    assert res.cost >= float(ctg[s]) - 1e-3
+
+
+def test_max_expansions_reports_failure():
+    free = np.ones((50, 50), bool)
+    res = tkheur.plan(free, (0, 0), (49, 49), "dijkstra", max_expansions=100)
+    assert not res.found and res.expanded == 100 and math.isinf(res.cost) and res.path.shape == (0, 2)
+    res = tkheur.plan(free, (0, 0), (49, 49), "greedy", "euclid", max_expansions=50)
+    assert res.found and res.expanded == 50  # the goal closes exactly at the cap: found
+
+
+def test_unreachable_goal_terminates_not_found():
+    free = np.ones((300, 300), bool)
+    free[:, 150] = False
+    t = time.perf_counter()
+    for planner, reopen in [("dijkstra", True), ("greedy", False)]:
+        res = tkheur.plan(free, (0, 0), (299, 299), planner, "euclid", reopen=reopen)
+        assert not res.found and res.expanded == 300 * 150  # every reachable cell once
+    res = tkheur.plan(free, (0, 0), (299, 299), "greedy", "euclid")  # re-opening: many re-expansions
+    assert not res.found and res.expanded > 300 * 150
+    assert time.perf_counter() - t < 60
+
+
+def test_inf_heuristic_marks_dead_cells():
+    free = np.ones((3, 5), bool)
+    h = heuristic_map(free, (0, 4), "euclid")
+    h[0, 3] = h[1, 3] = np.inf  # the column before the goal is dead except (2, 3)
+    res = tkheur.plan(free, (0, 0), (0, 4), "greedy", h)
+    assert res.found and (2, 3) in map(tuple, res.path)
+    h[2, 3] = np.inf
+    assert not tkheur.plan(free, (0, 0), (0, 4), "greedy", h).found
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        (dict(start=(-1, 0)), "start.*outside"),
+        (dict(goal=(3, 9)), "goal.*outside"),
+        (dict(start=(1, 1)), "start.*obstacle"),
+        (dict(start=(0.0, 0)), "start.*integers"),
+        (dict(start=(0,)), "start.*pair"),
+        (dict(heuristic=np.zeros((3, 3))), "heuristic.*shape"),
+        (dict(heuristic=np.full((4, 4), np.nan)), "heuristic.*NaN"),
+        (dict(heuristic="manhattan"), "heuristic.*unknown"),
+        (dict(heuristic=np.array([["a"] * 4] * 4)), "heuristic.*dtype"),
+        (dict(planner="bfs"), "planner.*unknown"),
+        (dict(max_expansions=0), "max_expansions"),
+    ],
+)
+def test_bad_arguments_raise_value_error(kwargs, match):
+    free = np.ones((4, 4), bool)
+    free[1, 1] = False
+    args = dict(free=free, start=(0, 0), goal=(3, 3), planner="greedy", heuristic="euclid")
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        tkheur.plan(**args)
+
+
+def test_bad_maps_raise_value_error():
+    with pytest.raises(ValueError, match="2D"):
+        tkheur.plan(np.ones((2, 3, 3), bool), (0, 0), (1, 1))
+    with pytest.raises(ValueError, match="goal"):
+        tkheur.cost_to_go(np.ones((3, 3), bool), (3, 0))

@@ -1,0 +1,104 @@
+"""The ``python -m eval`` command (the module ``eval/__main__.py`` is a thin wrapper over this)."""
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import tkheur
+from tkheur import runtime
+from tkheur.cli import UsageError, parse_cell, parse_list
+from tkheur.evaluation import DEFAULT_METHODS, METHODS, evaluate_maps, format_table, summarize
+from tkheur.generators import generate_maps
+from tkheur.io import atomic_write_json, check_writable
+from tkheur.maps import ENVS, data_dir, dataset_files, load_map
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m eval", description=__doc__)
+    p.add_argument("--data-dir", help="dataset folder <env>/<split>/<n>.png (default: $TKHEUR_DATA; none: generated maps)")
+    p.add_argument("--split", default="validation", help="dataset split (default: validation)")
+    p.add_argument("--envs", default=",".join(ENVS), help="comma-separated environments (default: all 8)")
+    p.add_argument("--methods", default=",".join(DEFAULT_METHODS), help=f"comma-separated, from {', '.join(METHODS)}")
+    p.add_argument("--limit", type=int, help="only the first N maps of each env")
+    p.add_argument("--generated", type=int, default=100, help="maps per env when no dataset is given (default 100)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the generated maps (default 0)")
+    p.add_argument("--start", help="ROW,COL start for every env (default: per env, see README)")
+    p.add_argument("--goal", help="ROW,COL goal for every env (default: per env, see README)")
+    p.add_argument("--no-corner-cutting", action="store_true", help="diagonal moves need both cardinal cells free")
+    p.add_argument("--max-expansions", type=int, help="cap on expansions per search; a capped search counts as failed")
+    p.add_argument("--device", default="cpu", help="auto, cpu or cuda (default cpu)")
+    p.add_argument("--out", default="results.json", help="where to write results (default results.json)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    envs = parse_list(args.envs, ENVS, "--envs")
+    methods = [METHODS[m] for m in parse_list(args.methods, list(METHODS), "--methods")]
+    if args.limit is not None and args.limit < 1:
+        raise UsageError(f"--limit: must be >= 1, got {args.limit}")
+    if args.generated < 1:
+        raise UsageError(f"--generated: must be >= 1, got {args.generated}")
+    if args.max_expansions is not None and args.max_expansions < 1:
+        raise UsageError(f"--max-expansions: must be >= 1, got {args.max_expansions}")
+    if args.device not in runtime.DEVICES:
+        raise UsageError(f"--device: unknown device {args.device!r}; choose from {', '.join(runtime.DEVICES)}")
+    start = parse_cell(args.start, "--start") if args.start else None
+    goal = parse_cell(args.goal, "--goal") if args.goal else None
+    out = check_writable(args.out, "--out")
+    root = data_dir(args.data_dir)
+    arch = runtime.init(args.device)
+    say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
+    if root is None:
+        say(f"eval: no --data-dir or $TKHEUR_DATA: evaluating {args.generated} generated maps per env (seed {args.seed})")
+    else:
+        say(f"eval: dataset {root}, split {args.split}")
+    files = {}
+    if root is not None:
+        for env in envs:  # check every env before the long work starts
+            files[env] = dataset_files(root, env, args.split)[: args.limit]
+    rows = []
+    t0 = time.perf_counter()
+    for env in envs:
+        if root is not None:
+            maps = [load_map(f) for f in files[env]]
+            names = [f.name for f in files[env]]
+        else:
+            n = args.generated if args.limit is None else min(args.limit, args.generated)
+            maps = generate_maps(env, n, seed=args.seed)
+            names = [f"generated-{args.seed}-{i}" for i in range(n)]
+        rows += evaluate_maps(
+            env, maps, names, methods, start, goal, not args.no_corner_cutting, args.max_expansions, progress=not args.quiet
+        )
+    summary = summarize(rows)
+    protocol = dict(
+        graph="8-connected grid, cells (row, col); an edge is valid iff both ends are free",
+        corner_cutting=not args.no_corner_cutting,
+        edge_cost={"cardinal": 1.0, "diagonal": float(np.sqrt(2.0))},
+        query="start/goal from --start/--goal" if (start or goal) else "start (0,0), goal (H-1,W-1); mazes: start (H-1,0), goal (0,W-1)",
+        start=start,
+        goal=goal,
+        search="Algorithm 1: lazy binary heap, ties by push order; search cost = closings incl. re-expansions",
+        unsolvable="start or goal blocked, or no path: counted, left out of the means",
+        max_expansions=args.max_expansions,
+        data=str(root) if root else f"generated (seed {args.seed})",
+        split=args.split if root else None,
+        limit=args.limit,
+        device=arch,
+        tkheur_version=tkheur.__version__,
+        python=platform.python_version(),
+        machine=platform.machine(),
+        wall_s=round(time.perf_counter() - t0, 2),
+    )
+    atomic_write_json(out, {"protocol": protocol, "results": summary, "maps": [r._asdict() for r in rows]})
+    print(format_table(summary, methods))
+    unsolv = {s["env"]: s["n_maps"] - s["n_solvable"] for s in summary}
+    if any(unsolv.values()):
+        print("unsolvable maps (left out of the means): " + ", ".join(f"{e} {n}" for e, n in unsolv.items() if n))
+    print(f"paper's test-split figures in parentheses; results written to {out}")
+    return 0

@@ -1,0 +1,212 @@
+"""The evaluation protocol: run methods over maps, collect per-map rows and per-env summaries.
+
+map -> (cost_to_go for solvability and the optimal heuristic) -> heuristic -> search -> metrics.
+See the README ("Evaluation protocol") for the rules every number here follows.
+"""
+import csv
+import math
+import time
+from dataclasses import dataclass
+from importlib import resources
+from typing import Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple
+
+import numpy as np
+
+from tkheur.fields import cost_to_go_batch
+from tkheur.planning import PLANNERS, heuristic_map, run_search
+from tkheur.progress import Progress
+
+
+@dataclass(frozen=True)
+class Method:
+    """One evaluated method: a planner, a heuristic and the re-opening rule.
+
+    name: the CLI name. planner: "greedy", "astar" or "dijkstra". heuristic: a name of
+    ``tkheur.planning.HEURISTICS`` or the name of a heuristic provider (e.g. "learned").
+    reopen: Algorithm 1's re-opening. paper_column: the column of the paper's tables, if any.
+    """
+
+    name: str
+    planner: str
+    heuristic: str
+    reopen: bool = True
+    paper_column: Optional[str] = None
+
+
+METHODS: Dict[str, Method] = {
+    m.name: m
+    for m in (
+        Method("optimal-greedy", "greedy", "optimal", True, "optimal_greedy"),
+        Method("euclid-greedy", "greedy", "euclid", True, "euclid_greedy"),
+        Method("euclid-greedy-noreopen", "greedy", "euclid", False, None),
+        Method("euclid-astar", "astar", "euclid", True, "euclid_astar"),
+        Method("octile-astar", "astar", "octile", True, None),
+        Method("dijkstra", "dijkstra", "zero", True, None),
+    )
+}
+DEFAULT_METHODS = ("optimal-greedy", "euclid-greedy", "euclid-greedy-noreopen", "euclid-astar")
+
+
+def default_query(env: str, shape) -> Tuple[tuple, tuple]:
+    """The protocol's (start, goal): (0, 0) -> (H-1, W-1); mazes use (H-1, 0) -> (0, W-1)."""
+    H, W = shape
+    if env == "mazes":
+        return (H - 1, 0), (0, W - 1)
+    return (0, 0), (H - 1, W - 1)
+
+
+class MapRow(NamedTuple):
+    """One map and one method."""
+
+    env: str
+    map: str
+    method: str
+    solvable: bool
+    found: bool
+    expanded: int
+    evaluated: int
+    path_quality: float
+    time_ms: float
+    heuristic_ms: float
+    optimal_cost: float
+
+
+def evaluate_maps(
+    env: str,
+    maps: Sequence[np.ndarray],
+    names: Sequence[str],
+    methods: Sequence[Method],
+    start=None,
+    goal=None,
+    corner_cutting: bool = True,
+    max_expansions: Optional[int] = None,
+    providers: Optional[Dict[str, Callable]] = None,
+    progress: bool = True,
+) -> List[MapRow]:
+    """Run every method on every map of one env; return one :class:`MapRow` per (map, method).
+
+    A map is solvable iff start and goal are free and the BD cost-to-go at the start is finite;
+    methods are still run on unsolvable maps with free ends (they must report found=False).
+    ``providers`` maps a heuristic name to ``f(free, start, goal) -> (h float (H, W), ms)``.
+    """
+    providers = providers or {}
+    rows: List[MapRow] = []
+    prog = Progress(len(maps), env, enabled=progress)
+    for free, name in zip(maps, names):
+        s0, g0 = default_query(env, free.shape)
+        s = tuple(start) if start is not None else s0
+        g = tuple(goal) if goal is not None else g0
+        for label, cell in (("start", s), ("goal", g)):
+            if not (0 <= cell[0] < free.shape[0] and 0 <= cell[1] < free.shape[1]):
+                raise ValueError(f"--{label}: {cell} is outside the {free.shape[0]}x{free.shape[1]} map {name}")
+        ends_free = bool(free[s] and free[g])
+        t0 = time.perf_counter()
+        ctg = cost_to_go_batch(free[None], np.array([g]), corner_cutting)[0] if free[g] else np.full(free.shape, np.inf, np.float32)
+        ctg_ms = (time.perf_counter() - t0) * 1e3
+        opt = float(ctg[s])
+        solvable = ends_free and math.isfinite(opt)
+        for m in methods:
+            if not ends_free:
+                rows.append(MapRow(env, name, m.name, False, False, 0, 0, math.inf, math.nan, math.nan, opt))
+                continue
+            t0 = time.perf_counter()
+            if m.heuristic == "optimal":
+                h, h_ms = ctg.astype(np.float64), ctg_ms
+            elif m.heuristic in providers:
+                h, h_ms = providers[m.heuristic](free, s, g)
+            else:
+                h = heuristic_map(free, g, m.heuristic, corner_cutting)
+                h_ms = (time.perf_counter() - t0) * 1e3
+            t1 = time.perf_counter()
+            res = run_search(free, s, g, PLANNERS[m.planner], h, m.reopen, corner_cutting, max_expansions)
+            t_ms = (time.perf_counter() - t1) * 1e3
+            rows.append(MapRow(env, name, m.name, solvable, res.found, res.expanded, res.evaluated, res.cost, t_ms, h_ms, opt))
+        prog.update()
+    return rows
+
+
+def summarize(rows: Sequence[MapRow]) -> List[dict]:
+    """Per (env, method) summary; means are over solvable maps the method solved."""
+    out = []
+    keys = []
+    for r in rows:
+        if (r.env, r.method) not in keys:
+            keys.append((r.env, r.method))
+    for env, method in keys:
+        rs = [r for r in rows if r.env == env and r.method == method]
+        solved = [r for r in rs if r.solvable and r.found]
+        failed = [r for r in rs if r.solvable and not r.found]
+        mean = lambda xs: float(np.mean(xs)) if len(xs) else math.nan  # noqa: E731
+        out.append(
+            dict(
+                env=env,
+                method=method,
+                n_maps=len(rs),
+                n_solvable=sum(r.solvable for r in rs),
+                n_solved=len(solved),
+                n_failed=len(failed),
+                search_cost_mean=mean([r.expanded for r in solved]),
+                evaluated_mean=mean([r.evaluated for r in solved]),
+                path_quality_mean=mean([r.path_quality for r in solved]),
+                optimal_cost_mean=mean([r.optimal_cost for r in solved]),
+                time_ms_median=float(np.median([r.time_ms for r in solved])) if solved else math.nan,
+                heuristic_ms_median=float(np.median([r.heuristic_ms for r in solved])) if solved else math.nan,
+            )
+        )
+    return out
+
+
+def paper_tables() -> Dict[Tuple[str, str], Tuple[float, float]]:
+    """The paper's Tables 1 and 2 as {(env, column): (search_cost, path_quality)} (nan when blank)."""
+    text = resources.files("tkheur").joinpath("data/paper_tables.csv").read_text()
+    out = {}
+    for row in csv.DictReader(text.splitlines()):
+        f = lambda x: float(x) if x not in ("", None) else math.nan  # noqa: E731
+        out[(row["env"], row["column"])] = (f(row["search_cost"]), f(row["path_quality"]))
+    return out
+
+
+def _fmt(x, nd=0) -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "-"
+    return f"{x:.{nd}f}"
+
+
+def format_table(summary: Sequence[dict], methods: Sequence[Method]) -> str:
+    """A Markdown table in the paper's layout: search cost then path quality, ours (paper)."""
+    paper = paper_tables()
+    envs = []
+    for s in summary:
+        if s["env"] not in envs:
+            envs.append(s["env"])
+    by = {(s["env"], s["method"]): s for s in summary}
+    head = ["env", "solvable"]
+    for m in methods:
+        head.append(f"{m.name} cost" + (" (exp / eval)" if m.planner == "astar" else ""))
+    for m in methods:
+        head.append(f"{m.name} path")
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for env in envs:
+        first = by.get((env, methods[0].name))
+        cells = [env, f"{first['n_solvable']}/{first['n_maps']}" if first else "-"]
+        for m in methods:
+            s = by.get((env, m.name))
+            p = paper.get((env, m.paper_column), (math.nan, math.nan)) if m.paper_column else (math.nan, math.nan)
+            if s is None:
+                cells.append("-")
+                continue
+            ours = _fmt(s["search_cost_mean"])
+            if m.planner == "astar":
+                ours += f" / {_fmt(s['evaluated_mean'])}"
+            if s["n_failed"]:
+                ours += f" [{s['n_failed']} failed]"
+            cells.append(ours + (f" ({_fmt(p[0])})" if not math.isnan(p[0]) else ""))
+        for m in methods:
+            s = by.get((env, m.name))
+            p = paper.get((env, m.paper_column), (math.nan, math.nan)) if m.paper_column else (math.nan, math.nan)
+            if s is None:
+                cells.append("-")
+                continue
+            cells.append(_fmt(s["path_quality_mean"], 1) + (f" ({_fmt(p[1])})" if not math.isnan(p[1]) else ""))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
