@@ -11,11 +11,14 @@ with ``size``):
 - forest: two fixed 11x71 bars (rows 40-50 left edge, rows 140-150 right edge) and clustered 21x21 squares.
 - bugtrap_forest: one large C trap (walls 11 thick) and about 8 scattered 21x21 squares.
 - gaps_and_forest: two 31-wide vertical walls (cols 45-75, 125-155) with a 19-cell gap each, plus squares.
-- mazes: two L-shaped wall systems (6 thick) that close the (0,0) and (H-1,W-1) corners into rooms.
+- mazes: two full-height walls (cols 65-69, 131-135) with a 19-cell door each; a wall from the left
+  edge above the left door and one to the right edge below the right door close the (0,0) and
+  (H-1,W-1) corners into rooms; one more segment between the walls beside each door.
 
 Everything except gaps_and_forest and mazes is redrawn until (0, 0) and (H-1, W-1) are connected,
 as every real map of those types is; gaps_and_forest keeps its unsolvable draws (about one in ten of
-the real ones is unsolvable) and mazes are never corner-connected (see the protocol in the README).
+the real ones is unsolvable); mazes are redrawn until the mirrored query (H-1, 0) -> (0, W-1) of the
+protocol is connected (it is on every real one), and (0, 0) is never connected to (H-1, W-1).
 """
 from typing import Callable, Dict, List
 
@@ -139,20 +142,17 @@ def _gaps_and_forest(rng, size):
 
 def _mazes(rng, size):
     cv = _Canvas(size)
-    t = 6
-    a = float(rng.uniform(55, 76))  # left vertical wall column
-    b = float(rng.uniform(125, 146))  # right vertical wall column
-    yb = float(rng.uniform(30, 81))  # branch from the left wall towards the right wall's column
-    yc = float(rng.uniform(yb + 20, 121))  # top of the bottom-right room; a door above it at column b
-    ya = float(rng.uniform(max(yb + 25, 90), 151))  # bottom of the top-left room
-    yd = float(rng.uniform(max(ya, yc) + 20, 186))  # branch back from the right wall; a door below ya
-    cv.rect(0, ya + t, a, a + t)  # top-left room: wall down from the top ...
-    cv.rect(ya, ya + t, 0, a + t)  # ... and across to the left edge
-    cv.rect(yb, yb + t, a, b)  # branch to the right
-    cv.rect(yc, REF, b, b + t)  # bottom-right room: wall up from the bottom ...
-    cv.rect(yc, yc + t, b, REF)  # ... and across to the right edge
-    cv.rect(yd, yd + t, a + t, b)  # branch to the left
-    cv.rect(yd, REF, a + t, a + 2 * t)  # and down to the bottom edge
+    t, door = 5, 19
+    left, right = 65, 131  # the two full-height walls, t thick, one door each
+    d1 = int(rng.integers(10, 172))  # left wall's door rows [d1, d1 + door)
+    d2 = int(rng.integers(10, 172))
+    _wall_with_gap(cv, left, left + t, d1, door)
+    _wall_with_gap(cv, right, right + t, d2, door)
+    cv.rect(d1 - t, d1, 0, left + t)  # closes the top-left room above the left door
+    cv.rect(d2 + door, d2 + door + t, right, REF)  # closes the bottom-right room below the right door
+    for d in (d1, d2):  # a segment between the walls, just above or just below each door
+        r = d - t if rng.random() < 0.5 else d + door
+        cv.rect(r, r + t, left, right + t)
     return cv.free()
 
 
@@ -166,7 +166,6 @@ GENERATORS: Dict[str, Callable] = {
     "shifting_gaps": _shifting_gaps,
     "single_bugtrap": _single_bugtrap,
 }
-_KEEP_UNSOLVABLE = ("gaps_and_forest", "mazes")
 
 
 def corner_connected(free: np.ndarray) -> bool:
@@ -188,7 +187,7 @@ def generate_map(env: str, rng: np.random.Generator, size: int = REF) -> np.ndar
     gen = GENERATORS[env]
     for _ in range(1000):
         m = gen(rng, size)
-        if env in _KEEP_UNSOLVABLE or corner_connected(m):
+        if env == "gaps_and_forest" or corner_connected(m[::-1] if env == "mazes" else m):
             return m
     return m
 

@@ -1,0 +1,83 @@
+"""The ``python -m eval`` entry point, run for real with tiny budgets."""
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from tkheur.evaluation import METHODS
+
+ROW_KEYS = {"env", "method", "n_maps", "n_solved", "n_failed", "search_cost_mean", "evaluated_mean", "path_quality_mean", "time_ms_median"}
+
+
+def run_eval(args, cwd, data=False):
+    """Run ``python -m eval`` in ``cwd``; without ``data`` it does not see $TKHEUR_DATA."""
+    env = dict(os.environ)
+    if not data:
+        env.pop("TKHEUR_DATA", None)
+    return subprocess.run([sys.executable, "-m", "eval", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
+
+
+def test_eval_generated_maps(tmp_path):
+    out = tmp_path / "r.json"
+    p = run_eval(["--envs", "forest,mazes", "--limit", "2", "--out", str(out), "--methods", ",".join(METHODS)], tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert "generated maps" in p.stderr
+    assert "| forest |" in p.stdout and "(252)" in p.stdout  # the paper's optimal-greedy figure beside ours
+    res = json.loads(out.read_text())
+    assert set(res) == {"protocol", "results", "maps"}
+    assert len(res["results"]) == 2 * len(METHODS) and len(res["maps"]) == 2 * 2 * len(METHODS)
+    for row in res["results"]:
+        assert ROW_KEYS <= set(row)
+        assert row["n_maps"] == 2 and row["n_solved"] == 2 and row["n_failed"] == 0  # mazes: the mirrored query
+    by = {(r["env"], r["method"]): r for r in res["results"]}
+    for env in ("forest", "mazes"):
+        opt = by[(env, "dijkstra")]["path_quality_mean"]
+        assert by[(env, "euclid-astar")]["path_quality_mean"] == pytest.approx(opt, abs=1e-3)
+        assert by[(env, "octile-astar")]["path_quality_mean"] == pytest.approx(opt, abs=1e-3)
+        assert by[(env, "euclid-greedy")]["search_cost_mean"] >= by[(env, "optimal-greedy")]["search_cost_mean"]
+    assert by[("forest", "euclid-greedy")]["search_cost_mean"] > 2 * by[("forest", "optimal-greedy")]["search_cost_mean"]
+
+
+def test_eval_real_validation(tmp_path, data_dir):
+    out = tmp_path / "r.json"
+    p = run_eval(["--data-dir", str(data_dir), "--limit", "2", "--out", str(out), "--quiet"], tmp_path, data=True)
+    assert p.returncode == 0, p.stderr
+    res = json.loads(out.read_text())
+    assert {r["env"] for r in res["results"]} == {
+        "alternating_gaps", "bugtrap_forest", "forest", "gaps_and_forest", "mazes", "multiple_bugtraps", "shifting_gaps", "single_bugtrap"
+    }
+    assert res["maps"][0]["map"] == "800.png"
+
+
+def test_eval_unsolvable_query_is_reported(tmp_path):
+    out = tmp_path / "r.json"
+    p = run_eval(["--envs", "mazes", "--limit", "2", "--start", "0,0", "--goal", "200,200", "--out", str(out), "--quiet"], tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert "unsolvable maps" in p.stdout
+    row = json.loads(out.read_text())["results"][0]
+    assert row["n_solvable"] == 0 and row["n_solved"] == 0
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["--envs", "jungle"], "--envs: unknown value 'jungle'"),
+        (["--methods", "magic-greedy"], "--methods: unknown value"),
+        (["--data-dir", "/nonexistent/data"], "/nonexistent/data: no such dataset folder"),
+        (["--start", "0,x"], "--start: coordinates must be integers"),
+        (["--start", "500,0", "--envs", "forest", "--limit", "1"], "--start: (500, 0) is outside"),
+        (["--limit", "0"], "--limit: must be >= 1"),
+        (["--device", "tpu"], "--device: unknown device"),
+        (["--out", "/proc/nope/r.json"], "--out: cannot create folder"),
+    ],
+)
+def test_eval_bad_input_one_line_error(tmp_path, args, needle):
+    p = run_eval(args, tmp_path)
+    assert p.returncode == 2
+    assert needle in p.stderr
+    assert "Traceback" not in p.stderr
+    err_lines = [ln for ln in p.stderr.splitlines() if ln.startswith("eval: error")]
+    assert len(err_lines) == 1
+    assert not (tmp_path / "results.json").exists()
