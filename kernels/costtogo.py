@@ -41,10 +41,11 @@ def _edge_valid_func(corner_cutting: bool):
 
 @functools.lru_cache(maxsize=None)
 def sweep_kernel(cfg: GridConfig):
-    """cost_to_go(free u8 (B,H,W), goals i32 (B,2), dist f64 (B,H,W), rounds i32 (B,)).
+    """cost_to_go(free u8 (B,H,W), goals i32 (B,2), dist f64 (B,H,W), out f32 (B,H,W), rounds i32 (B,)).
 
-    Writes the exact backward cost-to-go of each map to ``dist`` (>= BIG where unreachable) and the
-    number of up+down rounds it took to ``rounds``.
+    Relaxes in ``dist`` (float64 scratch, so sums of sqrt(2) do not drift), then writes the exact
+    backward cost-to-go of each map to ``out`` (inf where unreachable) and the number of up+down
+    rounds it took to ``rounds``.
     """
     edge_valid = _edge_valid_func(cfg.corner_cutting)
 
@@ -53,9 +54,11 @@ def sweep_kernel(cfg: GridConfig):
         free: ti.types.ndarray(dtype=ti.u8, ndim=3),
         goals: ti.types.ndarray(dtype=ti.i32, ndim=2),
         dist: ti.types.ndarray(dtype=ti.f64, ndim=3),
+        out: ti.types.ndarray(dtype=ti.f32, ndim=3),
         rounds: ti.types.ndarray(dtype=ti.i32, ndim=1),
     ):
         B, H, W = free.shape[0], free.shape[1], free.shape[2]
+        ti.loop_config(block_dim=1)  # one map per task: maps take very different times
         for b in range(B):
             for r, c in ti.ndrange(H, W):
                 dist[b, r, c] = BIG
@@ -99,6 +102,9 @@ def sweep_kernel(cfg: GridConfig):
                                         dist[b, r, c] = cand
                                         changed = True
             rounds[b] = n_rounds
+            for r, c in ti.ndrange(H, W):
+                d = dist[b, r, c]
+                out[b, r, c] = ti.cast(d, ti.f32) if d < BIG / 2 else ti.math.inf
 
     return cost_to_go
 

@@ -1,127 +1,157 @@
-"""The search of Algorithm 1 of the paper, compiled: a binary-heap best-first search on the grid.
+"""The search of Algorithm 1 of the paper, compiled: a heap-based best-first search on the grid.
 
-One kernel serves dijkstra (score g), astar (g + h) and greedy (h). The heap is an implicit binary
-heap over three parallel arrays (score, push order, vertex); ties in score pop the earliest push.
+One kernel serves dijkstra (score g), astar (g + h) and greedy (h). The priority queue is an
+implicit 4-ary heap of (score, push order, vertex); ties in score pop the earliest push. Since
+(score, push order) is a strict total order, the pop sequence does not depend on the heap's arity.
 Stale entries stay in the heap and are skipped when popped closed (lazy deletion), exactly as
 Algorithm 1 reads.
 
-Statistics written to ``stats`` (int64): [found, expanded, evaluated, path_len, heap_overflow, capped].
+Arguments are packed into few arrays (each array argument costs launch overhead), and the kernel
+body is serial top-level code (a parallel loop would cost a thread-pool dispatch per launch):
+
+- ``io`` int64 (16,): inputs ``IO_*`` below; outputs written by the kernel after the search;
+- ``wf`` float64 (N + cap,): g per cell, then the heap's scores;
+- ``wp`` int64 (cap,): the heap's (push order << 32 | vertex);
+- ``wi`` int32 (3 N,): parent per cell, then the path as (row, col) pairs from the goal back;
+- ``closed`` uint8 (N,).
 """
 import functools
 
 import taichi as ti
 
-from kernels.common import BIG, COSTS, OFFSETS, GridConfig
+from kernels.common import BIG, COSTS, OFFSETS, SQRT2, GridConfig
 
-STAT_FOUND, STAT_EXPANDED, STAT_EVALUATED, STAT_PATH_LEN, STAT_OVERFLOW, STAT_CAPPED = range(6)
 MODE_DIJKSTRA, MODE_ASTAR, MODE_GREEDY = 0, 1, 2
+H_ARRAY, H_EUCLID, H_OCTILE, H_ZERO = 0, 1, 2, 3
+ARITY = 4
+# io layout
+IO_SR, IO_SC, IO_GR, IO_GC, IO_MODE, IO_REOPEN, IO_MAX_EXP, IO_HKIND, IO_CAP = range(9)
+IO_FOUND, IO_EXPANDED, IO_EVALUATED, IO_PATH_LEN, IO_OVERFLOW, IO_CAPPED = range(9, 15)
+IO_SIZE = 16
+
+
+def work_sizes(n_cells: int, cap: int):
+    """(len(wf), len(wp), len(wi)) for a map of ``n_cells`` cells and a heap of ``cap`` entries."""
+    return n_cells + cap, cap, 3 * n_cells
 
 
 @functools.lru_cache(maxsize=None)
 def search_kernel(cfg: GridConfig):
-    """Return search(free, h, query, params, g, parent, closed, heap_key, heap_ord, heap_v, path, stats).
+    """Return ``search(free u8 (H,W), h f64 (H,W) or (1,1), io i64, wf f64, wp i64, wi i32, closed u8)``.
 
-    free u8 (H,W); h f64 (H,W) (inf = dead cell, never pushed); query i32 (4,) = start r, c, goal r, c;
-    params i64 (3,) = mode, reopen, max_expansions (<= 0: no cap). Work arrays: g f64 (H*W),
-    parent i32 (H*W), closed u8 (H*W), heap_key f64 (cap), heap_ord i32 (cap), heap_v i32 (cap).
-    Outputs: path i32 (H*W, 2) goal-first, stats i64 (6,).
+    With ``io[IO_HKIND] == H_ARRAY`` the heuristic is read from ``h`` (inf = dead cell, never
+    pushed); otherwise euclid, octile or zero is computed on the fly and ``h`` is not read.
+    ``io[IO_MAX_EXP] <= 0`` means no cap.
     """
     corner_cutting = cfg.corner_cutting
+
+    @ti.func
+    def heuristic(h: ti.template(), hkind: ti.i64, r: ti.i32, c: ti.i32, gr: ti.i32, gc: ti.i32) -> ti.f64:
+        out = ti.f64(0.0)
+        if hkind == H_ARRAY:
+            out = h[r, c]
+        elif hkind != H_ZERO:
+            dr = ti.abs(ti.cast(r - gr, ti.f64))
+            dc = ti.abs(ti.cast(c - gc, ti.f64))
+            if hkind == H_EUCLID:
+                out = ti.sqrt(dr * dr + dc * dc)
+            else:
+                out = ti.max(dr, dc) + ti.f64(SQRT2 - 1.0) * ti.min(dr, dc)
+        return out
 
     @ti.kernel
     def search(
         free: ti.types.ndarray(dtype=ti.u8, ndim=2),
         h: ti.types.ndarray(dtype=ti.f64, ndim=2),
-        query: ti.types.ndarray(dtype=ti.i32, ndim=1),
-        params: ti.types.ndarray(dtype=ti.i64, ndim=1),
-        g: ti.types.ndarray(dtype=ti.f64, ndim=1),
-        parent: ti.types.ndarray(dtype=ti.i32, ndim=1),
+        io: ti.types.ndarray(dtype=ti.i64, ndim=1),
+        wf: ti.types.ndarray(dtype=ti.f64, ndim=1),
+        wp: ti.types.ndarray(dtype=ti.i64, ndim=1),
+        wi: ti.types.ndarray(dtype=ti.i32, ndim=1),
         closed: ti.types.ndarray(dtype=ti.u8, ndim=1),
-        heap_key: ti.types.ndarray(dtype=ti.f64, ndim=1),
-        heap_ord: ti.types.ndarray(dtype=ti.i32, ndim=1),
-        heap_v: ti.types.ndarray(dtype=ti.i32, ndim=1),
-        path: ti.types.ndarray(dtype=ti.i32, ndim=2),
-        stats: ti.types.ndarray(dtype=ti.i64, ndim=1),
     ):
         H, W = free.shape[0], free.shape[1]
-        for i in range(H * W):  # parallel reset of the work arrays
-            g[i] = BIG
-            parent[i] = -1
+        N = H * W
+        ti.loop_config(serialize=True)
+        for i in range(N):
+            wf[i] = BIG
+            wi[i] = -1
             closed[i] = ti.u8(0)
-        for _ in range(1):  # the search itself, serial
-            cap = heap_key.shape[0]
-            mode, reopen, max_exp = params[0], params[1], params[2]
-            sr, sc, gr, gc = query[0], query[1], query[2], query[3]
-            start = sr * W + sc
-            goal = gr * W + gc
-            size = 0
-            pushes = 0
-            expanded = ti.i64(0)
-            found = 0
-            overflow = 0
-            capped = 0
-            g[start] = 0.0
-            key0 = h[sr, sc]
-            if mode == MODE_DIJKSTRA:
-                key0 = 0.0
-            heap_key[0] = key0
-            heap_ord[0] = 0
-            heap_v[0] = start
-            size = 1
-            pushes = 1
-            while size > 0:
-                # ---- pop the root
-                v = heap_v[0]
-                size -= 1
-                if size > 0:
-                    # move the last entry to the root and sift it down
-                    k_key, k_ord, k_v = heap_key[size], heap_ord[size], heap_v[size]
-                    i = 0
-                    while True:
-                        child = 2 * i + 1
-                        if child >= size:
-                            break
-                        if child + 1 < size:
-                            if heap_key[child + 1] < heap_key[child] or (
-                                heap_key[child + 1] == heap_key[child] and heap_ord[child + 1] < heap_ord[child]
-                            ):
-                                child += 1
-                        if heap_key[child] < k_key or (heap_key[child] == k_key and heap_ord[child] < k_ord):
-                            heap_key[i], heap_ord[i], heap_v[i] = heap_key[child], heap_ord[child], heap_v[child]
-                            i = child
-                        else:
-                            break
-                    heap_key[i], heap_ord[i], heap_v[i] = k_key, k_ord, k_v
-                if closed[v] != 0:
-                    continue
-                closed[v] = ti.u8(1)
-                expanded += 1
-                if v == goal:
-                    found = 1
-                    break
-                if max_exp > 0 and expanded >= max_exp:
-                    capped = 1
-                    break
-                r = v // W
-                c = v - r * W
-                gv = g[v]
-                for n in ti.static(range(8)):
-                    dr, dc = ti.static(OFFSETS[n][0], OFFSETS[n][1])
-                    nr, nc = r + dr, c + dc
-                    valid = 0
-                    if 0 <= nr < H and 0 <= nc < W:
-                        if free[nr, nc] != 0:
-                            valid = 1
-                            if ti.static(not corner_cutting and dr != 0 and dc != 0):
-                                if free[r + dr, c] == 0 or free[r, c + dc] == 0:
-                                    valid = 0
-                    if valid == 1:
-                        u = nr * W + nc
-                        ng = gv + ti.f64(ti.static(COSTS[n]))
-                        hu = h[nr, nc]
-                        if ng < g[u] and hu < BIG and (reopen != 0 or closed[u] == 0) and overflow == 0:
-                            g[u] = ng
-                            parent[u] = v
+        cap = io[IO_CAP]
+        K = N  # heap scores start here in wf
+        P = N  # path starts here in wi
+        mode, reopen, max_exp, hkind = io[IO_MODE], io[IO_REOPEN], io[IO_MAX_EXP], io[IO_HKIND]
+        sr, sc = ti.cast(io[IO_SR], ti.i32), ti.cast(io[IO_SC], ti.i32)
+        gr, gc = ti.cast(io[IO_GR], ti.i32), ti.cast(io[IO_GC], ti.i32)
+        start = sr * W + sc
+        goal = gr * W + gc
+        expanded = ti.i64(0)
+        found = 0
+        overflow = 0
+        capped = 0
+        wf[start] = 0.0
+        key0 = heuristic(h, hkind, sr, sc, gr, gc)
+        if mode == MODE_DIJKSTRA:
+            key0 = 0.0
+        wf[K] = key0
+        wp[0] = ti.i64(start)  # push order 0
+        size = ti.i64(1)
+        pushes = ti.i64(1)
+        while size > 0:
+            # ---- pop the root; move the last entry to the root and sift it down
+            v = ti.cast(wp[0] & ti.i64(0xFFFFFFFF), ti.i32)
+            size -= 1
+            if size > 0:
+                k_key, k_pk = wf[K + size], wp[size]
+                i = ti.i64(0)
+                while True:
+                    first = ARITY * i + 1
+                    if first >= size:
+                        break
+                    best = first
+                    bk, bp = wf[K + first], wp[first]
+                    for t in ti.static(range(1, ARITY)):
+                        ch = first + t
+                        if ch < size:
+                            ck, cp = wf[K + ch], wp[ch]
+                            if ck < bk or (ck == bk and cp < bp):
+                                best, bk, bp = ch, ck, cp
+                    if bk < k_key or (bk == k_key and bp < k_pk):
+                        wf[K + i], wp[i] = bk, bp
+                        i = best
+                    else:
+                        break
+                wf[K + i], wp[i] = k_key, k_pk
+            if closed[v] != 0:
+                continue
+            closed[v] = ti.u8(1)
+            expanded += 1
+            if v == goal:
+                found = 1
+                break
+            if max_exp > 0 and expanded >= max_exp:
+                capped = 1
+                break
+            r = v // W
+            c = v - r * W
+            gv = wf[v]
+            for n in ti.static(range(8)):
+                dr, dc = ti.static(OFFSETS[n][0], OFFSETS[n][1])
+                nr, nc = r + dr, c + dc
+                valid = 0
+                if 0 <= nr < H and 0 <= nc < W:
+                    if free[nr, nc] != 0:
+                        valid = 1
+                        if ti.static(not corner_cutting and dr != 0 and dc != 0):
+                            if free[r + dr, c] == 0 or free[r, c + dc] == 0:
+                                valid = 0
+                if valid == 1:
+                    u = nr * W + nc
+                    ng = gv + ti.f64(ti.static(COSTS[n]))
+                    if ng < wf[u] and (reopen != 0 or closed[u] == 0) and overflow == 0:
+                        hu = heuristic(h, hkind, nr, nc, gr, gc)
+                        if hu < BIG:  # inf marks a dead cell: never pushed
+                            wf[u] = ng
+                            wi[u] = v
                             key = hu
                             if mode == MODE_DIJKSTRA:
                                 key = ng
@@ -130,35 +160,36 @@ def search_kernel(cfg: GridConfig):
                             if size >= cap:
                                 overflow = 1
                             else:
-                                # push and sift up
-                                j = size
+                                packed = (pushes << 32) | ti.cast(u, ti.i64)
+                                j = size  # push and sift up
                                 size += 1
                                 while j > 0:
-                                    p = (j - 1) // 2
-                                    if key < heap_key[p] or (key == heap_key[p] and pushes < heap_ord[p]):
-                                        heap_key[j], heap_ord[j], heap_v[j] = heap_key[p], heap_ord[p], heap_v[p]
+                                    p = (j - 1) // ARITY
+                                    pk = wf[K + p]
+                                    if key < pk or (key == pk and packed < wp[p]):
+                                        wf[K + j], wp[j] = pk, wp[p]
                                         j = p
                                     else:
                                         break
-                                heap_key[j], heap_ord[j], heap_v[j] = key, pushes, u
+                                wf[K + j], wp[j] = key, packed
                                 pushes += 1
                                 closed[u] = ti.u8(0)
-                if overflow != 0:
-                    break
-            n_path = 0
-            if found == 1:
-                x = goal
-                while x >= 0:
-                    xr = x // W
-                    path[n_path, 0] = xr
-                    path[n_path, 1] = x - xr * W
-                    n_path += 1
-                    x = parent[x]
-            stats[0] = found
-            stats[1] = expanded
-            stats[2] = pushes
-            stats[3] = n_path
-            stats[4] = overflow
-            stats[5] = capped
+            if overflow != 0:
+                break
+        n_path = 0
+        if found == 1:
+            x = goal
+            while x >= 0:
+                xr = x // W
+                wi[P + 2 * n_path] = xr
+                wi[P + 2 * n_path + 1] = x - xr * W
+                n_path += 1
+                x = wi[x]
+        io[IO_FOUND] = found
+        io[IO_EXPANDED] = expanded
+        io[IO_EVALUATED] = pushes
+        io[IO_PATH_LEN] = n_path
+        io[IO_OVERFLOW] = overflow
+        io[IO_CAPPED] = capped
 
     return search

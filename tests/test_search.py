@@ -149,3 +149,16 @@ def test_bad_maps_raise_value_error():
         tkheur.plan(np.ones((2, 3, 3), bool), (0, 0), (1, 1))
     with pytest.raises(ValueError, match="goal"):
         tkheur.cost_to_go(np.ones((3, 3), bool), (3, 0))
+
+
+@pytest.mark.parametrize("hname", ["euclid", "octile", "zero"])
+@pytest.mark.parametrize("planner", ["greedy", "astar"])
+def test_in_kernel_heuristics_equal_arrays(rng, hname, planner):
+    """Named heuristics are computed inside the kernel; they must act exactly like their arrays."""
+    for env in ("forest", "mazes"):
+        free = generate_maps(env, 1, seed=3)[0]
+        s, g = ((200, 0), (0, 200)) if env == "mazes" else ((0, 0), (200, 200))
+        a = tkheur.plan(free, s, g, planner, hname)
+        b = tkheur.plan(free, s, g, planner, heuristic_map(free, g, hname))
+        assert (a.expanded, a.evaluated) == (b.expanded, b.evaluated)
+        np.testing.assert_array_equal(a.path, b.path)

@@ -114,6 +114,8 @@ def evaluate_maps(
                 h, h_ms = ctg.astype(np.float64), ctg_ms
             elif m.heuristic in providers:
                 h, h_ms = providers[m.heuristic](free, s, g)
+            elif m.heuristic in ("euclid", "octile", "zero"):
+                h, h_ms = m.heuristic, 0.0  # computed on the fly inside the search kernel
             else:
                 h = heuristic_map(free, g, m.heuristic, corner_cutting)
                 h_ms = (time.perf_counter() - t0) * 1e3

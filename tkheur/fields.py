@@ -5,7 +5,7 @@ the outputs and call the kernel.
 """
 import numpy as np
 
-from kernels.common import BIG, GridConfig
+from kernels.common import GridConfig
 from kernels.costtogo import sweep_kernel, td_step_kernel
 from kernels.distance import edt_kernels, goal_distance_kernel
 from tkheur import runtime
@@ -75,10 +75,9 @@ def cost_to_go_batch(free, goals, corner_cutting: bool = True, return_rounds: bo
     g = _check_goals(goals, fb)
     B, H, W = fb.shape
     dist = np.empty((B, H, W), np.float64)
+    out = np.empty((B, H, W), np.float32)
     rounds = np.empty((B,), np.int32)
-    sweep_kernel(GridConfig(bool(corner_cutting)))(_u8(fb), g, dist, rounds)
-    out = dist.astype(np.float32)
-    out[dist >= BIG / 2] = np.inf
+    sweep_kernel(GridConfig(bool(corner_cutting)))(_u8(fb), g, dist, out, rounds)
     return (out, rounds) if return_rounds else out
 
 

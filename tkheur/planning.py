@@ -5,7 +5,32 @@ from typing import NamedTuple
 import numpy as np
 
 from kernels.common import COSTS, OFFSETS, GridConfig
-from kernels.search import MODE_ASTAR, MODE_DIJKSTRA, MODE_GREEDY, search_kernel
+from kernels.search import (
+    H_ARRAY,
+    H_EUCLID,
+    H_OCTILE,
+    H_ZERO,
+    IO_CAP,
+    IO_EVALUATED,
+    IO_EXPANDED,
+    IO_FOUND,
+    IO_GC,
+    IO_GR,
+    IO_HKIND,
+    IO_MAX_EXP,
+    IO_MODE,
+    IO_OVERFLOW,
+    IO_PATH_LEN,
+    IO_REOPEN,
+    IO_SC,
+    IO_SIZE,
+    IO_SR,
+    MODE_ASTAR,
+    MODE_DIJKSTRA,
+    MODE_GREEDY,
+    search_kernel,
+    work_sizes,
+)
 from tkheur import runtime
 from tkheur.fields import cost_to_go
 from tkheur.validate import as_free, as_free_cell
@@ -34,7 +59,8 @@ class SearchResult(NamedTuple):
 def euclid_heuristic(shape, goal) -> np.ndarray:
     """Straight-line distance to ``goal`` in cells, float64 (H, W)."""
     rr, cc = np.indices(shape, dtype=np.float64)
-    return np.hypot(rr - goal[0], cc - goal[1])
+    dr, dc = rr - goal[0], cc - goal[1]
+    return np.sqrt(dr * dr + dc * dc)  # the same operations as the kernel's, so bit-identical
 
 
 def octile_heuristic(shape, goal) -> np.ndarray:
@@ -106,38 +132,55 @@ def plan(
     g = as_free_cell(goal, fr, "goal")
     if max_expansions is not None and (not isinstance(max_expansions, (int, np.integer)) or max_expansions < 1):
         raise ValueError(f"max_expansions: must be a positive integer or None, got {max_expansions!r}")
-    h = np.zeros(fr.shape, np.float64) if planner == "dijkstra" else heuristic_map(fr, g, heuristic, corner_cutting)
+    if planner == "dijkstra":
+        h = "zero"
+    elif isinstance(heuristic, str) and heuristic in _H_KIND:
+        h = heuristic  # computed on the fly inside the kernel
+    else:
+        h = heuristic_map(fr, g, heuristic, corner_cutting)
     return run_search(fr, s, g, PLANNERS[planner], h, reopen, corner_cutting, max_expansions)
 
 
 def run_search(free, start, goal, mode, h, reopen=True, corner_cutting=True, max_expansions=None) -> SearchResult:
-    """Run the compiled search on checked inputs (see :func:`plan`). ``h`` is float64 (H, W)."""
+    """Run the compiled search on checked inputs (see :func:`plan`).
+
+    ``h`` is a float64 (H, W) array, or one of "euclid", "octile", "zero", computed in the kernel.
+    """
     runtime.ensure_init()
     H, W = free.shape
     n = H * W
     kernel = search_kernel(GridConfig(bool(corner_cutting)))
     fu = np.ascontiguousarray(free).view(np.uint8)
-    query = np.array([start[0], start[1], goal[0], goal[1]], np.int32)
-    params = np.array([mode, int(bool(reopen)), 0 if max_expansions is None else int(max_expansions)], np.int64)
-    g = np.empty(n, np.float64)
-    parent = np.empty(n, np.int32)
+    if isinstance(h, str):
+        hkind, harr = _H_KIND[h], _DUMMY_H
+    else:
+        hkind, harr = H_ARRAY, h
+    io = np.zeros(IO_SIZE, np.int64)
+    io[[IO_SR, IO_SC, IO_GR, IO_GC]] = start[0], start[1], goal[0], goal[1]
+    io[IO_MODE], io[IO_REOPEN], io[IO_HKIND] = mode, int(bool(reopen)), hkind
+    io[IO_MAX_EXP] = 0 if max_expansions is None else int(max_expansions)
     closed = np.empty(n, np.uint8)
-    path = np.empty((n, 2), np.int32)
-    stats = np.zeros(6, np.int64)
     cap = max(1024, 2 * n)
     while True:
-        heap_key = np.empty(cap, np.float64)
-        heap_ord = np.empty(cap, np.int32)
-        heap_v = np.empty(cap, np.int32)
-        kernel(fu, h, query, params, g, parent, closed, heap_key, heap_ord, heap_v, path, stats)
-        if stats[4] == 0:
+        io[IO_CAP] = cap
+        nf, npk, ni = work_sizes(n, cap)
+        wf = np.empty(nf, np.float64)
+        wp = np.empty(npk, np.int64)
+        wi = np.empty(ni, np.int32)
+        kernel(fu, harr, io, wf, wp, wi, closed)
+        if io[IO_OVERFLOW] == 0:
             break
-        cap *= 2  # the heap was full: rerun with twice the room (rare: needs > 2 pushes per cell)
-    found = bool(stats[0])
-    if found:
-        p = path[: int(stats[3])][::-1].astype(np.int64)
-        return SearchResult(True, p, path_cost(p), int(stats[1]), int(stats[2]))
-    return SearchResult(False, np.zeros((0, 2), np.int64), math.inf, int(stats[1]), int(stats[2]))
+        cap *= 2  # the heap was full: rerun with twice the room (needs > 2 pushes per cell)
+    if io[IO_FOUND]:
+        k = int(io[IO_PATH_LEN])
+        off = n
+        p = wi[off : off + 2 * k].reshape(k, 2)[::-1].astype(np.int64)
+        return SearchResult(True, p, path_cost(p), int(io[IO_EXPANDED]), int(io[IO_EVALUATED]))
+    return SearchResult(False, np.zeros((0, 2), np.int64), math.inf, int(io[IO_EXPANDED]), int(io[IO_EVALUATED]))
+
+
+_H_KIND = {"euclid": H_EUCLID, "octile": H_OCTILE, "zero": H_ZERO}
+_DUMMY_H = np.zeros((1, 1), np.float64)  # read-only placeholder when the kernel computes h itself
 
 
 def is_valid_path(free, path, start, goal, corner_cutting: bool = True) -> bool:
