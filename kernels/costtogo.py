@@ -18,7 +18,7 @@ import functools
 
 import taichi as ti
 
-from kernels.common import BIG, OFFSETS, SQRT2, GridConfig
+from kernels.common import BIG, MAP_STRIDE, OFFSETS, SQRT2, GridConfig
 
 
 def _edge_valid_func(corner_cutting: bool):
@@ -58,53 +58,54 @@ def sweep_kernel(cfg: GridConfig):
         rounds: ti.types.ndarray(dtype=ti.i32, ndim=1),
     ):
         B, H, W = free.shape[0], free.shape[1], free.shape[2]
-        ti.loop_config(block_dim=1)  # one map per task: maps take very different times
-        for b in range(B):
-            for r, c in ti.ndrange(H, W):
-                dist[b, r, c] = BIG
-            gr, gc = goals[b, 0], goals[b, 1]
-            n_rounds = 0
-            if free[b, gr, gc] != 0:
-                dist[b, gr, gc] = 0.0
-                changed = True
-                while changed:
-                    changed = False
-                    n_rounds += 1
-                    for pass_ in ti.static(range(2)):
-                        for k in range(H):
-                            # pass 0 sweeps down (row r from row r-1), pass 1 sweeps up
-                            r = k * ti.static(1 - 2 * pass_) + ti.static(pass_) * (H - 1)
-                            drow = ti.static(2 * pass_ - 1)
-                            pr = r + drow
-                            if 0 <= pr < H:
-                                for c in range(W):
-                                    if free[b, r, c] != 0:
-                                        best = dist[b, r, c]
-                                        for dc in ti.static(range(-1, 2)):
-                                            if edge_valid(free, b, r, c, drow, dc):
-                                                cand = dist[b, pr, c + dc] + ti.f64(ti.static(1.0 if dc == 0 else SQRT2))
-                                                if cand < best:
-                                                    best = cand
-                                        if best < dist[b, r, c]:
-                                            dist[b, r, c] = best
+        for t in range(B * MAP_STRIDE):  # one map per CPU chunk (see kernels.common.MAP_STRIDE)
+            if t % MAP_STRIDE == 0:
+                b = t // MAP_STRIDE
+                for r, c in ti.ndrange(H, W):
+                    dist[b, r, c] = BIG
+                gr, gc = goals[b, 0], goals[b, 1]
+                n_rounds = 0
+                if free[b, gr, gc] != 0:
+                    dist[b, gr, gc] = 0.0
+                    changed = True
+                    while changed:
+                        changed = False
+                        n_rounds += 1
+                        for pass_ in ti.static(range(2)):
+                            for k in range(H):
+                                # pass 0 sweeps down (row r from row r-1), pass 1 sweeps up
+                                r = k * ti.static(1 - 2 * pass_) + ti.static(pass_) * (H - 1)
+                                drow = ti.static(2 * pass_ - 1)
+                                pr = r + drow
+                                if 0 <= pr < H:
+                                    for c in range(W):
+                                        if free[b, r, c] != 0:
+                                            best = dist[b, r, c]
+                                            for dc in ti.static(range(-1, 2)):
+                                                if edge_valid(free, b, r, c, drow, dc):
+                                                    cand = dist[b, pr, c + dc] + ti.f64(ti.static(1.0 if dc == 0 else SQRT2))
+                                                    if cand < best:
+                                                        best = cand
+                                            if best < dist[b, r, c]:
+                                                dist[b, r, c] = best
+                                                changed = True
+                                for c in range(1, W):
+                                    if free[b, r, c] != 0 and free[b, r, c - 1] != 0:
+                                        cand = dist[b, r, c - 1] + ti.f64(1.0)
+                                        if cand < dist[b, r, c]:
+                                            dist[b, r, c] = cand
                                             changed = True
-                            for c in range(1, W):
-                                if free[b, r, c] != 0 and free[b, r, c - 1] != 0:
-                                    cand = dist[b, r, c - 1] + ti.f64(1.0)
-                                    if cand < dist[b, r, c]:
-                                        dist[b, r, c] = cand
-                                        changed = True
-                            for j in range(1, W):
-                                c = W - 1 - j
-                                if free[b, r, c] != 0 and free[b, r, c + 1] != 0:
-                                    cand = dist[b, r, c + 1] + ti.f64(1.0)
-                                    if cand < dist[b, r, c]:
-                                        dist[b, r, c] = cand
-                                        changed = True
-            rounds[b] = n_rounds
-            for r, c in ti.ndrange(H, W):
-                d = dist[b, r, c]
-                out[b, r, c] = ti.cast(d, ti.f32) if d < BIG / 2 else ti.math.inf
+                                for j in range(1, W):
+                                    c = W - 1 - j
+                                    if free[b, r, c] != 0 and free[b, r, c + 1] != 0:
+                                        cand = dist[b, r, c + 1] + ti.f64(1.0)
+                                        if cand < dist[b, r, c]:
+                                            dist[b, r, c] = cand
+                                            changed = True
+                rounds[b] = n_rounds
+                for r, c in ti.ndrange(H, W):
+                    d = dist[b, r, c]
+                    out[b, r, c] = ti.cast(d, ti.f32) if d < BIG / 2 else ti.math.inf
 
     return cost_to_go
 
