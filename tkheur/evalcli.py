@@ -11,7 +11,7 @@ import numpy as np
 import tkheur
 from tkheur import runtime
 from tkheur.cli import UsageError, parse_cell, parse_list
-from tkheur.evaluation import DEFAULT_METHODS, METHODS, evaluate_maps, format_table, summarize
+from tkheur.evaluation import DEFAULT_METHODS, METHODS, evaluate_maps, format_table, format_timing, summarize
 from tkheur.generators import generate_maps
 from tkheur.io import atomic_write_json, check_writable
 from tkheur.maps import ENVS, data_dir, dataset_files, load_map
@@ -30,6 +30,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--goal", help="ROW,COL goal for every env (default: per env, see README)")
     p.add_argument("--no-corner-cutting", action="store_true", help="diagonal moves need both cardinal cells free")
     p.add_argument("--max-expansions", type=int, help="cap on expansions per search; a capped search counts as failed")
+    p.add_argument("--model", action="append", default=[], metavar="[ENV=]PATH",
+                   help="checkpoint for learned-greedy; repeat for several envs. A bare PATH serves the env in its "
+                        "config (or every env when it is the only one given)")
     p.add_argument("--device", default="cpu", help="auto, cpu or cuda (default cpu)")
     p.add_argument("--out", default="results.json", help="where to write results (default results.json)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -51,11 +54,15 @@ def main(argv=None) -> int:
     start = parse_cell(args.start, "--start") if args.start else None
     goal = parse_cell(args.goal, "--goal") if args.goal else None
     out = check_writable(args.out, "--out")
+    if any(m.name == "learned-greedy" for m in methods) and not args.model:
+        raise UsageError("--model: learned-greedy needs a checkpoint (--model DIR/model.pt)")
     root = data_dir(args.data_dir)
     arch = runtime.init(args.device)
+    learned = load_models(args.model, envs, args.device) if args.model else {}
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
+    n_gen = args.generated if args.limit is None else min(args.limit, args.generated)
     if root is None:
-        say(f"eval: no --data-dir or $TKHEUR_DATA: evaluating {args.generated} generated maps per env (seed {args.seed})")
+        say(f"eval: no --data-dir or $TKHEUR_DATA: evaluating {n_gen} generated maps per env (seed {args.seed})")
     else:
         say(f"eval: dataset {root}, split {args.split}")
     files = {}
@@ -69,11 +76,11 @@ def main(argv=None) -> int:
             maps = [load_map(f) for f in files[env]]
             names = [f.name for f in files[env]]
         else:
-            n = args.generated if args.limit is None else min(args.limit, args.generated)
-            maps = generate_maps(env, n, seed=args.seed)
-            names = [f"generated-{args.seed}-{i}" for i in range(n)]
+            maps = generate_maps(env, n_gen, seed=args.seed)
+            names = [f"generated-{args.seed}-{i}" for i in range(n_gen)]
+        providers = {"learned": learned[env]} if env in learned else {}
         rows += evaluate_maps(
-            env, maps, names, methods, start, goal, not args.no_corner_cutting, args.max_expansions, progress=not args.quiet
+            env, maps, names, methods, start, goal, not args.no_corner_cutting, args.max_expansions, providers, progress=not args.quiet
         )
     summary = summarize(rows)
     protocol = dict(
@@ -94,11 +101,45 @@ def main(argv=None) -> int:
         python=platform.python_version(),
         machine=platform.machine(),
         wall_s=round(time.perf_counter() - t0, 2),
+        models={env: {"path": h.path, "target": h.target, "step": h.step, "trained_env": h.env} for env, h in learned.items()},
     )
     atomic_write_json(out, {"protocol": protocol, "results": summary, "maps": [r._asdict() for r in rows]})
-    print(format_table(summary, methods))
+    paper_cols = {(env, "learned-greedy"): f"learned_{h.target.replace('-', '_')}_greedy" for env, h in learned.items()}
+    print(format_table(summary, methods, paper_cols))
+    if learned:
+        print()
+        print(format_timing([s for s in summary if s["method"] in ("learned-greedy", "euclid-greedy", "euclid-astar")]))
     unsolv = {s["env"]: s["n_maps"] - s["n_solvable"] for s in summary}
     if any(unsolv.values()):
         print("unsolvable maps (left out of the means): " + ", ".join(f"{e} {n}" for e, n in unsolv.items() if n))
     print(f"paper's test-split figures in parentheses; results written to {out}")
     return 0
+
+
+def load_models(specs, envs, device):
+    """Map each env to a LearnedHeuristic from ``--model [ENV=]PATH`` flags."""
+    from tkheur.learned import LearnedHeuristic
+
+    out, bare = {}, []
+    cache = {}
+
+    def get(path):
+        if path not in cache:
+            cache[path] = LearnedHeuristic(path, "cuda" if device == "cuda" else "cpu")
+        return cache[path]
+
+    for spec in specs:
+        env, sep, path = spec.partition("=")
+        if sep and env in ENVS:
+            out[env] = get(path)
+        else:
+            bare.append(spec)
+    if len(bare) == 1 and not out:
+        h = get(bare[0])
+        return {env: h for env in envs}
+    for path in bare:
+        h = get(path)
+        if h.env not in ENVS:
+            raise UsageError(f"--model: {path} does not say which env it was trained on; pass ENV={path}")
+        out.setdefault(h.env, h)
+    return out

@@ -42,6 +42,7 @@ METHODS: Dict[str, Method] = {
         Method("euclid-astar", "astar", "euclid", True, "euclid_astar"),
         Method("octile-astar", "astar", "octile", True, None),
         Method("dijkstra", "dijkstra", "zero", True, None),
+        Method("learned-greedy", "greedy", "learned", True, None),
     )
 }
 DEFAULT_METHODS = ("optimal-greedy", "euclid-greedy", "euclid-greedy-noreopen", "euclid-astar")
@@ -69,6 +70,8 @@ class MapRow(NamedTuple):
     time_ms: float
     heuristic_ms: float
     optimal_cost: float
+    features_ms: float = math.nan
+    cnn_ms: float = math.nan
 
 
 def evaluate_maps(
@@ -87,7 +90,8 @@ def evaluate_maps(
 
     A map is solvable iff start and goal are free and the BD cost-to-go at the start is finite;
     methods are still run on unsolvable maps with free ends (they must report found=False).
-    ``providers`` maps a heuristic name to ``f(free, start, goal) -> (h float (H, W), ms)``.
+    ``providers`` maps a heuristic name to ``f(free, start, goal) -> (h float (H, W), timing)``
+    where timing has ``features_ms`` and ``cnn_ms`` (see ``tkheur.learned``).
     """
     providers = providers or {}
     rows: List[MapRow] = []
@@ -110,10 +114,15 @@ def evaluate_maps(
                 rows.append(MapRow(env, name, m.name, False, False, 0, 0, math.inf, math.nan, math.nan, opt))
                 continue
             t0 = time.perf_counter()
+            f_ms = c_ms = math.nan
             if m.heuristic == "optimal":
                 h, h_ms = ctg.astype(np.float64), ctg_ms
             elif m.heuristic in providers:
-                h, h_ms = providers[m.heuristic](free, s, g)
+                h, timing = providers[m.heuristic](free, s, g)
+                f_ms, c_ms = timing.features_ms, timing.cnn_ms
+                h_ms = f_ms + c_ms
+            elif m.heuristic == "learned":
+                raise ValueError(f"--model: no model for env {env} (learned-greedy needs one)")
             elif m.heuristic in ("euclid", "octile", "zero"):
                 h, h_ms = m.heuristic, 0.0  # computed on the fly inside the search kernel
             else:
@@ -122,13 +131,14 @@ def evaluate_maps(
             t1 = time.perf_counter()
             res = run_search(free, s, g, PLANNERS[m.planner], h, m.reopen, corner_cutting, max_expansions)
             t_ms = (time.perf_counter() - t1) * 1e3
-            rows.append(MapRow(env, name, m.name, solvable, res.found, res.expanded, res.evaluated, res.cost, t_ms, h_ms, opt))
+            rows.append(MapRow(env, name, m.name, solvable, res.found, res.expanded, res.evaluated, res.cost, t_ms, h_ms, opt, f_ms, c_ms))
         prog.update()
     return rows
 
 
 def summarize(rows: Sequence[MapRow]) -> List[dict]:
-    """Per (env, method) summary; means are over solvable maps the method solved."""
+    """Per (env, method) summary; means are over solvable maps the method solved, timings (search,
+    features, CNN) over every map it ran on."""
     out = []
     keys = []
     for r in rows:
@@ -138,7 +148,9 @@ def summarize(rows: Sequence[MapRow]) -> List[dict]:
         rs = [r for r in rows if r.env == env and r.method == method]
         solved = [r for r in rs if r.solvable and r.found]
         failed = [r for r in rs if r.solvable and not r.found]
+        ran = [r for r in rs if not math.isnan(r.time_ms)]  # timings of the heuristic: every map it ran on
         mean = lambda xs: float(np.mean(xs)) if len(xs) else math.nan  # noqa: E731
+        med = lambda xs: float(np.median(xs)) if len(xs) and not np.isnan(xs).all() else math.nan  # noqa: E731
         out.append(
             dict(
                 env=env,
@@ -151,8 +163,11 @@ def summarize(rows: Sequence[MapRow]) -> List[dict]:
                 evaluated_mean=mean([r.evaluated for r in solved]),
                 path_quality_mean=mean([r.path_quality for r in solved]),
                 optimal_cost_mean=mean([r.optimal_cost for r in solved]),
-                time_ms_median=float(np.median([r.time_ms for r in solved])) if solved else math.nan,
-                heuristic_ms_median=float(np.median([r.heuristic_ms for r in solved])) if solved else math.nan,
+                time_ms_median=med([r.time_ms for r in ran]),
+                search_ms_median=med([r.time_ms for r in ran]),
+                heuristic_ms_median=med([r.heuristic_ms for r in ran]),
+                features_ms_median=med([r.features_ms for r in ran]),
+                cnn_ms_median=med([r.cnn_ms for r in ran]),
             )
         )
     return out
@@ -174,9 +189,14 @@ def _fmt(x, nd=0) -> str:
     return f"{x:.{nd}f}"
 
 
-def format_table(summary: Sequence[dict], methods: Sequence[Method]) -> str:
-    """A Markdown table in the paper's layout: search cost then path quality, ours (paper)."""
+def format_table(summary: Sequence[dict], methods: Sequence[Method], paper_columns: Optional[dict] = None) -> str:
+    """A Markdown table in the paper's layout: search cost then path quality, ours (paper).
+
+    ``paper_columns`` maps (env, method) to a column of the paper's tables where it depends on the
+    env (the learned method's column follows its model's target).
+    """
     paper = paper_tables()
+    paper_columns = paper_columns or {}
     envs = []
     for s in summary:
         if s["env"] not in envs:
@@ -193,7 +213,8 @@ def format_table(summary: Sequence[dict], methods: Sequence[Method]) -> str:
         cells = [env, f"{first['n_solvable']}/{first['n_maps']}" if first else "-"]
         for m in methods:
             s = by.get((env, m.name))
-            p = paper.get((env, m.paper_column), (math.nan, math.nan)) if m.paper_column else (math.nan, math.nan)
+            col = paper_columns.get((env, m.name), m.paper_column)
+            p = paper.get((env, col), (math.nan, math.nan)) if col else (math.nan, math.nan)
             if s is None:
                 cells.append("-")
                 continue
@@ -205,10 +226,19 @@ def format_table(summary: Sequence[dict], methods: Sequence[Method]) -> str:
             cells.append(ours + (f" ({_fmt(p[0])})" if not math.isnan(p[0]) else ""))
         for m in methods:
             s = by.get((env, m.name))
-            p = paper.get((env, m.paper_column), (math.nan, math.nan)) if m.paper_column else (math.nan, math.nan)
+            col = paper_columns.get((env, m.name), m.paper_column)
+            p = paper.get((env, col), (math.nan, math.nan)) if col else (math.nan, math.nan)
             if s is None:
                 cells.append("-")
                 continue
             cells.append(_fmt(s["path_quality_mean"], 1) + (f" ({_fmt(p[1])})" if not math.isnan(p[1]) else ""))
         lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def format_timing(summary: Sequence[dict]) -> str:
+    """The paper's timing breakdown: features, CNN and search ms (medians), per env and method."""
+    lines = ["| env | method | features ms | CNN ms | search ms |", "|---|---|---|---|---|"]
+    for s in summary:
+        lines.append(f"| {s['env']} | {s['method']} | {_fmt(s['features_ms_median'], 2)} | {_fmt(s['cnn_ms_median'], 2)} | {_fmt(s['search_ms_median'], 2)} |")
     return "\n".join(lines)

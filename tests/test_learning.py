@@ -1,0 +1,194 @@
+"""Features, model, targets, losses and the training/eval entry points (tiny budgets)."""
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+import tkheur
+from tkheur import reference as ref
+from tkheur.checkpoint import load_checkpoint
+from tkheur.features import DIST_SCALE, GOAL_SCALE, canvas_shape, center_offset, crop, features
+from tkheur.generators import generate_maps
+from tkheur.model import HeuristicNet, ModelConfig, count_parameters
+from tkheur.targets import bd_targets, path_cost_to_go, sparse_targets, td_targets
+from tkheur.training import TrainConfig, Trainer
+
+
+def test_model_output_shape_and_parameter_count():
+    m = HeuristicNet()
+    y = m(torch.zeros(2, 3, 224, 224))
+    assert y.shape == (2, 224, 224)
+    assert HeuristicNet()(torch.zeros(1, 3, 64, 96)).shape == (1, 64, 96)  # fully convolutional
+    with pytest.raises(ValueError, match="multiples of 8"):
+        m(torch.zeros(1, 3, 100, 100))
+    # parameters from the architecture: conv (no bias) + BN per layer, deconvs, the last conv with bias
+    def conv(cin, cout, k):
+        return cin * cout * k * k
+    enc = [(3, 16), (16, 16), (16, 16), (16, 32), (32, 32), (32, 32), (32, 64), (64, 64), (64, 64)]
+    n = sum(conv(a, b, 3) + 2 * b for a, b in enc)
+    for cin, cout, last in [(64, 32, False), (32, 16, False), (16, 16, True)]:
+        n += conv(cin, cout, 4) + 2 * cout + conv(cout, cout, 3) + 2 * cout
+        n += conv(cout, 1, 3) + 1 if last else conv(cout, cout, 3) + 2 * cout
+    assert count_parameters(m) == n
+
+
+def test_goal_residual_adds_the_goal_channel():
+    torch.manual_seed(0)
+    a = HeuristicNet(ModelConfig()).eval()
+    b = HeuristicNet(ModelConfig(goal_residual=1.0)).eval()
+    b.load_state_dict(a.state_dict())
+    x = torch.rand(1, 3, 64, 64)
+    torch.testing.assert_close(b(x), a(x) + x[:, 2])
+
+
+def test_features_channels(rng):
+    free = rng.random((201, 201)) > 0.2
+    canvas = canvas_shape(free.shape)
+    assert canvas == (224, 224)
+    off = np.array([[5, 17]])
+    x = features(free[None], np.array([[200, 200]]), off, canvas)
+    assert x.shape == (1, 3, 224, 224) and x.dtype == np.float32
+    placed = np.zeros(canvas, bool)
+    placed[5:206, 17:218] = free
+    np.testing.assert_array_equal(x[0, 0], (~placed).astype(np.float32))
+    np.testing.assert_allclose(x[0, 1], np.minimum(ref.obstacle_distance(placed) / DIST_SCALE, 1.0), atol=1e-6)
+    rr, cc = np.indices(canvas)
+    np.testing.assert_allclose(x[0, 2], np.hypot(rr - 205, cc - 217) / GOAL_SCALE, rtol=1e-6)
+    np.testing.assert_array_equal(crop(x[:, 0], off, free.shape)[0], (~free).astype(np.float32))
+    assert center_offset((201, 201), canvas) == (11, 11)
+    assert canvas_shape((2048, 300)) == (2048, 304)
+
+
+def test_bd_targets_match_reference(rng):
+    maps = np.stack(generate_maps("forest", 3, seed=1))
+    b = bd_targets(maps, rng)
+    for i in range(3):
+        want = ref.cost_to_go(maps[i], tuple(b.goals[i]))
+        np.testing.assert_array_equal(b.mask[i], np.isfinite(want))
+        np.testing.assert_allclose(b.target[i][b.mask[i]], want[b.mask[i]], atol=1e-3)
+        assert maps[i][tuple(b.goals[i])]
+
+
+def test_sparse_targets_match_reference(rng):
+    maps = np.stack(generate_maps("single_bugtrap", 3, seed=2))
+    b = sparse_targets(maps, rng)
+    for i in range(3):
+        p = b.paths[i]
+        assert tkheur.is_valid_path(maps[i], p, tuple(b.starts[i]), tuple(b.goals[i]))
+        assert b.mask[i].sum() == len(p) and b.mask[i][p[:, 0], p[:, 1]].all()
+        want = ref.cost_to_go(maps[i], tuple(b.goals[i]))
+        np.testing.assert_allclose(b.target[i][p[:, 0], p[:, 1]], want[p[:, 0], p[:, 1]], atol=1e-3)
+        assert (b.target[i][~b.mask[i]] == 0).all()
+    np.testing.assert_allclose(path_cost_to_go(np.array([[0, 0], [1, 1], [1, 2]])), [1 + np.sqrt(2), 1, 0])
+
+
+def test_td_term_matches_numpy(rng):
+    maps = np.stack(generate_maps("forest", 2, seed=3))[:, :40, :40]
+    maps[:, 0, 0] = maps[:, 39, 39] = True
+    b = sparse_targets(maps, rng)
+    pred = rng.uniform(0, 80, maps.shape).astype(np.float32)
+    h, m = td_targets(pred, b, steps=3)
+    for i in range(2):
+        want = ref.td_sweep(pred[i], maps[i], tuple(b.goals[i]), 3)
+        wm = maps[i] & ~b.mask[i] & np.isfinite(want)
+        np.testing.assert_array_equal(m[i], wm)
+        np.testing.assert_allclose(h[i][wm], want[wm], rtol=1e-5, atol=1e-4)
+
+
+def _tiny_cfg(tmp_path, **kw):
+    base = dict(env="forest", steps=3, batch_size=2, val_maps=2, eval_every=2, ckpt_every=2, log_every=1,
+                generated_maps=6, device="cpu", out=str(tmp_path / "run"), threads=1)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+@pytest.mark.parametrize("target", ["bd", "sparse", "sparse-td"])
+def test_loss_falls_on_a_fixed_batch(tmp_path, target, monkeypatch):
+    monkeypatch.delenv("TKHEUR_DATA", raising=False)
+    t = Trainer(_tiny_cfg(tmp_path, target=target, lr=0.003), say=lambda *_: None)
+    batch, offsets, x = t.sample_batch()
+    losses = []
+    for _ in range(40):
+        main, td, _ = t.loss(batch, offsets, x)
+        t.opt.zero_grad()
+        (main + td).backward()
+        t.opt.step()
+        losses.append(float(main.detach()))
+    assert np.median(losses[-5:]) < 0.3 * losses[0], losses[::8]
+
+
+def run_module(mod, args, cwd, **env_extra):
+    env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
+    env.update(RERUN="off", **env_extra)
+    return subprocess.run([sys.executable, "-m", mod, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=900)
+
+
+TINY = ["--steps", "3", "--batch-size", "2", "--val-maps", "2", "--eval-every", "2", "--generated-maps", "6", "--device", "cpu"]
+
+
+def test_train_then_eval_smoke(tmp_path):
+    p = run_module("train", ["--env", "forest", "--target", "sparse-td", "--out", str(tmp_path / "m"), *TINY], tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert "config:" in p.stderr and "steps/s" in p.stderr and "ETA" in p.stderr and "generated" in p.stderr
+    ck = load_checkpoint(tmp_path / "m" / "model.pt")
+    assert ck["step"] == 3 and ck["config"]["target"] == "sparse-td" and {"model", "optimizer", "rng"} <= set(ck)
+    lines = (tmp_path / "m" / "metrics.csv").read_text().splitlines()
+    assert lines[0].startswith("step,") and len(lines) == 3  # header, step 2, step 3
+    out = tmp_path / "r.json"
+    p = run_module("eval", ["--methods", "optimal-greedy,learned-greedy", "--model", str(tmp_path / "m" / "model.pt"),
+                            "--envs", "forest", "--limit", "2", "--out", str(out), "--max-expansions", "20000"], tmp_path)
+    assert p.returncode == 0, p.stderr
+    rows = {r["method"]: r for r in json.loads(out.read_text())["results"]}
+    lr = rows["learned-greedy"]
+    assert lr["n_maps"] == 2 and lr["cnn_ms_median"] > 0 and lr["features_ms_median"] > 0 and lr["search_ms_median"] > 0
+    assert "CNN ms" in p.stdout
+
+
+def test_resume_continues_and_matches_uninterrupted(tmp_path, monkeypatch):
+    """Stop after 2 of 4 steps, resume from the checkpoint: the same weights as an unbroken run."""
+    monkeypatch.delenv("TKHEUR_DATA", raising=False)
+    say = lambda *_: None  # noqa: E731
+    full = Trainer(_tiny_cfg(tmp_path, steps=4, out=str(tmp_path / "full")), say=say)
+    assert full.run() == 0
+    part = Trainer(_tiny_cfg(tmp_path, steps=4, out=str(tmp_path / "part")), say=say)
+    part.train_step()
+    part.train_step()
+    part.save()  # as if the run had been stopped here
+    p = run_module("train", ["--out", str(tmp_path / "part"), "--resume"], tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert "resumed from step 2" in p.stderr
+    a = load_checkpoint(tmp_path / "full" / "model.pt")
+    b = load_checkpoint(tmp_path / "part" / "model.pt")
+    assert b["step"] == 4
+    for k in a["model"]:
+        torch.testing.assert_close(a["model"][k], b["model"][k], rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["--env", "jungle"], "--env: unknown environment"),
+        (["--target", "dense"], "--target: unknown target"),
+        (["--steps", "0"], "--steps: must be a positive integer"),
+        (["--steps", "-3"], "--steps: must be a positive integer"),
+        (["--batch-size", "0"], "--batch-size: must be a positive integer"),
+        (["--device", "tpu"], "--device: unknown device"),
+        (["--resume"], "--resume: no checkpoint"),
+        (["--out", "/proc/forbidden/run"], "--out: cannot create folder"),
+    ],
+)
+def test_train_bad_input_one_line_error(tmp_path, args, needle):
+    p = run_module("train", ["--out", str(tmp_path / "x"), *args] if "--out" not in args else args, tmp_path)
+    assert p.returncode == 2, p.stderr
+    assert needle in p.stderr and "Traceback" not in p.stderr
+
+
+def test_train_cuda_without_cuda(tmp_path):
+    if torch.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    p = run_module("train", ["--device", "cuda", "--out", str(tmp_path / "x"), *TINY[:-2]], tmp_path)
+    assert p.returncode == 2 and "cuda" in p.stderr.lower() and "Traceback" not in p.stderr

@@ -1,0 +1,65 @@
+"""Checkpoints: one dict per file, written atomically, loaded with ``weights_only=True``.
+
+A checkpoint holds ``format`` ("tkheur-checkpoint"), ``format_version``, ``model`` (state dict),
+``model_config``, ``optimizer``, ``step``, ``rng`` and ``config`` (the full training config), plus
+``metrics``. Eval rebuilds the model from the checkpoint alone.
+"""
+import io
+from pathlib import Path
+
+import torch
+
+from tkheur.io import atomic_write_bytes
+from tkheur.model import HeuristicNet, ModelConfig
+
+FORMAT = "tkheur-checkpoint"
+FORMAT_VERSION = 1
+REQUIRED = ("model", "model_config", "optimizer", "step", "rng", "config")
+
+
+class CheckpointError(ValueError):
+    """A file that is not a usable checkpoint; the message names it and says why."""
+
+
+def save_checkpoint(path, ckpt: dict) -> None:
+    """Write ``ckpt`` to ``path`` atomically (temp file + rename): never a torn checkpoint."""
+    buf = io.BytesIO()
+    torch.save({"format": FORMAT, "format_version": FORMAT_VERSION, **ckpt}, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_checkpoint(path) -> dict:
+    """Load and check a checkpoint; raise CheckpointError with a one-line reason otherwise."""
+    p = Path(path)
+    if not p.exists():
+        raise CheckpointError(f"{p}: no such checkpoint")
+    if p.is_dir():
+        raise CheckpointError(f"{p}: is a folder, expected a checkpoint file (model.pt)")
+    if p.stat().st_size == 0:
+        raise CheckpointError(f"{p}: empty file, not a checkpoint")
+    try:
+        ckpt = torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises many types for torn or foreign files
+        msg = str(e).splitlines()[0][:160] if str(e) else type(e).__name__
+        raise CheckpointError(f"{p}: not a readable checkpoint ({msg})") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
+        raise CheckpointError(f"{p}: not a tkheur checkpoint")
+    v = ckpt.get("format_version")
+    if not isinstance(v, int) or v > FORMAT_VERSION:
+        raise CheckpointError(f"{p}: checkpoint format version {v} is newer than this tkheur reads ({FORMAT_VERSION}); upgrade tkheur")
+    missing = [k for k in REQUIRED if k not in ckpt]
+    if missing:
+        raise CheckpointError(f"{p}: checkpoint lacks {', '.join(missing)}")
+    return ckpt
+
+
+def build_model(ckpt: dict, path="checkpoint") -> HeuristicNet:
+    """Rebuild the model of a loaded checkpoint, in eval mode; CheckpointError on a mismatch."""
+    try:
+        cfg = ModelConfig.from_dict(ckpt["model_config"])
+        model = HeuristicNet(cfg)
+        model.load_state_dict(ckpt["model"], strict=True)
+    except (TypeError, ValueError, RuntimeError, KeyError) as e:
+        first = str(e).splitlines()[0][:160]
+        raise CheckpointError(f"{path}: checkpoint does not match this architecture ({first})") from None
+    return model.eval()

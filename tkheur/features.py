@@ -1,0 +1,68 @@
+"""Feature images for the CNN: obstacle map, distance from obstacles, distance from the goal.
+
+map (bool (H, W)) + goal -> placed on a canvas -> (3, S, S) float32 features.
+
+- **Canvas.** A map is placed on an S x S canvas (S = 224 for the 201x201 maps, as in the paper;
+  for larger maps the next multiple of 8 at or above the map's size). The padding holds obstacles:
+  the outside of a map is blocked, so the padding reads as wall in every channel. Training places
+  the map at a random offset (the paper's random translation); eval centres it. The output is
+  cropped back to the map.
+- **Channel 0, obstacle map**: 1 on obstacles (and padding), 0 on free cells.
+- **Channel 1, distance from obstacles**: the exact Euclidean distance to the nearest obstacle or
+  padding cell, in cells, divided by ``DIST_SCALE`` and clipped at 1 (so it saturates 32 cells away).
+- **Channel 2, distance from the goal**: Euclidean distance to the goal in cells divided by
+  ``GOAL_SCALE`` (100 cells), unclipped; padding cells carry their distance too.
+
+The CNN predicts the cost-to-go divided by ``target_scale`` (100 cells by default, the same unit as
+channel 2), so targets are about 0-4 on 201x201 maps.
+"""
+import numpy as np
+
+from tkheur.fields import goal_distance, obstacle_distance
+
+DIST_SCALE = 32.0
+GOAL_SCALE = 100.0
+TRAIN_CANVAS = 224
+
+
+def canvas_shape(shape, minimum: int = TRAIN_CANVAS):
+    """(S_rows, S_cols) of the canvas of a map of ``shape``: each side at least ``minimum`` and a
+    multiple of 8 (the network halves the resolution three times). Non-square maps keep a
+    non-square canvas."""
+    return tuple(int(-(-max(int(s), minimum) // 8) * 8) for s in shape)
+
+
+def center_offset(shape, canvas):
+    """The eval placement: the top-left (row, col) that centres a map of ``shape`` on ``canvas``."""
+    return (canvas[0] - shape[0]) // 2, (canvas[1] - shape[1]) // 2
+
+
+def random_offsets(rng: np.random.Generator, n: int, shape, canvas) -> np.ndarray:
+    """``n`` random top-left placements (the paper's random translation), int (n, 2)."""
+    return np.stack([rng.integers(0, canvas[0] - shape[0] + 1, n), rng.integers(0, canvas[1] - shape[1] + 1, n)], 1)
+
+
+def features(free_batch: np.ndarray, goals: np.ndarray, offsets: np.ndarray, canvas) -> np.ndarray:
+    """Feature images of B maps: float32 (B, 3, S_r, S_c).
+
+    free_batch: bool (B, H, W); goals: int (B, 2) in map cells; offsets: int (B, 2) top-left of each
+    map on the canvas; canvas: (S_r, S_c).
+    """
+    B, H, W = free_batch.shape
+    Sr, Sc = canvas
+    placed = np.zeros((B, Sr, Sc), bool)
+    for i in range(B):
+        r0, c0 = offsets[i]
+        placed[i, r0 : r0 + H, c0 : c0 + W] = free_batch[i]
+    out = np.empty((B, 3, Sr, Sc), np.float32)
+    out[:, 0] = ~placed
+    d = obstacle_distance(placed)  # (B, Sr, Sc); padding is obstacle, so always finite
+    np.minimum(d / DIST_SCALE, 1.0, out=out[:, 1])
+    out[:, 2] = goal_distance((B, Sr, Sc), np.asarray(goals) + np.asarray(offsets)) / GOAL_SCALE
+    return out
+
+
+def crop(canvas_images: np.ndarray, offsets: np.ndarray, shape) -> np.ndarray:
+    """Cut (B, H, W) maps out of (B, S_r, S_c) canvas images at ``offsets``."""
+    H, W = shape
+    return np.stack([canvas_images[i, r0 : r0 + H, c0 : c0 + W] for i, (r0, c0) in enumerate(offsets)])

@@ -1,0 +1,112 @@
+"""Training targets of the paper's three methods, for a batch of maps.
+
+- ``bd``: the dense backward cost-to-go from a random goal; the mask is every reachable free cell (eq. 4).
+- ``sparse``: a random start and goal, resampled until A* finds a path; the target is the
+  cost-to-go along that path (suffix sums of its edge costs) and the mask is 1 only on the path.
+- ``sparse-td``: ``sparse`` plus the TD term of eq. 6, built from the current prediction during
+  training (see :func:`td_targets`).
+
+All values are in cells; the trainer divides them by ``target_scale``.
+"""
+import math
+from typing import List, NamedTuple
+
+import numpy as np
+
+from tkheur.fields import cost_to_go_batch, td_sweep
+from tkheur.planning import MODE_ASTAR, path_cost, run_search
+
+TARGETS = ("bd", "sparse", "sparse-td")
+
+
+class Batch(NamedTuple):
+    """Targets of B maps; arrays are (B, H, W) unless said otherwise."""
+
+    free: np.ndarray  # bool
+    starts: np.ndarray  # int (B, 2)
+    goals: np.ndarray  # int (B, 2)
+    target: np.ndarray  # float32, cells; 0 where the mask is 0
+    mask: np.ndarray  # bool
+    paths: List[np.ndarray]  # (K_i, 2) per map; for bd, the greedy-optimal path start -> goal
+
+
+def _free_cells(free: np.ndarray) -> np.ndarray:
+    cells = np.argwhere(free)
+    if len(cells) < 2:
+        raise ValueError("map: needs at least two free cells to sample a start and a goal")
+    return cells
+
+
+def path_cost_to_go(path: np.ndarray) -> np.ndarray:
+    """Cost-to-go of every vertex of ``path`` (K, 2) to its last vertex: suffix sums of edge costs."""
+    if len(path) < 2:
+        return np.zeros(len(path), np.float64)
+    d = np.abs(np.diff(path, axis=0))
+    step = np.where((d[:, 0] == 1) & (d[:, 1] == 1), math.sqrt(2.0), 1.0)
+    return np.concatenate([np.cumsum(step[::-1])[::-1], [0.0]])
+
+
+def sample_path(free: np.ndarray, rng: np.random.Generator, corner_cutting=True, tries: int = 100):
+    """Random (start, goal, path) with start != goal, resampled until A* (octile) finds a path."""
+    cells = _free_cells(free)
+    for _ in range(tries):
+        i, j = rng.choice(len(cells), size=2, replace=False)
+        s, g = tuple(int(x) for x in cells[i]), tuple(int(x) for x in cells[j])
+        res = run_search(free, s, g, MODE_ASTAR, "octile", True, corner_cutting)
+        if res.found:
+            return s, g, res.path
+    raise ValueError(f"map: no connected start/goal pair found in {tries} tries")
+
+
+def bd_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=True) -> Batch:
+    """Dense targets: BD cost-to-go of B maps (bool (B, H, W)) from random goals, batched."""
+    B = free.shape[0]
+    goals = np.array([_free_cells(f)[rng.integers(int(f.sum()))] for f in free], np.int64)
+    ctg = cost_to_go_batch(free, goals, corner_cutting)  # (B, H, W)
+    mask = np.isfinite(ctg)
+    starts = np.empty_like(goals)
+    paths = []
+    for b in range(B):
+        reach = np.argwhere(mask[b])
+        starts[b] = reach[rng.integers(len(reach))]
+        res = run_search(free[b], tuple(starts[b]), tuple(goals[b]), 2, ctg[b].astype(np.float64), True, corner_cutting)
+        paths.append(res.path)
+    return Batch(free, starts, goals, np.where(mask, ctg, 0.0).astype(np.float32), mask, paths)
+
+
+def sparse_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=True) -> Batch:
+    """Sparse targets: the cost-to-go along one A* path per map; mask = the path."""
+    B, H, W = free.shape
+    target = np.zeros((B, H, W), np.float32)
+    mask = np.zeros((B, H, W), bool)
+    starts, goals, paths = np.empty((B, 2), np.int64), np.empty((B, 2), np.int64), []
+    for b in range(B):
+        s, g, path = sample_path(free[b], rng, corner_cutting)
+        starts[b], goals[b] = s, g
+        target[b, path[:, 0], path[:, 1]] = path_cost_to_go(path)
+        mask[b, path[:, 0], path[:, 1]] = True
+        paths.append(path)
+    return Batch(free, starts, goals, target, mask, paths)
+
+
+def make_targets(kind: str, free: np.ndarray, rng: np.random.Generator, corner_cutting=True) -> Batch:
+    """Targets of ``kind`` ("bd", "sparse" or "sparse-td") for B maps."""
+    if kind == "bd":
+        return bd_targets(free, rng, corner_cutting)
+    if kind in ("sparse", "sparse-td"):
+        return sparse_targets(free, rng, corner_cutting)
+    raise ValueError(f"target: unknown target {kind!r}; choose from {', '.join(TARGETS)}")
+
+
+def td_targets(pred_cells: np.ndarray, batch: Batch, steps: int = 3, corner_cutting=True):
+    """The TD target h~ and its mask M_TD (eq. 6) from a prediction in cells, (B, H, W).
+
+    h~ starts from the prediction with h~(goal) = 0 and inf at blocked cells, then takes ``steps``
+    Taichi TD sweeps. M_TD is 1 on free cells off the path where h~ is finite.
+    """
+    h = td_sweep(pred_cells.astype(np.float32), batch.free, batch.goals, steps, corner_cutting)
+    m = batch.free & ~batch.mask & np.isfinite(h)
+    return np.where(m, h, 0.0).astype(np.float32), m
+
+
+__all__ = ["Batch", "TARGETS", "bd_targets", "sparse_targets", "make_targets", "td_targets", "path_cost_to_go", "sample_path", "path_cost"]

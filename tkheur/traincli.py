@@ -1,0 +1,101 @@
+"""The ``python -m train`` command (``train/__main__.py`` is a thin wrapper over this)."""
+import argparse
+import sys
+from dataclasses import asdict, fields
+from pathlib import Path
+
+from tkheur import recording, runtime
+from tkheur.checkpoint import load_checkpoint
+from tkheur.cli import UsageError
+from tkheur.io import check_writable
+from tkheur.training import PRESETS, TrainConfig, Trainer, check_config, config_from_dict
+
+_FLAG_TYPES = {int: int, float: float, str: str}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m train", description="Train the heuristic CNN (BD, Sparse or Sparse+TD).")
+    docs = _field_docs()
+    for f in fields(TrainConfig):
+        flag = "--" + f.name.replace("_", "-")
+        if f.type in (bool, "bool"):
+            p.add_argument(flag, dest=f.name, type=_parse_bool, default=None, metavar="true|false", help=docs.get(f.name, ""))
+        elif f.name == "data_dir":
+            p.add_argument(flag, dest=f.name, default=None, help=docs.get(f.name, ""))
+        else:
+            typ = {"int": int, "float": float, "str": str}.get(f.type if isinstance(f.type, str) else f.type.__name__, str)
+            p.add_argument(flag, dest=f.name, type=typ, default=None, help=f"{docs.get(f.name, '')} (default {f.default})")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/model.pt (its config, optionally more --steps)")
+    recording.add_args(p)
+    return p
+
+
+def _parse_bool(text: str) -> bool:
+    t = text.lower()
+    if t in ("1", "true", "yes", "on"):
+        return True
+    if t in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
+def _field_docs() -> dict:
+    """Field docstrings of TrainConfig (the string literal under each field)."""
+    import ast
+    import inspect
+
+    tree = ast.parse(inspect.getsource(TrainConfig))
+    body = tree.body[0].body
+    docs = {}
+    for a, b in zip(body, body[1:]):
+        if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(getattr(b, "value", None), ast.Constant):
+            docs[a.target.id] = str(b.value.value)
+    return docs
+
+
+def make_config(args) -> TrainConfig:
+    given = {f.name: getattr(args, f.name) for f in fields(TrainConfig) if getattr(args, f.name) is not None}
+    preset = given.get("preset", "default")
+    if preset not in PRESETS:
+        raise UsageError(f"--preset: unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
+    values = {**PRESETS[preset], **given}
+    if "out" not in values:
+        values["out"] = f"runs/{values.get('env', 'forest')}"
+    cfg = TrainConfig(**values)
+    check_config(cfg)
+    return cfg
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    cfg = make_config(args)
+    ckpt = None
+    if args.resume:
+        path = Path(cfg.out) / "model.pt"
+        if not path.exists():
+            raise UsageError(f"--resume: no checkpoint at {path}")
+        ckpt = load_checkpoint(path)
+        saved = config_from_dict(ckpt["config"])
+        if args.steps is not None:
+            saved.steps = args.steps
+        saved.out = cfg.out
+        cfg = saved
+        check_config(cfg)
+    check_writable(Path(cfg.out) / "model.pt", "--out")
+    runtime.init(cfg.device)
+    print("config:", file=sys.stderr)
+    for k, v in asdict(cfg).items():
+        print(f"  {k} = {v!r}", file=sys.stderr)
+    rr = recording.setup(args, "tkheur_train", default_save=Path(cfg.out) / "train.rrd", blueprint=recording.train_blueprint())
+    if rr is not None and getattr(args, "save", None):
+        print(f"train: recording to {args.save}", file=sys.stderr)
+    say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
+    trainer = Trainer(cfg, rr=rr, say=say)
+    if ckpt is not None:
+        trainer.restore(ckpt)
+        say(f"train: resumed from step {trainer.step}")
+    try:
+        return trainer.run()
+    finally:
+        recording.teardown(args, rr)

@@ -1,0 +1,456 @@
+"""Training the heuristic CNN: BD, Sparse and Sparse+TD (section 2.2 of the paper).
+
+Per step: sample maps -> targets (Taichi BD / A* paths) -> features on a randomly placed canvas ->
+CNN -> masked squared error (+ the TD term) -> Adam. Every ``eval_every`` steps: the mean absolute
+error against the BD cost-to-go on fixed validation maps (the paper's Fig. 3) and the learned-greedy
+search cost there. Checkpoints are written atomically every ``ckpt_every`` steps, at the end, and on
+SIGINT/SIGTERM.
+"""
+import copy
+import csv
+import io
+import math
+import os
+import signal
+import sys
+import time
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import List, Optional
+
+import numpy as np
+import torch
+
+from tkheur import recording, runtime
+from tkheur.checkpoint import load_checkpoint, save_checkpoint
+from tkheur.evaluation import default_query
+from tkheur.features import GOAL_SCALE, canvas_shape, center_offset, features, random_offsets
+from tkheur.fields import cost_to_go_batch
+from tkheur.generators import generate_maps
+from tkheur.io import atomic_write_text
+from tkheur.maps import ENVS, data_dir, load_dataset
+from tkheur.model import HeuristicNet, ModelConfig, count_parameters
+from tkheur.planning import MODE_GREEDY, run_search
+from tkheur.progress import format_seconds
+from tkheur.targets import TARGETS, Batch, make_targets, td_targets
+
+
+@dataclass
+class TrainConfig:
+    """Everything a training run depends on; saved in every checkpoint."""
+
+    env: str = "forest"
+    """Environment type, one of the 8 of the dataset."""
+    target: str = "bd"
+    """Training target: bd (dense backward Dijkstra), sparse (A* paths) or sparse-td (sparse + TD)."""
+    steps: int = 1500
+    """Optimiser steps (the default fits the CPU budget; --preset paper runs 10,000)."""
+    batch_size: int = 32
+    """Maps per step."""
+    lr: float = 0.002
+    """Adam learning rate (the paper uses 0.01; 0.002 with the cosine decay learns faster on CPU budgets)."""
+    beta1: float = 0.9
+    """Adam beta1."""
+    beta2: float = 0.999
+    """Adam beta2."""
+    lr_schedule: str = "cosine"
+    """constant (the paper) or cosine (decay to 1% of lr over the run)."""
+    seed: int = 0
+    """Seed of the map sampling, the targets, the placements and the weights."""
+    device: str = "auto"
+    """Torch and Taichi device: auto, cpu or cuda."""
+    out: str = "runs/forest"
+    """Folder for model.pt, metrics.csv and the default recording."""
+    data_dir: Optional[str] = None
+    """Dataset folder (<env>/train/<n>.png); None means $TKHEUR_DATA, and without it generated maps."""
+    generated_maps: int = 800
+    """Size of the generated training pool when there is no dataset."""
+    canvas: int = 224
+    """Input side: maps are placed at random on this canvas (padding = obstacles)."""
+    target_scale: float = 100.0
+    """The CNN predicts cost-to-go / target_scale (cells)."""
+    residual: bool = True
+    """Add the goal-distance feature to the CNN's output (it learns the detour over the straight line)."""
+    td_steps: int = 3
+    """TD sweeps for sparse-td (the paper's 3)."""
+    td_lambda: float = 0.001
+    """Weight of the TD term (the paper's 0.001)."""
+    eval_every: int = 100
+    """Validation MAE and search cost every this many steps (and at the end)."""
+    ckpt_every: int = 100
+    """Checkpoint every this many steps (and at the end)."""
+    log_every: int = 10
+    """Progress line every this many steps."""
+    val_maps: int = 20
+    """Fixed validation maps (the first ones of the validation split, or generated)."""
+    corner_cutting: bool = True
+    """Edge rule of the grid (see the protocol)."""
+    threads: int = 0
+    """Torch CPU threads; 0 means all cores."""
+    ema: float = 0.0
+    """Decay of the exponential moving average of the weights that validation, checkpoints and eval
+    use (0 = off: use the raw weights). It smooths the step-to-step swings of greedy search cost."""
+    amp: str = "auto"
+    """bfloat16 autocast for the CNN's forward/backward: on, off, or auto (on where the CPU has
+    AVX512-BF16/AMX, or on CUDA). The heuristic output layer stays float32."""
+    preset: str = "default"
+    """default (CPU budget) or paper (10,000 steps of batch 32, constant lr)."""
+
+
+PRESETS = {
+    "default": {},
+    "paper": {"steps": 10000, "batch_size": 32, "lr": 0.01, "lr_schedule": "constant", "residual": False, "amp": "off"},
+}
+
+
+def check_config(cfg: TrainConfig) -> None:
+    """Raise ValueError naming the first bad field."""
+    if cfg.env not in ENVS:
+        raise ValueError(f"--env: unknown environment {cfg.env!r}; choose from {', '.join(ENVS)}")
+    if cfg.target not in TARGETS:
+        raise ValueError(f"--target: unknown target {cfg.target!r}; choose from {', '.join(TARGETS)}")
+    for name in ("steps", "batch_size", "eval_every", "ckpt_every", "log_every", "val_maps", "generated_maps"):
+        v = getattr(cfg, name)
+        if not isinstance(v, int) or v < 1:
+            raise ValueError(f"--{name.replace('_', '-')}: must be a positive integer, got {v!r}")
+    if not (cfg.lr > 0 and math.isfinite(cfg.lr)):
+        raise ValueError(f"--lr: must be a positive number, got {cfg.lr}")
+    if cfg.lr_schedule not in ("constant", "cosine"):
+        raise ValueError(f"--lr-schedule: unknown schedule {cfg.lr_schedule!r}; choose constant or cosine")
+    if cfg.device not in runtime.DEVICES:
+        raise ValueError(f"--device: unknown device {cfg.device!r}; choose from {', '.join(runtime.DEVICES)}")
+    if cfg.preset not in PRESETS:
+        raise ValueError(f"--preset: unknown preset {cfg.preset!r}; choose from {', '.join(PRESETS)}")
+    if cfg.canvas < 8 or cfg.canvas % 8:
+        raise ValueError(f"--canvas: must be a positive multiple of 8, got {cfg.canvas}")
+    if not (0.0 <= cfg.ema < 1.0):
+        raise ValueError(f"--ema: must be in [0, 1), got {cfg.ema}")
+    if cfg.amp not in ("auto", "on", "off"):
+        raise ValueError(f"--amp: expected auto, on or off, got {cfg.amp!r}")
+    if cfg.td_steps < 0 or cfg.td_lambda < 0:
+        raise ValueError("--td-steps and --td-lambda must be >= 0")
+
+
+def cpu_has_bf16() -> bool:
+    """True if this CPU advertises native bfloat16 arithmetic (AVX512-BF16 or AMX)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((ln for ln in f if ln.startswith("flags")), "")
+    except OSError:
+        return False
+    return "avx512_bf16" in flags or "amx_bf16" in flags
+
+
+def use_amp(cfg: TrainConfig, device: torch.device) -> bool:
+    if cfg.amp == "auto":
+        return device.type == "cuda" or cpu_has_bf16()
+    return cfg.amp == "on"
+
+
+def config_from_dict(d: dict) -> TrainConfig:
+    known = {f.name for f in fields(TrainConfig)}
+    return TrainConfig(**{k: v for k, v in d.items() if k in known})
+
+
+def torch_device(device: str) -> torch.device:
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ValueError("--device: 'cuda' was asked for but torch sees no CUDA device on this machine")
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+class ValSet:
+    """Fixed validation maps with the protocol's query, their BD fields and the Euclid baseline."""
+
+    def __init__(self, maps: List[np.ndarray], env: str, cfg: TrainConfig):
+        self.maps = [m for m in maps]
+        self.queries = [default_query(env, m.shape) for m in self.maps]
+        goals = np.array([q[1] for q in self.queries])
+        self.ctg = cost_to_go_batch(np.stack(self.maps), goals, cfg.corner_cutting)
+        self.ok = [bool(m[q[0]] and np.isfinite(c[q[0]])) for m, q, c in zip(self.maps, self.queries, self.ctg)]
+        shape = self.maps[0].shape
+        self.canvas = canvas_shape(shape, cfg.canvas)
+        self.offsets = np.array([center_offset(shape, self.canvas)] * len(self.maps))
+        self.x = features(np.stack(self.maps), goals, self.offsets, self.canvas)
+        self.optimal_cost = self._mean_cost([c.astype(np.float64) for c in self.ctg], cfg)
+        self.euclid_cost = self._mean_cost(["euclid"] * len(self.maps), cfg)
+
+    def _mean_cost(self, heuristics, cfg) -> float:
+        costs = []
+        for m, (s, g), h, ok in zip(self.maps, self.queries, heuristics, self.ok):
+            if ok:
+                costs.append(run_search(m, s, g, MODE_GREEDY, h, True, cfg.corner_cutting, max_expansions=200_000).expanded)
+        return float(np.mean(costs)) if costs else math.nan
+
+
+class Trainer:
+    """One training run: owns the model, optimiser, RNG, metrics and recording of ``cfg``."""
+
+    def __init__(self, cfg: TrainConfig, rr=None, say=print):
+        check_config(cfg)
+        self.cfg, self.rr, self.say = cfg, rr, say
+        self.out = Path(cfg.out)
+        self.device = torch_device(cfg.device)
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
+        torch.manual_seed(cfg.seed)
+        self.rng = np.random.default_rng(cfg.seed)
+        mcfg = ModelConfig(goal_residual=GOAL_SCALE / cfg.target_scale if cfg.residual else 0.0)
+        self.model = HeuristicNet(mcfg).to(self.device).to(memory_format=torch.channels_last)
+        self.ema_model = copy.deepcopy(self.model).eval() if cfg.ema > 0 else None
+        for p in (self.ema_model.parameters() if self.ema_model is not None else []):
+            p.requires_grad_(False)
+        self.amp = use_amp(cfg, self.device)
+        self.opt = torch.optim.Adam(self.model.parameters(), lr=cfg.lr, betas=(cfg.beta1, cfg.beta2))
+        self.step = 0
+        self.metrics: List[dict] = []
+        self.stop_signal: Optional[int] = None
+        self.pool, self.val = self._load_data()
+        self.shape = self.pool[0].shape
+        self.canvas = canvas_shape(self.shape, cfg.canvas)
+        self.timing = {"targets": 0.0, "features": 0.0, "model": 0.0, "td": 0.0}
+
+    # ---- data
+    def _load_data(self):
+        cfg = self.cfg
+        root = data_dir(cfg.data_dir)
+        if root is not None:
+            pool = load_dataset(root, cfg.env, "train")
+            val = load_dataset(root, cfg.env, "validation", limit=cfg.val_maps)
+            self.say(f"train: {len(pool)} maps of {root}/{cfg.env}/train; validation: first {len(val)} of {cfg.env}/validation")
+        else:
+            pool = generate_maps(cfg.env, cfg.generated_maps, seed=cfg.seed)
+            val = generate_maps(cfg.env, cfg.val_maps, seed=cfg.seed + 10_007)
+            self.say(f"train: no --data-dir or $TKHEUR_DATA: training on {len(pool)} generated {cfg.env} maps (seed {cfg.seed}); "
+                     f"validation on {len(val)} other generated maps")
+        shapes = {m.shape for m in pool}
+        if len(shapes) != 1:
+            raise ValueError(f"--data-dir: the {cfg.env} train maps have different sizes {sorted(shapes)}; one size per run")
+        return pool, ValSet(val, cfg.env, cfg)
+
+    # ---- checkpoint
+    @property
+    def eval_model(self) -> HeuristicNet:
+        """The weights that are validated, checkpointed as ``model`` and evaluated: the EMA if on."""
+        return self.ema_model if self.ema_model is not None else self.model
+
+    @torch.no_grad()
+    def update_ema(self) -> None:
+        if self.ema_model is None:
+            return
+        d = self.cfg.ema
+        for e, p in zip(self.ema_model.parameters(), self.model.parameters()):
+            e.mul_(d).add_(p.detach(), alpha=1 - d)
+        for e, b in zip(self.ema_model.buffers(), self.model.buffers()):
+            e.copy_(b)  # BatchNorm statistics follow the training model
+
+    def state(self) -> dict:
+        return {
+            "model": self.eval_model.state_dict(),
+            "model_train": self.model.state_dict(),
+            "model_config": self.model.cfg.to_dict(),
+            "optimizer": self.opt.state_dict(),
+            "step": self.step,
+            "rng": {"numpy": self.rng.bit_generator.state, "torch": torch.get_rng_state()},
+            "config": asdict(self.cfg),
+            "metrics": self.metrics[-1] if self.metrics else {},
+        }
+
+    def save(self) -> Path:
+        path = self.out / "model.pt"
+        save_checkpoint(path, self.state())
+        self._write_csv()
+        return path
+
+    def restore(self, ckpt: dict) -> None:
+        self.model.load_state_dict(ckpt.get("model_train", ckpt["model"]))
+        if self.ema_model is not None:
+            self.ema_model.load_state_dict(ckpt["model"])
+        self.opt.load_state_dict(ckpt["optimizer"])
+        self.step = int(ckpt["step"])
+        self.rng.bit_generator.state = ckpt["rng"]["numpy"]
+        torch.set_rng_state(ckpt["rng"]["torch"])
+        csv_path = self.out / "metrics.csv"
+        if csv_path.exists():
+            with open(csv_path, newline="") as f:
+                self.metrics = [self._parse(r) for r in csv.DictReader(f) if int(r["step"]) <= self.step]
+
+    @staticmethod
+    def _parse(row: dict) -> dict:
+        return {k: (int(v) if k == "step" else float(v)) for k, v in row.items()}
+
+    def _write_csv(self) -> None:
+        if not self.metrics:
+            return
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=list(self.metrics[0].keys()))
+        w.writeheader()
+        w.writerows(self.metrics)
+        atomic_write_text(self.out / "metrics.csv", buf.getvalue())
+
+    # ---- one step
+    def lr_at(self, step: int) -> float:
+        if self.cfg.lr_schedule == "constant":
+            return self.cfg.lr
+        t = min(step / max(self.cfg.steps, 1), 1.0)
+        return self.cfg.lr * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * t)))
+
+    def sample_batch(self):
+        """Maps, targets and features of one step (numpy; no gradient anywhere here)."""
+        cfg = self.cfg
+        t0 = time.perf_counter()
+        idx = self.rng.choice(len(self.pool), cfg.batch_size, replace=len(self.pool) < cfg.batch_size)
+        free = np.stack([self.pool[i] for i in idx])
+        batch = make_targets(cfg.target, free, self.rng, cfg.corner_cutting)
+        t1 = time.perf_counter()
+        offsets = random_offsets(self.rng, cfg.batch_size, self.shape, self.canvas)
+        x = features(free, batch.goals, offsets, self.canvas)
+        t2 = time.perf_counter()
+        self.timing["targets"] += t1 - t0
+        self.timing["features"] += t2 - t1
+        return batch, offsets, x
+
+    def crop(self, pred: torch.Tensor, offsets: np.ndarray) -> torch.Tensor:
+        H, W = self.shape
+        return torch.stack([pred[i, r : r + H, c : c + W] for i, (r, c) in enumerate(offsets)])  # (B, H, W)
+
+    def loss(self, batch: Batch, offsets: np.ndarray, x: np.ndarray):
+        cfg = self.cfg
+        xt = torch.from_numpy(x).to(self.device).to(memory_format=torch.channels_last)  # (B, 3, S, S)
+        with torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=self.amp):
+            out = self.model(xt)  # (B, S, S) float32 (the output layer is float32)
+        pred = self.crop(out, offsets)  # (B, H, W), cost-to-go / target_scale
+        tgt = torch.from_numpy(batch.target / cfg.target_scale).to(self.device)
+        mask = torch.from_numpy(batch.mask).to(self.device)
+        n = mask.sum().clamp(min=1)
+        main = ((pred - tgt) ** 2 * mask).sum() / n  # eq. 4, normalised by the number of target cells
+        td = torch.zeros((), device=self.device)
+        if cfg.target == "sparse-td" and cfg.td_lambda > 0:
+            t0 = time.perf_counter()
+            h = pred.detach().to(torch.float32).cpu().numpy() * cfg.target_scale  # no gradient into h~
+            h_td, m_td = td_targets(h, batch, cfg.td_steps, cfg.corner_cutting)
+            self.timing["td"] += time.perf_counter() - t0
+            h_td = torch.from_numpy(h_td / cfg.target_scale).to(self.device)
+            m_td = torch.from_numpy(m_td).to(self.device)
+            td = cfg.td_lambda * ((pred - h_td) ** 2 * m_td).sum() / n  # eq. 6, same normaliser
+        return main, td, pred
+
+    def train_step(self) -> dict:
+        batch, offsets, x = self.sample_batch()
+        for group in self.opt.param_groups:
+            group["lr"] = self.lr_at(self.step)
+        t0 = time.perf_counter()
+        main, td, pred = self.loss(batch, offsets, x)
+        loss = main + td
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt.step()
+        self.update_ema()
+        self.timing["model"] += time.perf_counter() - t0
+        self.step += 1
+        out = {"loss": float(main.detach()), "loss_td": float(td.detach()), "lr": self.lr_at(self.step - 1)}
+        if self.rr is not None:
+            self.rr.set_time("step", sequence=self.step)
+            self.rr.log("train/loss", self.rr.Scalars(out["loss"]))
+            if self.cfg.target == "sparse-td":
+                self.rr.log("train/loss_td", self.rr.Scalars(out["loss_td"]))
+        self._last = (batch, offsets, pred.detach())
+        return out
+
+    # ---- validation (Fig. 3 of the paper) and learned-greedy search cost
+    @torch.inference_mode()
+    def validate(self) -> dict:
+        model = self.eval_model
+        model.eval()
+        val = self.val
+        H, W = self.shape
+        maes, costs, preds = [], [], []
+        for i in range(0, len(val.maps), 8):
+            xt = torch.from_numpy(val.x[i : i + 8]).to(self.device).to(memory_format=torch.channels_last)
+            y = model(xt).float().cpu().numpy() * self.cfg.target_scale
+            for j in range(y.shape[0]):
+                r0, c0 = val.offsets[i + j]
+                preds.append(y[j, r0 : r0 + H, c0 : c0 + W].astype(np.float64))
+        for m, (s, g), ctg, h, ok in zip(val.maps, val.queries, val.ctg, preds, val.ok):
+            fin = np.isfinite(ctg)
+            if fin.any():
+                maes.append(float(np.abs(h[fin] - ctg[fin]).mean()))
+            if ok:
+                res = run_search(m, s, g, MODE_GREEDY, h, True, self.cfg.corner_cutting, max_expansions=200_000)
+                costs.append(res.expanded)
+        self.model.train()
+        self._val_pred = preds[0]
+        return {
+            "val_mae": float(np.mean(maes)) if maes else math.nan,
+            "val_search_cost": float(np.mean(costs)) if costs else math.nan,
+            "val_optimal_cost": val.optimal_cost,
+            "val_euclid_cost": val.euclid_cost,
+        }
+
+    def log_images(self) -> None:
+        rr = self.rr
+        if rr is None:
+            return
+        batch, offsets, pred = self._last
+        H, W = self.shape
+        recording.log_map(rr, batch.free[0])
+        recording.log_field(rr, "world/heuristic", pred[0].float().cpu().numpy() * self.cfg.target_scale)
+        recording.log_field(rr, "world/target", np.where(batch.mask[0], batch.target[0], np.nan), colormap="turbo")
+        rr.log("world/mask", rr.SegmentationImage(batch.mask[0].astype(np.uint8)))
+        recording.log_path(rr, "world/path/target", batch.paths[0], f"{self.cfg.target} path", recording.METHOD_COLORS["target"])
+        recording.log_endpoints(rr, batch.starts[0], batch.goals[0])
+
+    # ---- the loop
+    def install_signal_handlers(self):
+        def handler(signum, frame):
+            self.stop_signal = signum
+
+        old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+        return old
+
+    def run(self) -> int:
+        """Train to ``cfg.steps``; return the exit code (0, or 128 + signal on SIGINT/SIGTERM)."""
+        cfg = self.cfg
+        old = self.install_signal_handlers()
+        try:
+            self.say(f"model: HeuristicNet, {count_parameters(self.model):,} parameters, device {self.device}, "
+                     f"{'bfloat16 autocast' if self.amp else 'float32'}")
+            start_step, t_start = self.step, time.perf_counter()
+            recent = []
+            while self.step < cfg.steps:
+                t0 = time.perf_counter()
+                out = self.train_step()
+                recent.append(time.perf_counter() - t0)
+                recent = recent[-20:]
+                done = self.step == cfg.steps
+                if self.step % cfg.eval_every == 0 or done:
+                    m = {"step": self.step, **out, **self.validate(), "elapsed_s": time.perf_counter() - t_start}
+                    self.metrics.append(m)
+                    if self.rr is not None:
+                        self.rr.log("train/val_mae", self.rr.Scalars(m["val_mae"]))
+                        self.rr.log("train/val_search_cost", self.rr.Scalars(m["val_search_cost"]))
+                        self.log_images()
+                    self.say(f"step {self.step}: validation MAE {m['val_mae']:.2f} cells, learned-greedy search cost "
+                             f"{m['val_search_cost']:.0f} (optimal {m['val_optimal_cost']:.0f}, euclid {m['val_euclid_cost']:.0f})")
+                if self.step % cfg.log_every == 0 or done:
+                    sps = len(recent) / sum(recent)
+                    eta = (cfg.steps - self.step) / sps
+                    total = sum(self.timing.values())
+                    share = (self.timing["targets"] + self.timing["features"] + self.timing["td"]) / total if total else 0
+                    self.say(f"step {self.step}/{cfg.steps} loss {out['loss']:.5f}" + (f" td {out['loss_td']:.5f}" if cfg.target == "sparse-td" else "")
+                             + f" | {sps:.2f} steps/s | ETA {format_seconds(eta)} | targets+features {100 * share:.0f}% of step time")
+                if self.step % cfg.ckpt_every == 0 or done:
+                    self.save()
+                if self.stop_signal is not None:
+                    path = self.save()
+                    self.say(f"train: stopped by signal {self.stop_signal} at step {self.step}; checkpoint written to {path}")
+                    return 128 + int(self.stop_signal)
+            path = self.save()
+            n = max(self.step - start_step, 1)
+            self.say(f"train: done, {self.step} steps; checkpoint {path}; per step: "
+                     + ", ".join(f"{k} {1e3 * v / n:.0f} ms" for k, v in self.timing.items()))
+            return 0
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)

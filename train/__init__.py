@@ -1,0 +1,1 @@
+"""``python -m train``: train the heuristic CNN (see README)."""

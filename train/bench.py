@@ -1,0 +1,73 @@
+"""Benchmarks of training and inference, printed as figures (medians over steps).
+
+    python -m train.bench [--data-dir DIR] [--env forest] [--steps 8]
+
+- seconds per training step at batch 32, split into target generation (per target kind), features,
+  and the CNN's forward + backward + Adam step (float32 and bfloat16 autocast);
+- CNN inference ms at 224x224, batch 1 (float32, eval mode).
+"""
+import argparse
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+
+import torch
+
+import tkheur
+from tkheur.cli import run_cli
+from tkheur.training import TrainConfig, Trainer, cpu_has_bf16
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m train.bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data-dir", help="dataset folder (default $TKHEUR_DATA; none: generated maps)")
+    p.add_argument("--env", default="forest")
+    p.add_argument("--steps", type=int, default=8, help="timed steps per figure (default 8; one warm-up step first)")
+    p.add_argument("--batch-size", type=int, default=32)
+    args = p.parse_args(argv)
+    if args.steps < 1 or args.batch_size < 1:
+        raise ValueError("--steps and --batch-size must be >= 1")
+    tkheur.init("cpu")
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, {torch.get_num_threads()} threads, "
+          f"bf16 CPU: {cpu_has_bf16()}")
+    quiet = lambda *_: None  # noqa: E731
+    with tempfile.TemporaryDirectory() as tmp:
+        for target in ("bd", "sparse", "sparse-td"):
+            for amp in ("off", "on"):
+                if amp == "on" and not cpu_has_bf16():
+                    continue
+                cfg = TrainConfig(env=args.env, target=target, batch_size=args.batch_size, data_dir=args.data_dir, out=tmp,
+                                  device="cpu", amp=amp, val_maps=1, generated_maps=64)
+                t = Trainer(cfg, say=quiet)
+                t.train_step()  # warm-up
+                steps = []
+                for _ in range(args.steps):
+                    before = dict(t.timing)
+                    t0 = time.perf_counter()
+                    t.train_step()
+                    total = time.perf_counter() - t0
+                    steps.append((total, *(t.timing[k] - before[k] for k in ("targets", "features", "model", "td"))))
+                med = [statistics.median(col) for col in zip(*steps)]
+                gen = med[1] + med[2] + med[4]
+                print(f"step, batch {args.batch_size}, {target:9s}, {'bf16' if amp == 'on' else 'fp32'}: {med[0]:.3f} s"
+                      f"  (targets {1e3 * med[1]:.0f} ms, features {1e3 * med[2]:.0f} ms, TD {1e3 * med[4]:.0f} ms,"
+                      f" CNN fwd+bwd+step {1e3 * med[3]:.0f} ms; target generation {100 * gen / med[0]:.0f}% of the step)")
+        model = t.model.eval()
+        x = torch.zeros(1, 3, 224, 224).to(memory_format=torch.channels_last)
+        with torch.inference_mode():
+            for _ in range(3):
+                model(x)
+            ts = []
+            for _ in range(30):
+                t0 = time.perf_counter()
+                model(x)
+                ts.append((time.perf_counter() - t0) * 1e3)
+        print(f"CNN inference, 224x224, batch 1, fp32: {statistics.median(ts):.2f} ms (median of 30)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(run_cli(main, "train.bench"))
