@@ -8,6 +8,8 @@ import pytest
 
 from tkheur.evaluation import METHODS
 
+CLASSICAL = [m for m in METHODS if m != "learned-greedy"]
+
 ROW_KEYS = {"env", "method", "n_maps", "n_solved", "n_failed", "search_cost_mean", "evaluated_mean", "path_quality_mean", "time_ms_median"}
 
 
@@ -21,13 +23,13 @@ def run_eval(args, cwd, data=False):
 
 def test_eval_generated_maps(tmp_path):
     out = tmp_path / "r.json"
-    p = run_eval(["--envs", "forest,mazes", "--limit", "2", "--out", str(out), "--methods", ",".join(METHODS)], tmp_path)
+    p = run_eval(["--envs", "forest,mazes", "--limit", "2", "--out", str(out), "--methods", ",".join(CLASSICAL)], tmp_path)
     assert p.returncode == 0, p.stderr
     assert "generated maps" in p.stderr
     assert "| forest |" in p.stdout and "(252)" in p.stdout  # the paper's optimal-greedy figure beside ours
     res = json.loads(out.read_text())
     assert set(res) == {"protocol", "results", "maps"}
-    assert len(res["results"]) == 2 * len(METHODS) and len(res["maps"]) == 2 * 2 * len(METHODS)
+    assert len(res["results"]) == 2 * len(CLASSICAL) and len(res["maps"]) == 2 * 2 * len(CLASSICAL)
     for row in res["results"]:
         assert ROW_KEYS <= set(row)
         assert row["n_maps"] == 2 and row["n_solved"] == 2 and row["n_failed"] == 0  # mazes: the mirrored query
@@ -71,6 +73,8 @@ def test_eval_unsolvable_query_is_reported(tmp_path):
         (["--limit", "0"], "--limit: must be >= 1"),
         (["--device", "tpu"], "--device: unknown device"),
         (["--out", "/proc/nope/r.json"], "--out: cannot create folder"),
+        (["--methods", "learned-greedy"], "--model: learned-greedy needs a checkpoint"),
+        (["--methods", "learned-greedy", "--model", "/nonexistent/model.pt"], "/nonexistent/model.pt: no such checkpoint"),
     ],
 )
 def test_eval_bad_input_one_line_error(tmp_path, args, needle):
