@@ -51,10 +51,11 @@ def main(argv=None) -> int:
                     total = time.perf_counter() - t0
                     steps.append((total, *(t.timing[k] - before[k] for k in ("targets", "features", "model", "td"))))
                 med = [statistics.median(col) for col in zip(*steps)]
+                cnn = med[3] - med[4]  # the TD sweep runs inside the loss; count it apart
                 gen = med[1] + med[2] + med[4]
                 print(f"step, batch {args.batch_size}, {target:9s}, {'bf16' if amp == 'on' else 'fp32'}: {med[0]:.3f} s"
                       f"  (targets {1e3 * med[1]:.0f} ms, features {1e3 * med[2]:.0f} ms, TD {1e3 * med[4]:.0f} ms,"
-                      f" CNN fwd+bwd+step {1e3 * med[3]:.0f} ms; target generation {100 * gen / med[0]:.0f}% of the step)")
+                      f" CNN fwd+bwd+step {1e3 * cnn:.0f} ms; target generation {100 * gen / med[0]:.0f}% of the step)")
         model = t.model.eval()
         x = torch.zeros(1, 3, 224, 224).to(memory_format=torch.channels_last)
         with torch.inference_mode():
