@@ -5,6 +5,7 @@ A checkpoint holds ``format`` ("tkheur-checkpoint"), ``format_version``, ``model
 ``metrics``. Eval rebuilds the model from the checkpoint alone.
 """
 import io
+import warnings
 from pathlib import Path
 
 import torch
@@ -38,7 +39,9 @@ def load_checkpoint(path) -> dict:
     if p.stat().st_size == 0:
         raise CheckpointError(f"{p}: empty file, not a checkpoint")
     try:
-        ckpt = torch.load(p, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # torch warns about foreign pickle protocols; we report our own error
+            ckpt = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as e:  # torch raises many types for torn or foreign files
         msg = str(e).splitlines()[0][:160] if str(e) else type(e).__name__
         raise CheckpointError(f"{p}: not a readable checkpoint ({msg})") from None

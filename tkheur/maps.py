@@ -50,7 +50,10 @@ def load_map(path) -> np.ndarray:
         raise MapError(f"{p}: not a 2D image after conversion to gray (shape {gray.shape})")
     if gray.size == 0:
         raise MapError(f"{p}: empty image")
-    return np.ascontiguousarray(gray >= FREE_THRESHOLD)
+    free = np.ascontiguousarray(gray >= FREE_THRESHOLD)
+    if not free.any():
+        raise MapError(f"{p}: the map has no free cell (every value is below {FREE_THRESHOLD})")
+    return free
 
 
 def _numeric_key(p: Path):

@@ -206,6 +206,7 @@ class Trainer:
         self.step = 0
         self.metrics: List[dict] = []
         self.stop_signal: Optional[int] = None
+        self._remove_stale_temp_files()
         self.pool, self.val = self._load_data()
         self.shape = self.pool[0].shape
         self.canvas = canvas_shape(self.shape, cfg.canvas)
@@ -230,6 +231,13 @@ class Trainer:
         return pool, ValSet(val, cfg.env, cfg)
 
     # ---- checkpoint
+    def _remove_stale_temp_files(self) -> None:
+        """Delete temp files that a killed run left mid-write (never the checkpoint itself)."""
+        if self.out.is_dir():
+            for f in self.out.glob(".*.tmp"):
+                if f.name.startswith((".model.pt.", ".metrics.csv.")):
+                    f.unlink(missing_ok=True)
+
     @property
     def eval_model(self) -> HeuristicNet:
         """The weights that are validated, checkpointed as ``model`` and evaluated: the EMA if on."""

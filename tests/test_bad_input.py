@@ -1,0 +1,117 @@
+"""Bad checkpoints, maps and sizes: clear one-line errors, never code execution, never a traceback."""
+import os
+import pickle
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+import tkheur
+from tkheur.checkpoint import CheckpointError, FORMAT_VERSION, load_checkpoint, save_checkpoint
+from tkheur.learned import LearnedHeuristic
+from tkheur.maps import MapError
+from tkheur.training import TrainConfig, Trainer
+
+
+@pytest.fixture(scope="module")
+def ckpt_path(tmp_path_factory):
+    d = tmp_path_factory.mktemp("ck")
+    os.environ.pop("TKHEUR_DATA", None)
+    t = Trainer(TrainConfig(steps=1, batch_size=1, val_maps=1, generated_maps=2, out=str(d), device="cpu", threads=1), say=lambda *_: None)
+    t.train_step()
+    t.save()
+    return d / "model.pt"
+
+
+class Evil:
+    def __reduce__(self):
+        return (os.system, ("touch /tmp/tkheur_evil_marker",))
+
+
+def test_bad_checkpoints(tmp_path, ckpt_path):
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        load_checkpoint(tmp_path / "nope.pt")
+    (tmp_path / "empty.pt").write_bytes(b"")
+    with pytest.raises(CheckpointError, match="empty"):
+        load_checkpoint(tmp_path / "empty.pt")
+    data = ckpt_path.read_bytes()
+    (tmp_path / "torn.pt").write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        load_checkpoint(tmp_path / "torn.pt")
+    Image.fromarray(np.zeros((4, 4), np.uint8)).save(tmp_path / "map.png")
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        load_checkpoint(tmp_path / "map.png")
+    torch.save({"weights": torch.zeros(3)}, tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="not a tkheur checkpoint"):
+        load_checkpoint(tmp_path / "other.pt")
+    ck = load_checkpoint(ckpt_path)
+    save_checkpoint(tmp_path / "newer.pt", {k: v for k, v in ck.items() if k not in ("format", "format_version")})
+    raw = torch.load(tmp_path / "newer.pt", weights_only=True)
+    raw["format_version"] = FORMAT_VERSION + 1
+    torch.save(raw, tmp_path / "newer.pt")
+    with pytest.raises(CheckpointError, match="newer"):
+        load_checkpoint(tmp_path / "newer.pt")
+    arch = dict(ck)
+    arch["model_config"] = dict(ck["model_config"], encoder_channels=[8, 16, 32])
+    torch.save(arch, tmp_path / "arch.pt")
+    with pytest.raises(CheckpointError, match="does not match this architecture"):
+        LearnedHeuristic(tmp_path / "arch.pt")
+
+
+def test_checkpoint_never_runs_code(tmp_path):
+    marker = "/tmp/tkheur_evil_marker"
+    if os.path.exists(marker):
+        os.unlink(marker)
+    (tmp_path / "evil.pt").write_bytes(pickle.dumps({"format": "tkheur-checkpoint", "x": Evil()}))
+    with pytest.raises(CheckpointError):
+        load_checkpoint(tmp_path / "evil.pt")
+    assert not os.path.exists(marker)
+
+
+def test_map_with_no_free_cell(tmp_path):
+    Image.fromarray(np.zeros((5, 5), np.uint8)).save(tmp_path / "black.png")
+    with pytest.raises(MapError, match="no free cell"):
+        tkheur.load_map(tmp_path / "black.png")
+
+
+def _eval(args, cwd):
+    env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
+    return subprocess.run([sys.executable, "-m", "eval", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
+
+
+@pytest.mark.parametrize("kind", ["torn", "other", "dir"])
+def test_eval_bad_model_one_line_error(tmp_path, ckpt_path, kind):
+    if kind == "torn":
+        path = tmp_path / "torn.pt"
+        path.write_bytes(ckpt_path.read_bytes()[:1000])
+    elif kind == "other":
+        path = tmp_path / "other.pt"
+        torch.save([1, 2, 3], path)
+    else:
+        path = tmp_path
+    p = _eval(["--methods", "learned-greedy", "--model", str(path), "--envs", "forest", "--limit", "1", "--out", str(tmp_path / "r.json")], tmp_path)
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert len([ln for ln in p.stderr.splitlines() if ln.startswith("eval: error")]) == 1
+
+
+def test_other_sizes_work_everywhere(tmp_path, ckpt_path):
+    """Non-square, non-201 maps: features, BD, every planner and the CNN (fully convolutional)."""
+    root = tmp_path / "data"
+    (root / "forest" / "validation").mkdir(parents=True)
+    rng = np.random.default_rng(0)
+    for i, shape in enumerate([(150, 230), (97, 64)]):
+        img = np.where(rng.random(shape) < 0.15, 0, 255).astype(np.uint8)
+        img[0, 0] = img[-1, -1] = 255
+        Image.fromarray(img).save(root / "forest" / "validation" / f"{i}.png")
+    out = tmp_path / "r.json"
+    p = _eval(["--data-dir", str(root), "--envs", "forest", "--out", str(out), "--model", str(ckpt_path),
+               "--methods", "optimal-greedy,euclid-greedy,euclid-astar,dijkstra,learned-greedy", "--max-expansions", "100000"], tmp_path)
+    assert p.returncode == 0, p.stderr
+    import json
+
+    rows = {r["method"]: r for r in json.loads(out.read_text())["results"]}
+    assert rows["dijkstra"]["n_maps"] == 2
+    assert rows["learned-greedy"]["cnn_ms_median"] > 0
