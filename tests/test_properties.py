@@ -10,7 +10,8 @@ from hypothesis import strategies as st
 
 import tkheur
 from tkheur import reference as ref
-from tkheur.planning import heuristic_map
+from tkheur.planning import PLANNERS as PLANNERS_BY_NAME
+from tkheur.planning import heuristic_map, run_search
 
 PLANNERS = [("astar", "euclid"), ("astar", "octile"), ("dijkstra", "zero"), ("greedy", "euclid"), ("greedy", "optimal"), ("greedy", "octile")]
 
@@ -43,6 +44,8 @@ def test_planners_agree_with_cost_to_go(case, corner_cutting):
         assert res.found == reachable
         if not res.found:
             assert math.isinf(res.cost) and len(res.path) == 0
+            if planner == "greedy":
+                assert res.expanded == 0  # plan() answers unreachable re-opening searches from components
             continue
         assert tkheur.is_valid_path(free, res.path, s, g, corner_cutting)
         assert res.expanded >= len(res.path)
@@ -59,7 +62,7 @@ def test_compiled_search_equals_reference(case, ph, reopen, corner_cutting):
     free, s, g = case
     planner, hname = ph
     h = heuristic_map(free, g, hname, corner_cutting)
-    got = tkheur.plan(free, s, g, planner, h, reopen=reopen, corner_cutting=corner_cutting)
+    got = run_search(free, s, g, PLANNERS_BY_NAME[planner], h, reopen, corner_cutting)  # the kernel itself
     want = ref.search(free, s, g, planner, h, reopen, corner_cutting)
     assert (got.found, got.expanded, got.evaluated) == (want.found, want.expanded, want.evaluated)
     np.testing.assert_array_equal(got.path, want.path)

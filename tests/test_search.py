@@ -8,7 +8,7 @@ import pytest
 import tkheur
 from tkheur import reference as ref
 from tkheur.generators import generate_maps
-from tkheur.planning import heuristic_map, is_valid_path
+from tkheur.planning import PLANNERS, heuristic_map, is_valid_path, run_search
 from tests.conftest import random_map
 
 CASES = [
@@ -42,7 +42,7 @@ def test_compiled_equals_reference(rng, planner, hname, reopen, corner_cutting):
         g = (int(rng.integers(h_)), int(rng.integers(w_)))
         free[s] = free[g] = True
         h = _heuristic(rng, free, g, hname, corner_cutting)
-        got = tkheur.plan(free, s, g, planner, h, reopen=reopen, corner_cutting=corner_cutting)
+        got = run_search(free, s, g, PLANNERS[planner], h, reopen, corner_cutting)  # the kernel itself
         want = ref.search(free, s, g, planner, h, reopen, corner_cutting)
         assert (got.found, got.expanded, got.evaluated) == (want.found, want.expanded, want.evaluated)
         np.testing.assert_array_equal(got.path, want.path)
@@ -104,8 +104,10 @@ def test_unreachable_goal_terminates_not_found():
     for planner, reopen in [("dijkstra", True), ("greedy", False)]:
         res = tkheur.plan(free, (0, 0), (299, 299), planner, "euclid", reopen=reopen)
         assert not res.found and res.expanded == 300 * 150  # every reachable cell once
-    res = tkheur.plan(free, (0, 0), (299, 299), "greedy", "euclid")  # re-opening: many re-expansions
+    res = run_search(free, (0, 0), (299, 299), PLANNERS["greedy"], "euclid", True)  # re-opening: many re-expansions
     assert not res.found and res.expanded > 300 * 150
+    res = tkheur.plan(free, (0, 0), (299, 299), "greedy", "euclid")  # plan() sees the goal is cut off
+    assert not res.found and res.expanded == 0 and res.evaluated == 0
     assert time.perf_counter() - t < 60
 
 

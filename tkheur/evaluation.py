@@ -110,7 +110,7 @@ def evaluate_maps(
         opt = float(ctg[s])
         solvable = ends_free and math.isfinite(opt)
         for m in methods:
-            if not ends_free:
+            if not solvable:  # counted, left out of the means, not searched (see plan())
                 rows.append(MapRow(env, name, m.name, False, False, 0, 0, math.inf, math.nan, math.nan, opt))
                 continue
             t0 = time.perf_counter()

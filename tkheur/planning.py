@@ -123,7 +123,10 @@ def plan(
     heuristic: "euclid", "octile", "optimal" (the BD cost-to-go), "zero", or a float (H, W) array.
     reopen: re-open closed vertices whose cost-so-far improves (Algorithm 1); False skips them.
     max_expansions: stop, with found=False, after this many expansions.
-    An unreachable goal is not an error: the result has found=False.
+    An unreachable goal is not an error: the result has found=False. Searches that can re-open
+    vertices (greedy, or any heuristic array, with ``reopen=True``) first check that the goal is
+    reachable at all and answer found=False with ``expanded == 0`` when it is not; the other
+    searches exhaust the reachable cells, as Algorithm 1 does.
     """
     if planner not in PLANNERS:
         raise ValueError(f"planner: unknown planner {planner!r}; choose one of {', '.join(PLANNERS)}")
@@ -132,6 +135,10 @@ def plan(
     g = as_free_cell(goal, fr, "goal")
     if max_expansions is not None and (not isinstance(max_expansions, (int, np.integer)) or max_expansions < 1):
         raise ValueError(f"max_expansions: must be a positive integer or None, got {max_expansions!r}")
+    if reopen and (planner == "greedy" or not isinstance(heuristic, str)) and not connected(fr, s, g, corner_cutting):
+        # Re-opening makes an exhaustive search label-correcting: on a large map whose goal cannot
+        # be reached it may re-expand for hours. Answer from the connected components instead.
+        return SearchResult(False, np.zeros((0, 2), np.int64), math.inf, 0, 0)
     if planner == "dijkstra":
         h = "zero"
     elif isinstance(heuristic, str) and heuristic in _H_KIND:
@@ -139,6 +146,16 @@ def plan(
     else:
         h = heuristic_map(fr, g, heuristic, corner_cutting)
     return run_search(fr, s, g, PLANNERS[planner], h, reopen, corner_cutting, max_expansions)
+
+
+def connected(free: np.ndarray, a, b, corner_cutting: bool = True) -> bool:
+    """True iff cells ``a`` and ``b`` are joined by valid edges (8-connected free cells; without
+    corner cutting, 4-connected, since a valid diagonal always has a cardinal detour)."""
+    from scipy.ndimage import label
+
+    structure = np.ones((3, 3), bool) if corner_cutting else np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], bool)
+    lab, _ = label(free, structure=structure)
+    return bool(lab[a] == lab[b] and lab[a] != 0)
 
 
 def run_search(free, start, goal, mode, h, reopen=True, corner_cutting=True, max_expansions=None) -> SearchResult:
