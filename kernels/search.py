@@ -13,7 +13,8 @@ body is serial top-level code (a parallel loop would cost a thread-pool dispatch
 - ``wf`` float64 (N + cap,): g per cell, then the heap's scores;
 - ``wp`` int64 (cap,): the heap's (push order << 32 | vertex);
 - ``wi`` int32 (3 N,): parent per cell, then the path as (row, col) pairs from the goal back;
-- ``closed`` uint8 (N,).
+- ``closed`` uint8 (N,);
+- ``trace`` int32 (T,): the first T expanded vertices in order, for recordings (T = 1 when unused).
 """
 import functools
 
@@ -37,7 +38,9 @@ def work_sizes(n_cells: int, cap: int):
 
 @functools.lru_cache(maxsize=None)
 def search_kernel(cfg: GridConfig):
-    """Return ``search(free u8 (H,W), h f64 (H,W) or (1,1), io i64, wf f64, wp i64, wi i32, closed u8)``.
+    """Return ``search(free u8 (H,W), h f64 (H,W) or (1,1), io i64, wf f64, wp i64, wi i32, closed u8, trace i32)``.
+
+    ``trace`` receives the first ``len(trace)`` expanded vertices (flat indices) in expansion order.
 
     With ``io[IO_HKIND] == H_ARRAY`` the heuristic is read from ``h`` (inf = dead cell, never
     pushed); otherwise euclid, octile or zero is computed on the fly and ``h`` is not read.
@@ -68,8 +71,10 @@ def search_kernel(cfg: GridConfig):
         wp: ti.types.ndarray(dtype=ti.i64, ndim=1),
         wi: ti.types.ndarray(dtype=ti.i32, ndim=1),
         closed: ti.types.ndarray(dtype=ti.u8, ndim=1),
+        trace: ti.types.ndarray(dtype=ti.i32, ndim=1),
     ):
         H, W = free.shape[0], free.shape[1]
+        T = trace.shape[0]  # record the first T expanded vertices, in order (T = 1 and unused: off)
         N = H * W
         ti.loop_config(serialize=True)
         for i in range(N):
@@ -124,6 +129,8 @@ def search_kernel(cfg: GridConfig):
             if closed[v] != 0:
                 continue
             closed[v] = ti.u8(1)
+            if expanded < T:
+                trace[expanded] = v
             expanded += 1
             if v == goal:
                 found = 1

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 import tkheur
-from tkheur import runtime
+from tkheur import recording, runtime
 from tkheur.cli import UsageError, parse_cell, parse_list
 from tkheur.evaluation import DEFAULT_METHODS, METHODS, evaluate_maps, format_table, format_timing, summarize
 from tkheur.generators import generate_maps
@@ -36,6 +36,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu", help="auto, cpu or cuda (default cpu)")
     p.add_argument("--out", default="results.json", help="where to write results (default results.json)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--animate", type=int, default=0, metavar="N",
+                   help="record the search step by step (search_step timeline) for the first N maps of each env")
+    p.add_argument("--report", metavar="DIR", help="write DIR/report.md with PNG figures (needs matplotlib: pip install -e .[report])")
+    p.add_argument("--train-csv", action="append", default=[], metavar="[LABEL=]PATH",
+                   help="extra training metrics.csv files for the report's learning curves (the models' own are found)")
+    recording.add_args(p)
     return p
 
 
@@ -54,6 +60,14 @@ def main(argv=None) -> int:
     start = parse_cell(args.start, "--start") if args.start else None
     goal = parse_cell(args.goal, "--goal") if args.goal else None
     out = check_writable(args.out, "--out")
+    if args.animate < 0:
+        raise UsageError(f"--animate: must be >= 0, got {args.animate}")
+    if args.report:
+        check_writable(Path(args.report) / "report.md", "--report")
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            raise UsageError("--report: needs matplotlib (pip install -e .[report])") from None
     if any(m.name == "learned-greedy" for m in methods) and not args.model:
         raise UsageError("--model: learned-greedy needs a checkpoint (--model DIR/model.pt)")
     root = data_dir(args.data_dir)
@@ -69,6 +83,18 @@ def main(argv=None) -> int:
     if root is not None:
         for env in envs:  # check every env before the long work starts
             files[env] = dataset_files(root, env, args.split)[: args.limit]
+    rr = recording.setup(args, "tkheur_eval", blueprint=recording.eval_blueprint())
+    counter = {"map": 0, "search_step": 0}
+
+    def on_map(o):
+        recording.log_eval_map(rr, counter["map"], o.env, o.name, o.free, o.start, o.goal, o.heuristics, o.results,
+                               {k: np.unique(v, axis=0) for k, v in o.orders.items()})
+        if o.index < args.animate and o.orders:
+            rr.set_time("map", sequence=counter["map"])
+            for method, order in o.orders.items():
+                counter["search_step"] = recording.log_search_animation(rr, counter["search_step"], method, order)
+        counter["map"] += 1
+
     rows = []
     t0 = time.perf_counter()
     for env in envs:
@@ -80,7 +106,8 @@ def main(argv=None) -> int:
             names = [f"generated-{args.seed}-{i}" for i in range(n_gen)]
         providers = {"learned": learned[env]} if env in learned else {}
         rows += evaluate_maps(
-            env, maps, names, methods, start, goal, not args.no_corner_cutting, args.max_expansions, providers, progress=not args.quiet
+            env, maps, names, methods, start, goal, not args.no_corner_cutting, args.max_expansions, providers,
+            progress=not args.quiet, trace_limit=1_000_000 if rr is not None else 0, on_map=on_map if rr is not None else None,
         )
     summary = summarize(rows)
     protocol = dict(
@@ -103,7 +130,9 @@ def main(argv=None) -> int:
         wall_s=round(time.perf_counter() - t0, 2),
         models={env: {"path": h.path, "target": h.target, "step": h.step, "trained_env": h.env} for env, h in learned.items()},
     )
-    atomic_write_json(out, {"protocol": protocol, "results": summary, "maps": [r._asdict() for r in rows]})
+    results = {"protocol": protocol, "results": summary, "maps": [r._asdict() for r in rows]}
+    atomic_write_json(out, results)
+    recording.teardown(args, rr)
     paper_cols = {(env, "learned-greedy"): f"learned_{h.target.replace('-', '_')}_greedy" for env, h in learned.items()}
     print(format_table(summary, methods, paper_cols))
     if learned:
@@ -113,6 +142,11 @@ def main(argv=None) -> int:
     if any(unsolv.values()):
         print("unsolvable maps (left out of the means): " + ", ".join(f"{e} {n}" for e, n in unsolv.items() if n))
     print(f"paper's test-split figures in parentheses; results written to {out}")
+    if args.report:
+        from tkheur.report import write_report
+
+        path = write_report(args.report, results, learned, args.train_csv, sys.argv, maps_source=(root, args))
+        print(f"report written to {path}")
     return 0
 
 

@@ -13,7 +13,7 @@ from typing import Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple
 import numpy as np
 
 from tkheur.fields import cost_to_go_batch
-from tkheur.planning import PLANNERS, heuristic_map, run_search
+from tkheur.planning import PLANNERS, heuristic_map, run_search, trace_search
 from tkheur.progress import Progress
 
 
@@ -56,6 +56,21 @@ def default_query(env: str, shape) -> Tuple[tuple, tuple]:
     return (0, 0), (H - 1, W - 1)
 
 
+class MapOutcome(NamedTuple):
+    """One evaluated map, for recordings and reports: heuristics {name: (H, W)}, results
+    {method: SearchResult}, orders {method: (K, 2) expansion order} (when traced)."""
+
+    env: str
+    index: int
+    name: str
+    free: np.ndarray
+    start: Optional[tuple]
+    goal: Optional[tuple]
+    heuristics: dict
+    results: dict
+    orders: dict
+
+
 class MapRow(NamedTuple):
     """One map and one method."""
 
@@ -85,6 +100,8 @@ def evaluate_maps(
     max_expansions: Optional[int] = None,
     providers: Optional[Dict[str, Callable]] = None,
     progress: bool = True,
+    trace_limit: int = 0,
+    on_map: Optional[Callable] = None,
 ) -> List[MapRow]:
     """Run every method on every map of one env; return one :class:`MapRow` per (map, method).
 
@@ -92,11 +109,14 @@ def evaluate_maps(
     methods are still run on unsolvable maps with free ends (they must report found=False).
     ``providers`` maps a heuristic name to ``f(free, start, goal) -> (h float (H, W), timing)``
     where timing has ``features_ms`` and ``cnn_ms`` (see ``tkheur.learned``).
+    ``on_map(MapOutcome)``, if given, receives each map's heuristics, results and (with
+    ``trace_limit`` > 0) expansion orders, e.g. for a recording; searches are timed without it.
     """
     providers = providers or {}
     rows: List[MapRow] = []
     prog = Progress(len(maps), env, enabled=progress)
-    for free, name in zip(maps, names):
+    for index, (free, name) in enumerate(zip(maps, names)):
+        outcome = MapOutcome(env, index, name, free, None, None, {}, {}, {})
         s0, g0 = default_query(env, free.shape)
         s = tuple(start) if start is not None else s0
         g = tuple(goal) if goal is not None else g0
@@ -109,6 +129,8 @@ def evaluate_maps(
         ctg_ms = (time.perf_counter() - t0) * 1e3
         opt = float(ctg[s])
         solvable = ends_free and math.isfinite(opt)
+        outcome = outcome._replace(start=s, goal=g)
+        outcome.heuristics["optimal"] = ctg
         for m in methods:
             if not solvable:  # counted, left out of the means, not searched (see plan())
                 rows.append(MapRow(env, name, m.name, False, False, 0, 0, math.inf, math.nan, math.nan, opt))
@@ -131,7 +153,14 @@ def evaluate_maps(
             t1 = time.perf_counter()
             res = run_search(free, s, g, PLANNERS[m.planner], h, m.reopen, corner_cutting, max_expansions)
             t_ms = (time.perf_counter() - t1) * 1e3
+            if m.heuristic in providers:
+                outcome.heuristics[m.heuristic] = h
+            outcome.results[m.name] = res
+            if trace_limit and on_map is not None:
+                outcome.orders[m.name] = trace_search(free, s, g, PLANNERS[m.planner], h, m.reopen, corner_cutting, max_expansions, trace_limit)[1]
             rows.append(MapRow(env, name, m.name, solvable, res.found, res.expanded, res.evaluated, res.cost, t_ms, h_ms, opt, f_ms, c_ms))
+        if on_map is not None:
+            on_map(outcome)
         prog.update()
     return rows
 

@@ -158,10 +158,12 @@ def connected(free: np.ndarray, a, b, corner_cutting: bool = True) -> bool:
     return bool(lab[a] == lab[b] and lab[a] != 0)
 
 
-def run_search(free, start, goal, mode, h, reopen=True, corner_cutting=True, max_expansions=None) -> SearchResult:
+def run_search(free, start, goal, mode, h, reopen=True, corner_cutting=True, max_expansions=None, trace=None) -> SearchResult:
     """Run the compiled search on checked inputs (see :func:`plan`).
 
     ``h`` is a float64 (H, W) array, or one of "euclid", "octile", "zero", computed in the kernel.
+    ``trace``: an int32 array that receives the first ``len(trace)`` expanded vertices as flat
+    indices (row * W + col), in expansion order; see :func:`trace_search`.
     """
     runtime.ensure_init()
     H, W = free.shape
@@ -184,7 +186,7 @@ def run_search(free, start, goal, mode, h, reopen=True, corner_cutting=True, max
         wf = np.empty(nf, np.float64)
         wp = np.empty(npk, np.int64)
         wi = np.empty(ni, np.int32)
-        kernel(fu, harr, io, wf, wp, wi, closed)
+        kernel(fu, harr, io, wf, wp, wi, closed, _NO_TRACE if trace is None else trace)
         if io[IO_OVERFLOW] == 0:
             break
         cap *= 2  # the heap was full: rerun with twice the room (needs > 2 pushes per cell)
@@ -198,6 +200,17 @@ def run_search(free, start, goal, mode, h, reopen=True, corner_cutting=True, max
 
 _H_KIND = {"euclid": H_EUCLID, "octile": H_OCTILE, "zero": H_ZERO}
 _DUMMY_H = np.zeros((1, 1), np.float64)  # read-only placeholder when the kernel computes h itself
+_NO_TRACE = np.zeros(0, np.int32)
+
+
+def trace_search(free, start, goal, mode, h, reopen=True, corner_cutting=True, max_expansions=None, limit=1_000_000):
+    """Like :func:`run_search`, also returning the first ``limit`` expanded cells in order, int (K, 2)."""
+    H, W = free.shape
+    buf = np.empty(max(1, int(limit)), np.int32)
+    res = run_search(free, start, goal, mode, h, reopen, corner_cutting, max_expansions, trace=buf)
+    k = min(res.expanded, len(buf))
+    flat = buf[:k].astype(np.int64)
+    return res, np.stack([flat // W, flat % W], axis=1)
 
 
 def is_valid_path(free, path, start, goal, corner_cutting: bool = True) -> bool:

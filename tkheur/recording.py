@@ -1,9 +1,11 @@
 """rerun recordings: one layout for every recording.
 
-Entity paths: ``world/...`` for the 2D scene (``world/map`` occupancy, ``world/heuristic``,
-``world/target``, ``world/mask``, ``world/path/<method>``, ``world/start``, ``world/goal``,
-``world/expanded/<method>``), ``train/...`` and ``eval/...`` for scalars. The 2D scene uses image
-coordinates: x = column, y = row. Timelines: ``step`` (training), ``map`` (eval).
+Entity paths: ``world/...`` for the 2D scene (``world/map`` occupancy, ``world/heuristic[/learned|
+/optimal]``, ``world/target``, ``world/mask``, ``world/path/<method>``, ``world/start``,
+``world/goal``, ``world/expanded/<method>``, ``world/search/<method>`` for animations),
+``train/...`` and ``eval/...`` for scalars. The 2D scene uses image coordinates: x = column,
+y = row. Timelines: ``step`` (training), ``map`` (eval, one per evaluated map), ``search_step``
+(animated searches, one range per animated map).
 
 Nothing here draws inside an algorithm: callers pass arrays that the pipeline already produced.
 """
@@ -15,7 +17,10 @@ FREE, OBSTACLE = 0, 1
 METHOD_COLORS = {
     "optimal-greedy": (46, 160, 67),
     "euclid-greedy": (31, 119, 180),
+    "euclid-greedy-noreopen": (23, 190, 207),
     "euclid-astar": (148, 103, 189),
+    "octile-astar": (188, 189, 34),
+    "dijkstra": (140, 86, 75),
     "learned-greedy": (255, 127, 14),
     "target": (214, 39, 40),
 }
@@ -102,3 +107,68 @@ def log_path(rr, path: str, cells: np.ndarray, label: str, color) -> None:
 def log_endpoints(rr, start, goal) -> None:
     rr.log("world/start", rr.Points2D([[start[1] + 0.5, start[0] + 0.5]], colors=[(0, 200, 0)], radii=2.5, labels=["start"]))
     rr.log("world/goal", rr.Points2D([[goal[1] + 0.5, goal[0] + 0.5]], colors=[(220, 0, 0)], radii=2.5, labels=["goal"]))
+
+
+def eval_blueprint():
+    """The map with every path, the heuristics, and the per-map search costs."""
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Vertical(
+            rrb.Horizontal(
+                rrb.Spatial2DView(name="map, paths, expanded", origin="world",
+                                  contents=["world/map", "world/expanded/**", "world/path/**", "world/start", "world/goal"]),
+                rrb.Spatial2DView(name="learned heuristic", origin="world", contents=["world/heuristic/learned", "world/path/**"]),
+                rrb.Spatial2DView(name="optimal heuristic (BD)", origin="world", contents=["world/heuristic/optimal", "world/path/**"]),
+                rrb.Spatial2DView(name="search, step by step", origin="world", contents=["world/map", "world/search/**", "world/start", "world/goal"]),
+            ),
+            rrb.TimeSeriesView(name="search cost per map", origin="eval"),
+        ),
+        collapse_panels=True,
+    )
+
+
+def method_color(name: str):
+    return METHOD_COLORS.get(name, (127, 127, 127))
+
+
+def log_cells(rr, path: str, cells: np.ndarray, color, radius: float = 0.5) -> None:
+    """A set of (row, col) cells as points (x = col, y = row), or a clear when empty."""
+    if len(cells) == 0:
+        rr.log(path, rr.Clear(recursive=False))
+        return
+    rr.log(path, rr.Points2D(np.asarray(cells, np.float32)[:, ::-1] + 0.5, colors=[color], radii=radius))
+
+
+def log_eval_map(rr, index: int, env: str, name: str, free, start, goal, heuristics: dict, results: dict, expanded: dict) -> None:
+    """Everything about one evaluated map at ``map`` = index.
+
+    heuristics: {"learned" | "optimal": (H, W) array}; results: {method: SearchResult};
+    expanded: {method: (K, 2) unique expanded cells}.
+    """
+    rr.set_time("map", sequence=index)
+    log_map(rr, free)
+    for key, h in heuristics.items():
+        log_field(rr, f"world/heuristic/{key}", h)
+    log_endpoints(rr, start, goal)
+    for method, res in results.items():
+        label = f"{method}: {res.expanded} expanded" + ("" if res.found else " (not found)")
+        log_path(rr, f"world/path/{method}", res.path, label, method_color(method))
+        log_cells(rr, f"world/expanded/{method}", expanded.get(method, np.zeros((0, 2))), method_color(method), 0.35)
+        rr.log(f"eval/{env}/{method}/search_cost", rr.Scalars(float(res.expanded)))
+    rr.log("eval/map_name", rr.TextLog(f"{env}/{name}"))
+
+
+def log_search_animation(rr, first_step: int, method: str, order: np.ndarray, frames: int = 60) -> int:
+    """Expanded vertices over the ``search_step`` timeline, from ``first_step``; returns the next free step.
+
+    ``order`` is the (K, 2) expansion order; it is shown cumulatively in ``frames`` frames.
+    """
+    K = len(order)
+    if K == 0:
+        return first_step
+    cuts = np.unique(np.linspace(1, K, num=min(frames, K)).astype(int))
+    for i, k in enumerate(cuts):
+        rr.set_time("search_step", sequence=first_step + i)
+        log_cells(rr, f"world/search/{method}", np.unique(order[:k], axis=0), method_color(method), 0.4)
+    return first_step + len(cuts)

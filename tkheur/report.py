@@ -1,0 +1,283 @@
+"""The results report: ``python -m eval ... --report DIR`` writes DIR/report.md and PNG figures.
+
+results.json -> tables in the paper's layout (ours, the paper's, ratios to optimal-greedy) ->
+figures (the paper's Fig. 4 best/worst maps, learning curves, search cost per map) -> report.md.
+Every file is written atomically. Needs matplotlib (``pip install -e .[report]``).
+"""
+import csv
+import io
+import math
+import platform
+import shlex
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from tkheur.evaluation import default_query, paper_tables
+from tkheur.io import atomic_write_bytes, atomic_write_text
+
+ENV_TITLES = {
+    "shifting_gaps": "Shifting gap", "bugtrap_forest": "Bugtrap and Forest", "forest": "Forest",
+    "gaps_and_forest": "Gaps and Forest", "single_bugtrap": "Single Bugtrap", "mazes": "Mazes",
+    "multiple_bugtraps": "Multiple Bugtraps", "alternating_gaps": "Alternating gaps",
+}
+PAPER_ENV_ORDER = ["shifting_gaps", "bugtrap_forest", "forest", "gaps_and_forest", "single_bugtrap", "mazes", "multiple_bugtraps", "alternating_gaps"]
+
+
+def _fmt(x, nd=0):
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:,.{nd}f}"
+
+
+def _ratio(x, base):
+    if x is None or base is None or any(isinstance(v, float) and math.isnan(v) for v in (x, base)) or not base:
+        return "-"
+    return f"{x / base:.2f}x"
+
+
+def table_rows(results: dict, learned_targets: dict):
+    """{env: {column: (ours search cost, ours path, ours evaluated, paper cost, paper path)}} for Tables 1 and 2."""
+    paper = paper_tables()
+    by = {(r["env"], r["method"]): r for r in results["results"]}
+    envs = [e for e in PAPER_ENV_ORDER if any(k[0] == e for k in by)]
+    out = {}
+    for env in envs:
+        cols = {}
+        for col, method in (("optimal", "optimal-greedy"), ("euclid", "euclid-greedy"), ("astar", "euclid-astar")):
+            r = by.get((env, method))
+            p = paper.get((env, f"{method.split('-')[0]}_{method.split('-')[1]}"), (math.nan, math.nan))
+            cols[col] = (r["search_cost_mean"] if r else math.nan, r["path_quality_mean"] if r else math.nan,
+                         r["evaluated_mean"] if r else math.nan, p[0], p[1])
+        r = by.get((env, "learned-greedy"))
+        target = learned_targets.get(env)
+        for t in ("bd", "sparse", "sparse_td"):
+            p = paper.get((env, f"learned_{t}_greedy"), (math.nan, math.nan))
+            mine = r is not None and target is not None and target.replace("-", "_") == t
+            cols[f"learned_{t}"] = (r["search_cost_mean"] if mine else math.nan, r["path_quality_mean"] if mine else math.nan,
+                                    math.nan, p[0], p[1])
+        out[env] = cols
+    return out
+
+
+def format_table2(rows) -> str:
+    head = ("| env | Optimal | Euclid | Learned (paper: same target) | A* Euclid (exp / eval) | path: Optimal | Euclid | Learned |\n"
+            "|---|---|---|---|---|---|---|---|")
+    lines = [head]
+    for env, c in rows.items():
+        o, e, a = c["optimal"], c["euclid"], c["astar"]
+        lk = next((k for k in ("learned_sparse", "learned_bd", "learned_sparse_td") if not math.isnan(c[k][0])), "learned_sparse")
+        lr = c[lk]
+        cell = lambda v, ref, paper: f"{_fmt(v)} ({_fmt(paper)}) {_ratio(v, ref)}"  # noqa: E731
+        lines.append(
+            f"| {ENV_TITLES.get(env, env)} | {_fmt(o[0])} ({_fmt(o[3])}) | {cell(e[0], o[0], e[3])} | {cell(lr[0], o[0], lr[3])} "
+            f"| {_fmt(a[0])} / {_fmt(a[2])} ({_fmt(a[3])}) | {_fmt(o[1], 1)} ({_fmt(o[4])}) | {_fmt(e[1], 1)} ({_fmt(e[4])}) "
+            f"| {_fmt(lr[1], 1)} ({_fmt(lr[4])}) |"
+        )
+    return "\n".join(lines)
+
+
+def format_table1(rows) -> str:
+    head = ("| env | Learned(BD) | Learned(Sparse) | Learned(Sparse+TD) | path: BD | Sparse | Sparse+TD |\n"
+            "|---|---|---|---|---|---|---|")
+    lines = [head]
+    for env, c in rows.items():
+        o = c["optimal"][0]
+        cells = [f"{_fmt(c[k][0])} ({_fmt(c[k][3])}) {_ratio(c[k][0], o)}" for k in ("learned_bd", "learned_sparse", "learned_sparse_td")]
+        paths = [f"{_fmt(c[k][1], 1)} ({_fmt(c[k][4])})" for k in ("learned_bd", "learned_sparse", "learned_sparse_td")]
+        lines.append(f"| {ENV_TITLES.get(env, env)} | " + " | ".join(cells + paths) + " |")
+    return "\n".join(lines)
+
+
+def _save_fig(fig, path: Path) -> None:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def fig_search_cost_per_map(results: dict, out: Path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    envs = [e for e in PAPER_ENV_ORDER if any(r["env"] == e for r in results["maps"])]
+    methods = []
+    for r in results["maps"]:
+        if r["method"] not in methods:
+            methods.append(r["method"])
+    n = len(envs)
+    cols = 2 if n > 1 else 1
+    fig, axes = plt.subplots((n + cols - 1) // cols, cols, figsize=(6 * cols, 3.2 * ((n + cols - 1) // cols)), squeeze=False)
+    from tkheur.recording import method_color
+
+    for ax, env in zip(axes.flat, envs):
+        for m in methods:
+            rs = [r for r in results["maps"] if r["env"] == env and r["method"] == m and r["solvable"] and r["found"]]
+            if rs:
+                ax.plot(range(len(rs)), [r["expanded"] for r in rs], ".", ms=4, label=m, color=np.array(method_color(m)) / 255)
+        ax.set_yscale("log")
+        ax.set_title(ENV_TITLES.get(env, env))
+        ax.set_xlabel("map (solved, in order)")
+        ax.set_ylabel("search cost")
+    for ax in list(axes.flat)[n:]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=7)
+    fig.tight_layout()
+    path = out / "search_cost_per_map.png"
+    _save_fig(fig, path)
+    plt.close(fig)
+    return path
+
+
+def fig_learning_curves(csvs: dict, out: Path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 3.6))
+    for label, path in csvs.items():
+        with open(path, newline="") as f:
+            rows = list(csv.DictReader(f))
+        steps = [int(r["step"]) for r in rows]
+        a.plot(steps, [float(r["val_mae"]) for r in rows], label=label)
+        b.plot(steps, [float(r["val_search_cost"]) for r in rows], label=label)
+    a.set_title("validation MAE vs BD cost-to-go (cells)")
+    b.set_title("learned-greedy search cost (monitoring maps)")
+    b.set_yscale("log")
+    for ax in (a, b):
+        ax.set_xlabel("step")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = out / "learning_curves.png"
+    _save_fig(fig, path)
+    plt.close(fig)
+    return path
+
+
+def fig_best_worst(env, picks, out: Path):
+    """The paper's Fig. 4 for one env: heuristic map and the paths of euclid, learned and optimal."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from tkheur.recording import method_color
+
+    fig, axes = plt.subplots(len(picks), 2, figsize=(8, 4 * len(picks)), squeeze=False)
+    for row, (kind, free, h, paths) in enumerate(picks):
+        ax_h, ax_p = axes[row]
+        shown = np.where(free, h, np.nan)
+        ax_h.imshow(shown, cmap="viridis")
+        ax_h.set_title(f"{kind}: learned heuristic")
+        ax_p.imshow(free, cmap="gray", vmin=0, vmax=1)
+        for method, (path, cost) in paths.items():
+            if len(path):
+                ax_p.plot(path[:, 1], path[:, 0], "-", lw=1.5, color=np.array(method_color(method)) / 255, label=f"{method}: {cost}")
+        ax_p.legend(fontsize=7, loc="lower left")
+        ax_p.set_title(f"{kind}: paths (legend: search cost)")
+        for ax in (ax_h, ax_p):
+            ax.set_xticks([])
+            ax.set_yticks([])
+    fig.suptitle(ENV_TITLES.get(env, env))
+    fig.tight_layout()
+    path = out / f"best_worst_{env}.png"
+    _save_fig(fig, path)
+    plt.close(fig)
+    return path
+
+
+def write_report(dirname, results: dict, learned: dict, extra_csvs, argv, maps_source) -> Path:
+    """Write DIR/report.md and its PNGs; return the report's path."""
+    from tkheur.maps import data_dir, dataset_files, load_map
+    from tkheur.planning import MODE_GREEDY, run_search
+
+    out = Path(dirname)
+    out.mkdir(parents=True, exist_ok=True)
+    learned_targets = {env: h.target for env, h in learned.items()}
+    rows = table_rows(results, learned_targets)
+    figures = [fig_search_cost_per_map(results, out)]
+    csvs = {}
+    for env, h in learned.items():
+        p = Path(h.path).parent / "metrics.csv"
+        if p.exists():
+            csvs.setdefault(f"{h.env or env} {h.target}", p)
+    for spec in extra_csvs:
+        label, sep, path = spec.partition("=")
+        csvs[label if sep else Path(spec).parent.name] = Path(path if sep else spec)
+    if csvs:
+        figures.append(fig_learning_curves(csvs, out))
+    # Fig. 4: best and worst maps by the learned / euclid search-cost ratio
+    root, args = maps_source
+    by_map = {}
+    for r in results["maps"]:
+        by_map.setdefault((r["env"], r["map"]), {})[r["method"]] = r
+    for env, h in learned.items():
+        ratios = [(m["learned-greedy"]["expanded"] / max(m["euclid-greedy"]["expanded"], 1), name)
+                  for (e, name), m in by_map.items() if e == env and "learned-greedy" in m and "euclid-greedy" in m
+                  and m["learned-greedy"]["solvable"]]
+        if not ratios or root is None:
+            continue
+        ratios.sort()
+        files = {f.name: f for f in dataset_files(root, env, args.split)}
+        picks = []
+        for kind, (_, name) in (("best", ratios[0]), ("worst", ratios[-1])):
+            free = load_map(files[name])
+            s, g = default_query(env, free.shape)
+            hl, _ = h(free, s, g)
+            from tkheur.fields import cost_to_go
+
+            paths = {}
+            for method, heur in (("euclid-greedy", "euclid"), ("learned-greedy", hl), ("optimal-greedy", cost_to_go(free, g).astype(np.float64))):
+                res = run_search(free, s, g, MODE_GREEDY, heur, True)
+                paths[method] = (res.path, res.expanded)
+            picks.append((f"{kind} ({name})", free, hl, paths))
+        figures.append(fig_best_worst(env, picks, out))
+    proto = results["protocol"]
+    md = [
+        "# tkheur results report",
+        "",
+        f"Command: `{' '.join(shlex.quote(a) for a in ['python', '-m', 'eval', *argv[1:]])}`",
+        "",
+        f"Machine: {platform.machine()}, {platform.processor() or 'cpu'}, Python {platform.python_version()}, "
+        f"tkheur {proto.get('tkheur_version')}, device {proto.get('device')}; data: {proto.get('data')}, split {proto.get('split')}, "
+        f"limit {proto.get('limit')}.",
+        "",
+        _versions(),
+        "",
+        "Cells: ours (the paper's test-split figure) and the ratio to our optimal-greedy search cost.",
+        "",
+        "## Table 2: search cost and path quality by heuristic",
+        "",
+        format_table2(rows),
+        "",
+        "## Table 1: learned heuristics by training target",
+        "",
+        format_table1(rows),
+        "",
+        "## Timing (medians per map, ms)",
+        "",
+        "| env | method | features | CNN | search |",
+        "|---|---|---|---|---|",
+    ]
+    for r in results["results"]:
+        md.append(f"| {r['env']} | {r['method']} | {_fmt(r.get('features_ms_median'), 2)} | {_fmt(r.get('cnn_ms_median'), 2)} | {_fmt(r.get('search_ms_median'), 2)} |")
+    md += ["", "## Figures", ""]
+    for f in figures:
+        md += [f"![{f.stem}]({f.name})", ""]
+    md += ["## Protocol", "", "```", *(f"{k}: {v}" for k, v in proto.items() if k != "models"), "```", ""]
+    path = out / "report.md"
+    atomic_write_text(path, "\n".join(md))
+    return path
+
+
+def _versions() -> str:
+    import importlib.metadata as md
+
+    parts = []
+    for pkg in ("torch", "taichi", "numpy", "scipy", "rerun-sdk", "matplotlib"):
+        try:
+            parts.append(f"{pkg} {md.version(pkg)}")
+        except md.PackageNotFoundError:
+            pass
+    return "Versions: " + ", ".join(parts) + "."
