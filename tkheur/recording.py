@@ -55,6 +55,7 @@ def setup(args, application_id: str, default_save=None, blueprint=None):
             return None
         args.save = str(default_save)
     rr.script_setup(args, application_id, default_blueprint=blueprint)
+    log_annotation(rr)
     return rr
 
 
@@ -83,15 +84,22 @@ def train_blueprint():
     )
 
 
+def log_annotation(rr) -> None:
+    """The free/obstacle annotation context for every segmentation image under ``world/`` (once)."""
+    rr.log("world", rr.AnnotationContext([(FREE, "free", (255, 255, 255)), (OBSTACLE, "obstacle", (40, 40, 40))]), static=True)
+
+
 def log_map(rr, free: np.ndarray, path: str = "world/map") -> None:
-    """The occupancy map as a segmentation image with a free/obstacle annotation context."""
-    rr.log(path, rr.AnnotationContext([(FREE, "free", (255, 255, 255)), (OBSTACLE, "obstacle", (40, 40, 40))]), static=True)
+    """The occupancy map as a segmentation image (classes from :func:`log_annotation`)."""
     rr.log(path, rr.SegmentationImage(np.where(free, FREE, OBSTACLE).astype(np.uint8)))
 
 
 def log_field(rr, path: str, values: np.ndarray, colormap: str = "viridis") -> None:
-    """A cost-to-go or heuristic map as a colormapped depth image (inf shown as 0)."""
-    v = np.where(np.isfinite(values), values, 0.0).astype(np.float32)
+    """A cost-to-go or heuristic map as a colormapped depth image (inf and NaN shown as 0).
+
+    Stored as float16 (half the size; about 0.1-cell resolution at 200 cells), enough to look at.
+    """
+    v = np.where(np.isfinite(values), values, 0.0).astype(np.float16)
     rr.log(path, rr.DepthImage(v, colormap=colormap, meter=1.0))
 
 

@@ -405,6 +405,7 @@ class Trainer:
         recording.log_map(rr, batch.free[0])
         recording.log_field(rr, "world/heuristic", pred[0].float().cpu().numpy() * self.cfg.target_scale)
         recording.log_field(rr, "world/target", np.where(batch.mask[0], batch.target[0], np.nan), colormap="turbo")
+        rr.log("world/mask", rr.AnnotationContext([(0, "no target", (0, 0, 0, 0)), (1, "target", (214, 39, 40))]), static=True)
         rr.log("world/mask", rr.SegmentationImage(batch.mask[0].astype(np.uint8)))
         recording.log_path(rr, "world/path/target", batch.paths[0], f"{self.cfg.target} path", recording.METHOD_COLORS["target"])
         recording.log_endpoints(rr, batch.starts[0], batch.goals[0])

@@ -1,0 +1,83 @@
+"""Recordings read back with rerun's RrdReader, and the results report."""
+import json
+import os
+import re
+import subprocess
+import sys
+from collections import Counter
+
+import numpy as np
+import pytest
+from PIL import Image
+
+rc = pytest.importorskip("rerun.chunk")
+
+
+def _run(mod, args, cwd):
+    env = {k: v for k, v in os.environ.items() if k not in ("TKHEUR_DATA", "RERUN")}
+    return subprocess.run([sys.executable, "-m", mod, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=900)
+
+
+def _contents(path):
+    reader = rc.RrdReader(str(path))
+    rows, timelines = Counter(), set()
+    for chunk in reader.stream():
+        rows[chunk.entity_path] += chunk.num_rows
+        timelines |= set(chunk.timeline_names)
+    return reader, rows, timelines
+
+
+@pytest.fixture(scope="module")
+def tiny_model(tmp_path_factory):
+    d = tmp_path_factory.mktemp("model")
+    p = _run("train", ["--env", "forest", "--steps", "4", "--batch-size", "2", "--val-maps", "2", "--eval-every", "2",
+                       "--generated-maps", "6", "--device", "cpu", "--out", str(d)], d)
+    assert p.returncode == 0, p.stderr
+    return d
+
+
+def test_training_recording(tiny_model):
+    reader, rows, timelines = _contents(tiny_model / "train.rrd")  # saved there by default
+    assert "step" in timelines
+    assert rows["/train/loss"] == 4 and rows["/train/val_mae"] == 2
+    for e in ("/world/map", "/world/heuristic", "/world/target", "/world/mask", "/world/path/target", "/world/start", "/world/goal"):
+        assert rows[e] >= 2, e
+    assert reader.blueprints()
+
+
+def test_eval_recording_and_animation(tmp_path, tiny_model):
+    rrd = tmp_path / "eval.rrd"
+    p = _run("eval", ["--envs", "forest,mazes", "--limit", "2", "--methods", "optimal-greedy,euclid-greedy,learned-greedy",
+                      "--model", str(tiny_model / "model.pt"), "--max-expansions", "30000", "--animate", "1",
+                      "--save", str(rrd), "--out", str(tmp_path / "r.json"), "--quiet"], tmp_path)
+    assert p.returncode == 0, p.stderr
+    reader, rows, timelines = _contents(rrd)
+    assert {"map", "search_step"} <= timelines
+    assert rows["/world/map"] == 4  # 2 envs x 2 maps
+    assert rows["/world/heuristic/optimal"] == 4 and rows["/world/heuristic/learned"] == 4
+    for m in ("optimal-greedy", "euclid-greedy", "learned-greedy"):
+        assert rows[f"/world/path/{m}"] == 4 and rows[f"/world/expanded/{m}"] == 4
+        assert rows[f"/world/search/{m}"] >= 2  # animated: frames on the search_step timeline
+        assert rows[f"/eval/forest/{m}/search_cost"] == 2
+    assert reader.blueprints()
+
+
+def test_report(tmp_path, tiny_model, data_dir):
+    rep = tmp_path / "rep"
+    out = tmp_path / "r.json"
+    p = _run("eval", ["--data-dir", str(data_dir), "--envs", "forest", "--limit", "3", "--model", str(tiny_model / "model.pt"),
+                      "--methods", "optimal-greedy,euclid-greedy,learned-greedy,euclid-astar", "--max-expansions", "30000",
+                      "--out", str(out), "--report", str(rep), "--quiet"], tmp_path)
+    assert p.returncode == 0, p.stderr
+    md = (rep / "report.md").read_text()
+    res = {r["method"]: r for r in json.loads(out.read_text())["results"]}
+    row = next(ln for ln in md.splitlines() if ln.startswith("| Forest |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[1].startswith(f"{res['optimal-greedy']['search_cost_mean']:,.0f} (252)")
+    assert cells[2].startswith(f"{res['euclid-greedy']['search_cost_mean']:,.0f} (9,205)")
+    assert "Table 1" in md and "Table 2" in md and "Versions:" in md and "Command:" in md
+    pngs = re.findall(r"\]\(([^)]+\.png)\)", md)
+    assert {"search_cost_per_map.png", "learning_curves.png", "best_worst_forest.png"} <= set(pngs)
+    for name in pngs:
+        img = np.asarray(Image.open(rep / name).convert("L"), float)
+        assert (rep / name).stat().st_size > 10_000 and img.std() > 5, name
