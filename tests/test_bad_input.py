@@ -19,10 +19,14 @@ from tkheur.training import TrainConfig, Trainer
 @pytest.fixture(scope="module")
 def ckpt_path(tmp_path_factory):
     d = tmp_path_factory.mktemp("ck")
-    os.environ.pop("TKHEUR_DATA", None)
-    t = Trainer(TrainConfig(steps=1, batch_size=1, val_maps=1, generated_maps=2, out=str(d), device="cpu", threads=1), say=lambda *_: None)
-    t.train_step()
-    t.save()
+    saved = os.environ.pop("TKHEUR_DATA", None)  # train on generated maps; put the variable back after
+    try:
+        t = Trainer(TrainConfig(steps=1, batch_size=1, val_maps=1, generated_maps=2, out=str(d), device="cpu", threads=1), say=lambda *_: None)
+        t.train_step()
+        t.save()
+    finally:
+        if saved is not None:
+            os.environ["TKHEUR_DATA"] = saved
     return d / "model.pt"
 
 

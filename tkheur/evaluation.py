@@ -240,10 +240,15 @@ def format_table(summary: Sequence[dict], methods: Sequence[Method], paper_colum
     for env in envs:
         first = by.get((env, methods[0].name))
         cells = [env, f"{first['n_solvable']}/{first['n_maps']}" if first else "-"]
-        for m in methods:
-            s = by.get((env, m.name))
+        def paper_of(m):
             col = paper_columns.get((env, m.name), m.paper_column)
-            p = paper.get((env, col), (math.nan, math.nan)) if col else (math.nan, math.nan)
+            return paper.get((env, col), (math.nan, math.nan)) if col else (math.nan, math.nan)
+
+        def with_paper(ours, theirs):
+            return ours + (f" ({_fmt(theirs)})" if not math.isnan(theirs) else "")
+
+        for m in methods:  # search cost columns
+            s = by.get((env, m.name))
             if s is None:
                 cells.append("-")
                 continue
@@ -252,15 +257,10 @@ def format_table(summary: Sequence[dict], methods: Sequence[Method], paper_colum
                 ours += f" / {_fmt(s['evaluated_mean'])}"
             if s["n_failed"]:
                 ours += f" [{s['n_failed']} failed]"
-            cells.append(ours + (f" ({_fmt(p[0])})" if not math.isnan(p[0]) else ""))
-        for m in methods:
+            cells.append(with_paper(ours, paper_of(m)[0]))
+        for m in methods:  # path quality columns
             s = by.get((env, m.name))
-            col = paper_columns.get((env, m.name), m.paper_column)
-            p = paper.get((env, col), (math.nan, math.nan)) if col else (math.nan, math.nan)
-            if s is None:
-                cells.append("-")
-                continue
-            cells.append(_fmt(s["path_quality_mean"], 1) + (f" ({_fmt(p[1])})" if not math.isnan(p[1]) else ""))
+            cells.append("-" if s is None else with_paper(_fmt(s["path_quality_mean"], 1), paper_of(m)[1]))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
