@@ -85,3 +85,12 @@ def test_eval_bad_input_one_line_error(tmp_path, args, needle):
     err_lines = [ln for ln in p.stderr.splitlines() if ln.startswith("eval: error")]
     assert len(err_lines) == 1
     assert not (tmp_path / "results.json").exists()
+
+
+def test_eval_cuda_without_cuda(tmp_path):
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    p = run_eval(["--device", "cuda", "--envs", "forest", "--limit", "1", "--out", str(tmp_path / "r.json")], tmp_path)
+    assert p.returncode == 2 and "--device: 'cuda'" in p.stderr and "Traceback" not in p.stderr

@@ -33,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", action="append", default=[], metavar="[ENV=]PATH",
                    help="checkpoint for learned-greedy; repeat for several envs. A bare PATH serves the env in its "
                         "config (or every env when it is the only one given)")
-    p.add_argument("--device", default="cpu", help="auto, cpu or cuda (default cpu)")
+    p.add_argument("--device", default="cpu", help="the CNN's device: auto, cpu or cuda (default cpu); Taichi runs on the CPU")
     p.add_argument("--out", default="results.json", help="where to write results (default results.json)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--animate", type=int, default=0, metavar="N",
@@ -71,8 +71,9 @@ def main(argv=None) -> int:
     if any(m.name == "learned-greedy" for m in methods) and not args.model:
         raise UsageError("--model: learned-greedy needs a checkpoint (--model DIR/model.pt)")
     root = data_dir(args.data_dir)
-    arch = runtime.init(args.device)
-    learned = load_models(args.model, envs, args.device) if args.model else {}
+    torch_dev = resolve_torch_device(args.device)
+    arch = runtime.init("cpu")  # the search and the BD sweeps are serial per map: the CPU is their device
+    learned = load_models(args.model, envs, torch_dev) if args.model else {}
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
     n_gen = args.generated if args.limit is None else min(args.limit, args.generated)
     if root is None:
@@ -123,7 +124,7 @@ def main(argv=None) -> int:
         data=str(root) if root else f"generated (seed {args.seed})",
         split=args.split if root else None,
         limit=args.limit,
-        device=arch,
+        device=f"taichi {arch}, torch {torch_dev}",
         tkheur_version=tkheur.__version__,
         python=platform.python_version(),
         machine=platform.machine(),
@@ -159,7 +160,7 @@ def load_models(specs, envs, device):
 
     def get(path):
         if path not in cache:
-            cache[path] = LearnedHeuristic(path, "cuda" if device == "cuda" else "cpu")
+            cache[path] = LearnedHeuristic(path, device)
         return cache[path]
 
     for spec in specs:
@@ -177,3 +178,14 @@ def load_models(specs, envs, device):
             raise UsageError(f"--model: {path} does not say which env it was trained on; pass ENV={path}")
         out.setdefault(h.env, h)
     return out
+
+
+def resolve_torch_device(device: str) -> str:
+    """The CNN's device for ``--device``: cuda needs torch to see a GPU; auto takes one if there is."""
+    import torch
+
+    if device == "cuda" and not torch.cuda.is_available():
+        raise UsageError("--device: 'cuda' was asked for but torch sees no CUDA device on this machine")
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    return device

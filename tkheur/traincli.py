@@ -83,7 +83,7 @@ def main(argv=None) -> int:
         cfg = saved
         check_config(cfg)
     check_writable(Path(cfg.out) / "model.pt", "--out")
-    runtime.init(cfg.device)
+    runtime.init("cpu")  # BD sweeps and A* are serial per map; the CPU runs them best. --device is torch's.
     print("config:", file=sys.stderr)
     for k, v in asdict(cfg).items():
         print(f"  {k} = {v!r}", file=sys.stderr)

@@ -58,7 +58,7 @@ class TrainConfig:
     seed: int = 0
     """Seed of the map sampling, the targets, the placements and the weights."""
     device: str = "auto"
-    """Torch and Taichi device: auto, cpu or cuda."""
+    """Torch device for the CNN: auto, cpu or cuda (the Taichi kernels run on the CPU)."""
     out: str = "runs/forest"
     """Folder for model.pt, metrics.csv and the default recording."""
     data_dir: Optional[str] = None
