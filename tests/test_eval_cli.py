@@ -8,7 +8,7 @@ import pytest
 
 from tkheur.evaluation import METHODS
 
-CLASSICAL = [m for m in METHODS if m != "learned-greedy"]
+CLASSICAL = [m for m in METHODS if not METHODS[m].heuristic.startswith("learned")]
 
 ROW_KEYS = {"env", "method", "n_maps", "n_solved", "n_failed", "search_cost_mean", "evaluated_mean", "path_quality_mean", "time_ms_median"}
 

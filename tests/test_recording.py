@@ -81,3 +81,20 @@ def test_report(tmp_path, tiny_model, data_dir):
     for name in pngs:
         img = np.asarray(Image.open(rep / name).convert("L"), float)
         assert (rep / name).stat().st_size > 10_000 and img.std() > 5, name
+
+
+def test_eval_models_per_target(tmp_path, tiny_model):
+    """Table 1: one model per target for the same env, each as its own method."""
+    sparse = tmp_path / "sparse"
+    p = _run("train", ["--env", "forest", "--target", "sparse", "--steps", "2", "--batch-size", "2", "--val-maps", "2",
+                       "--eval-every", "2", "--generated-maps", "6", "--device", "cpu", "--out", str(sparse)], tmp_path)
+    assert p.returncode == 0, p.stderr
+    out = tmp_path / "r.json"
+    args = ["--envs", "forest", "--limit", "2", "--max-expansions", "20000", "--out", str(out), "--quiet",
+            "--model", f"forest={tiny_model / 'model.pt'}", "--model", f"forest={sparse / 'model.pt'}"]
+    p = _run("eval", args + ["--methods", "optimal-greedy,learned-bd-greedy,learned-sparse-greedy"], tmp_path)
+    assert p.returncode == 0, p.stderr
+    methods = {r["method"] for r in json.loads(out.read_text())["results"]}
+    assert {"learned-bd-greedy", "learned-sparse-greedy"} <= methods
+    p = _run("eval", args + ["--methods", "learned-sparse-td-greedy"], tmp_path)
+    assert p.returncode == 2 and "--target sparse-td" in p.stderr

@@ -68,12 +68,13 @@ def main(argv=None) -> int:
             import matplotlib  # noqa: F401
         except ImportError:
             raise UsageError("--report: needs matplotlib (pip install -e .[report])") from None
-    if any(m.name == "learned-greedy" for m in methods) and not args.model:
+    if any(m.heuristic.startswith("learned") for m in methods) and not args.model:
         raise UsageError("--model: learned-greedy needs a checkpoint (--model DIR/model.pt)")
     root = data_dir(args.data_dir)
     torch_dev = resolve_torch_device(args.device)
     arch = runtime.init("cpu")  # the search and the BD sweeps are serial per map: the CPU is their device
-    learned = load_models(args.model, envs, torch_dev) if args.model else {}
+    models = load_models(args.model, envs, torch_dev) if args.model else {}
+    learned = {env: hs[0] for env, hs in models.items()}  # learned-greedy: the first model of each env
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
     n_gen = args.generated if args.limit is None else min(args.limit, args.generated)
     if root is None:
@@ -105,7 +106,10 @@ def main(argv=None) -> int:
         else:
             maps = generate_maps(env, n_gen, seed=args.seed)
             names = [f"generated-{args.seed}-{i}" for i in range(n_gen)]
-        providers = {"learned": learned[env]} if env in learned else {}
+        providers = {}
+        for h in reversed(models.get(env, [])):  # the first model given wins
+            providers["learned"] = h
+            providers[f"learned-{h.target}"] = h
         rows += evaluate_maps(
             env, maps, names, methods, start, goal, not args.no_corner_cutting, args.max_expansions, providers,
             progress=not args.quiet, trace_limit=1_000_000 if rr is not None else 0, on_map=on_map if rr is not None else None,
@@ -129,7 +133,7 @@ def main(argv=None) -> int:
         python=platform.python_version(),
         machine=platform.machine(),
         wall_s=round(time.perf_counter() - t0, 2),
-        models={env: {"path": h.path, "target": h.target, "step": h.step, "trained_env": h.env} for env, h in learned.items()},
+        models={env: [{"path": h.path, "target": h.target, "step": h.step, "trained_env": h.env} for h in hs] for env, hs in models.items()},
     )
     results = {"protocol": protocol, "results": summary, "maps": [r._asdict() for r in rows]}
     atomic_write_json(out, results)
@@ -138,7 +142,7 @@ def main(argv=None) -> int:
     print(format_table(summary, methods, paper_cols))
     if learned:
         print()
-        print(format_timing([s for s in summary if s["method"] in ("learned-greedy", "euclid-greedy", "euclid-astar")]))
+        print(format_timing([s for s in summary if s["method"].startswith("learned") or s["method"] in ("euclid-greedy", "euclid-astar")]))
     unsolv = {s["env"]: s["n_maps"] - s["n_solvable"] for s in summary}
     if any(unsolv.values()):
         print("unsolvable maps (left out of the means): " + ", ".join(f"{e} {n}" for e, n in unsolv.items() if n))
@@ -146,17 +150,23 @@ def main(argv=None) -> int:
     if args.report:
         from tkheur.report import write_report
 
-        path = write_report(args.report, results, learned, args.train_csv, sys.argv, maps_source=(root, args))
+        curves = [f"{h.env} {h.target}={Path(h.path).parent / 'metrics.csv'}" for hs in models.values() for h in hs
+                  if (Path(h.path).parent / "metrics.csv").exists()]
+        path = write_report(args.report, results, learned, list(dict.fromkeys(curves)) + args.train_csv, sys.argv, maps_source=(root, args))
         print(f"report written to {path}")
     return 0
 
 
 def load_models(specs, envs, device):
-    """Map each env to a LearnedHeuristic from ``--model [ENV=]PATH`` flags."""
+    """Map each env to its LearnedHeuristics, in flag order, from ``--model [ENV=]PATH`` flags."""
     from tkheur.learned import LearnedHeuristic
 
     out, bare = {}, []
     cache = {}
+
+    def add(env, h):
+        if h not in out.setdefault(env, []):
+            out[env].append(h)
 
     def get(path):
         if path not in cache:
@@ -166,17 +176,17 @@ def load_models(specs, envs, device):
     for spec in specs:
         env, sep, path = spec.partition("=")
         if sep and env in ENVS:
-            out[env] = get(path)
+            add(env, get(path))
         else:
             bare.append(spec)
     if len(bare) == 1 and not out:
         h = get(bare[0])
-        return {env: h for env in envs}
+        return {env: [h] for env in envs}
     for path in bare:
         h = get(path)
         if h.env not in ENVS:
             raise UsageError(f"--model: {path} does not say which env it was trained on; pass ENV={path}")
-        out.setdefault(h.env, h)
+        add(h.env, h)
     return out
 
 

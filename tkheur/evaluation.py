@@ -43,6 +43,9 @@ METHODS: Dict[str, Method] = {
         Method("octile-astar", "astar", "octile", True, None),
         Method("dijkstra", "dijkstra", "zero", True, None),
         Method("learned-greedy", "greedy", "learned", True, None),
+        Method("learned-bd-greedy", "greedy", "learned-bd", True, "learned_bd_greedy"),
+        Method("learned-sparse-greedy", "greedy", "learned-sparse", True, "learned_sparse_greedy"),
+        Method("learned-sparse-td-greedy", "greedy", "learned-sparse-td", True, "learned_sparse_td_greedy"),
     )
 }
 DEFAULT_METHODS = ("optimal-greedy", "euclid-greedy", "euclid-greedy-noreopen", "euclid-astar")
@@ -143,8 +146,9 @@ def evaluate_maps(
                 h, timing = providers[m.heuristic](free, s, g)
                 f_ms, c_ms = timing.features_ms, timing.cnn_ms
                 h_ms = f_ms + c_ms
-            elif m.heuristic == "learned":
-                raise ValueError(f"--model: no model for env {env} (learned-greedy needs one)")
+            elif m.heuristic.startswith("learned"):
+                what = "a model" if m.heuristic == "learned" else f"a model trained with --target {m.heuristic[len('learned-'):]}"
+                raise ValueError(f"--model: no model for env {env} ({m.name} needs {what})")
             elif m.heuristic in ("euclid", "octile", "zero"):
                 h, h_ms = m.heuristic, 0.0  # computed on the fly inside the search kernel
             else:

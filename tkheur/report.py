@@ -52,8 +52,10 @@ def table_rows(results: dict, learned_targets: dict):
         target = learned_targets.get(env)
         for t in ("bd", "sparse", "sparse_td"):
             p = paper.get((env, f"learned_{t}_greedy"), (math.nan, math.nan))
-            mine = r is not None and target is not None and target.replace("-", "_") == t
-            cols[f"learned_{t}"] = (r["search_cost_mean"] if mine else math.nan, r["path_quality_mean"] if mine else math.nan,
+            own = by.get((env, f"learned-{t.replace('_', '-')}-greedy"))  # a method run for this target
+            if own is None and r is not None and target is not None and target.replace("-", "_") == t:
+                own = r  # learned-greedy's model has this target
+            cols[f"learned_{t}"] = (own["search_cost_mean"] if own else math.nan, own["path_quality_mean"] if own else math.nan,
                                     math.nan, p[0], p[1])
         out[env] = cols
     return out
@@ -198,10 +200,6 @@ def write_report(dirname, results: dict, learned: dict, extra_csvs, argv, maps_s
     rows = table_rows(results, learned_targets)
     figures = [fig_search_cost_per_map(results, out)]
     csvs = {}
-    for env, h in learned.items():
-        p = Path(h.path).parent / "metrics.csv"
-        if p.exists():
-            csvs.setdefault(f"{h.env or env} {h.target}", p)
     for spec in extra_csvs:
         label, sep, path = spec.partition("=")
         csvs[label if sep else Path(spec).parent.name] = Path(path if sep else spec)
