@@ -4,8 +4,8 @@ Every kernel takes arrays and returns nothing: the caller allocates the outputs 
 torch tensors, contiguous). Kernel factories are cached on frozen configs. ``ti.init`` is never
 called here; see ``tkheur.runtime``.
 
-Do not add ``from __future__ import annotations`` to modules in this package: it breaks Taichi's
-annotation parsing.
+Do not turn on postponed evaluation of annotations (PEP 563) in this package's modules: it breaks
+Taichi's annotation parsing.
 """
 import os
 
