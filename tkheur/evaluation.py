@@ -155,13 +155,15 @@ def evaluate_maps(
                 h = heuristic_map(free, g, m.heuristic, corner_cutting)
                 h_ms = (time.perf_counter() - t0) * 1e3
             t1 = time.perf_counter()
-            res = run_search(free, s, g, PLANNERS[m.planner], h, m.reopen, corner_cutting, max_expansions)
+            if trace_limit and on_map is not None:  # the same search, also writing its expansion order
+                res, outcome.orders[m.name] = trace_search(free, s, g, PLANNERS[m.planner], h, m.reopen, corner_cutting,
+                                                           max_expansions, trace_limit)
+            else:
+                res = run_search(free, s, g, PLANNERS[m.planner], h, m.reopen, corner_cutting, max_expansions)
             t_ms = (time.perf_counter() - t1) * 1e3
             if m.heuristic in providers:
                 outcome.heuristics[m.heuristic] = h
             outcome.results[m.name] = res
-            if trace_limit and on_map is not None:
-                outcome.orders[m.name] = trace_search(free, s, g, PLANNERS[m.planner], h, m.reopen, corner_cutting, max_expansions, trace_limit)[1]
             rows.append(MapRow(env, name, m.name, solvable, res.found, res.expanded, res.evaluated, res.cost, t_ms, h_ms, opt, f_ms, c_ms))
         if on_map is not None:
             on_map(outcome)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tkheur.evaluation import default_query, paper_tables
+from tkheur.evaluation import METHODS, default_query, format_timing, paper_tables
 from tkheur.io import atomic_write_bytes, atomic_write_text
 
 ENV_TITLES = {
@@ -45,7 +45,7 @@ def table_rows(results: dict, learned_targets: dict):
         cols = {}
         for col, method in (("optimal", "optimal-greedy"), ("euclid", "euclid-greedy"), ("astar", "euclid-astar")):
             r = by.get((env, method))
-            p = paper.get((env, f"{method.split('-')[0]}_{method.split('-')[1]}"), (math.nan, math.nan))
+            p = paper.get((env, METHODS[method].paper_column), (math.nan, math.nan))
             cols[col] = (r["search_cost_mean"] if r else math.nan, r["path_quality_mean"] if r else math.nan,
                          r["evaluated_mean"] if r else math.nan, p[0], p[1])
         r = by.get((env, "learned-greedy"))
@@ -253,14 +253,13 @@ def write_report(dirname, results: dict, learned: dict, extra_csvs, argv, maps_s
         "",
         format_table1(rows),
         "",
-        "## Timing (medians per map, ms)",
+        "## Timing (medians per map)",
         "",
-        "| env | method | features | CNN | search |",
-        "|---|---|---|---|---|",
+        format_timing(results["results"]),
+        "",
+        "## Figures",
+        "",
     ]
-    for r in results["results"]:
-        md.append(f"| {r['env']} | {r['method']} | {_fmt(r.get('features_ms_median'), 2)} | {_fmt(r.get('cnn_ms_median'), 2)} | {_fmt(r.get('search_ms_median'), 2)} |")
-    md += ["", "## Figures", ""]
     for f in figures:
         md += [f"![{f.stem}]({f.name})", ""]
     md += ["## Protocol", "", "```", *(f"{k}: {v}" for k, v in proto.items() if k != "models"), "```", ""]

@@ -14,7 +14,7 @@ from typing import List, NamedTuple
 import numpy as np
 
 from tkheur.fields import cost_to_go_batch, td_sweep
-from tkheur.planning import MODE_ASTAR, path_cost, run_search
+from tkheur.planning import MODE_ASTAR, run_search
 
 TARGETS = ("bd", "sparse", "sparse-td")
 
@@ -27,7 +27,7 @@ class Batch(NamedTuple):
     goals: np.ndarray  # int (B, 2)
     target: np.ndarray  # float32, cells; 0 where the mask is 0
     mask: np.ndarray  # bool
-    paths: List[np.ndarray]  # (K_i, 2) per map; for bd, the greedy-optimal path start -> goal
+    paths: List[np.ndarray]  # (K_i, 2) per map for sparse targets; empty for bd (no path is searched)
 
 
 def _free_cells(free: np.ndarray) -> np.ndarray:
@@ -65,13 +65,10 @@ def bd_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=True) 
     ctg = cost_to_go_batch(free, goals, corner_cutting)  # (B, H, W)
     mask = np.isfinite(ctg)
     starts = np.empty_like(goals)
-    paths = []
     for b in range(B):
         reach = np.argwhere(mask[b])
         starts[b] = reach[rng.integers(len(reach))]
-        res = run_search(free[b], tuple(starts[b]), tuple(goals[b]), 2, ctg[b].astype(np.float64), True, corner_cutting)
-        paths.append(res.path)
-    return Batch(free, starts, goals, np.where(mask, ctg, 0.0).astype(np.float32), mask, paths)
+    return Batch(free, starts, goals, np.where(mask, ctg, 0.0).astype(np.float32), mask, [])
 
 
 def sparse_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=True) -> Batch:
@@ -109,4 +106,4 @@ def td_targets(pred_cells: np.ndarray, batch: Batch, steps: int = 3, corner_cutt
     return np.where(m, h, 0.0).astype(np.float32), m
 
 
-__all__ = ["Batch", "TARGETS", "bd_targets", "sparse_targets", "make_targets", "td_targets", "path_cost_to_go", "sample_path", "path_cost"]
+__all__ = ["Batch", "TARGETS", "bd_targets", "sparse_targets", "make_targets", "td_targets", "path_cost_to_go", "sample_path"]

@@ -254,9 +254,10 @@ class Trainer:
             e.copy_(b)  # BatchNorm statistics follow the training model
 
     def state(self) -> dict:
+        extra = {"model_train": self.model.state_dict()} if self.ema_model is not None else {}
         return {
             "model": self.eval_model.state_dict(),
-            "model_train": self.model.state_dict(),
+            **extra,
             "model_config": self.model.cfg.to_dict(),
             "optimizer": self.opt.state_dict(),
             "step": self.step,
@@ -407,7 +408,13 @@ class Trainer:
         recording.log_field(rr, "world/target", np.where(batch.mask[0], batch.target[0], np.nan), colormap="turbo")
         rr.log("world/mask", rr.AnnotationContext([(0, "no target", (0, 0, 0, 0)), (1, "target", (214, 39, 40))]), static=True)
         rr.log("world/mask", rr.SegmentationImage(batch.mask[0].astype(np.uint8)))
-        recording.log_path(rr, "world/path/target", batch.paths[0], f"{self.cfg.target} path", recording.METHOD_COLORS["target"])
+        if batch.paths:
+            path, label = batch.paths[0], f"{self.cfg.target} path"
+        else:  # bd searches no path per step; the recording shows the optimal greedy path on its target
+            h = np.where(batch.mask[0], batch.target[0], np.inf).astype(np.float64)
+            path = run_search(batch.free[0], tuple(batch.starts[0]), tuple(batch.goals[0]), MODE_GREEDY, h, True, self.cfg.corner_cutting).path
+            label = "optimal path to the bd goal"
+        recording.log_path(rr, "world/path/target", path, label, recording.METHOD_COLORS["target"])
         recording.log_endpoints(rr, batch.starts[0], batch.goals[0])
 
     # ---- the loop
