@@ -52,3 +52,31 @@ def current_arch() -> str:
     """The Taichi arch of this process as "cuda" or "cpu"."""
     arch = impl.current_cfg().arch
     return "cuda" if arch == ti.cuda else "cpu"
+
+
+def machine_info() -> dict:
+    """What ran this: CPU model, core count, OS and torch version (for checkpoints and model cards)."""
+    import os
+    import platform
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), cpu)
+    except OSError:
+        pass
+    try:
+        import torch
+
+        tv = str(torch.__version__)
+    except ImportError:  # pragma: no cover - torch is a dependency
+        tv = None
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return {"cpu": cpu, "cores": cores, "system": f"{platform.system()} {platform.machine()}", "torch": tv}
+
+
+def describe_machine(info: dict) -> str:
+    """One line for a :func:`machine_info` dict, e.g. ``CPU, 2 cores (Intel ...), Linux x86_64, torch 2.13.0``."""
+    dev = info.get("torch_device", "cpu")
+    head = f"CPU, {info.get('cores')} cores" if str(dev).startswith("cpu") else f"torch on {dev}, host CPU {info.get('cores')} cores"
+    return f"{head} ({info.get('cpu')}), {info.get('system')}, torch {info.get('torch')}"

@@ -71,27 +71,46 @@ def bd_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=True) 
     return Batch(free, starts, goals, np.where(mask, ctg, 0.0).astype(np.float32), mask, [])
 
 
-def sparse_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=True) -> Batch:
-    """Sparse targets: the cost-to-go along one A* path per map; mask = the path."""
+def sparse_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=True, paths: int = 1) -> Batch:
+    """Sparse targets: the cost-to-go along A* paths; mask = the paths.
+
+    The first path of each map joins a random start and goal (the paper's one path per map);
+    ``paths - 1`` more A* paths join further random starts to the same goal, so that the map has
+    more labelled cells without any whole-map search. Where paths overlap their values agree
+    (each is exact cost-to-go, since A* with the octile heuristic is optimal).
+    """
+    if paths < 1:
+        raise ValueError(f"paths: must be >= 1, got {paths}")
     B, H, W = free.shape
     target = np.zeros((B, H, W), np.float32)
     mask = np.zeros((B, H, W), bool)
-    starts, goals, paths = np.empty((B, 2), np.int64), np.empty((B, 2), np.int64), []
+    starts, goals, out_paths = np.empty((B, 2), np.int64), np.empty((B, 2), np.int64), []
     for b in range(B):
         s, g, path = sample_path(free[b], rng, corner_cutting)
         starts[b], goals[b] = s, g
-        target[b, path[:, 0], path[:, 1]] = path_cost_to_go(path)
-        mask[b, path[:, 0], path[:, 1]] = True
-        paths.append(path)
-    return Batch(free, starts, goals, target, mask, paths)
+        found = [path]
+        if paths > 1:
+            cells = _free_cells(free[b])
+            for i in rng.choice(len(cells), size=paths - 1):
+                s2 = tuple(int(x) for x in cells[i])
+                if s2 == g or mask[b, s2[0], s2[1]]:
+                    continue
+                res = run_search(free[b], s2, g, MODE_ASTAR, "octile", True, corner_cutting)
+                if res.found:
+                    found.append(res.path)
+        for p in found:
+            target[b, p[:, 0], p[:, 1]] = path_cost_to_go(p)
+            mask[b, p[:, 0], p[:, 1]] = True
+        out_paths.append(path)
+    return Batch(free, starts, goals, target, mask, out_paths)
 
 
-def make_targets(kind: str, free: np.ndarray, rng: np.random.Generator, corner_cutting=True) -> Batch:
-    """Targets of ``kind`` ("bd", "sparse" or "sparse-td") for B maps."""
+def make_targets(kind: str, free: np.ndarray, rng: np.random.Generator, corner_cutting=True, paths: int = 1) -> Batch:
+    """Targets of ``kind`` ("bd", "sparse" or "sparse-td") for B maps; ``paths`` A* paths per map for sparse."""
     if kind == "bd":
         return bd_targets(free, rng, corner_cutting)
     if kind in ("sparse", "sparse-td"):
-        return sparse_targets(free, rng, corner_cutting)
+        return sparse_targets(free, rng, corner_cutting, paths)
     raise ValueError(f"target: unknown target {kind!r}; choose from {', '.join(TARGETS)}")
 
 

@@ -71,6 +71,8 @@ class TrainConfig:
     """The CNN predicts cost-to-go / target_scale (cells)."""
     residual: bool = True
     """Add the goal-distance feature to the CNN's output (it learns the detour over the straight line)."""
+    sparse_paths: int = 1
+    """A* paths per map for sparse targets, all to the map's one goal (the paper's 1)."""
     td_steps: int = 3
     """TD sweeps for sparse-td (the paper's 3)."""
     td_lambda: float = 0.001
@@ -109,7 +111,7 @@ def check_config(cfg: TrainConfig) -> None:
         raise ValueError(f"--env: unknown environment {cfg.env!r}; choose from {', '.join(ENVS)}")
     if cfg.target not in TARGETS:
         raise ValueError(f"--target: unknown target {cfg.target!r}; choose from {', '.join(TARGETS)}")
-    for name in ("steps", "batch_size", "eval_every", "ckpt_every", "log_every", "val_maps", "generated_maps"):
+    for name in ("steps", "batch_size", "sparse_paths", "eval_every", "ckpt_every", "log_every", "val_maps", "generated_maps"):
         v = getattr(cfg, name)
         if not isinstance(v, int) or v < 1:
             raise ValueError(f"--{name.replace('_', '-')}: must be a positive integer, got {v!r}")
@@ -192,6 +194,7 @@ class Trainer:
         self.cfg, self.rr, self.say = cfg, rr, say
         self.out = Path(cfg.out)
         self.device = torch_device(cfg.device)
+        self.machine = {**runtime.machine_info(), "torch_device": str(self.device)}
         if cfg.threads:
             torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
@@ -264,6 +267,7 @@ class Trainer:
             "rng": {"numpy": self.rng.bit_generator.state, "torch": torch.get_rng_state()},
             "config": asdict(self.cfg),
             "metrics": self.metrics[-1] if self.metrics else {},
+            "machine": self.machine,
         }
 
     def save(self) -> Path:
@@ -311,7 +315,7 @@ class Trainer:
         t0 = time.perf_counter()
         idx = self.rng.choice(len(self.pool), cfg.batch_size, replace=len(self.pool) < cfg.batch_size)
         free = np.stack([self.pool[i] for i in idx])
-        batch = make_targets(cfg.target, free, self.rng, cfg.corner_cutting)
+        batch = make_targets(cfg.target, free, self.rng, cfg.corner_cutting, cfg.sparse_paths)
         t1 = time.perf_counter()
         offsets = random_offsets(self.rng, cfg.batch_size, self.shape, self.canvas)
         x = features(free, batch.goals, offsets, self.canvas)
