@@ -2,7 +2,11 @@
 
 A checkpoint holds ``format`` ("tkheur-checkpoint"), ``format_version``, ``model`` (state dict),
 ``model_config``, ``optimizer``, ``step``, ``rng`` and ``config`` (the full training config), plus
-``metrics``. Eval rebuilds the model from the checkpoint alone.
+``metrics`` and ``machine``. Eval rebuilds the model from the checkpoint alone.
+
+A *shipped* checkpoint (``tkheur.zoo``, the files under ``models/``) has ``shipped`` set and no
+optimizer or rng state: it evaluates but does not resume. Its weights may be float16; loading
+casts them into the float32 model.
 """
 import io
 import warnings
@@ -16,6 +20,7 @@ from tkheur.model import HeuristicNet, ModelConfig
 FORMAT = "tkheur-checkpoint"
 FORMAT_VERSION = 1
 REQUIRED = ("model", "model_config", "optimizer", "step", "rng", "config")
+REQUIRED_SHIPPED = ("model", "model_config", "step", "config")
 
 
 class CheckpointError(ValueError):
@@ -50,7 +55,7 @@ def load_checkpoint(path) -> dict:
     v = ckpt.get("format_version")
     if not isinstance(v, int) or v > FORMAT_VERSION:
         raise CheckpointError(f"{p}: checkpoint format version {v} is newer than this tkheur reads ({FORMAT_VERSION}); upgrade tkheur")
-    missing = [k for k in REQUIRED if k not in ckpt]
+    missing = [k for k in (REQUIRED_SHIPPED if ckpt.get("shipped") else REQUIRED) if k not in ckpt]
     if missing:
         raise CheckpointError(f"{p}: checkpoint lacks {', '.join(missing)}")
     return ckpt
@@ -61,7 +66,7 @@ def build_model(ckpt: dict, path="checkpoint") -> HeuristicNet:
     try:
         cfg = ModelConfig.from_dict(ckpt["model_config"])
         model = HeuristicNet(cfg)
-        model.load_state_dict(ckpt["model"], strict=True)
+        model.load_state_dict(ckpt["model"], strict=True)  # copies (and casts float16) into the float32 model
     except (TypeError, ValueError, RuntimeError, KeyError) as e:
         first = str(e).splitlines()[0][:160]
         raise CheckpointError(f"{path}: checkpoint does not match this architecture ({first})") from None

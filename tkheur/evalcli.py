@@ -33,12 +33,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", action="append", default=[], metavar="[ENV=]PATH",
                    help="checkpoint for learned-greedy; repeat for several envs. A bare PATH serves the env in its "
                         "config (or every env when it is the only one given)")
+    p.add_argument("--models-dir", help="shipped models used when no --model is given (default: $TKHEUR_MODELS or models/)")
     p.add_argument("--device", default="cpu", help="the CNN's device: auto, cpu or cuda (default cpu); Taichi runs on the CPU")
     p.add_argument("--out", default="results.json", help="where to write results (default results.json)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--animate", type=int, default=0, metavar="N",
                    help="record the search step by step (search_step timeline) for the first N maps of each env")
-    p.add_argument("--report", metavar="DIR", help="write DIR/report.md with PNG figures (needs matplotlib: pip install -e .[report])")
+    p.add_argument("--report", metavar="DIR|FILE.md",
+                   help="write DIR/report.md (or FILE.md, figures in <file>_figures/) with PNG figures; needs matplotlib (pip install -e .[report])")
+    p.add_argument("--notes", metavar="FILE", help="Markdown appended to the report as its discussion")
     p.add_argument("--train-csv", action="append", default=[], metavar="[LABEL=]PATH",
                    help="extra training metrics.csv files for the report's learning curves (the models' own are found)")
     recording.add_args(p)
@@ -63,19 +66,38 @@ def main(argv=None) -> int:
     if args.animate < 0:
         raise UsageError(f"--animate: must be >= 0, got {args.animate}")
     if args.report:
-        check_writable(Path(args.report) / "report.md", "--report")
+        from tkheur.report import report_paths
+
+        check_writable(report_paths(args.report)[0], "--report")
+        if args.notes and not Path(args.notes).is_file():
+            raise UsageError(f"--notes: {args.notes} is not a file")
         try:
             import matplotlib  # noqa: F401
         except ImportError:
             raise UsageError("--report: needs matplotlib (pip install -e .[report])") from None
-    if any(m.heuristic.startswith("learned") for m in methods) and not args.model:
-        raise UsageError("--model: learned-greedy needs a checkpoint (--model DIR/model.pt)")
     root = data_dir(args.data_dir)
     torch_dev = resolve_torch_device(args.device)
     arch = runtime.init("cpu")  # the search and the BD sweeps are serial per map: the CPU is their device
-    models = load_models(args.model, envs, torch_dev) if args.model else {}
-    learned = {env: hs[0] for env, hs in models.items()}  # learned-greedy: the first model of each env
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
+    models = load_models(args.model, envs, torch_dev) if args.model else {}
+    env_providers = {env: providers_of(hs) for env, hs in models.items()}
+    wanted = [m.heuristic for m in methods if m.heuristic.startswith("learned")]
+    if wanted and not args.model:  # the shipped models of each env
+        from tkheur import zoo
+
+        mdir = zoo.models_dir(args.models_dir)
+        env_providers = zoo.load_shipped(mdir, envs, wanted, torch_dev)
+        for m in methods:
+            if not m.heuristic.startswith("learned"):
+                continue
+            have = [e for e in envs if m.heuristic in env_providers.get(e, {})]
+            if not have:
+                raise UsageError(f"--model: no shipped model in {mdir} for {m.name} (target "
+                                 f"{zoo.TARGET_OF_PROVIDER[m.heuristic]}); train one or pass --model PATH")
+            if len(have) < len(envs):
+                say(f"eval: {m.name}: no shipped model for {', '.join(e for e in envs if e not in have)}; left out there")
+        models = {env: list(dict.fromkeys(p.values())) for env, p in env_providers.items()}
+    learned = {env: p["learned"] for env, p in env_providers.items() if "learned" in p}  # learned-greedy's model
     n_gen = args.generated if args.limit is None else min(args.limit, args.generated)
     if root is None:
         say(f"eval: no --data-dir or $TKHEUR_DATA: evaluating {n_gen} generated maps per env (seed {args.seed})")
@@ -106,12 +128,10 @@ def main(argv=None) -> int:
         else:
             maps = generate_maps(env, n_gen, seed=args.seed)
             names = [f"generated-{args.seed}-{i}" for i in range(n_gen)]
-        providers = {}
-        for h in reversed(models.get(env, [])):  # the first model given wins
-            providers["learned"] = h
-            providers[f"learned-{h.target}"] = h
+        providers = env_providers.get(env, {})
+        env_methods = [m for m in methods if not m.heuristic.startswith("learned") or m.heuristic in providers or args.model]
         rows += evaluate_maps(
-            env, maps, names, methods, start, goal, not args.no_corner_cutting, args.max_expansions, providers,
+            env, maps, names, env_methods, start, goal, not args.no_corner_cutting, args.max_expansions, providers,
             progress=not args.quiet, trace_limit=1_000_000 if rr is not None else 0, on_map=on_map if rr is not None else None,
         )
     summary = summarize(rows)
@@ -150,9 +170,9 @@ def main(argv=None) -> int:
     if args.report:
         from tkheur.report import write_report
 
-        curves = [f"{h.env} {h.target}={Path(h.path).parent / 'metrics.csv'}" for hs in models.values() for h in hs
-                  if (Path(h.path).parent / "metrics.csv").exists()]
-        path = write_report(args.report, results, learned, list(dict.fromkeys(curves)) + args.train_csv, sys.argv, maps_source=(root, args))
+        curves = [f"{h.env} {h.target}={c}" for hs in models.values() for h in hs for c in [metrics_csv_of(h.path)] if c]
+        path = write_report(args.report, results, learned, list(dict.fromkeys(curves)) + args.train_csv, sys.argv, maps_source=(root, args),
+                            notes=Path(args.notes).read_text() if args.notes else None)
         print(f"report written to {path}")
     return 0
 
@@ -188,6 +208,24 @@ def load_models(specs, envs, device):
             raise UsageError(f"--model: {path} does not say which env it was trained on; pass ENV={path}")
         add(h.env, h)
     return out
+
+
+def metrics_csv_of(path):
+    """The training metrics of a checkpoint: ``<run>/metrics.csv`` beside model.pt, or ``<name>.csv`` beside a shipped model."""
+    p = Path(path)
+    for c in (p.with_suffix(".csv"), p.parent / "metrics.csv"):
+        if c.exists():
+            return c
+    return None
+
+
+def providers_of(models) -> dict:
+    """Heuristic providers of one env's models: ``learned`` is the first, ``learned-<target>`` the first of each target."""
+    providers = {}
+    for h in reversed(models):  # the first model given wins
+        providers["learned"] = h
+        providers[f"learned-{h.target}"] = h
+    return providers
 
 
 def resolve_torch_device(device: str) -> str:

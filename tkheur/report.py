@@ -16,6 +16,7 @@ import numpy as np
 
 from tkheur.evaluation import METHODS, default_query, format_timing, paper_tables
 from tkheur.io import atomic_write_bytes, atomic_write_text
+from tkheur.runtime import describe_machine, machine_info
 
 ENV_TITLES = {
     "shifting_gaps": "Shifting gap", "bugtrap_forest": "Bugtrap and Forest", "forest": "Forest",
@@ -189,12 +190,49 @@ def fig_best_worst(env, picks, out: Path):
     return path
 
 
-def write_report(dirname, results: dict, learned: dict, extra_csvs, argv, maps_source) -> Path:
-    """Write DIR/report.md and its PNGs; return the report's path."""
+def report_paths(target):
+    """(report file, figures folder) of ``--report``: DIR gives DIR/report.md and DIR; FILE.md gives
+    FILE.md and <file>_figures/ beside it."""
+    t = Path(target)
+    if t.suffix.lower() == ".md":
+        return t, t.parent / f"{t.stem.lower()}_figures"
+    return t / "report.md", t
+
+
+def format_targets(rows) -> str:
+    """The issue's targets per env: learned(sparse) / optimal-greedy search cost against the paper's
+    ratio and 1.3, and path length against 1.1x optimal."""
+    head = ("| env | ours: Sparse / Optimal | paper: Sparse / Optimal | at most the paper's | at most 1.3 | path / optimal path | within 1.1x |\n"
+            "|---|---|---|---|---|---|---|")
+    lines = [head]
+    ok = lambda b: "yes" if b else "no"  # noqa: E731
+    for env, c in rows.items():
+        o, lr = c["optimal"], c["learned_sparse"]
+        if math.isnan(lr[0]) or math.isnan(o[0]):
+            continue
+        ours, paper = lr[0] / o[0], lr[3] / o[3] if o[3] else math.nan
+        pq = lr[1] / o[1]
+        lines.append(f"| {ENV_TITLES.get(env, env)} | {ours:.2f} | {paper:.2f} | {ok(ours <= paper)} | {ok(ours <= 1.3)} | {pq:.3f} | {ok(pq <= 1.1)} |")
+    return "\n".join(lines)
+
+
+def format_models(models: dict) -> str:
+    """The checkpoints behind the learned columns (paths relative to the working folder when inside it)."""
+    lines = ["| env | model | target | steps |", "|---|---|---|---|"]
+    for env, ms in models.items():
+        for m in ms:
+            p = Path(m["path"]).resolve()
+            shown = p.relative_to(Path.cwd().resolve()) if Path.cwd().resolve() in p.parents else p
+            lines.append(f"| {env} | `{shown}` | {m['target']} | {m['step']} |")
+    return "\n".join(lines)
+
+
+def write_report(target, results: dict, learned: dict, extra_csvs, argv, maps_source, notes=None) -> Path:
+    """Write the report (DIR/report.md, or FILE.md) and its PNGs; return the report's path."""
     from tkheur.maps import data_dir, dataset_files, load_map
     from tkheur.planning import MODE_GREEDY, run_search
 
-    out = Path(dirname)
+    report_file, out = report_paths(target)
     out.mkdir(parents=True, exist_ok=True)
     learned_targets = {env: h.target for env, h in learned.items()}
     rows = table_rows(results, learned_targets)
@@ -232,12 +270,13 @@ def write_report(dirname, results: dict, learned: dict, extra_csvs, argv, maps_s
             picks.append((f"{kind} ({name})", free, hl, paths))
         figures.append(fig_best_worst(env, picks, out))
     proto = results["protocol"]
+    rel = lambda f: Path(f).relative_to(report_file.parent).as_posix() if report_file.parent in Path(f).parents else Path(f).name  # noqa: E731
     md = [
-        "# tkheur results report",
+        "# tkheur results" if report_file.name != "report.md" else "# tkheur results report",
         "",
         f"Command: `{' '.join(shlex.quote(a) for a in ['python', '-m', 'eval', *argv[1:]])}`",
         "",
-        f"Machine: {platform.machine()}, {platform.processor() or 'cpu'}, Python {platform.python_version()}, "
+        f"Machine: {describe_machine(machine_info())}, Python {platform.python_version()}, "
         f"tkheur {proto.get('tkheur_version')}, device {proto.get('device')}; data: {proto.get('data')}, split {proto.get('split')}, "
         f"limit {proto.get('limit')}.",
         "",
@@ -253,19 +292,28 @@ def write_report(dirname, results: dict, learned: dict, extra_csvs, argv, maps_s
         "",
         format_table1(rows),
         "",
-        "## Timing (medians per map)",
+        "## Targets: Learned (Sparse) against optimal-greedy",
+        "",
+        format_targets(rows),
+        "",
+        "## Timing (medians per map, this machine)",
+        "",
+        "features and CNN: the learned heuristic's cost before the search; search: the search itself. "
+        "Compare the learned rows' CNN + search with euclid-astar's search.",
         "",
         format_timing(results["results"]),
         "",
-        "## Figures",
-        "",
     ]
+    if proto.get("models"):
+        md += ["## Models", "", format_models(proto["models"]), ""]
+    md += ["## Figures", ""]
     for f in figures:
-        md += [f"![{f.stem}]({f.name})", ""]
+        md += [f"![{f.stem}]({rel(f)})", ""]
+    if notes:
+        md += ["## Discussion", "", notes.strip(), ""]
     md += ["## Protocol", "", "```", *(f"{k}: {v}" for k, v in proto.items() if k != "models"), "```", ""]
-    path = out / "report.md"
-    atomic_write_text(path, "\n".join(md))
-    return path
+    atomic_write_text(report_file, "\n".join(md))
+    return report_file
 
 
 def _versions() -> str:

@@ -76,6 +76,8 @@ def main(argv=None) -> int:
         if not path.exists():
             raise UsageError(f"--resume: no checkpoint at {path}")
         ckpt = load_checkpoint(path)
+        if ckpt.get("shipped"):
+            raise UsageError(f"--resume: {path} is a shipped model (weights only, no optimizer state); it cannot resume")
         saved = config_from_dict(ckpt["config"])
         if args.steps is not None:
             saved.steps = args.steps

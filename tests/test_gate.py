@@ -1,0 +1,54 @@
+"""The CI regression gate: the shipped sparse models, on the first validation maps of each env.
+
+``models/gate.json`` holds one search-cost ceiling per env, written by ``python -m train.ship``
+from the model's own full-split run (a margin over its figure on these maps, never looser than a
+third of euclid-greedy's). This test fails when a change to the features, the model, the loader or
+the search raises the learned-greedy search cost above it.
+"""
+import json
+
+import numpy as np
+import pytest
+
+from tkheur import zoo
+from tkheur.evaluation import METHODS, evaluate_maps, summarize
+from tkheur.learned import LearnedHeuristic
+from tkheur.maps import ENVS, dataset_files, load_map
+
+ROOT = zoo.models_dir()
+
+
+def _gate():
+    path = ROOT / "gate.json"
+    assert path.exists(), f"{path}: no gate file; ship the sparse models with python -m train.ship"
+    return json.loads(path.read_text())
+
+
+def test_gate_has_every_env_with_a_strict_threshold():
+    gate = _gate()
+    assert sorted(gate["envs"]) == sorted(ENVS), "every env needs a shipped sparse model and a threshold"
+    for env, g in gate["envs"].items():
+        assert (ROOT / g["model"]).exists(), f"{env}: {g['model']} is not in {ROOT}"
+        assert g["threshold"] <= g["euclid"] / 3, f"{env}: threshold {g['threshold']} is looser than euclid / 3"
+        assert g["measured"] <= g["threshold"], f"{env}: the shipped model's own figure {g['measured']} fails its gate"
+
+
+@pytest.mark.parametrize("env", ENVS)
+def test_shipped_sparse_model_holds_its_search_cost(env, data_dir):
+    gate = _gate()
+    g = gate["envs"].get(env)
+    assert g is not None, f"{env}: no gate entry"
+    files = dataset_files(data_dir, env, "validation")[: gate["maps"]]
+    maps = [load_map(f) for f in files]
+    h = LearnedHeuristic(ROOT / g["model"])
+    assert h.target == "sparse" and h.env == env
+    rows = evaluate_maps(env, maps, [f.name for f in files], [METHODS["learned-greedy"], METHODS["euclid-greedy"]],
+                         providers={"learned": h}, progress=False)
+    s = {r["method"]: r for r in summarize(rows)}
+    learned, euclid = s["learned-greedy"], s["euclid-greedy"]
+    assert learned["n_solved"] == learned["n_solvable"], f"{env}: learned-greedy failed on a solvable map"
+    assert learned["search_cost_mean"] <= g["threshold"], (
+        f"{env}: learned-greedy search cost {learned['search_cost_mean']:.1f} over the gate {g['threshold']} "
+        f"(shipped figure {g['measured']:.1f})")
+    assert learned["search_cost_mean"] <= euclid["search_cost_mean"] / 3
+    assert np.isclose(euclid["search_cost_mean"], g["euclid"]), "euclid-greedy changed: the gate's baseline moved"

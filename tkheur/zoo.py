@@ -1,0 +1,312 @@
+"""Shipped models: the weights under ``models/``, their cards, and the CI gate's thresholds.
+
+A run folder of ``python -m train`` (model.pt + metrics.csv) -> :func:`export` (float16 weights,
+no optimizer) -> ``models/<env>-<target>.pt`` -> :func:`ship` evaluates it on the whole validation
+split beside optimal-greedy and euclid-greedy, checks that float16 costs nothing in search cost, and
+writes ``<env>-<target>.json`` (the figures) and ``<env>-<target>.md`` (the model card). Sparse
+models also get their entry in ``gate.json``: the search-cost ceiling that ``tests/test_gate.py``
+holds the shipped model to on the first validation maps.
+"""
+import csv
+import json
+import math
+import os
+import shlex
+from dataclasses import fields
+from pathlib import Path
+from typing import Dict, NamedTuple, Optional
+
+import numpy as np
+import torch
+
+from tkheur.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from tkheur.evaluation import METHODS, Method, evaluate_maps, summarize
+from tkheur.io import atomic_write_json, atomic_write_text
+from tkheur.maps import data_dir, dataset_files, load_map
+
+MODELS_ENV = "TKHEUR_MODELS"
+TARGET_OF_PROVIDER = {"learned": "sparse", "learned-sparse": "sparse", "learned-bd": "bd", "learned-sparse-td": "sparse-td"}
+"""Which shipped model serves each learned heuristic: learned-greedy is the paper's Table 2 (Sparse)."""
+GATE_MAPS = 10
+"""The CI gate evaluates this many validation maps per env (the first ones)."""
+GATE_MARGIN = 1.5
+"""Gate threshold = this times the shipped model's own mean on those maps, capped at euclid / 3."""
+FP16_TOLERANCE = 0.0
+"""float16 weights ship only when their mean search cost is at most this much worse (relative) than float32."""
+
+
+def models_dir(given=None) -> Path:
+    """The shipped models' folder: ``given``, else ``$TKHEUR_MODELS``, else ``models/`` of this checkout."""
+    if given:
+        return Path(given)
+    if os.environ.get(MODELS_ENV):
+        return Path(os.environ[MODELS_ENV])
+    return Path(__file__).resolve().parent.parent / "models"
+
+
+def shipped_path(root, env: str, target: str) -> Path:
+    """Where the shipped model of (env, target) lives under ``root``."""
+    return Path(root) / f"{env}-{target}.pt"
+
+
+def export(ckpt: dict, fp16: bool = True) -> dict:
+    """A shippable copy of a training checkpoint: eval weights only (float16 if ``fp16``), no optimizer."""
+    weights = {k: (v.half() if fp16 and v.is_floating_point() else v.clone()) for k, v in ckpt["model"].items()}
+    keep = {k: ckpt[k] for k in ("model_config", "step", "config", "metrics", "machine") if k in ckpt}
+    return {**keep, "model": weights, "shipped": {"dtype": "float16" if fp16 else "float32"}}
+
+
+def train_command(config: dict) -> str:
+    """The ``python -m train`` command line that reproduces ``config`` (non-default flags only)."""
+    from tkheur.training import TrainConfig
+
+    defaults = TrainConfig()
+    args = ["python", "-m", "train"]
+    for f in fields(TrainConfig):
+        if f.name in ("data_dir", "preset") or f.name not in config:
+            continue
+        v = config[f.name]
+        if v == getattr(defaults, f.name) and f.name not in ("env", "target", "steps", "out"):
+            continue
+        flag = "--" + f.name.replace("_", "-")
+        args += [flag, str(v).lower() if isinstance(v, bool) else str(v)]
+    return " ".join(shlex.quote(a) for a in args)
+
+
+class Shipped(NamedTuple):
+    """What :func:`ship` wrote and measured."""
+
+    name: str
+    weights: Path
+    card: Path
+    figures: dict
+
+
+def _mean(summary, method, key):
+    r = next((s for s in summary if s["method"] == method), None)
+    return None if r is None else r[key]
+
+
+def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int] = None, say=print) -> Shipped:
+    """Export ``run``/model.pt into ``root``, evaluate it on the validation split, write its card."""
+    from tkheur.learned import LearnedHeuristic
+
+    run = Path(run)
+    src = run / "model.pt" if run.is_dir() else run
+    ckpt = load_checkpoint(src)
+    if ckpt.get("shipped"):
+        raise CheckpointError(f"{src}: is already a shipped model; ship a training checkpoint (runs/<name>/model.pt)")
+    cfg = ckpt["config"]
+    env, target = cfg["env"], cfg["target"]
+    name = f"{env}-{target}"
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    dataset = data_dir(data)
+    if dataset is None:
+        raise ValueError("--data-dir: shipping evaluates on the real validation split; pass --data-dir or set $TKHEUR_DATA")
+    files = dataset_files(dataset, env, "validation")[:limit]
+    maps = [load_map(f) for f in files]
+    names = [f.name for f in files]
+
+    dst = shipped_path(root, env, target)
+    tmp16 = root / f".{name}.fp16.pt"
+    save_checkpoint(tmp16, export(ckpt, fp16=True))
+    try:
+        h32 = LearnedHeuristic(src)
+        h16 = LearnedHeuristic(tmp16)
+        methods = [METHODS["optimal-greedy"], METHODS["euclid-greedy"], Method("fp32", "greedy", "fp32"), Method("fp16", "greedy", "fp16")]
+        say(f"ship {name}: evaluating float32 and float16 weights on {len(maps)} validation maps")
+        rows = evaluate_maps(env, maps, names, methods, providers={"fp32": h32, "fp16": h16}, progress=False)
+    except BaseException:
+        tmp16.unlink(missing_ok=True)
+        raise
+    summary = summarize(rows)
+    c32, c16 = _mean(summary, "fp32", "search_cost_mean"), _mean(summary, "fp16", "search_cost_mean")
+    fp16 = c16 <= c32 * (1 + FP16_TOLERANCE)
+    if fp16:
+        os.replace(tmp16, dst)
+    else:
+        tmp16.unlink(missing_ok=True)
+        save_checkpoint(dst, export(ckpt, fp16=False))
+    shipped = "fp16" if fp16 else "fp32"
+
+    def first(method, n=GATE_MAPS):
+        vals = [r.expanded for r in rows if r.method == method and r.solvable and r.found][:n]
+        return float(np.mean(vals)) if vals else math.nan
+
+    metrics = _read_metrics(run / "metrics.csv" if run.is_dir() else run.parent / "metrics.csv")
+    last = metrics[-1] if metrics else dict(ckpt.get("metrics") or {})
+    figures = {
+        "name": name, "run": str(run), "env": env, "target": target, "step": int(ckpt["step"]), "dtype": "float16" if fp16 else "float32",
+        "weights_bytes": dst.stat().st_size,
+        "train": {
+            "command": train_command(cfg), "data": "the real train split ($TKHEUR_DATA)" if cfg.get("data_dir") is None else cfg["data_dir"],
+            "wall_s": float(last.get("elapsed_s", math.nan)), "val_mae": float(last.get("val_mae", math.nan)),
+            "val_search_cost_monitor": float(last.get("val_search_cost", math.nan)), "val_maps_monitor": int(cfg.get("val_maps", 0)),
+            "machine": ckpt.get("machine"),
+        },
+        "eval": {
+            "split": "validation", "n_maps": len(maps),
+            "n_solvable": int(next(s["n_solvable"] for s in summary if s["method"] == "optimal-greedy")),
+            "learned_search_cost": _mean(summary, shipped, "search_cost_mean"),
+            "learned_path_quality": _mean(summary, shipped, "path_quality_mean"),
+            "learned_solved": _mean(summary, shipped, "n_solved"),
+            "fp32_search_cost": c32, "fp16_search_cost": c16,
+            "fp32_path_quality": _mean(summary, "fp32", "path_quality_mean"), "fp16_path_quality": _mean(summary, "fp16", "path_quality_mean"),
+            "optimal_search_cost": _mean(summary, "optimal-greedy", "search_cost_mean"),
+            "optimal_path_quality": _mean(summary, "optimal-greedy", "path_quality_mean"),
+            "euclid_search_cost": _mean(summary, "euclid-greedy", "search_cost_mean"),
+            "euclid_path_quality": _mean(summary, "euclid-greedy", "path_quality_mean"),
+            "cnn_ms_median": _mean(summary, shipped, "cnn_ms_median"),
+            "first_maps": GATE_MAPS, "first_learned": first(shipped), "first_euclid": first("euclid-greedy"),
+            "first_optimal": first("optimal-greedy"),
+        },
+    }
+    atomic_write_json(root / f"{name}.json", figures)
+    mcsv = run / "metrics.csv" if run.is_dir() else run.parent / "metrics.csv"
+    if mcsv.exists():  # the learning curve travels with the weights (the report draws it)
+        atomic_write_text(root / f"{name}.csv", mcsv.read_text())
+    card = root / f"{name}.md"
+    atomic_write_text(card, model_card(figures))
+    if target == "sparse":
+        update_gate(root, figures)
+    say(f"ship {name}: {figures['dtype']} weights {dst} ({figures['weights_bytes'] / 1024:.0f} KiB), card {card}")
+    return Shipped(name, dst, card, figures)
+
+
+def _read_metrics(path: Path):
+    if not path.exists():
+        return []
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def gate_threshold(first_learned: float, first_euclid: float) -> float:
+    """The CI ceiling on the mean search cost of the first maps: a margin over the shipped model's own
+    figure, never looser than a third of euclid-greedy's."""
+    return float(math.floor(min(GATE_MARGIN * first_learned, first_euclid / 3.0)))
+
+
+def update_gate(root: Path, fig: dict) -> Path:
+    """Write (env -> threshold) for a shipped sparse model into ``root``/gate.json."""
+    path = Path(root) / "gate.json"
+    gate = json.loads(path.read_text()) if path.exists() else {"maps": GATE_MAPS, "margin": GATE_MARGIN, "envs": {}}
+    e = fig["eval"]
+    gate["envs"][fig["env"]] = {
+        "model": f"{fig['name']}.pt", "threshold": gate_threshold(e["first_learned"], e["first_euclid"]),
+        "measured": e["first_learned"], "euclid": e["first_euclid"], "optimal": e["first_optimal"],
+    }
+    gate["envs"] = dict(sorted(gate["envs"].items()))
+    atomic_write_json(path, gate)
+    return path
+
+
+def _f(x, nd=0):
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:,.{nd}f}"
+
+
+def model_card(fig: dict) -> str:
+    """The Markdown model card of one shipped model, from its figures."""
+    from tkheur.evaluation import paper_tables
+    from tkheur.progress import format_seconds
+    from tkheur.runtime import describe_machine
+
+    t, e = fig["train"], fig["eval"]
+    paper = paper_tables()
+    col = f"learned_{fig['target'].replace('-', '_')}_greedy"
+    p_cost, p_path = paper.get((fig["env"], col), (math.nan, math.nan))
+    p_opt = paper.get((fig["env"], "optimal_greedy"), (math.nan, math.nan))[0]
+    ratio = lambda a, b: "-" if not a or not b or math.isnan(a) or math.isnan(b) else f"{a / b:.2f}x"  # noqa: E731
+    machine = describe_machine(t["machine"]) if t.get("machine") else "not recorded in the checkpoint"
+    lines = [
+        f"# Model card: {fig['name']}",
+        "",
+        f"The `{fig['target']}` heuristic CNN of the `{fig['env']}` environment, {fig['step']} steps, "
+        f"{fig['dtype']} weights ({fig['weights_bytes'] / 1024:.0f} KiB). `python -m eval` uses it by default"
+        + (" for `learned-greedy` and `learned-sparse-greedy`." if fig["target"] == "sparse" else f" for `learned-{fig['target']}-greedy`."),
+        "",
+        "## Training",
+        "",
+        f"- Command (with `TKHEUR_DATA` set to the dataset): `{t['command']}`",
+        f"- Data: {t['data']}",
+        f"- Steps: {fig['step']}; wall time {format_seconds(t['wall_s']) if t['wall_s'] == t['wall_s'] else '-'}",
+        f"- Machine: {machine}",
+        f"- Final validation MAE against the BD cost-to-go (first {t['val_maps_monitor']} validation maps): {_f(t['val_mae'], 2)} cells",
+        "",
+        f"## Evaluation: validation split, {e['n_maps']} maps ({e['n_solvable']} solvable)",
+        "",
+        "| method | search cost | path quality | search cost / optimal-greedy |",
+        "|---|---|---|---|",
+        f"| learned-greedy (this model, {fig['dtype']}) | {_f(e['learned_search_cost'], 1)} | {_f(e['learned_path_quality'], 1)} "
+        f"| {ratio(e['learned_search_cost'], e['optimal_search_cost'])} |",
+        f"| optimal-greedy | {_f(e['optimal_search_cost'], 1)} | {_f(e['optimal_path_quality'], 1)} | 1.00x |",
+        f"| euclid-greedy | {_f(e['euclid_search_cost'], 1)} | {_f(e['euclid_path_quality'], 1)} "
+        f"| {ratio(e['euclid_search_cost'], e['optimal_search_cost'])} |",
+        f"| the paper's Learned ({fig['target']}), test split | {_f(p_cost)} | {_f(p_path)} | {ratio(p_cost, p_opt)} |",
+        "",
+        f"- float32 weights: search cost {_f(e['fp32_search_cost'], 1)}, path {_f(e['fp32_path_quality'], 1)}; "
+        f"float16: {_f(e['fp16_search_cost'], 1)}, path {_f(e['fp16_path_quality'], 1)}. "
+        + ("float16 ships: it costs nothing in search cost." if fig["dtype"] == "float16" else "float32 ships: float16 raised the search cost."),
+        f"- Path quality is the path length in cells; this model's paths are "
+        f"{_f(e['learned_path_quality'] / e['optimal_path_quality'] if e['learned_path_quality'] and e['optimal_path_quality'] else None, 3)}x "
+        f"the optimal length. It solved {e['learned_solved']} of {e['n_solvable']} solvable maps.",
+        f"- Median CNN time per map: {_f(e['cnn_ms_median'], 1)} ms.",
+        f"- First {e['first_maps']} maps (the CI gate's sample): learned {_f(e['first_learned'], 1)}, euclid {_f(e['first_euclid'], 1)}, "
+        f"optimal {_f(e['first_optimal'], 1)}.",
+        "",
+        f"Regenerate this card: `python -m train.ship {fig.get('run', 'runs/' + fig['name'])}` (evaluates the run's checkpoint again).",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def load_shipped(root, envs, providers_needed, device="cpu") -> Dict[str, Dict[str, object]]:
+    """{env: {provider name: LearnedHeuristic}} of the shipped models that exist, for the asked providers."""
+    from tkheur.learned import LearnedHeuristic
+
+    out = {}
+    cache = {}
+    for env in envs:
+        for prov in providers_needed:
+            path = shipped_path(root, env, TARGET_OF_PROVIDER[prov])
+            if path.exists():
+                if path not in cache:
+                    cache[path] = LearnedHeuristic(path, device)
+                out.setdefault(env, {})[prov] = cache[path]
+    return out
+
+
+__all__ = ["models_dir", "shipped_path", "export", "ship", "model_card", "load_shipped", "train_command", "gate_threshold",
+           "update_gate", "GATE_MAPS", "GATE_MARGIN", "TARGET_OF_PROVIDER", "Shipped"]
+
+
+def main(argv=None) -> int:
+    """``python -m train.ship RUN [RUN ...]``: ship training runs into the models folder."""
+    import argparse
+    import sys
+
+    from tkheur import runtime
+    from tkheur.cli import UsageError
+
+    p = argparse.ArgumentParser(prog="python -m train.ship", description="Export trained runs as shipped models with cards.")
+    p.add_argument("runs", nargs="+", help="run folders of python -m train (with model.pt), or checkpoint files")
+    p.add_argument("--models-dir", help=f"destination (default: ${MODELS_ENV} or models/ of this checkout)")
+    p.add_argument("--data-dir", help="dataset folder (default: $TKHEUR_DATA); its validation split is evaluated")
+    p.add_argument("--limit", type=int, help="only the first N validation maps (the card says so)")
+    args = p.parse_args(argv)
+    if args.limit is not None and args.limit < 1:
+        raise UsageError(f"--limit: must be >= 1, got {args.limit}")
+    for r in args.runs:
+        src = Path(r) / "model.pt" if Path(r).is_dir() else Path(r)
+        if not src.exists():
+            raise UsageError(f"{r}: no checkpoint (expected {src})")
+    root = models_dir(args.models_dir)
+    runtime.init("cpu")
+    say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
+    for r in args.runs:
+        s = ship(Path(r), root, args.data_dir, args.limit, say)
+        e = s.figures["eval"]
+        print(f"{s.name}: search cost {e['learned_search_cost']:.1f} (optimal {e['optimal_search_cost']:.1f}, "
+              f"euclid {e['euclid_search_cost']:.1f}), path {e['learned_path_quality']:.1f} "
+              f"(optimal {e['optimal_path_quality']:.1f}), {s.figures['dtype']}")
+    return 0
