@@ -73,7 +73,7 @@ def test_eval_unsolvable_query_is_reported(tmp_path):
         (["--limit", "0"], "--limit: must be >= 1"),
         (["--device", "tpu"], "--device: unknown device"),
         (["--out", "/proc/nope/r.json"], "--out: cannot create folder"),
-        (["--methods", "learned-greedy"], "--model: learned-greedy needs a checkpoint"),
+        (["--methods", "learned-greedy", "--models-dir", "/nonexistent/models"], "--models-dir: /nonexistent/models is not a folder"),
         (["--methods", "learned-greedy", "--model", "/nonexistent/model.pt"], "/nonexistent/model.pt: no such checkpoint"),
     ],
 )

@@ -60,6 +60,8 @@ def main(argv=None) -> int:
         raise UsageError(f"--max-expansions: must be >= 1, got {args.max_expansions}")
     if args.device not in runtime.DEVICES:
         raise UsageError(f"--device: unknown device {args.device!r}; choose from {', '.join(runtime.DEVICES)}")
+    if args.models_dir and not Path(args.models_dir).is_dir():
+        raise UsageError(f"--models-dir: {args.models_dir} is not a folder")
     start = parse_cell(args.start, "--start") if args.start else None
     goal = parse_cell(args.goal, "--goal") if args.goal else None
     out = check_writable(args.out, "--out")

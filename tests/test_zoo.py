@@ -1,0 +1,110 @@
+"""Shipped models: float16 export, the no-``--model`` default of eval, cards, and gate thresholds."""
+import json
+import os
+import subprocess
+import sys
+from dataclasses import asdict
+
+import numpy as np
+import pytest
+import torch
+
+from tkheur import zoo
+from tkheur.checkpoint import load_checkpoint, save_checkpoint
+from tkheur.generators import generate_maps
+from tkheur.learned import LearnedHeuristic
+from tkheur.model import HeuristicNet, ModelConfig
+from tkheur.training import TrainConfig
+
+
+def _training_ckpt(env="forest", target="sparse", **cfg):
+    torch.manual_seed(0)
+    model = HeuristicNet(ModelConfig(goal_residual=1.0))
+    for m in model.modules():  # non-trivial BatchNorm statistics
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.1, 0.1)
+            m.running_var.uniform_(0.5, 1.5)
+    opt = torch.optim.Adam(model.parameters())
+    return {"model": model.state_dict(), "model_config": model.cfg.to_dict(), "optimizer": opt.state_dict(), "step": 7,
+            "rng": {}, "config": asdict(TrainConfig(env=env, target=target, **cfg)), "metrics": {"val_mae": 1.0}}
+
+
+def test_fp16_export_is_half_the_size_and_gives_the_same_heuristic(tmp_path):
+    ckpt = _training_ckpt()
+    save_checkpoint(tmp_path / "model.pt", ckpt)
+    save_checkpoint(tmp_path / "ship.pt", zoo.export(ckpt, fp16=True))
+    shipped = load_checkpoint(tmp_path / "ship.pt")
+    assert shipped["shipped"]["dtype"] == "float16" and "optimizer" not in shipped
+    assert all(v.dtype == torch.float16 for v in shipped["model"].values() if v.is_floating_point())
+    assert (tmp_path / "ship.pt").stat().st_size < 0.6 * (tmp_path / "model.pt").stat().st_size
+    free = generate_maps("forest", 1, seed=3)[0]
+    s, g = (0, 0), (free.shape[0] - 1, free.shape[1] - 1)
+    h32, _ = LearnedHeuristic(tmp_path / "model.pt")(free, s, g)
+    h16, _ = LearnedHeuristic(tmp_path / "ship.pt")(free, s, g)
+    assert h16.dtype == np.float64 and h16.shape == free.shape
+    assert np.max(np.abs(h32 - h16)) < 1e-2 * max(1.0, np.max(np.abs(h32)))
+    assert not np.array_equal(h32, h16)  # the weights really were rounded
+
+
+def test_shipped_model_cannot_resume(tmp_path):
+    (tmp_path / "run").mkdir()
+    save_checkpoint(tmp_path / "run" / "model.pt", zoo.export(_training_ckpt()))
+    env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
+    p = subprocess.run([sys.executable, "-m", "train", "--resume", "--out", str(tmp_path / "run")], cwd=tmp_path, env=env,
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2 and "is a shipped model" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_train_command_round_trips_through_the_parser():
+    from tkheur.traincli import build_parser, make_config
+
+    cfg = asdict(TrainConfig(env="mazes", target="sparse-td", steps=500, ema=0.99, sparse_paths=8, residual=False, out="runs/x"))
+    cmd = zoo.train_command(cfg)
+    assert cmd.startswith("python -m train --env mazes --target sparse-td --steps 500")
+    again = asdict(make_config(build_parser().parse_args(cmd.split()[3:])))
+    assert again == cfg
+
+
+def test_gate_threshold_never_looser_than_a_third_of_euclid():
+    assert zoo.gate_threshold(100.0, 9000.0) == 150.0  # the margin
+    assert zoo.gate_threshold(2000.0, 6000.0) == 2000.0  # capped at euclid / 3
+    assert zoo.gate_threshold(5000.0, 6000.0) == 2000.0  # even when the model is worse: the gate then fails it
+
+
+def test_eval_without_model_uses_the_shipped_models(tmp_path):
+    models = tmp_path / "models"
+    models.mkdir()
+    save_checkpoint(zoo.shipped_path(models, "forest", "sparse"), zoo.export(_training_ckpt("forest", "sparse")))
+    env = {k: v for k, v in os.environ.items() if k not in ("TKHEUR_DATA", "TKHEUR_MODELS")}
+    out = tmp_path / "r.json"
+    p = subprocess.run([sys.executable, "-m", "eval", "--envs", "forest,mazes", "--generated", "1", "--methods",
+                        "optimal-greedy,learned-greedy", "--models-dir", str(models), "--out", str(out)],
+                       cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    assert "learned-greedy: no shipped model for mazes; left out there" in p.stderr
+    res = json.loads(out.read_text())
+    assert res["protocol"]["models"]["forest"][0]["path"].endswith("forest-sparse.pt")
+    methods = {(r["env"], r["method"]) for r in res["results"]}
+    assert ("forest", "learned-greedy") in methods and ("mazes", "learned-greedy") not in methods
+    # with TKHEUR_MODELS instead of the flag, and no shipped model of the asked target at all
+    p = subprocess.run([sys.executable, "-m", "eval", "--envs", "forest", "--generated", "1", "--methods", "learned-bd-greedy",
+                        "--out", str(out)], cwd=tmp_path, env={**env, "TKHEUR_MODELS": str(models)}, capture_output=True,
+                       text=True, timeout=600)
+    assert p.returncode == 2 and "no shipped model" in p.stderr and "learned-bd-greedy" in p.stderr
+
+
+def test_ship_writes_weights_card_figures_and_gate(tmp_path, data_dir):
+    run = tmp_path / "runs" / "forest-sparse"
+    run.mkdir(parents=True)
+    save_checkpoint(run / "model.pt", _training_ckpt("forest", "sparse", steps=7))
+    (run / "metrics.csv").write_text("step,val_mae,val_search_cost,elapsed_s\n7,3.5,300,12.5\n")
+    shipped = zoo.ship(run, tmp_path / "models", str(data_dir), limit=3, say=lambda m: None)
+    fig = json.loads((tmp_path / "models" / "forest-sparse.json").read_text())
+    assert fig["eval"]["n_maps"] == 3 and fig["train"]["val_mae"] == 3.5 and fig["train"]["wall_s"] == 12.5
+    assert fig["dtype"] in ("float16", "float32") and shipped.weights.exists()
+    card = shipped.card.read_text()
+    assert "python -m train --env forest --target sparse --steps 7" in card and "3.50 cells" in card
+    gate = json.loads((tmp_path / "models" / "gate.json").read_text())
+    g = gate["envs"]["forest"]
+    assert g["threshold"] == zoo.gate_threshold(fig["eval"]["first_learned"], fig["eval"]["first_euclid"])
+    assert (tmp_path / "models" / "forest-sparse.csv").exists()
