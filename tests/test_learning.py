@@ -86,6 +86,43 @@ def test_sparse_targets_match_reference(rng):
     np.testing.assert_allclose(path_cost_to_go(np.array([[0, 0], [1, 1], [1, 2]])), [1 + np.sqrt(2), 1, 0])
 
 
+@pytest.mark.parametrize("labels,paths", [("path", 4), ("closed", 1), ("closed", 3)])
+def test_denser_sparse_targets_are_exact_cost_to_go(rng, labels, paths):
+    maps = np.stack(generate_maps("bugtrap_forest", 3, seed=5))
+    one = sparse_targets(maps, np.random.default_rng(1), True, 1, "path")
+    b = sparse_targets(maps, np.random.default_rng(1), True, paths, labels)
+    np.testing.assert_array_equal(b.goals[0], one.goals[0])  # the same first draw as the paper's single path
+    for i in range(3):
+        want = ref.cost_to_go(maps[i], tuple(b.goals[i]))
+        m = b.mask[i]
+        assert m.sum() > len(one.paths[i])  # more labels than one path
+        assert maps[i][m].all() and np.isfinite(want[m]).all()
+        np.testing.assert_allclose(b.target[i][m], want[m], atol=1e-3)
+        p = b.paths[i]
+        assert tkheur.is_valid_path(maps[i], p, tuple(b.starts[i]), tuple(b.goals[i])) and m[p[:, 0], p[:, 1]].all()
+        assert (b.target[i][~m] == 0).all()
+    with pytest.raises(ValueError, match="labels"):
+        sparse_targets(maps, rng, True, 1, "everything")
+
+
+def test_closed_cost_to_go_is_exact_on_the_closed_set(rng):
+    from tkheur.planning import closed_cost_to_go
+
+    for density in (0.1, 0.3):
+        free = rng.random((60, 70)) >= density
+        free[0, 0] = free[59, 69] = True
+        res, ctg, closed = closed_cost_to_go(free, (0, 0), (59, 69))
+        want = ref.cost_to_go(free, (59, 69))
+        if not np.isfinite(want[0, 0]):
+            assert not res.found
+            continue
+        assert res.found and tuple(res.path[0]) == (0, 0) and tuple(res.path[-1]) == (59, 69)
+        assert np.isclose(res.cost, want[0, 0])  # an optimal path, start -> goal
+        assert 0 < closed.sum() <= res.expanded and closed[0, 0]  # float ties may re-close a few vertices
+        np.testing.assert_allclose(ctg[closed], want[closed], rtol=1e-9, atol=1e-6)
+        assert np.isinf(ctg[~closed]).all()
+
+
 def test_td_term_matches_numpy(rng):
     maps = np.stack(generate_maps("forest", 2, seed=3))[:, :40, :40]
     maps[:, 0, 0] = maps[:, 39, 39] = True

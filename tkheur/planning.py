@@ -165,6 +165,11 @@ def run_search(free, start, goal, mode, h, reopen=True, corner_cutting=True, max
     ``trace``: an int32 array that receives the first ``len(trace)`` expanded vertices as flat
     indices (row * W + col), in expansion order; see :func:`trace_search`.
     """
+    return _search(free, start, goal, mode, h, reopen, corner_cutting, max_expansions, trace)[0]
+
+
+def _search(free, start, goal, mode, h, reopen, corner_cutting, max_expansions, trace):
+    """The kernel call behind :func:`run_search`: (SearchResult, g float64 (n,), closed uint8 (n,))."""
     runtime.ensure_init()
     H, W = free.shape
     n = H * W
@@ -190,12 +195,26 @@ def run_search(free, start, goal, mode, h, reopen=True, corner_cutting=True, max
         if io[IO_OVERFLOW] == 0:
             break
         cap *= 2  # the heap was full: rerun with twice the room (needs > 2 pushes per cell)
+    g = wf[:n]  # the kernel keeps g in the first n work floats
     if io[IO_FOUND]:
         k = int(io[IO_PATH_LEN])
         off = n
         p = wi[off : off + 2 * k].reshape(k, 2)[::-1].astype(np.int64)
-        return SearchResult(True, p, path_cost(p), int(io[IO_EXPANDED]), int(io[IO_EVALUATED]))
-    return SearchResult(False, np.zeros((0, 2), np.int64), math.inf, int(io[IO_EXPANDED]), int(io[IO_EVALUATED]))
+        return SearchResult(True, p, path_cost(p), int(io[IO_EXPANDED]), int(io[IO_EVALUATED])), g, closed
+    return SearchResult(False, np.zeros((0, 2), np.int64), math.inf, int(io[IO_EXPANDED]), int(io[IO_EVALUATED])), g, closed
+
+
+def closed_cost_to_go(free, start, goal, corner_cutting=True):
+    """A* (octile, consistent) from ``goal`` towards ``start``: (path start -> goal, cost-to-go (H, W)
+    float64 exact on the closed set and inf elsewhere, closed-set mask (H, W) bool).
+
+    The graph is undirected with symmetric costs, so the g-value of a vertex the backward search
+    closed is its exact cost-to-go to ``goal``; with a consistent heuristic nothing re-opens.
+    """
+    res, g, closed = _search(free, goal, start, MODE_ASTAR, "octile", True, corner_cutting, None, None)
+    mask = closed.reshape(free.shape).astype(bool)
+    ctg = np.where(mask, g.reshape(free.shape), np.inf)
+    return SearchResult(res.found, res.path[::-1].copy(), res.cost, res.expanded, res.evaluated), ctg, mask
 
 
 _H_KIND = {"euclid": H_EUCLID, "octile": H_OCTILE, "zero": H_ZERO}
@@ -238,4 +257,4 @@ def is_valid_path(free, path, start, goal, corner_cutting: bool = True) -> bool:
     return True
 
 
-__all__ = ["SearchResult", "plan", "run_search", "heuristic_map", "path_cost", "is_valid_path", "OFFSETS", "COSTS"]
+__all__ = ["SearchResult", "plan", "run_search", "closed_cost_to_go", "heuristic_map", "path_cost", "is_valid_path", "OFFSETS", "COSTS"]

@@ -3,6 +3,10 @@
 - ``bd``: the dense backward cost-to-go from a random goal; the mask is every reachable free cell (eq. 4).
 - ``sparse``: a random start and goal, resampled until A* finds a path; the target is the
   cost-to-go along that path (suffix sums of its edge costs) and the mask is 1 only on the path.
+  Two options add labels without any whole-map search: more paths to the same goal
+  (``paths``), and ``labels="closed"``, which runs the A* backward (goal -> start) and labels
+  every vertex it closed with its g-value, the exact cost-to-go (see
+  :func:`tkheur.planning.closed_cost_to_go`).
 - ``sparse-td``: ``sparse`` plus the TD term of eq. 6, built from the current prediction during
   training (see :func:`td_targets`).
 
@@ -14,9 +18,10 @@ from typing import List, NamedTuple
 import numpy as np
 
 from tkheur.fields import cost_to_go_batch, td_sweep
-from tkheur.planning import MODE_ASTAR, run_search
+from tkheur.planning import MODE_ASTAR, closed_cost_to_go, run_search
 
 TARGETS = ("bd", "sparse", "sparse-td")
+SPARSE_LABELS = ("path", "closed")
 
 
 class Batch(NamedTuple):
@@ -71,22 +76,28 @@ def bd_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=True) 
     return Batch(free, starts, goals, np.where(mask, ctg, 0.0).astype(np.float32), mask, [])
 
 
-def sparse_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=True, paths: int = 1) -> Batch:
-    """Sparse targets: the cost-to-go along A* paths; mask = the paths.
+def sparse_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=True, paths: int = 1, labels: str = "path") -> Batch:
+    """Sparse targets from A* searches; the mask is the labelled cells.
 
-    The first path of each map joins a random start and goal (the paper's one path per map);
-    ``paths - 1`` more A* paths join further random starts to the same goal, so that the map has
-    more labelled cells without any whole-map search. Where paths overlap their values agree
-    (each is exact cost-to-go, since A* with the octile heuristic is optimal).
+    The first search of each map joins a random start and goal (the paper's one path per map);
+    ``paths - 1`` more join further random starts to the same goal. ``labels`` "path" labels the
+    A* paths (the paper); "closed" runs each A* backward from the goal and labels its whole closed
+    set. Overlapping labels agree: each is the exact cost-to-go.
     """
     if paths < 1:
         raise ValueError(f"paths: must be >= 1, got {paths}")
+    if labels not in SPARSE_LABELS:
+        raise ValueError(f"labels: unknown sparse labels {labels!r}; choose from {', '.join(SPARSE_LABELS)}")
     B, H, W = free.shape
     target = np.zeros((B, H, W), np.float32)
     mask = np.zeros((B, H, W), bool)
     starts, goals, out_paths = np.empty((B, 2), np.int64), np.empty((B, 2), np.int64), []
     for b in range(B):
-        s, g, path = sample_path(free[b], rng, corner_cutting)
+        if labels == "path":
+            s, g, path = sample_path(free[b], rng, corner_cutting)
+        else:
+            s, g, path, ctg, closed = _sample_closed(free[b], rng, corner_cutting)
+            target[b][closed], mask[b] = ctg[closed], closed
         starts[b], goals[b] = s, g
         found = [path]
         if paths > 1:
@@ -95,7 +106,12 @@ def sparse_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=Tr
                 s2 = tuple(int(x) for x in cells[i])
                 if s2 == g or mask[b, s2[0], s2[1]]:
                     continue
-                res = run_search(free[b], s2, g, MODE_ASTAR, "octile", True, corner_cutting)
+                if labels == "path":
+                    res = run_search(free[b], s2, g, MODE_ASTAR, "octile", True, corner_cutting)
+                else:
+                    res, ctg, closed = closed_cost_to_go(free[b], s2, g, corner_cutting)
+                    new = closed & ~mask[b]
+                    target[b][new], mask[b] = ctg[new], mask[b] | closed
                 if res.found:
                     found.append(res.path)
         for p in found:
@@ -105,12 +121,26 @@ def sparse_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=Tr
     return Batch(free, starts, goals, target, mask, out_paths)
 
 
-def make_targets(kind: str, free: np.ndarray, rng: np.random.Generator, corner_cutting=True, paths: int = 1) -> Batch:
-    """Targets of ``kind`` ("bd", "sparse" or "sparse-td") for B maps; ``paths`` A* paths per map for sparse."""
+def _sample_closed(free, rng, corner_cutting, tries: int = 100):
+    """Like :func:`sample_path`, by a backward A*: (start, goal, path, cost-to-go, closed mask)."""
+    cells = _free_cells(free)
+    for _ in range(tries):
+        i, j = rng.choice(len(cells), size=2, replace=False)
+        s, g = tuple(int(x) for x in cells[i]), tuple(int(x) for x in cells[j])
+        res, ctg, closed = closed_cost_to_go(free, s, g, corner_cutting)
+        if res.found:
+            return s, g, res.path, ctg, closed
+    raise ValueError(f"map: no connected start/goal pair found in {tries} tries")
+
+
+def make_targets(kind: str, free: np.ndarray, rng: np.random.Generator, corner_cutting=True, paths: int = 1,
+                 labels: str = "path") -> Batch:
+    """Targets of ``kind`` ("bd", "sparse" or "sparse-td") for B maps; ``paths`` and ``labels`` as in
+    :func:`sparse_targets`."""
     if kind == "bd":
         return bd_targets(free, rng, corner_cutting)
     if kind in ("sparse", "sparse-td"):
-        return sparse_targets(free, rng, corner_cutting, paths)
+        return sparse_targets(free, rng, corner_cutting, paths, labels)
     raise ValueError(f"target: unknown target {kind!r}; choose from {', '.join(TARGETS)}")
 
 
@@ -125,4 +155,4 @@ def td_targets(pred_cells: np.ndarray, batch: Batch, steps: int = 3, corner_cutt
     return np.where(m, h, 0.0).astype(np.float32), m
 
 
-__all__ = ["Batch", "TARGETS", "bd_targets", "sparse_targets", "make_targets", "td_targets", "path_cost_to_go", "sample_path"]
+__all__ = ["Batch", "TARGETS", "SPARSE_LABELS", "bd_targets", "sparse_targets", "make_targets", "td_targets", "path_cost_to_go", "sample_path"]

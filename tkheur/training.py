@@ -32,7 +32,7 @@ from tkheur.maps import ENVS, data_dir, load_dataset
 from tkheur.model import HeuristicNet, ModelConfig, count_parameters
 from tkheur.planning import MODE_GREEDY, run_search
 from tkheur.progress import format_seconds
-from tkheur.targets import TARGETS, Batch, make_targets, td_targets
+from tkheur.targets import SPARSE_LABELS, TARGETS, Batch, make_targets, td_targets
 
 
 @dataclass
@@ -72,7 +72,10 @@ class TrainConfig:
     residual: bool = True
     """Add the goal-distance feature to the CNN's output (it learns the detour over the straight line)."""
     sparse_paths: int = 1
-    """A* paths per map for sparse targets, all to the map's one goal (the paper's 1)."""
+    """A* searches per map for sparse targets, all to the map's one goal (the paper's 1)."""
+    sparse_labels: str = "path"
+    """Cells a sparse A* search labels: path (its path, the paper) or closed (run backward from the
+    goal, every vertex it closed: exact cost-to-go, still no whole-map search)."""
     td_steps: int = 3
     """TD sweeps for sparse-td (the paper's 3)."""
     td_lambda: float = 0.001
@@ -127,6 +130,8 @@ def check_config(cfg: TrainConfig) -> None:
         raise ValueError(f"--canvas: must be a positive multiple of 8, got {cfg.canvas}")
     if not (0.0 <= cfg.ema < 1.0):
         raise ValueError(f"--ema: must be in [0, 1), got {cfg.ema}")
+    if cfg.sparse_labels not in SPARSE_LABELS:
+        raise ValueError(f"--sparse-labels: unknown value {cfg.sparse_labels!r}; choose from {', '.join(SPARSE_LABELS)}")
     if cfg.amp not in ("auto", "on", "off"):
         raise ValueError(f"--amp: expected auto, on or off, got {cfg.amp!r}")
     if cfg.td_steps < 0 or cfg.td_lambda < 0:
@@ -315,7 +320,7 @@ class Trainer:
         t0 = time.perf_counter()
         idx = self.rng.choice(len(self.pool), cfg.batch_size, replace=len(self.pool) < cfg.batch_size)
         free = np.stack([self.pool[i] for i in idx])
-        batch = make_targets(cfg.target, free, self.rng, cfg.corner_cutting, cfg.sparse_paths)
+        batch = make_targets(cfg.target, free, self.rng, cfg.corner_cutting, cfg.sparse_paths, cfg.sparse_labels)
         t1 = time.perf_counter()
         offsets = random_offsets(self.rng, cfg.batch_size, self.shape, self.canvas)
         x = features(free, batch.goals, offsets, self.canvas)
