@@ -63,18 +63,21 @@ def table_rows(results: dict, learned_targets: dict):
 
 
 def format_table2(rows) -> str:
-    head = ("| env | Optimal | Euclid | Learned (paper: same target) | A* Euclid (exp / eval) | path: Optimal | Euclid | Learned |\n"
-            "|---|---|---|---|---|---|---|---|")
+    head = ("| env | Optimal | Euclid | Learned (paper: same target) | A* Euclid (exp / eval) | SaIL (paper only) "
+            "| path: Optimal | Euclid | Learned | SaIL (paper) |\n"
+            "|---|---|---|---|---|---|---|---|---|---|")
+    paper = paper_tables()
     lines = [head]
     for env, c in rows.items():
         o, e, a = c["optimal"], c["euclid"], c["astar"]
         lk = next((k for k in ("learned_sparse", "learned_bd", "learned_sparse_td") if not math.isnan(c[k][0])), "learned_sparse")
         lr = c[lk]
+        sail = paper.get((env, "sail"), (math.nan, math.nan))
         cell = lambda v, ref, paper: f"{_fmt(v)} ({_fmt(paper)}) {_ratio(v, ref)}"  # noqa: E731
         lines.append(
             f"| {ENV_TITLES.get(env, env)} | {_fmt(o[0])} ({_fmt(o[3])}) | {cell(e[0], o[0], e[3])} | {cell(lr[0], o[0], lr[3])} "
-            f"| {_fmt(a[0])} / {_fmt(a[2])} ({_fmt(a[3])}) | {_fmt(o[1], 1)} ({_fmt(o[4])}) | {_fmt(e[1], 1)} ({_fmt(e[4])}) "
-            f"| {_fmt(lr[1], 1)} ({_fmt(lr[4])}) |"
+            f"| {_fmt(a[0])} / {_fmt(a[2])} ({_fmt(a[3])}) | {_fmt(sail[0])} | {_fmt(o[1], 1)} ({_fmt(o[4])}) | {_fmt(e[1], 1)} ({_fmt(e[4])}) "
+            f"| {_fmt(lr[1], 1)} ({_fmt(lr[4])}) | {_fmt(sail[1])} |"
         )
     return "\n".join(lines)
 

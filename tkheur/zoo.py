@@ -170,6 +170,7 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
     atomic_write_text(card, model_card(figures))
     if target == "sparse":
         update_gate(root, figures)
+    write_index(root)
     say(f"ship {name}: {figures['dtype']} weights {dst} ({figures['weights_bytes'] / 1024:.0f} KiB), card {card}")
     return Shipped(name, dst, card, figures)
 
@@ -198,6 +199,38 @@ def update_gate(root: Path, fig: dict) -> Path:
     }
     gate["envs"] = dict(sorted(gate["envs"].items()))
     atomic_write_json(path, gate)
+    return path
+
+
+def write_index(root: Path) -> Path:
+    """``root``/README.md: one row per shipped model, from the figures files."""
+    from tkheur.progress import format_seconds
+
+    rows = []
+    for f in sorted(Path(root).glob("*.json")):
+        if f.name == "gate.json":
+            continue
+        fig = json.loads(f.read_text())
+        e, t = fig["eval"], fig["train"]
+        r = e["learned_search_cost"] / e["optimal_search_cost"] if e["optimal_search_cost"] else math.nan
+        pq = e["learned_path_quality"] / e["optimal_path_quality"] if e["optimal_path_quality"] else math.nan
+        rows.append(f"| [{fig['name']}]({fig['name']}.md) | {fig['step']} | {format_seconds(t['wall_s'])} | {_f(t['val_mae'], 2)} "
+                    f"| {_f(e['learned_search_cost'], 1)} | {r:.2f}x | {pq:.3f}x | {_f(e['euclid_search_cost'], 0)} | {fig['dtype']} |")
+    text = "\n".join([
+        "# Shipped models",
+        "",
+        "One heuristic CNN per environment and training target, trained with `python -m train` on the real train split",
+        "and evaluated on the whole validation split by `python -m train.ship` (which wrote this file, the cards, the",
+        "`.json` figures, the `.csv` learning curves and `gate.json`, the CI thresholds). `python -m eval` uses these",
+        "when no `--model` is given. Search cost: mean expanded vertices of learned-greedy; ratios to optimal-greedy.",
+        "",
+        "| model | steps | wall time | val MAE (cells) | search cost | / optimal | path / optimal | euclid-greedy | weights |",
+        "|---|---|---|---|---|---|---|---|---|",
+        *rows,
+        "",
+    ])
+    path = Path(root) / "README.md"
+    atomic_write_text(path, text)
     return path
 
 
