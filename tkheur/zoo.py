@@ -23,6 +23,7 @@ from tkheur.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from tkheur.evaluation import METHODS, Method, evaluate_maps, summarize
 from tkheur.io import atomic_write_json, atomic_write_text
 from tkheur.maps import data_dir, dataset_files, load_map
+from tkheur.runtime import machine_info
 
 MODELS_ENV = "TKHEUR_MODELS"
 TARGET_OF_PROVIDER = {"learned": "sparse", "learned-sparse": "sparse", "learned-bd": "bd", "learned-sparse-td": "sparse-td"}
@@ -31,8 +32,9 @@ GATE_MAPS = 10
 """The CI gate evaluates this many validation maps per env (the first ones)."""
 GATE_MARGIN = 1.5
 """Gate threshold = this times the shipped model's own mean on those maps, capped at euclid / 3."""
-FP16_TOLERANCE = 0.0
-"""float16 weights ship only when their mean search cost is at most this much worse (relative) than float32."""
+FP16_TOLERANCE = 0.01
+"""float16 weights ship only when their mean search cost is at most this much worse (relative) than
+float32's: 1%, well inside the spread between two training seeds (see the README)."""
 
 
 def models_dir(given=None) -> Path:
@@ -138,7 +140,7 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
     last = metrics[-1] if metrics else dict(ckpt.get("metrics") or {})
     figures = {
         "name": name, "run": str(run), "env": env, "target": target, "step": int(ckpt["step"]), "dtype": "float16" if fp16 else "float32",
-        "weights_bytes": dst.stat().st_size,
+        "weights_bytes": dst.stat().st_size, "shipped_on": machine_info(),
         "train": {
             "command": train_command(cfg), "data": "the real train split ($TKHEUR_DATA)" if cfg.get("data_dir") is None else cfg["data_dir"],
             "wall_s": float(last.get("elapsed_s", math.nan)), "val_mae": float(last.get("val_mae", math.nan)),
@@ -250,7 +252,8 @@ def model_card(fig: dict) -> str:
     p_cost, p_path = paper.get((fig["env"], col), (math.nan, math.nan))
     p_opt = paper.get((fig["env"], "optimal_greedy"), (math.nan, math.nan))[0]
     ratio = lambda a, b: "-" if not a or not b or math.isnan(a) or math.isnan(b) else f"{a / b:.2f}x"  # noqa: E731
-    machine = describe_machine(t["machine"]) if t.get("machine") else "not recorded in the checkpoint"
+    machine = (describe_machine(t["machine"]) if t.get("machine") else
+               f"not recorded in the checkpoint; shipped on {describe_machine(fig.get('shipped_on') or {})}")
     lines = [
         f"# Model card: {fig['name']}",
         "",
@@ -279,11 +282,12 @@ def model_card(fig: dict) -> str:
         "",
         f"- float32 weights: search cost {_f(e['fp32_search_cost'], 1)}, path {_f(e['fp32_path_quality'], 1)}; "
         f"float16: {_f(e['fp16_search_cost'], 1)}, path {_f(e['fp16_path_quality'], 1)}. "
-        + ("float16 ships: it costs nothing in search cost." if fig["dtype"] == "float16" else "float32 ships: float16 raised the search cost."),
+        + (f"float16 ships (it ships when within {100 * FP16_TOLERANCE:.0f}% of float32's search cost)." if fig["dtype"] == "float16"
+           else f"float32 ships: float16 raised the search cost by more than {100 * FP16_TOLERANCE:.0f}%."),
         f"- Path quality is the path length in cells; this model's paths are "
         f"{_f(e['learned_path_quality'] / e['optimal_path_quality'] if e['learned_path_quality'] and e['optimal_path_quality'] else None, 3)}x "
         f"the optimal length. It solved {e['learned_solved']} of {e['n_solvable']} solvable maps.",
-        f"- Median CNN time per map: {_f(e['cnn_ms_median'], 1)} ms.",
+        "- Timings are in RESULTS.md, measured on an otherwise idle machine.",
         f"- First {e['first_maps']} maps (the CI gate's sample): learned {_f(e['first_learned'], 1)}, euclid {_f(e['first_euclid'], 1)}, "
         f"optimal {_f(e['first_optimal'], 1)}.",
         "",
