@@ -108,3 +108,19 @@ def test_ship_writes_weights_card_figures_and_gate(tmp_path, data_dir):
     g = gate["envs"]["forest"]
     assert g["threshold"] == zoo.gate_threshold(fig["eval"]["first_learned"], fig["eval"]["first_euclid"])
     assert (tmp_path / "models" / "forest-sparse.csv").exists()
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["/nonexistent/run"], "/nonexistent/run: no checkpoint"),
+    (["RUN"], "--data-dir: shipping evaluates on the real validation split"),
+    (["RUN", "--limit", "0"], "--limit: must be >= 1"),
+])
+def test_ship_bad_input_one_line_error(tmp_path, args, needle):
+    (tmp_path / "run").mkdir()
+    save_checkpoint(tmp_path / "run" / "model.pt", _training_ckpt())
+    env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
+    argv = [str(tmp_path / "run") if a == "RUN" else a for a in args]
+    p = subprocess.run([sys.executable, "-m", "train.ship", *argv, "--models-dir", str(tmp_path / "m")], cwd=tmp_path, env=env,
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr
+    assert not (tmp_path / "m").exists()

@@ -337,6 +337,8 @@ def main(argv=None) -> int:
         src = Path(r) / "model.pt" if Path(r).is_dir() else Path(r)
         if not src.exists():
             raise UsageError(f"{r}: no checkpoint (expected {src})")
+    if data_dir(args.data_dir) is None:
+        raise UsageError("--data-dir: shipping evaluates on the real validation split; pass --data-dir or set $TKHEUR_DATA")
     root = models_dir(args.models_dir)
     runtime.init("cpu")
     say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
