@@ -83,6 +83,27 @@ def test_report(tmp_path, tiny_model, data_dir):
         assert (rep / name).stat().st_size > 10_000 and img.std() > 5, name
 
 
+def test_report_as_a_file_with_notes_and_spread(tmp_path, tiny_model, data_dir):
+    out, notes = tmp_path / "r.json", tmp_path / "notes.md"
+    notes.write_text("Our discussion, verbatim.\n")
+    p = _run("eval", ["--data-dir", str(data_dir), "--envs", "forest", "--limit", "3", "--model", str(tiny_model / "model.pt"),
+                      "--methods", "optimal-greedy,euclid-greedy,learned-greedy", "--max-expansions", "30000",
+                      "--out", str(out), "--report", str(tmp_path / "RESULTS.md"), "--notes", str(notes), "--quiet"], tmp_path)
+    assert p.returncode == 0, p.stderr
+    md = (tmp_path / "RESULTS.md").read_text()
+    assert "## Discussion\n\nOur discussion, verbatim." in md
+    pngs = re.findall(r"\]\(([^)]+\.png)\)", md)
+    assert pngs and all(n.startswith("results_figures/") and (tmp_path / n).exists() for n in pngs)
+    maps = [r for r in json.loads(out.read_text())["maps"] if r["solvable"]]
+    lg = {r["map"]: r["expanded"] for r in maps if r["method"] == "learned-greedy"}
+    og = {r["map"]: r["expanded"] for r in maps if r["method"] == "optimal-greedy"}
+    med = np.median([lg[k] / og[k] for k in lg])
+    row = next(ln for ln in md.split("## Per-map spread")[1].splitlines() if ln.startswith("| Forest | learned-greedy"))
+    assert row.split("|")[4].strip() == f"{med:.2f}"
+    p = _run("eval", ["--envs", "forest", "--limit", "1", "--report", str(tmp_path / "R.md"), "--notes", str(tmp_path / "none.md")], tmp_path)
+    assert p.returncode == 2 and "--notes:" in p.stderr
+
+
 def test_eval_models_per_target(tmp_path, tiny_model):
     """Table 1: one model per target for the same env, each as its own method."""
     sparse = tmp_path / "sparse"

@@ -219,6 +219,30 @@ def format_targets(rows) -> str:
     return "\n".join(lines)
 
 
+def format_spread(results: dict) -> str:
+    """Per-map spread of each learned method's search cost over optimal-greedy's on the same map."""
+    by = {}
+    for r in results["maps"]:
+        by.setdefault((r["env"], r["map"]), {})[r["method"]] = r
+    methods = [m for m in dict.fromkeys(r["method"] for r in results["maps"]) if m.startswith("learned")]
+    lines = ["| env | method | maps | median ratio | 90th percentile | max | within 1.3x | share of expansions on the worst 10% |",
+             "|---|---|---|---|---|---|---|---|"]
+    envs = [e for e in PAPER_ENV_ORDER if any(k[0] == e for k in by)]
+    for env in envs:
+        for m in methods:
+            pairs = [(v[m]["expanded"], v["optimal-greedy"]["expanded"]) for (e, _), v in by.items()
+                     if e == env and m in v and "optimal-greedy" in v and v[m]["solvable"] and v[m]["found"]]
+            if not pairs:
+                continue
+            cost = np.array([a for a, _ in pairs], float)
+            ratio = cost / np.maximum([b for _, b in pairs], 1)
+            k = max(1, len(cost) // 10)
+            worst = np.sort(cost)[-k:].sum() / cost.sum()
+            lines.append(f"| {ENV_TITLES.get(env, env)} | {m} | {len(cost)} | {np.median(ratio):.2f} | {np.percentile(ratio, 90):.2f} "
+                         f"| {ratio.max():.1f} | {100 * (ratio <= 1.3).mean():.0f}% | {100 * worst:.0f}% |")
+    return "\n".join(lines)
+
+
 def format_models(models: dict) -> str:
     """The checkpoints behind the learned columns (paths relative to the working folder when inside it)."""
     lines = ["| env | model | target | steps |", "|---|---|---|---|"]
@@ -298,6 +322,13 @@ def write_report(target, results: dict, learned: dict, extra_csvs, argv, maps_so
         "## Targets: Learned (Sparse) against optimal-greedy",
         "",
         format_targets(rows),
+        "",
+        "## Per-map spread: learned search cost / optimal-greedy's, map by map",
+        "",
+        "A mean is pulled up by a few maps where greedy search falls into a basin of the learned heuristic; "
+        "this table shows how many maps that is.",
+        "",
+        format_spread(results),
         "",
         "## Timing (medians per map, this machine)",
         "",
