@@ -201,6 +201,10 @@ def test_resume_continues_and_matches_uninterrupted(tmp_path, monkeypatch):
     a = load_checkpoint(tmp_path / "full" / "model.pt")
     b = load_checkpoint(tmp_path / "part" / "model.pt")
     assert b["step"] == 4
+    assert b["sessions"] == [{"from": 0, "to": 4}, {"from": 2, "to": 4}]  # the model card reads the resume from it
+    from tkheur.zoo import train_command
+
+    assert train_command(b["config"], b["sessions"]).endswith(f"&& python -m train --resume --out {tmp_path / 'part'}")
     for k in a["model"]:
         torch.testing.assert_close(a["model"][k], b["model"][k], rtol=1e-4, atol=1e-5)
 

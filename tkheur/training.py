@@ -200,6 +200,7 @@ class Trainer:
         self.out = Path(cfg.out)
         self.device = torch_device(cfg.device)
         self.machine = {**runtime.machine_info(), "torch_device": str(self.device)}
+        self.sessions = [{"from": 0, "to": cfg.steps}]  # one entry per invocation; --resume appends one
         if cfg.threads:
             torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
@@ -273,6 +274,7 @@ class Trainer:
             "config": asdict(self.cfg),
             "metrics": self.metrics[-1] if self.metrics else {},
             "machine": self.machine,
+            "sessions": self.sessions,
         }
 
     def save(self) -> Path:
@@ -287,6 +289,8 @@ class Trainer:
             self.ema_model.load_state_dict(ckpt["model"])
         self.opt.load_state_dict(ckpt["optimizer"])
         self.step = int(ckpt["step"])
+        before = ckpt.get("sessions") or [{"from": 0, "to": int(ckpt["config"]["steps"])}]
+        self.sessions = [dict(x) for x in before] + [{"from": self.step, "to": self.cfg.steps}]
         self.rng.bit_generator.state = ckpt["rng"]["numpy"]
         torch.set_rng_state(ckpt["rng"]["torch"])
         csv_path = self.out / "metrics.csv"
@@ -441,7 +445,8 @@ class Trainer:
         try:
             self.say(f"model: HeuristicNet, {count_parameters(self.model):,} parameters, device {self.device}, "
                      f"{'bfloat16 autocast' if self.amp else 'float32'}")
-            start_step, t_start = self.step, time.perf_counter()
+            start_step = self.step
+            t_start = time.perf_counter() - (self.metrics[-1]["elapsed_s"] if self.metrics else 0.0)  # cumulative over resumes
             recent = []
             while self.step < cfg.steps:
                 t0 = time.perf_counter()

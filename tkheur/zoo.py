@@ -58,21 +58,32 @@ def export(ckpt: dict, fp16: bool = True) -> dict:
     return {**keep, "model": weights, "shipped": {"dtype": "float16" if fp16 else "float32"}}
 
 
-def train_command(config: dict) -> str:
-    """The ``python -m train`` command line that reproduces ``config`` (non-default flags only)."""
+def train_command(config: dict, sessions=None) -> str:
+    """The ``python -m train`` command line that reproduces ``config`` (non-default flags only).
+
+    With ``sessions`` (a checkpoint's list of ``{"from", "to"}`` steps, one per invocation), a run
+    that was resumed reads as its first command followed by its ``--resume`` commands.
+    """
     from tkheur.training import TrainConfig
 
     defaults = TrainConfig()
+    first = dict(config)
+    if sessions and len(sessions) > 1:
+        first["steps"] = sessions[0]["to"]
     args = ["python", "-m", "train"]
     for f in fields(TrainConfig):
-        if f.name in ("data_dir", "preset") or f.name not in config:
+        if f.name in ("data_dir", "preset") or f.name not in first:
             continue
-        v = config[f.name]
+        v = first[f.name]
         if v == getattr(defaults, f.name) and f.name not in ("env", "target", "steps", "out"):
             continue
         flag = "--" + f.name.replace("_", "-")
         args += [flag, str(v).lower() if isinstance(v, bool) else str(v)]
-    return " ".join(shlex.quote(a) for a in args)
+    cmds = [" ".join(shlex.quote(a) for a in args)]
+    for prev, s in zip(sessions or [], (sessions or [])[1:]):
+        more = f" --steps {s['to']}" if s["to"] != prev["to"] else ""
+        cmds.append(f"python -m train --resume{more} --out {shlex.quote(str(config.get('out')))}")
+    return " && ".join(cmds)
 
 
 class Shipped(NamedTuple):
@@ -142,7 +153,7 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
         "name": name, "run": str(run), "env": env, "target": target, "step": int(ckpt["step"]), "dtype": "float16" if fp16 else "float32",
         "weights_bytes": dst.stat().st_size, "shipped_on": machine_info(),
         "train": {
-            "command": train_command(cfg), "data": "the real train split ($TKHEUR_DATA)" if cfg.get("data_dir") is None else cfg["data_dir"],
+            "command": train_command(cfg, ckpt.get("sessions")), "sessions": ckpt.get("sessions"), "data": "the real train split ($TKHEUR_DATA)" if cfg.get("data_dir") is None else cfg["data_dir"],
             "wall_s": float(last.get("elapsed_s", math.nan)), "val_mae": float(last.get("val_mae", math.nan)),
             "val_search_cost_monitor": float(last.get("val_search_cost", math.nan)), "val_maps_monitor": int(cfg.get("val_maps", 0)),
             "machine": ckpt.get("machine"),
