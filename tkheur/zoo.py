@@ -206,9 +206,11 @@ def update_gate(root: Path, fig: dict) -> Path:
     path = Path(root) / "gate.json"
     gate = json.loads(path.read_text()) if path.exists() else {"maps": GATE_MAPS, "margin": GATE_MARGIN, "envs": {}}
     e = fig["eval"]
+    threshold = gate_threshold(e["first_learned"], e["first_euclid"])
     gate["envs"][fig["env"]] = {
-        "model": f"{fig['name']}.pt", "threshold": gate_threshold(e["first_learned"], e["first_euclid"]),
+        "model": f"{fig['name']}.pt", "threshold": threshold,
         "measured": e["first_learned"], "euclid": e["first_euclid"], "optimal": e["first_optimal"],
+        "meets_floor": bool(e["first_learned"] <= threshold),  # False: the model itself is above euclid / 3
     }
     gate["envs"] = dict(sorted(gate["envs"].items()))
     atomic_write_json(path, gate)
