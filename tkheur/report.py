@@ -215,7 +215,8 @@ def format_targets(rows) -> str:
             continue
         ours, paper = lr[0] / o[0], lr[3] / o[3] if o[3] else math.nan
         pq = lr[1] / o[1]
-        lines.append(f"| {ENV_TITLES.get(env, env)} | {ours:.2f} | {paper:.2f} | {ok(ours <= paper)} | {ok(ours <= 1.3)} | {pq:.3f} | {ok(pq <= 1.1)} |")
+        vs_paper = "-" if math.isnan(paper) else ok(ours <= paper)
+        lines.append(f"| {ENV_TITLES.get(env, env)} | {ours:.2f} | {_fmt(paper, 2)} | {vs_paper} | {ok(ours <= 1.3)} | {pq:.3f} | {ok(pq <= 1.1)} |")
     return "\n".join(lines)
 
 
