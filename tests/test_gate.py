@@ -60,3 +60,21 @@ def test_shipped_sparse_model_holds_its_search_cost(env, data_dir, request):
         f"(shipped figure {g['measured']:.1f})")
     assert learned["search_cost_mean"] <= euclid["search_cost_mean"] / 3
     assert np.isclose(euclid["search_cost_mean"], g["euclid"]), "euclid-greedy changed: the gate's baseline moved"
+
+
+def test_gate_fails_a_model_that_learned_nothing(data_dir):
+    """The gate can fail: the forest model with its output layer zeroed (the residual alone is left,
+    a straight-line heuristic) must land above forest's threshold."""
+    import torch
+
+    gate = _gate()
+    g = gate["envs"]["forest"]
+    files = dataset_files(data_dir, "forest", "validation")[: gate["maps"]]
+    h = LearnedHeuristic(ROOT / g["model"])
+    last = [m for m in h.model.modules() if isinstance(m, torch.nn.Conv2d)][-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.zero_()
+    rows = evaluate_maps("forest", [load_map(f) for f in files], [f.name for f in files], [METHODS["learned-greedy"]],
+                         providers={"learned": h}, progress=False)
+    assert summarize(rows)[0]["search_cost_mean"] > g["threshold"]
