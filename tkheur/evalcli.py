@@ -78,7 +78,9 @@ def main(argv=None) -> int:
         except ImportError:
             raise UsageError("--report: needs matplotlib (pip install -e .[report])") from None
     root = data_dir(args.data_dir)
-    torch_dev = resolve_torch_device(args.device)
+    from tkheur.training import torch_device
+
+    torch_dev = str(torch_device(args.device))  # raises the one-line --device error
     arch = runtime.init("cpu")  # the search and the BD sweeps are serial per map: the CPU is their device
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
     models = load_models(args.model, envs, torch_dev) if args.model else {}
@@ -228,14 +230,3 @@ def providers_of(models) -> dict:
         providers["learned"] = h
         providers[f"learned-{h.target}"] = h
     return providers
-
-
-def resolve_torch_device(device: str) -> str:
-    """The CNN's device for ``--device``: cuda needs torch to see a GPU; auto takes one if there is."""
-    import torch
-
-    if device == "cuda" and not torch.cuda.is_available():
-        raise UsageError("--device: 'cuda' was asked for but torch sees no CUDA device on this machine")
-    if device == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    return device

@@ -112,9 +112,9 @@ def sparse_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=Tr
                     res, ctg, closed = closed_cost_to_go(free[b], s2, g, corner_cutting)
                     new = closed & ~mask[b]
                     target[b][new], mask[b] = ctg[new], mask[b] | closed
-                if res.found:
+                if res.found and labels == "path":
                     found.append(res.path)
-        for p in found:
+        for p in found:  # path labels; closed mode keeps only the first path (its start may end the search unclosed)
             target[b, p[:, 0], p[:, 1]] = path_cost_to_go(p)
             mask[b, p[:, 0], p[:, 1]] = True
         out_paths.append(path)

@@ -23,6 +23,7 @@ from tkheur.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from tkheur.evaluation import METHODS, Method, evaluate_maps, summarize
 from tkheur.io import atomic_write_json, atomic_write_text
 from tkheur.maps import data_dir, dataset_files, load_map
+from tkheur.report import _fmt as _f  # the report's number format
 from tkheur.runtime import machine_info
 
 MODELS_ENV = "TKHEUR_MODELS"
@@ -147,7 +148,8 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
         vals = [r.expanded for r in rows if r.method == method and r.solvable and r.found][:n]
         return float(np.mean(vals)) if vals else math.nan
 
-    metrics = _read_metrics(run / "metrics.csv" if run.is_dir() else run.parent / "metrics.csv")
+    mcsv = src.parent / "metrics.csv"  # beside model.pt
+    metrics = _read_metrics(mcsv)
     last = metrics[-1] if metrics else dict(ckpt.get("metrics") or {})
     figures = {
         "name": name, "run": str(run), "env": env, "target": target, "step": int(ckpt["step"]), "dtype": "float16" if fp16 else "float32",
@@ -176,7 +178,6 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
         },
     }
     atomic_write_json(root / f"{name}.json", figures)
-    mcsv = run / "metrics.csv" if run.is_dir() else run.parent / "metrics.csv"
     if mcsv.exists():  # the learning curve travels with the weights (the report draws it)
         atomic_write_text(root / f"{name}.csv", mcsv.read_text())
     card = root / f"{name}.md"
@@ -247,10 +248,6 @@ def write_index(root: Path) -> Path:
     path = Path(root) / "README.md"
     atomic_write_text(path, text)
     return path
-
-
-def _f(x, nd=0):
-    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:,.{nd}f}"
 
 
 def model_card(fig: dict) -> str:
