@@ -130,10 +130,34 @@ def test_td_term_matches_numpy(rng):
     pred = rng.uniform(0, 80, maps.shape).astype(np.float32)
     h, m = td_targets(pred, b, steps=3)
     for i in range(2):
-        want = ref.td_sweep(pred[i], maps[i], tuple(b.goals[i]), 3)
-        wm = maps[i] & ~b.mask[i] & np.isfinite(want)
+        reach = np.isfinite(ref.cost_to_go(maps[i], tuple(b.goals[i])))  # the goal's region, by a Dijkstra
+        want = ref.td_sweep(pred[i], reach, tuple(b.goals[i]), 3)
+        wm = reach & ~b.mask[i] & np.isfinite(want)
         np.testing.assert_array_equal(m[i], wm)
         np.testing.assert_allclose(h[i][wm], want[wm], rtol=1e-5, atol=1e-4)
+
+
+@pytest.mark.parametrize("corner_cutting", [True, False])
+def test_td_mask_leaves_out_a_closed_off_pocket(rng, corner_cutting):
+    """Cells walled off from the goal have no finite TD fixed point: no TD target there (the paper's
+    h~ = inf on invalid vertices), however long the sweep runs."""
+    free = np.ones((1, 30, 30), bool)
+    free[0, 5:16, 5] = free[0, 5:16, 15] = free[0, 5, 5:16] = free[0, 15, 5:16] = False  # a walled room
+    if not corner_cutting:  # a diagonal gap in the wall: passable only with corner cutting
+        free[0, 10, 15] = False
+        free[0, 15, 10] = True
+        free[0, 14, 10] = False
+    pocket = np.zeros_like(free)
+    pocket[0, 6:15, 6:15] = True
+    b = sparse_targets(free, rng, corner_cutting)
+    b = b._replace(goals=np.array([[25, 25]]))
+    pred = rng.uniform(0, 50, free.shape).astype(np.float32)
+    for steps in (3, 60):
+        h, m = td_targets(pred, b, steps=steps, corner_cutting=corner_cutting)
+        reach = np.isfinite(ref.cost_to_go(free[0], (25, 25), corner_cutting))
+        assert not m[0][pocket[0] & ~reach].any()
+        assert not (m[0] & ~reach).any()
+        assert m[0][reach & ~b.mask[0]].sum() > 0.9 * (reach & ~b.mask[0]).sum()  # the rest keeps its TD term
 
 
 def _tiny_cfg(tmp_path, **kw):
@@ -233,3 +257,109 @@ def test_train_cuda_without_cuda(tmp_path):
         pytest.skip("this machine has CUDA")
     p = run_module("train", ["--device", "cuda", "--out", str(tmp_path / "x"), *TINY[:-2]], tmp_path)
     assert p.returncode == 2 and "cuda" in p.stderr.lower() and "Traceback" not in p.stderr
+
+
+def test_ema_batchnorm_statistics_belong_to_the_ema_weights(tmp_path, monkeypatch):
+    """The EMA model's BatchNorm statistics are re-estimated for its own weights: they equal what
+    torch's ``swa_utils.update_bn`` computes on the same inputs, not the raw model's statistics."""
+    import copy
+
+    monkeypatch.delenv("TKHEUR_DATA", raising=False)
+    t = Trainer(_tiny_cfg(tmp_path, steps=4, ema=0.5, amp="off", ema_bn_batches=2), say=lambda *_: None)
+    for _ in range(3):
+        t.train_step()
+    want = copy.deepcopy(t.ema_model)
+    torch.optim.swa_utils.update_bn([x.to(memory_format=torch.channels_last) for x in t.bn_inputs()], want)
+    t.save()  # a checkpoint re-estimates them
+    got = dict(t.ema_model.named_buffers())
+    raw = dict(t.model.named_buffers())
+    for k, v in want.named_buffers():
+        if k.endswith("running_mean") or k.endswith("running_var"):
+            torch.testing.assert_close(got[k], v, rtol=1e-4, atol=1e-5)
+    diff = [float((got[k] - raw[k]).abs().max()) for k in got if k.endswith("running_var")]
+    assert max(diff) > 1e-3  # the raw model's statistics are not the EMA's
+    ck = load_checkpoint(tmp_path / "run" / "model.pt")
+    for k, v in got.items():
+        torch.testing.assert_close(ck["model"][k], v)
+
+
+def _lrs(t, steps):
+    return [t.lr_at(s) for s in steps]
+
+
+def test_resume_keeps_the_planned_schedule_and_extending_is_explicit(tmp_path, monkeypatch):
+    import math
+
+    monkeypatch.delenv("TKHEUR_DATA", raising=False)
+    say = lambda *_: None  # noqa: E731
+    cfg = _tiny_cfg(tmp_path, steps=4, lr=0.01, lr_schedule="cosine")
+    t = Trainer(cfg, say=say)
+    t.train_step()
+    t.train_step()
+    t.save()
+    ck = load_checkpoint(tmp_path / "run" / "model.pt")
+    cosine = lambda s, a, b, lr: lr * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * min((s - a) / (b - a), 1.0))))  # noqa: E731
+
+    same = Trainer(cfg, say=say)
+    same.restore(ck)
+    assert _lrs(same, range(4)) == pytest.approx([cosine(s, 0, 4, 0.01) for s in range(4)])
+    longer = TrainConfig(**{**cfg.__dict__, "steps": 8})
+    with pytest.raises(ValueError, match="--extend-schedule"):
+        Trainer(longer, say=say).restore(ck)  # never a silent warm restart
+    hold = Trainer(longer, say=say)
+    hold.restore(ck, extend="hold")
+    assert _lrs(hold, range(8)) == pytest.approx([cosine(s, 0, 4, 0.01) for s in range(4)] + [0.0001] * 4)
+    assert hold.sessions[-1] == {"from": 2, "to": 8, "extend": "hold"}
+    restart = Trainer(longer, say=say)
+    restart.restore(ck, extend="restart")
+    assert _lrs(restart, range(8)) == pytest.approx([cosine(s, 0, 4, 0.01) for s in range(2)] + [cosine(s, 2, 8, 0.01) for s in range(2, 8)])
+    from tkheur.zoo import describe_schedule, train_command
+
+    assert "--resume --steps 8 --extend-schedule hold" in train_command(hold.cfg.__dict__, hold.sessions)
+    assert describe_schedule(hold.schedule) == "cosine to 1% from 0.01 over steps 0-4; then constant 0.0001 over steps 4-8"
+
+
+def test_resume_past_the_schedule_without_a_choice_is_a_one_line_error(tmp_path):
+    out = tmp_path / "r"
+    p = run_module("train", ["--out", str(out), "--env", "forest", *TINY], tmp_path)
+    assert p.returncode == 0, p.stderr
+    p = run_module("train", ["--out", str(out), "--resume", "--steps", "5"], tmp_path)
+    assert p.returncode == 2 and "--extend-schedule" in p.stderr and "Traceback" not in p.stderr
+    p = run_module("train", ["--out", str(out), "--resume", "--steps", "5", "--extend-schedule", "hold"], tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert load_checkpoint(out / "model.pt")["step"] == 5
+
+
+def test_symmetries_carry_cost_to_go_with_the_map(rng):
+    """Each of the 8 grid symmetries maps the cost-to-go of a map to that of the turned map."""
+    from tkheur.targets import symmetry
+
+    free = rng.random((23, 23)) > 0.3
+    free[3, 4] = True
+    ctg = ref.cost_to_go(free, (3, 4))
+    goal = np.zeros_like(free)
+    goal[3, 4] = True
+    seen = set()
+    for k in range(8):
+        f, g = symmetry(free, k), symmetry(goal, k)
+        gr = tuple(int(x) for x in np.argwhere(g)[0])
+        np.testing.assert_allclose(ref.cost_to_go(f, gr), symmetry(ctg, k), rtol=1e-9)
+        seen.add(f.tobytes())
+    assert len(seen) == 8  # eight different maps
+
+
+def test_corner_goals_put_goals_in_the_corners(tmp_path, monkeypatch):
+    monkeypatch.delenv("TKHEUR_DATA", raising=False)
+    for target in ("bd", "sparse"):
+        t = Trainer(_tiny_cfg(tmp_path, target=target, batch_size=8, corner_goals=1.0, corner_box=12, augment="d8"),
+                    say=lambda *_: None)
+        batch, _, _ = t.sample_batch()
+        H, W = batch.free.shape[1:]
+        for r, c in batch.goals:
+            assert min(r, H - 1 - r) < 12 and min(c, W - 1 - c) < 12, (r, c)
+        assert all(batch.free[i, r, c] for i, (r, c) in enumerate(batch.goals))
+    t = Trainer(_tiny_cfg(tmp_path, batch_size=16), say=lambda *_: None)
+    goals = t.sample_batch()[0].goals
+    H = t.shape[0]
+    near = [min(r, H - 1 - r) < 12 and min(c, H - 1 - c) < 12 for r, c in goals]
+    assert sum(near) < 8  # the paper's uniform goals are rarely in a corner

@@ -16,6 +16,7 @@ import math
 from typing import List, NamedTuple
 
 import numpy as np
+from scipy import ndimage
 
 from tkheur.fields import cost_to_go_batch, td_sweep
 from tkheur.planning import MODE_ASTAR, closed_cost_to_go, run_search
@@ -51,22 +52,52 @@ def path_cost_to_go(path: np.ndarray) -> np.ndarray:
     return np.concatenate([np.cumsum(step[::-1])[::-1], [0.0]])
 
 
-def sample_path(free: np.ndarray, rng: np.random.Generator, corner_cutting=True, tries: int = 100):
-    """Random (start, goal, path) with start != goal, resampled until A* (octile) finds a path."""
-    cells = _free_cells(free)
-    for _ in range(tries):
+def _draw_pair(cells: np.ndarray, goal_cells, rng: np.random.Generator):
+    """A random (start, goal) of distinct free cells; the goal from ``goal_cells`` (K, 2) when given."""
+    if goal_cells is None:
         i, j = rng.choice(len(cells), size=2, replace=False)
-        s, g = tuple(int(x) for x in cells[i]), tuple(int(x) for x in cells[j])
+        return tuple(int(x) for x in cells[i]), tuple(int(x) for x in cells[j])
+    g = tuple(int(x) for x in goal_cells[rng.integers(len(goal_cells))])
+    while True:
+        s = tuple(int(x) for x in cells[rng.integers(len(cells))])
+        if s != g:
+            return s, g
+
+
+def _goal_cells(free: np.ndarray, goal_mask):
+    """Candidate goals of one map, int (K, 2): free cells of ``goal_mask`` (all if None or none free)."""
+    if goal_mask is None:
+        return None
+    cells = np.argwhere(free & goal_mask)
+    return cells if len(cells) else None
+
+
+def sample_path(free: np.ndarray, rng: np.random.Generator, corner_cutting=True, tries: int = 100, goal_mask=None):
+    """Random (start, goal, path) with start != goal, resampled until A* (octile) finds a path.
+
+    ``goal_mask`` (H, W) bool, optional, restricts the goal to its free cells (the start stays uniform).
+    """
+    cells = _free_cells(free)
+    gc = _goal_cells(free, goal_mask)
+    for _ in range(tries):
+        s, g = _draw_pair(cells, gc, rng)
         res = run_search(free, s, g, MODE_ASTAR, "octile", True, corner_cutting)
         if res.found:
             return s, g, res.path
     raise ValueError(f"map: no connected start/goal pair found in {tries} tries")
 
 
-def bd_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=True) -> Batch:
-    """Dense targets: BD cost-to-go of B maps (bool (B, H, W)) from random goals, batched."""
+def bd_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=True, goal_masks=None) -> Batch:
+    """Dense targets: BD cost-to-go of B maps (bool (B, H, W)) from random goals, batched.
+
+    ``goal_masks`` (B, H, W) bool, optional, restricts each map's goal to its free cells there.
+    """
     B = free.shape[0]
-    goals = np.array([_free_cells(f)[rng.integers(int(f.sum()))] for f in free], np.int64)
+    goals = np.empty((B, 2), np.int64)
+    for b in range(B):
+        gc = _goal_cells(free[b], None if goal_masks is None else goal_masks[b])
+        cells = _free_cells(free[b]) if gc is None else gc
+        goals[b] = cells[rng.integers(len(cells))]
     ctg = cost_to_go_batch(free, goals, corner_cutting)  # (B, H, W)
     mask = np.isfinite(ctg)
     starts = np.empty_like(goals)
@@ -76,13 +107,14 @@ def bd_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=True) 
     return Batch(free, starts, goals, np.where(mask, ctg, 0.0).astype(np.float32), mask, [])
 
 
-def sparse_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=True, paths: int = 1, labels: str = "path") -> Batch:
+def sparse_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=True, paths: int = 1, labels: str = "path",
+                   goal_masks=None) -> Batch:
     """Sparse targets from A* searches; the mask is the labelled cells.
 
     The first search of each map joins a random start and goal (the paper's one path per map);
     ``paths - 1`` more join further random starts to the same goal. ``labels`` "path" labels the
     A* paths (the paper); "closed" runs each A* backward from the goal and labels its whole closed
-    set. Overlapping labels agree: each is the exact cost-to-go.
+    set. Overlapping labels agree: each is the exact cost-to-go. ``goal_masks`` as in :func:`bd_targets`.
     """
     if paths < 1:
         raise ValueError(f"paths: must be >= 1, got {paths}")
@@ -93,10 +125,11 @@ def sparse_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=Tr
     mask = np.zeros((B, H, W), bool)
     starts, goals, out_paths = np.empty((B, 2), np.int64), np.empty((B, 2), np.int64), []
     for b in range(B):
+        gm = None if goal_masks is None else goal_masks[b]
         if labels == "path":
-            s, g, path = sample_path(free[b], rng, corner_cutting)
+            s, g, path = sample_path(free[b], rng, corner_cutting, goal_mask=gm)
         else:
-            s, g, path, ctg, closed = _sample_closed(free[b], rng, corner_cutting)
+            s, g, path, ctg, closed = _sample_closed(free[b], rng, corner_cutting, goal_mask=gm)
             target[b][closed], mask[b] = ctg[closed], closed
         starts[b], goals[b] = s, g
         found = [path]
@@ -121,38 +154,82 @@ def sparse_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=Tr
     return Batch(free, starts, goals, target, mask, out_paths)
 
 
-def _sample_closed(free, rng, corner_cutting, tries: int = 100):
+def _sample_closed(free, rng, corner_cutting, tries: int = 100, goal_mask=None):
     """Like :func:`sample_path`, by a backward A*: (start, goal, path, cost-to-go, closed mask)."""
     cells = _free_cells(free)
+    gc = _goal_cells(free, goal_mask)
     for _ in range(tries):
-        i, j = rng.choice(len(cells), size=2, replace=False)
-        s, g = tuple(int(x) for x in cells[i]), tuple(int(x) for x in cells[j])
+        s, g = _draw_pair(cells, gc, rng)
         res, ctg, closed = closed_cost_to_go(free, s, g, corner_cutting)
         if res.found:
             return s, g, res.path, ctg, closed
     raise ValueError(f"map: no connected start/goal pair found in {tries} tries")
 
 
+def symmetry(a: np.ndarray, k: int) -> np.ndarray:
+    """The ``k``-th of the 8 symmetries of the square grid (k in 0..7) applied to the last two axes:
+    bit 0 flips rows, bit 1 flips columns, bit 2 transposes. Each keeps 8-connected move costs, so
+    cost-to-go fields transform with the map."""
+    if k & 4:
+        a = np.swapaxes(a, -1, -2)
+    if k & 1:
+        a = a[..., ::-1, :]
+    if k & 2:
+        a = a[..., :, ::-1]
+    return np.ascontiguousarray(a)
+
+
+def corner_mask(shape, box: int) -> np.ndarray:
+    """Cells within ``box`` cells (Chebyshev) of one of the four corners of a (H, W) map, bool (H, W)."""
+    H, W = shape
+    r = np.minimum(np.arange(H), np.arange(H)[::-1])[:, None]
+    c = np.minimum(np.arange(W), np.arange(W)[::-1])[None, :]
+    return (r < box) & (c < box)
+
+
 def make_targets(kind: str, free: np.ndarray, rng: np.random.Generator, corner_cutting=True, paths: int = 1,
-                 labels: str = "path") -> Batch:
-    """Targets of ``kind`` ("bd", "sparse" or "sparse-td") for B maps; ``paths`` and ``labels`` as in
-    :func:`sparse_targets`."""
+                 labels: str = "path", goal_masks=None) -> Batch:
+    """Targets of ``kind`` ("bd", "sparse" or "sparse-td") for B maps; ``paths``, ``labels`` and
+    ``goal_masks`` as in :func:`sparse_targets`."""
     if kind == "bd":
-        return bd_targets(free, rng, corner_cutting)
+        return bd_targets(free, rng, corner_cutting, goal_masks)
     if kind in ("sparse", "sparse-td"):
-        return sparse_targets(free, rng, corner_cutting, paths, labels)
+        return sparse_targets(free, rng, corner_cutting, paths, labels, goal_masks)
     raise ValueError(f"target: unknown target {kind!r}; choose from {', '.join(TARGETS)}")
+
+
+def goal_region(free: np.ndarray, goals: np.ndarray, corner_cutting=True) -> np.ndarray:
+    """Cells that can reach their map's goal, bool (B, H, W), by connected-component labelling.
+
+    With corner cutting the grid is 8-connected between free cells; without it a diagonal move
+    needs both cardinal neighbours free, so a diagonal step never joins two 4-connected
+    components and 4-connectivity gives the same regions. No search runs.
+    """
+    free = np.asarray(free, bool)
+    structure = np.ones((3, 3), bool) if corner_cutting else ndimage.generate_binary_structure(2, 1)
+    out = np.zeros_like(free)
+    for b in range(free.shape[0]):
+        r, c = int(goals[b][0]), int(goals[b][1])
+        if not free[b, r, c]:
+            continue
+        labels, _ = ndimage.label(free[b], structure=structure)
+        out[b] = labels == labels[r, c]
+    return out
 
 
 def td_targets(pred_cells: np.ndarray, batch: Batch, steps: int = 3, corner_cutting=True):
     """The TD target h~ and its mask M_TD (eq. 6) from a prediction in cells, (B, H, W).
 
-    h~ starts from the prediction with h~(goal) = 0 and inf at blocked cells, then takes ``steps``
-    Taichi TD sweeps. M_TD is 1 on free cells off the path where h~ is finite.
+    h~ starts from the prediction with h~(goal) = 0 and inf at invalid cells, then takes ``steps``
+    Taichi TD sweeps. Invalid cells are the blocked ones and, as in the paper, the free cells
+    closed off from the goal: a region without the goal has no finite TD fixed point, and the
+    term there would drive the prediction down without bound. M_TD is 1 on the cells of the
+    goal's connected region off the sparse labels.
     """
-    h = td_sweep(pred_cells.astype(np.float32), batch.free, batch.goals, steps, corner_cutting)
-    m = batch.free & ~batch.mask & np.isfinite(h)
+    region = goal_region(batch.free, batch.goals, corner_cutting)
+    h = td_sweep(pred_cells.astype(np.float32), region, batch.goals, steps, corner_cutting)
+    m = region & ~batch.mask & np.isfinite(h)
     return np.where(m, h, 0.0).astype(np.float32), m
 
 
-__all__ = ["Batch", "TARGETS", "SPARSE_LABELS", "bd_targets", "sparse_targets", "make_targets", "td_targets", "path_cost_to_go", "sample_path"]
+__all__ = ["Batch", "TARGETS", "SPARSE_LABELS", "bd_targets", "sparse_targets", "make_targets", "td_targets", "goal_region", "symmetry", "corner_mask", "path_cost_to_go", "sample_path"]

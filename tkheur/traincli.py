@@ -8,7 +8,7 @@ from tkheur import recording, runtime
 from tkheur.checkpoint import load_checkpoint
 from tkheur.cli import UsageError
 from tkheur.io import check_writable
-from tkheur.training import PRESETS, TrainConfig, Trainer, check_config, config_from_dict
+from tkheur.training import EXTEND, PRESETS, TrainConfig, Trainer, check_config, config_from_dict
 
 _FLAG_TYPES = {int: int, float: float, str: str}
 
@@ -25,7 +25,11 @@ def build_parser() -> argparse.ArgumentParser:
         else:
             typ = {"int": int, "float": float, "str": str}.get(f.type if isinstance(f.type, str) else f.type.__name__, str)
             p.add_argument(flag, dest=f.name, type=typ, default=None, help=f"{docs.get(f.name, '')} (default {f.default})")
-    p.add_argument("--resume", action="store_true", help="continue from OUT/model.pt (its config, optionally more --steps)")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/model.pt (its config and its learning-rate "
+                   "schedule exactly; a --steps past the schedule's end also needs --extend-schedule)")
+    p.add_argument("--extend-schedule", choices=EXTEND, default=None,
+                   help="with --resume and a --steps past the schedule's end: hold (keep its last lr) or restart "
+                        "(a new --lr-schedule segment from the peak lr, a warm restart)")
     recording.add_args(p)
     return p
 
@@ -84,6 +88,8 @@ def main(argv=None) -> int:
         saved.out = cfg.out
         cfg = saved
         check_config(cfg)
+    elif args.extend_schedule is not None:
+        raise UsageError("--extend-schedule: only with --resume")
     check_writable(Path(cfg.out) / "model.pt", "--out")
     runtime.init("cpu")  # BD sweeps and A* are serial per map; the CPU runs them best. --device is torch's.
     print("config:", file=sys.stderr)
@@ -93,11 +99,11 @@ def main(argv=None) -> int:
     if rr is not None and getattr(args, "save", None):
         print(f"train: recording to {args.save}", file=sys.stderr)
     say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
-    trainer = Trainer(cfg, rr=rr, say=say)
-    if ckpt is not None:
-        trainer.restore(ckpt)
-        say(f"train: resumed from step {trainer.step}")
     try:
+        trainer = Trainer(cfg, rr=rr, say=say)
+        if ckpt is not None:
+            trainer.restore(ckpt, extend=args.extend_schedule)
+            say(f"train: resumed from step {trainer.step}")
         return trainer.run()
     finally:
         recording.teardown(args, rr)

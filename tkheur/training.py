@@ -32,7 +32,7 @@ from tkheur.maps import ENVS, data_dir, load_dataset
 from tkheur.model import HeuristicNet, ModelConfig, count_parameters
 from tkheur.planning import MODE_GREEDY, run_search
 from tkheur.progress import format_seconds
-from tkheur.targets import SPARSE_LABELS, TARGETS, Batch, make_targets, td_targets
+from tkheur.targets import SPARSE_LABELS, TARGETS, Batch, corner_mask, make_targets, symmetry, td_targets
 
 
 @dataclass
@@ -95,12 +95,30 @@ class TrainConfig:
     ema: float = 0.0
     """Decay of the exponential moving average of the weights that validation, checkpoints and eval
     use (0 = off: use the raw weights). It smooths the step-to-step swings of greedy search cost."""
+    ema_bn: str = "recompute"
+    """BatchNorm statistics of the EMA model: recompute (re-estimated for the EMA weights on
+    ema_bn_batches training-like batches before each validation and checkpoint) or copy (the raw
+    model's, which belong to other weights)."""
+    ema_bn_batches: int = 4
+    """Batches of batch_size maps that re-estimate the EMA model's BatchNorm statistics."""
+    augment: str = "none"
+    """none (the paper) or d8: each training map is turned by a random one of the grid's 8 symmetries
+    (flips and transposes keep 8-connected costs); square maps only."""
+    corner_goals: float = 0.0
+    """Share of training maps whose goal is drawn near a map corner, where eval puts it (0 = the
+    paper's uniform goals over free cells)."""
+    corner_box: int = 20
+    """Side in cells of the square at each corner that corner_goals draws from."""
     amp: str = "auto"
     """bfloat16 autocast for the CNN's forward/backward: on, off, or auto (on where the CPU has
     AVX512-BF16/AMX, or on CUDA). The heuristic output layer stays float32."""
     preset: str = "default"
     """default (CPU budget) or paper (10,000 steps of batch 32, constant lr)."""
 
+
+EMA_BN = ("recompute", "copy")
+AUGMENTS = ("none", "d8")
+EXTEND = ("restart", "hold")
 
 PRESETS = {
     "default": {},
@@ -136,6 +154,16 @@ def check_config(cfg: TrainConfig) -> None:
         raise ValueError(f"--amp: expected auto, on or off, got {cfg.amp!r}")
     if cfg.td_steps < 0 or cfg.td_lambda < 0:
         raise ValueError("--td-steps and --td-lambda must be >= 0")
+    if cfg.ema_bn not in EMA_BN:
+        raise ValueError(f"--ema-bn: expected {' or '.join(EMA_BN)}, got {cfg.ema_bn!r}")
+    if not isinstance(cfg.ema_bn_batches, int) or cfg.ema_bn_batches < 1:
+        raise ValueError(f"--ema-bn-batches: must be a positive integer, got {cfg.ema_bn_batches!r}")
+    if cfg.augment not in AUGMENTS:
+        raise ValueError(f"--augment: expected {' or '.join(AUGMENTS)}, got {cfg.augment!r}")
+    if not (0.0 <= cfg.corner_goals <= 1.0):
+        raise ValueError(f"--corner-goals: must be a share in [0, 1], got {cfg.corner_goals}")
+    if not isinstance(cfg.corner_box, int) or cfg.corner_box < 1:
+        raise ValueError(f"--corner-box: must be a positive integer, got {cfg.corner_box!r}")
 
 
 def cpu_has_bf16() -> bool:
@@ -165,6 +193,11 @@ def torch_device(device: str) -> torch.device:
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     return torch.device(device)
+
+
+def schedule_segment(start: int, end: int, kind: str, lr: float) -> dict:
+    """One segment of a run's learning-rate schedule: steps [start, end), constant or cosine from ``lr``."""
+    return {"from": int(start), "to": int(end), "kind": kind, "lr": float(lr)}
 
 
 class ValSet:
@@ -201,6 +234,7 @@ class Trainer:
         self.device = torch_device(cfg.device)
         self.machine = {**runtime.machine_info(), "torch_device": str(self.device)}
         self.sessions = [{"from": 0, "to": cfg.steps}]  # one entry per invocation; --resume appends one
+        self.schedule = [schedule_segment(0, cfg.steps, cfg.lr_schedule, cfg.lr)]  # lr segments; see lr_at
         if cfg.threads:
             torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
@@ -218,7 +252,11 @@ class Trainer:
         self._remove_stale_temp_files()
         self.pool, self.val = self._load_data()
         self.shape = self.pool[0].shape
+        if cfg.augment == "d8" and self.shape[0] != self.shape[1]:
+            raise ValueError(f"--augment: d8 needs square maps, the {cfg.env} maps are {self.shape[0]}x{self.shape[1]}")
+        self.corners = corner_mask(self.shape, cfg.corner_box)
         self.canvas = canvas_shape(self.shape, cfg.canvas)
+        self._bn_step = -1  # the step at which the EMA model's BatchNorm statistics were last re-estimated
         self.timing = {"targets": 0.0, "features": 0.0, "model": 0.0, "td": 0.0}
 
     # ---- data
@@ -259,10 +297,52 @@ class Trainer:
         d = self.cfg.ema
         for e, p in zip(self.ema_model.parameters(), self.model.parameters()):
             e.mul_(d).add_(p.detach(), alpha=1 - d)
-        for e, b in zip(self.ema_model.buffers(), self.model.buffers()):
-            e.copy_(b)  # BatchNorm statistics follow the training model
+        if self.cfg.ema_bn == "copy":
+            for e, b in zip(self.ema_model.buffers(), self.model.buffers()):
+                e.copy_(b)  # BatchNorm statistics follow the training model
+        self._bn_step = -1
+
+    def bn_inputs(self) -> List[torch.Tensor]:
+        """Training-like inputs that re-estimate the EMA model's BatchNorm statistics at this step:
+        maps, goals and placements drawn as in training, from an RNG of (seed, step) alone, so the
+        training stream is untouched and a resumed run gets the same statistics."""
+        cfg = self.cfg
+        rng = np.random.default_rng([cfg.seed, self.step, 0xB17])
+        out = []
+        for _ in range(cfg.ema_bn_batches):
+            free, goal_masks = self.draw_maps(rng)
+            goals = np.empty((len(free), 2), np.int64)
+            for b in range(len(free)):
+                cells = np.argwhere(free[b] & goal_masks[b]) if goal_masks is not None else np.empty((0, 2))
+                cells = cells if len(cells) else np.argwhere(free[b])
+                goals[b] = cells[rng.integers(len(cells))]
+            offsets = random_offsets(rng, len(free), self.shape, self.canvas)
+            out.append(torch.from_numpy(features(free, goals, offsets, self.canvas)))  # (B, 3, S, S)
+        return out
+
+    @torch.no_grad()
+    def refresh_ema_bn(self) -> None:
+        """Re-estimate the EMA model's BatchNorm statistics for its own weights (as
+        ``torch.optim.swa_utils.update_bn`` does: a cumulative average over :meth:`bn_inputs`)."""
+        if self.ema_model is None or self.cfg.ema_bn != "recompute" or self._bn_step == self.step:
+            return
+        bns = [m for m in self.ema_model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+        momenta = [m.momentum for m in bns]
+        for m in bns:
+            m.reset_running_stats()
+            m.momentum = None  # cumulative moving average
+        self.ema_model.train()
+        for x in self.bn_inputs():
+            xt = x.to(self.device).to(memory_format=torch.channels_last)
+            with torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=self.amp):
+                self.ema_model(xt)
+        for m, mom in zip(bns, momenta):
+            m.momentum = mom
+        self.ema_model.eval()
+        self._bn_step = self.step
 
     def state(self) -> dict:
+        self.refresh_ema_bn()
         extra = {"model_train": self.model.state_dict()} if self.ema_model is not None else {}
         return {
             "model": self.eval_model.state_dict(),
@@ -275,6 +355,7 @@ class Trainer:
             "metrics": self.metrics[-1] if self.metrics else {},
             "machine": self.machine,
             "sessions": self.sessions,
+            "schedule": self.schedule,
         }
 
     def save(self) -> Path:
@@ -283,14 +364,35 @@ class Trainer:
         self._write_csv()
         return path
 
-    def restore(self, ckpt: dict) -> None:
+    def restore(self, ckpt: dict, extend: Optional[str] = None) -> None:
+        """Continue ``ckpt``. Its learning-rate schedule continues as planned; a ``--steps`` past its
+        end needs ``extend``: "hold" keeps the schedule's last lr for the extra steps, "restart" starts
+        a new ``lr_schedule`` segment from the peak lr at the current step (a warm restart)."""
         self.model.load_state_dict(ckpt.get("model_train", ckpt["model"]))
         if self.ema_model is not None:
             self.ema_model.load_state_dict(ckpt["model"])
         self.opt.load_state_dict(ckpt["optimizer"])
         self.step = int(ckpt["step"])
+        self._bn_step = self.step  # the checkpoint's statistics are this step's
+        old = config_from_dict(ckpt["config"])
+        self.schedule = [dict(x) for x in ckpt.get("schedule") or [schedule_segment(0, old.steps, old.lr_schedule, old.lr)]]
+        end = self.schedule[-1]["to"]
+        session = {"from": self.step, "to": self.cfg.steps}
+        if self.cfg.steps > end:
+            if extend is None:
+                raise ValueError(f"--steps: {self.cfg.steps} runs past the end of the run's learning-rate schedule "
+                                 f"(step {end}); pass --extend-schedule hold (keep its last lr) or restart (a new "
+                                 f"{self.cfg.lr_schedule} segment from lr {self.cfg.lr:g})")
+            if extend == "hold":
+                self.schedule.append(schedule_segment(end, self.cfg.steps, "constant", self.lr_at(end)))
+            elif extend == "restart":
+                self.schedule = [seg for seg in self.schedule if seg["from"] < self.step]  # a segment's shape
+                self.schedule.append(schedule_segment(self.step, self.cfg.steps, self.cfg.lr_schedule, self.cfg.lr))
+            else:
+                raise ValueError(f"--extend-schedule: expected {' or '.join(EXTEND)}, got {extend!r}")
+            session["extend"] = extend
         before = ckpt.get("sessions") or [{"from": 0, "to": int(ckpt["config"]["steps"])}]
-        self.sessions = [dict(x) for x in before] + [{"from": self.step, "to": self.cfg.steps}]
+        self.sessions = [dict(x) for x in before] + [session]
         self.rng.bit_generator.state = ckpt["rng"]["numpy"]
         torch.set_rng_state(ckpt["rng"]["torch"])
         csv_path = self.out / "metrics.csv"
@@ -313,18 +415,33 @@ class Trainer:
 
     # ---- one step
     def lr_at(self, step: int) -> float:
-        if self.cfg.lr_schedule == "constant":
-            return self.cfg.lr
-        t = min(step / max(self.cfg.steps, 1), 1.0)
-        return self.cfg.lr * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * t)))
+        """The learning rate of ``step``: from the last schedule segment that starts at or before it."""
+        seg = next((g for g in reversed(self.schedule) if g["from"] <= step), self.schedule[0])
+        if seg["kind"] == "constant":
+            return seg["lr"]
+        t = min(max(step - seg["from"], 0) / max(seg["to"] - seg["from"], 1), 1.0)
+        return seg["lr"] * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * t)))
+
+    def draw_maps(self, rng: np.random.Generator):
+        """``batch_size`` training maps, bool (B, H, W), turned by ``augment``, and the goal masks
+        of ``corner_goals`` (B, H, W) bool, or None with the paper's uniform goals."""
+        cfg = self.cfg
+        idx = rng.choice(len(self.pool), cfg.batch_size, replace=len(self.pool) < cfg.batch_size)
+        free = np.stack([self.pool[i] for i in idx])
+        if cfg.augment == "d8":
+            free = np.stack([symmetry(f, int(k)) for f, k in zip(free, rng.integers(8, size=len(free)))])
+        goal_masks = None
+        if cfg.corner_goals > 0:
+            near = rng.random(len(free)) < cfg.corner_goals
+            goal_masks = np.where(near[:, None, None], self.corners[None], True)
+        return free, goal_masks
 
     def sample_batch(self):
         """Maps, targets and features of one step (numpy; no gradient anywhere here)."""
         cfg = self.cfg
         t0 = time.perf_counter()
-        idx = self.rng.choice(len(self.pool), cfg.batch_size, replace=len(self.pool) < cfg.batch_size)
-        free = np.stack([self.pool[i] for i in idx])
-        batch = make_targets(cfg.target, free, self.rng, cfg.corner_cutting, cfg.sparse_paths, cfg.sparse_labels)
+        free, goal_masks = self.draw_maps(self.rng)
+        batch = make_targets(cfg.target, free, self.rng, cfg.corner_cutting, cfg.sparse_paths, cfg.sparse_labels, goal_masks)
         t1 = time.perf_counter()
         offsets = random_offsets(self.rng, cfg.batch_size, self.shape, self.canvas)
         x = features(free, batch.goals, offsets, self.canvas)
@@ -383,6 +500,7 @@ class Trainer:
     # ---- validation (Fig. 3 of the paper) and learned-greedy search cost
     @torch.inference_mode()
     def validate(self) -> dict:
+        self.refresh_ema_bn()
         model = self.eval_model
         model.eval()
         val = self.val

@@ -83,8 +83,20 @@ def train_command(config: dict, sessions=None) -> str:
     cmds = [" ".join(shlex.quote(a) for a in args)]
     for prev, s in zip(sessions or [], (sessions or [])[1:]):
         more = f" --steps {s['to']}" if s["to"] != prev["to"] else ""
+        more += f" --extend-schedule {s['extend']}" if s.get("extend") else ""
         cmds.append(f"python -m train --resume{more} --out {shlex.quote(str(config.get('out')))}")
     return " && ".join(cmds)
+
+
+def describe_schedule(schedule) -> str:
+    """One line per run: each learning-rate segment as ``kind lr over steps a-b``."""
+    if not schedule:
+        return "not recorded (a checkpoint from before schedules were saved)"
+    parts = []
+    for g in schedule:
+        kind = "constant" if g["kind"] == "constant" else "cosine to 1% from"
+        parts.append(f"{kind} {g['lr']:.3g} over steps {g['from']}-{g['to']}")
+    return "; then ".join(parts)
 
 
 class Shipped(NamedTuple):
@@ -155,7 +167,8 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
         "name": name, "run": str(run), "env": env, "target": target, "step": int(ckpt["step"]), "dtype": "float16" if fp16 else "float32",
         "weights_bytes": dst.stat().st_size, "shipped_on": machine_info(),
         "train": {
-            "command": train_command(cfg, ckpt.get("sessions")), "sessions": ckpt.get("sessions"), "data": "the real train split ($TKHEUR_DATA)" if cfg.get("data_dir") is None else cfg["data_dir"],
+            "command": train_command(cfg, ckpt.get("sessions")), "sessions": ckpt.get("sessions"),
+            "schedule": ckpt.get("schedule"), "data": "the real train split ($TKHEUR_DATA)" if cfg.get("data_dir") is None else cfg["data_dir"],
             "wall_s": float(last.get("elapsed_s", math.nan)), "val_mae": float(last.get("val_mae", math.nan)),
             "val_search_cost_monitor": float(last.get("val_search_cost", math.nan)), "val_maps_monitor": int(cfg.get("val_maps", 0)),
             "machine": ckpt.get("machine"),
@@ -276,6 +289,7 @@ def model_card(fig: dict) -> str:
         f"- Command (with `TKHEUR_DATA` set to the dataset): `{t['command']}`",
         f"- Data: {t['data']}",
         f"- Steps: {fig['step']}; wall time {format_seconds(t['wall_s']) if t['wall_s'] == t['wall_s'] else '-'}",
+        f"- Learning-rate schedule: {describe_schedule(t.get('schedule'))}",
         f"- Machine: {machine}",
         f"- Final validation MAE against the BD cost-to-go (first {t['val_maps_monitor']} validation maps): {_f(t['val_mae'], 2)} cells",
         "",
