@@ -10,8 +10,24 @@ settings.register_profile("thorough", max_examples=3000)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 import tkheur
+import tkheur.cli
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+PATH_VARIABLES = ("TKHEUR_DATA", "TKHEUR_MOVINGAI", "TKHEUR_MODELS")
+
+
+def pytest_configure(config):
+    """Paths given relative to the folder pytest was started in stay right in every test, also in the
+    subprocesses that run the CLIs in other folders: resolve them once, here."""
+    for name in PATH_VARIABLES:
+        if os.environ.get(name):
+            os.environ[name] = tkheur.cli.absolute(os.environ[name])
+    for opt in ("data_dir", "movingai_dir"):
+        v = config.getoption(opt, default=None)
+        if v:
+            setattr(config.option, opt, tkheur.cli.absolute(v))
 
 
 def pytest_addoption(parser):

@@ -4,6 +4,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from tkheur.evaluation import METHODS
@@ -94,3 +95,57 @@ def test_eval_cuda_without_cuda(tmp_path):
         pytest.skip("this machine has CUDA")
     p = run_eval(["--device", "cuda", "--envs", "forest", "--limit", "1", "--out", str(tmp_path / "r.json")], tmp_path)
     assert p.returncode == 2 and "--device: 'cuda'" in p.stderr and "Traceback" not in p.stderr
+
+
+def _tiny_dataset(root, env="forest", n=3):
+    """A dataset folder of ``n`` generated maps in the dataset's layout (<env>/<split>/<i>.png)."""
+    from PIL import Image
+
+    from tkheur.generators import generate_maps
+
+    for split in ("train", "validation"):
+        d = root / env / split
+        d.mkdir(parents=True)
+        for i, m in enumerate(generate_maps(env, n, seed=7)):
+            Image.fromarray(np.where(m, 255, 0).astype(np.uint8)).save(d / f"{i}.png")
+
+
+def test_relative_paths_mean_the_folder_they_were_typed_in(tmp_path):
+    """A relative $TKHEUR_DATA, --data-dir, --model and --models-dir name paths under the folder the
+    command runs in, also where the CLI changes folder or starts a subprocess (the recording, the report)."""
+    work = tmp_path / "work"
+    work.mkdir()
+    _tiny_dataset(work / "data")
+    env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
+    env["RERUN"] = "off"
+    tr = subprocess.run([sys.executable, "-m", "train", "--env", "forest", "--steps", "2", "--batch-size", "2", "--val-maps", "2",
+                         "--eval-every", "2", "--device", "cpu", "--out", "run", "--data-dir", "data"],
+                        cwd=work, env=env, capture_output=True, text=True, timeout=600)
+    assert tr.returncode == 0, tr.stderr
+    assert "3 maps of " + str(work / "data") in tr.stderr
+    for how in ("variable", "flag"):
+        args = ["--envs", "forest", "--methods", "optimal-greedy,learned-greedy", "--model", "run/model.pt", "--out", f"r-{how}.json"]
+        e = dict(env)
+        if how == "variable":
+            e["TKHEUR_DATA"] = "data"
+        else:
+            args += ["--data-dir", "data"]
+        p = subprocess.run([sys.executable, "-m", "eval", *args], cwd=work, env=e, capture_output=True, text=True, timeout=600)
+        assert p.returncode == 0, p.stderr
+        res = json.loads((work / f"r-{how}.json").read_text())
+        rows = {r["method"]: r for r in res["results"]}
+        assert rows["optimal-greedy"]["n_maps"] == 3 and rows["learned-greedy"]["n_solved"] == 3  # the real (tiny) split, not generated maps
+        assert "generated" not in p.stderr
+    p = subprocess.run([sys.executable, "-m", "eval", "--envs", "forest", "--limit", "1", "--models-dir", "nowhere"], cwd=work, env=env,
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 2 and str(work / "nowhere") in p.stderr
+
+
+def test_path_variables_reach_the_tests_absolute():
+    """The README's test command sets a relative TKHEUR_DATA; the subprocess tests run in other
+    folders, so the test session must hand them an absolute one."""
+    from pathlib import Path
+
+    for name in ("TKHEUR_DATA", "TKHEUR_MOVINGAI", "TKHEUR_MODELS"):
+        if os.environ.get(name):
+            assert Path(os.environ[name]).is_absolute(), (name, os.environ[name])

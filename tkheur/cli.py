@@ -1,5 +1,7 @@
 """Helpers shared by the entry points: one-line errors, cell parsing."""
+import os
 import sys
+from pathlib import Path
 
 
 class UsageError(ValueError):
@@ -15,6 +17,17 @@ def parse_cell(text: str, name: str) -> tuple:
         return int(parts[0]), int(parts[1])
     except ValueError:
         raise UsageError(f"{name}: coordinates must be integers, got {text!r}") from None
+
+
+def absolute(path):
+    """``path`` made absolute against the folder the user typed it in (None stays None).
+
+    Paths are resolved once, where they enter (CLI parsing, environment variables), so nothing
+    that later changes folder or starts a subprocess reads a relative path against another folder.
+    """
+    if path is None or str(path) == "":
+        return None
+    return str(Path(os.path.expanduser(str(path))).absolute())
 
 
 def parse_list(text: str, allowed, name: str) -> list:

@@ -10,7 +10,7 @@ import numpy as np
 
 import tkheur
 from tkheur import recording, runtime
-from tkheur.cli import UsageError, parse_cell, parse_list
+from tkheur.cli import UsageError, absolute, parse_cell, parse_list
 from tkheur.evaluation import DEFAULT_METHODS, METHODS, evaluate_maps, format_table, format_timing, summarize
 from tkheur.generators import generate_maps
 from tkheur.io import atomic_write_json, check_writable
@@ -48,8 +48,18 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _absolute_model(spec: str) -> str:
+    """``[ENV=]PATH`` with PATH made absolute (see :func:`tkheur.cli.absolute`)."""
+    env, sep, path = spec.rpartition("=")
+    return f"{env}{sep}{absolute(path)}" if sep else absolute(spec)
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    # user paths are relative to the folder they were typed in: resolve them once, here
+    args.data_dir, args.models_dir = absolute(args.data_dir), absolute(args.models_dir)
+    args.model = [_absolute_model(m) for m in args.model]
+    args.train_csv = [_absolute_model(m) for m in args.train_csv]
     envs = parse_list(args.envs, ENVS, "--envs")
     methods = [METHODS[m] for m in parse_list(args.methods, list(METHODS), "--methods")]
     if args.limit is not None and args.limit < 1:

@@ -88,7 +88,7 @@ def load_dataset(root, env: str, split: str = "validation", limit=None) -> List[
 def data_dir(explicit=None):
     """The dataset folder: ``explicit`` if given, else ``$TKHEUR_DATA``, else None."""
     d = explicit if explicit else os.environ.get("TKHEUR_DATA") or None
-    return Path(d) if d else None
+    return Path(os.path.expanduser(str(d))).absolute() if d else None  # relative: to the folder it was typed in
 
 
 class Scenario(NamedTuple):

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from tkheur import recording, runtime
 from tkheur.checkpoint import load_checkpoint
-from tkheur.cli import UsageError
+from tkheur.cli import UsageError, absolute
 from tkheur.io import check_writable
 from tkheur.training import EXTEND, PRESETS, TrainConfig, Trainer, check_config, config_from_dict
 
@@ -63,6 +63,8 @@ def make_config(args) -> TrainConfig:
     if preset not in PRESETS:
         raise UsageError(f"--preset: unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
     values = {**PRESETS[preset], **given}
+    if values.get("data_dir"):
+        values["data_dir"] = absolute(values["data_dir"])  # relative to the folder it was typed in
     if "out" not in values:
         values["out"] = f"runs/{values.get('env', 'forest')}"
     cfg = TrainConfig(**values)

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from tkheur.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from tkheur.cli import absolute
 from tkheur.evaluation import METHODS, Method, evaluate_maps, summarize
 from tkheur.io import atomic_write_json, atomic_write_text
 from tkheur.maps import data_dir, dataset_files, load_map
@@ -41,9 +42,9 @@ float32's: 1%, well inside the spread between two training seeds (see the README
 def models_dir(given=None) -> Path:
     """The shipped models' folder: ``given``, else ``$TKHEUR_MODELS``, else ``models/`` of this checkout."""
     if given:
-        return Path(given)
+        return Path(absolute(given))
     if os.environ.get(MODELS_ENV):
-        return Path(os.environ[MODELS_ENV])
+        return Path(absolute(os.environ[MODELS_ENV]))
     return Path(__file__).resolve().parent.parent / "models"
 
 
