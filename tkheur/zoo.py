@@ -114,8 +114,23 @@ def _mean(summary, method, key):
     return None if r is None else r[key]
 
 
-def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int] = None, say=print) -> Shipped:
-    """Export ``run``/model.pt into ``root``, evaluate it on the validation split, write its card."""
+def with_raw_batchnorm(ckpt: dict) -> dict:
+    """``ckpt`` with its EMA weights' BatchNorm statistics replaced by the raw model's (what
+    ``--ema-bn copy`` trains with): the comparison of the two choices on one run."""
+    if "model_train" not in ckpt:
+        raise CheckpointError("--raw-bn: the checkpoint has no raw model (it trained without --ema)")
+    model = dict(ckpt["model"])
+    for k, v in ckpt["model_train"].items():
+        if k.endswith(("running_mean", "running_var", "num_batches_tracked")):
+            model[k] = v.clone()
+    return {**ckpt, "model": model}
+
+
+def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int] = None, say=print, raw_bn: bool = False) -> Shipped:
+    """Export ``run``/model.pt into ``root``, evaluate it on the validation split, write its card.
+
+    ``raw_bn`` ships the EMA weights with the raw model's BatchNorm statistics (a measurement of
+    ``--ema-bn copy`` against ``recompute``; ship it into another ``root``)."""
     from tkheur.learned import LearnedHeuristic
 
     run = Path(run)
@@ -123,6 +138,11 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
     ckpt = load_checkpoint(src)
     if ckpt.get("shipped"):
         raise CheckpointError(f"{src}: is already a shipped model; ship a training checkpoint (runs/<name>/model.pt)")
+    if raw_bn:
+        ckpt = with_raw_batchnorm(ckpt)
+        src = root / f".{src.parent.name}.rawbn.pt"
+        Path(root).mkdir(parents=True, exist_ok=True)
+        save_checkpoint(src, ckpt)
     cfg = ckpt["config"]
     env, target = cfg["env"], cfg["target"]
     name = f"{env}-{target}"
@@ -147,6 +167,9 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
     except BaseException:
         tmp16.unlink(missing_ok=True)
         raise
+    finally:
+        if raw_bn:
+            src.unlink(missing_ok=True)
     summary = summarize(rows)
     c32, c16 = _mean(summary, "fp32", "search_cost_mean"), _mean(summary, "fp16", "search_cost_mean")
     fp16 = c16 <= c32 * (1 + FP16_TOLERANCE)
@@ -161,7 +184,7 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
         vals = [r.expanded for r in rows if r.method == method and r.solvable and r.found][:n]
         return float(np.mean(vals)) if vals else math.nan
 
-    mcsv = src.parent / "metrics.csv"  # beside model.pt
+    mcsv = (run if run.is_dir() else run.parent) / "metrics.csv"  # beside model.pt
     metrics = _read_metrics(mcsv)
     last = metrics[-1] if metrics else dict(ckpt.get("metrics") or {})
     figures = {
@@ -355,6 +378,8 @@ def main(argv=None) -> int:
     p.add_argument("--models-dir", help=f"destination (default: ${MODELS_ENV} or models/ of this checkout)")
     p.add_argument("--data-dir", help="dataset folder (default: $TKHEUR_DATA); its validation split is evaluated")
     p.add_argument("--limit", type=int, help="only the first N validation maps (the card says so)")
+    p.add_argument("--raw-bn", action="store_true", help="ship the EMA weights with the raw model's BatchNorm statistics "
+                   "(measures --ema-bn copy against recompute on one run; use another --models-dir)")
     args = p.parse_args(argv)
     if args.limit is not None and args.limit < 1:
         raise UsageError(f"--limit: must be >= 1, got {args.limit}")
@@ -368,7 +393,7 @@ def main(argv=None) -> int:
     runtime.init("cpu")
     say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
     for r in args.runs:
-        s = ship(Path(r), root, args.data_dir, args.limit, say)
+        s = ship(Path(r), root, args.data_dir, args.limit, say, raw_bn=args.raw_bn)
         e = s.figures["eval"]
         print(f"{s.name}: search cost {e['learned_search_cost']:.1f} (optimal {e['optimal_search_cost']:.1f}, "
               f"euclid {e['euclid_search_cost']:.1f}), path {e['learned_path_quality']:.1f} "
