@@ -363,3 +363,36 @@ def test_corner_goals_put_goals_in_the_corners(tmp_path, monkeypatch):
     H = t.shape[0]
     near = [min(r, H - 1 - r) < 12 and min(c, H - 1 - c) < 12 for r, c in goals]
     assert sum(near) < 8  # the paper's uniform goals are rarely in a corner
+
+
+def test_multi_environment_training_mixes_envs_and_validates_each(tmp_path, monkeypatch):
+    monkeypatch.delenv("TKHEUR_DATA", raising=False)
+    t = Trainer(_tiny_cfg(tmp_path, env="forest,mazes", batch_size=16, val_maps=1), say=lambda *_: None)
+    assert t.envs == ["forest", "mazes"] and set(t.vals) == {"forest", "mazes"}
+    free, _ = t.draw_maps(np.random.default_rng(0))
+    pools = {e: {m.tobytes() for m in t.pools[e]} for e in t.envs}
+    kinds = [next(e for e in t.envs if f.tobytes() in pools[e]) for f in free]
+    assert set(kinds) == {"forest", "mazes"}  # both in one batch (16 draws: a miss has probability 2^-15)
+    m = t.validate()
+    for env in t.envs:
+        assert m[f"val_search_cost_{env}"] >= m[f"val_optimal_cost_{env}"] > 0
+    assert m["val_mae"] == pytest.approx((m["val_mae_forest"] + m["val_mae_mazes"]) / 2)
+
+
+def test_multi_environment_model_serves_each_of_its_envs(tmp_path):
+    p = run_module("train", ["--env", "forest,single_bugtrap", "--out", str(tmp_path / "m"), *TINY], tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert "forest validation MAE" in p.stderr and "single_bugtrap validation MAE" in p.stderr
+    header = (tmp_path / "m" / "metrics.csv").read_text().splitlines()[0].split(",")
+    assert {"val_search_cost_forest", "val_search_cost_single_bugtrap", "val_search_cost"} <= set(header)
+    out = tmp_path / "r.json"
+    p = run_module("eval", ["--methods", "learned-greedy", "--model", str(tmp_path / "m" / "model.pt"), "--envs", "forest,single_bugtrap",
+                            "--limit", "1", "--out", str(out), "--max-expansions", "20000"], tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert {r["env"] for r in json.loads(out.read_text())["results"]} == {"forest", "single_bugtrap"}
+
+
+@pytest.mark.parametrize("env,needle", [("forest,jungle", "unknown environment 'jungle'"), (",", "empty environment list")])
+def test_bad_environment_lists(tmp_path, env, needle):
+    p = run_module("train", ["--env", env, "--out", str(tmp_path / "x"), *TINY], tmp_path)
+    assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr

@@ -124,3 +124,19 @@ def test_ship_bad_input_one_line_error(tmp_path, args, needle):
                        capture_output=True, text=True, timeout=300)
     assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr
     assert not (tmp_path / "m").exists()
+
+
+def test_shipped_lookup_finds_a_multi_environment_model(tmp_path, monkeypatch):
+    from tkheur.checkpoint import save_checkpoint
+    from tkheur.training import TrainConfig, Trainer
+    from tkheur.zoo import export, load_shipped
+
+    monkeypatch.delenv("TKHEUR_DATA", raising=False)
+    t = Trainer(TrainConfig(env="forest,mazes", target="sparse", steps=1, batch_size=2, val_maps=1, generated_maps=4,
+                            device="cpu", out=str(tmp_path / "run"), threads=1), say=lambda *_: None)
+    root = tmp_path / "models"
+    root.mkdir()
+    save_checkpoint(root / "forest+mazes-sparse.pt", export(t.state()))
+    got = load_shipped(root, ["forest", "mazes", "shifting_gaps"], ["learned"])
+    assert set(got) == {"forest", "mazes"}
+    assert got["forest"]["learned"] is got["mazes"]["learned"] and got["forest"]["learned"].envs == ["forest", "mazes"]

@@ -49,9 +49,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _absolute_model(spec: str) -> str:
-    """``[ENV=]PATH`` with PATH made absolute (see :func:`tkheur.cli.absolute`)."""
-    env, sep, path = spec.rpartition("=")
-    return f"{env}{sep}{absolute(path)}" if sep else absolute(spec)
+    """``[ENV=]PATH`` (or ``[LABEL=]PATH``) with PATH made absolute (see :func:`tkheur.cli.absolute`)."""
+    env, sep, path = spec.partition("=")
+    if sep and "/" not in env:
+        return f"{env}={absolute(path)}"
+    return absolute(spec)
 
 
 def main(argv=None) -> int:
@@ -218,9 +220,10 @@ def load_models(specs, envs, device):
         return {env: [h] for env in envs}
     for path in bare:
         h = get(path)
-        if h.env not in ENVS:
+        if not h.envs:
             raise UsageError(f"--model: {path} does not say which env it was trained on; pass ENV={path}")
-        add(h.env, h)
+        for env in h.envs:  # a multi-environment model serves each of its environments
+            add(env, h)
     return out
 
 

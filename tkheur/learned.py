@@ -7,6 +7,7 @@ import torch
 
 from tkheur.checkpoint import build_model, load_checkpoint
 from tkheur.features import canvas_shape, center_offset, features
+from tkheur.maps import parse_envs
 
 
 class Timing(NamedTuple):
@@ -35,6 +36,10 @@ class LearnedHeuristic:
         self.canvas_min = int(self.config.get("canvas", 224))
         self.target = str(self.config.get("target", "sparse"))
         self.env = str(self.config.get("env", ""))
+        try:  # the environments it was trained on (several for a multi-environment model)
+            self.envs = parse_envs(self.env)
+        except ValueError:
+            self.envs = []
 
     @torch.inference_mode()
     def __call__(self, free: np.ndarray, start, goal):

@@ -85,6 +85,19 @@ def load_dataset(root, env: str, split: str = "validation", limit=None) -> List[
     return [load_map(f) for f in files]
 
 
+def parse_envs(text, flag: str = "--env") -> List[str]:
+    """Environments named by ``text``: one of ENVS, a comma list of them, or ``all``; in order, once each."""
+    items = [x for x in str(text).replace(" ", "").split(",") if x]
+    if items == ["all"]:
+        return list(ENVS)
+    if not items:
+        raise MapError(f"{flag}: empty environment list")
+    for x in items:
+        if x not in ENVS:
+            raise MapError(f"{flag}: unknown environment {x!r}; choose from {', '.join(ENVS)}, a comma list of them, or all")
+    return list(dict.fromkeys(items))
+
+
 def data_dir(explicit=None):
     """The dataset folder: ``explicit`` if given, else ``$TKHEUR_DATA``, else None."""
     d = explicit if explicit else os.environ.get("TKHEUR_DATA") or None

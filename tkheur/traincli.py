@@ -66,7 +66,7 @@ def make_config(args) -> TrainConfig:
     if values.get("data_dir"):
         values["data_dir"] = absolute(values["data_dir"])  # relative to the folder it was typed in
     if "out" not in values:
-        values["out"] = f"runs/{values.get('env', 'forest')}"
+        values["out"] = f"runs/{str(values.get('env', 'forest')).replace(',', '+')}"
     cfg = TrainConfig(**values)
     check_config(cfg)
     return cfg

@@ -28,7 +28,7 @@ from tkheur.features import GOAL_SCALE, canvas_shape, center_offset, features, r
 from tkheur.fields import cost_to_go_batch
 from tkheur.generators import generate_maps
 from tkheur.io import atomic_write_text
-from tkheur.maps import ENVS, data_dir, load_dataset
+from tkheur.maps import data_dir, load_dataset, parse_envs
 from tkheur.model import HeuristicNet, ModelConfig, count_parameters
 from tkheur.planning import MODE_GREEDY, run_search
 from tkheur.progress import format_seconds
@@ -40,7 +40,8 @@ class TrainConfig:
     """Everything a training run depends on; saved in every checkpoint."""
 
     env: str = "forest"
-    """Environment type, one of the 8 of the dataset."""
+    """Environment type: one of the 8 of the dataset, a comma list of them, or all (one model for
+    several; each map of a batch draws its environment uniformly, then a map of it uniformly)."""
     target: str = "bd"
     """Training target: bd (dense backward Dijkstra), sparse (A* paths) or sparse-td (sparse + TD)."""
     steps: int = 1500
@@ -128,8 +129,7 @@ PRESETS = {
 
 def check_config(cfg: TrainConfig) -> None:
     """Raise ValueError naming the first bad field."""
-    if cfg.env not in ENVS:
-        raise ValueError(f"--env: unknown environment {cfg.env!r}; choose from {', '.join(ENVS)}")
+    parse_envs(cfg.env)  # raises the one-line --env error
     if cfg.target not in TARGETS:
         raise ValueError(f"--target: unknown target {cfg.target!r}; choose from {', '.join(TARGETS)}")
     for name in ("steps", "batch_size", "sparse_paths", "eval_every", "ckpt_every", "log_every", "val_maps", "generated_maps"):
@@ -250,8 +250,10 @@ class Trainer:
         self.metrics: List[dict] = []
         self.stop_signal: Optional[int] = None
         self._remove_stale_temp_files()
-        self.pool, self.val = self._load_data()
-        self.shape = self.pool[0].shape
+        self.envs = parse_envs(cfg.env)
+        self.pools, self.vals = self._load_data()  # {env: [maps]}, {env: ValSet}
+        self.pool = self.pools[self.envs[0]] if len(self.envs) == 1 else None  # one env: its maps
+        self.shape = self.pools[self.envs[0]][0].shape
         if cfg.augment == "d8" and self.shape[0] != self.shape[1]:
             raise ValueError(f"--augment: d8 needs square maps, the {cfg.env} maps are {self.shape[0]}x{self.shape[1]}")
         self.corners = corner_mask(self.shape, cfg.corner_box)
@@ -263,19 +265,26 @@ class Trainer:
     def _load_data(self):
         cfg = self.cfg
         root = data_dir(cfg.data_dir)
-        if root is not None:
-            pool = load_dataset(root, cfg.env, "train")
-            val = load_dataset(root, cfg.env, "validation", limit=cfg.val_maps)
-            self.say(f"train: {len(pool)} maps of {root}/{cfg.env}/train; validation: first {len(val)} of {cfg.env}/validation")
-        else:
-            pool = generate_maps(cfg.env, cfg.generated_maps, seed=cfg.seed)
-            val = generate_maps(cfg.env, cfg.val_maps, seed=cfg.seed + 10_007)
-            self.say(f"train: no --data-dir or $TKHEUR_DATA: training on {len(pool)} generated {cfg.env} maps (seed {cfg.seed}); "
-                     f"validation on {len(val)} other generated maps")
-        shapes = {m.shape for m in pool}
-        if len(shapes) != 1:
-            raise ValueError(f"--data-dir: the {cfg.env} train maps have different sizes {sorted(shapes)}; one size per run")
-        return pool, ValSet(val, cfg.env, cfg)
+        pools, val_maps = {}, {}
+        for env in self.envs:
+            if root is not None:
+                pool = load_dataset(root, env, "train")
+                val = load_dataset(root, env, "validation", limit=cfg.val_maps)
+                self.say(f"train: {len(pool)} maps of {root}/{env}/train; validation: first {len(val)} of {env}/validation")
+            else:
+                pool = generate_maps(env, cfg.generated_maps, seed=cfg.seed)
+                val = generate_maps(env, cfg.val_maps, seed=cfg.seed + 10_007)
+                self.say(f"train: no --data-dir or $TKHEUR_DATA: training on {len(pool)} generated {env} maps (seed {cfg.seed}); "
+                         f"validation on {len(val)} other generated maps")
+            shapes = {m.shape for m in pool + val}
+            if len(shapes) != 1:
+                raise ValueError(f"--data-dir: the {env} maps have different sizes {sorted(shapes)}; one size per run")
+            pools[env], val_maps[env] = pool, val
+        sizes = {env: pools[env][0].shape for env in self.envs}
+        if len(set(sizes.values())) != 1:
+            raise ValueError("--env: the environments' maps differ in size (" + ", ".join(f"{e} {h}x{w}" for e, (h, w) in sizes.items())
+                             + "); a multi-environment run needs one map size")
+        return pools, {env: ValSet(val_maps[env], env, cfg) for env in self.envs}
 
     # ---- checkpoint
     def _remove_stale_temp_files(self) -> None:
@@ -426,8 +435,12 @@ class Trainer:
         """``batch_size`` training maps, bool (B, H, W), turned by ``augment``, and the goal masks
         of ``corner_goals`` (B, H, W) bool, or None with the paper's uniform goals."""
         cfg = self.cfg
-        idx = rng.choice(len(self.pool), cfg.batch_size, replace=len(self.pool) < cfg.batch_size)
-        free = np.stack([self.pool[i] for i in idx])
+        if self.pool is not None:  # one environment (the stream of earlier runs, unchanged)
+            idx = rng.choice(len(self.pool), cfg.batch_size, replace=len(self.pool) < cfg.batch_size)
+            free = np.stack([self.pool[i] for i in idx])
+        else:  # several: each map draws its environment uniformly, then one of its maps uniformly
+            envs = rng.integers(len(self.envs), size=cfg.batch_size)
+            free = np.stack([self.pools[self.envs[e]][rng.integers(len(self.pools[self.envs[e]]))] for e in envs])
         if cfg.augment == "d8":
             free = np.stack([symmetry(f, int(k)) for f, k in zip(free, rng.integers(8, size=len(free)))])
         goal_masks = None
@@ -503,7 +516,17 @@ class Trainer:
         self.refresh_ema_bn()
         model = self.eval_model
         model.eval()
-        val = self.val
+        per_env = {env: self._validate_env(model, val) for env, val in self.vals.items()}
+        self.model.train()
+        if len(per_env) == 1:
+            return next(iter(per_env.values()))
+        out = {k: float(np.nanmean([v[k] for v in per_env.values()])) for k in next(iter(per_env.values()))}  # means over envs
+        for env, v in per_env.items():
+            out.update({f"{k}_{env}": x for k, x in v.items()})
+        return out
+
+    def _validate_env(self, model, val: "ValSet") -> dict:
+        """MAE against BD and learned-greedy search cost of ``model`` on one environment's validation maps."""
         H, W = self.shape
         maes, costs, preds = [], [], []
         for i in range(0, len(val.maps), 8):
@@ -519,8 +542,6 @@ class Trainer:
             if ok:
                 res = run_search(m, s, g, MODE_GREEDY, h, True, self.cfg.corner_cutting, max_expansions=200_000)
                 costs.append(res.expanded)
-        self.model.train()
-        self._val_pred = preds[0]
         return {
             "val_mae": float(np.mean(maes)) if maes else math.nan,
             "val_search_cost": float(np.mean(costs)) if costs else math.nan,
@@ -579,8 +600,11 @@ class Trainer:
                         self.rr.log("train/val_mae", self.rr.Scalars(m["val_mae"]))
                         self.rr.log("train/val_search_cost", self.rr.Scalars(m["val_search_cost"]))
                         self.log_images()
-                    self.say(f"step {self.step}: validation MAE {m['val_mae']:.2f} cells, learned-greedy search cost "
-                             f"{m['val_search_cost']:.0f} (optimal {m['val_optimal_cost']:.0f}, euclid {m['val_euclid_cost']:.0f})")
+                    for env in (self.envs if len(self.envs) > 1 else [None]):
+                        k = "" if env is None else f"_{env}"
+                        self.say(f"step {self.step}: {'' if env is None else env + ' '}validation MAE {m['val_mae' + k]:.2f} cells, "
+                                 f"learned-greedy search cost {m['val_search_cost' + k]:.0f} (optimal {m['val_optimal_cost' + k]:.0f}, "
+                                 f"euclid {m['val_euclid_cost' + k]:.0f})")
                 if self.step % cfg.log_every == 0 or done:
                     sps = len(recent) / sum(recent)
                     eta = (cfg.steps - self.step) / sps

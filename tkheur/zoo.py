@@ -23,7 +23,7 @@ from tkheur.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from tkheur.cli import absolute
 from tkheur.evaluation import METHODS, Method, evaluate_maps, summarize
 from tkheur.io import atomic_write_json, atomic_write_text
-from tkheur.maps import data_dir, dataset_files, load_map
+from tkheur.maps import ENVS, data_dir, dataset_files, load_map
 from tkheur.report import _fmt as _f  # the report's number format
 from tkheur.runtime import machine_info
 
@@ -345,6 +345,23 @@ def model_card(fig: dict) -> str:
     return "\n".join(lines)
 
 
+def multi_env_models(root, target: str):
+    """[(path, envs)] of the shipped multi-environment models of ``target`` in ``root``, by name
+    (``all-<target>.pt`` or ``<env>+<env>...-<target>.pt``), sorted."""
+    from tkheur.maps import parse_envs
+
+    out = []
+    for p in sorted(Path(root).glob(f"*-{target}.pt")):
+        prefix = p.name[: -len(f"-{target}.pt")]
+        if prefix in ENVS:
+            continue
+        try:
+            out.append((p, parse_envs(prefix.replace("+", ","))))
+        except ValueError:
+            continue
+    return out
+
+
 def load_shipped(root, envs, providers_needed, device="cpu") -> Dict[str, Dict[str, object]]:
     """{env: {provider name: LearnedHeuristic}} of the shipped models that exist, for the asked providers."""
     from tkheur.learned import LearnedHeuristic
@@ -354,6 +371,8 @@ def load_shipped(root, envs, providers_needed, device="cpu") -> Dict[str, Dict[s
     for env in envs:
         for prov in providers_needed:
             path = shipped_path(root, env, TARGET_OF_PROVIDER[prov])
+            if not path.exists():  # a multi-environment model of that target that covers env
+                path = next((p for p in multi_env_models(root, TARGET_OF_PROVIDER[prov]) if env in p[1]), (path, None))[0]
             if path.exists():
                 if path not in cache:
                     cache[path] = LearnedHeuristic(path, device)
