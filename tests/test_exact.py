@@ -48,7 +48,7 @@ def test_loss_is_eq4_plus_lambda_eq6(tmp_path, monkeypatch, target, lam):
     H = W = 12
     S = 16
     field = np.full((S, S), 0.3, np.float32)  # prediction 30 cells everywhere (target_scale 100)
-    t.model = _Constant(field)
+    t.model = t.net = _Constant(field)
     t.shape = (H, W)
     b = _hand_batch(H, W)
     offsets = np.array([[0, 0], [2, 3]])

@@ -4,7 +4,7 @@ import sys
 from dataclasses import asdict, fields
 from pathlib import Path
 
-from tkheur import recording, runtime
+from tkheur import distributed, recording, runtime
 from tkheur.checkpoint import load_checkpoint
 from tkheur.cli import UsageError, absolute
 from tkheur.io import check_writable
@@ -92,20 +92,31 @@ def main(argv=None) -> int:
         check_config(cfg)
     elif args.extend_schedule is not None:
         raise UsageError("--extend-schedule: only with --resume")
-    check_writable(Path(cfg.out) / "model.pt", "--out")
+    world = distributed.world_from_env()  # torchrun's RANK / WORLD_SIZE; one process without it
+    device = distributed.torch_device_for(world, cfg.device)  # the one-line --device errors, before any work
+    if world.is_writer:
+        check_writable(Path(cfg.out) / "model.pt", "--out")
     runtime.init("cpu")  # BD sweeps and A* are serial per map; the CPU runs them best. --device is torch's.
-    print("config:", file=sys.stderr)
-    for k, v in asdict(cfg).items():
-        print(f"  {k} = {v!r}", file=sys.stderr)
-    rr = recording.setup(args, "tkheur_train", default_save=Path(cfg.out) / "train.rrd", blueprint=recording.train_blueprint())
-    if rr is not None and getattr(args, "save", None):
-        print(f"train: recording to {args.save}", file=sys.stderr)
-    say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
+    world = distributed.init(world, device)
+    rr = None
     try:
-        trainer = Trainer(cfg, rr=rr, say=say)
+        if world.is_writer:
+            print("config:", file=sys.stderr)
+            for k, v in asdict(cfg).items():
+                print(f"  {k} = {v!r}", file=sys.stderr)
+            if world.distributed:
+                print(f"  world_size = {world.world_size} ({world.backend}; global batch {world.world_size * cfg.batch_size})",
+                      file=sys.stderr)
+            rr = recording.setup(args, "tkheur_train", default_save=Path(cfg.out) / "train.rrd", blueprint=recording.train_blueprint())
+            if rr is not None and getattr(args, "save", None):
+                print(f"train: recording to {args.save}", file=sys.stderr)
+        say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
+        trainer = Trainer(cfg, rr=rr, say=say, world=world)
         if ckpt is not None:
             trainer.restore(ckpt, extend=args.extend_schedule)
             say(f"train: resumed from step {trainer.step}")
         return trainer.run()
     finally:
-        recording.teardown(args, rr)
+        if rr is not None:
+            recording.teardown(args, rr)
+        distributed.shutdown(world)

@@ -21,18 +21,70 @@ from tkheur.cli import run_cli
 from tkheur.training import TrainConfig, Trainer, cpu_has_bf16
 
 
+STEP_OPTIONS = ("eager", "fused-adam", "compile", "canvas-208")
+
+
+def step_options(batch: int, steps: int) -> int:
+    """Median ms of one CNN training step (bf16 autocast where the CPU has it) per option; the options
+    take turns, step by step, so machine noise hits them alike. Prints ratios to eager."""
+    from tkheur.model import HeuristicNet
+
+    bf16 = cpu_has_bf16()
+    runs = {}
+    for opt in STEP_OPTIONS:
+        torch.manual_seed(0)
+        model = HeuristicNet().to(memory_format=torch.channels_last)
+        adam = torch.optim.Adam(model.parameters(), lr=1e-3, fused=opt == "fused-adam")
+        fwd = torch.compile(model) if opt == "compile" else model
+        S = 208 if opt == "canvas-208" else 224
+        x = torch.rand(batch, 3, S, S).to(memory_format=torch.channels_last)  # (B, 3, S, S)
+        tgt = torch.rand(batch, S, S)
+
+        def step(fwd=fwd, adam=adam, x=x, tgt=tgt):
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                y = fwd(x)  # (B, S, S)
+            loss = ((y - tgt) ** 2).mean()
+            adam.zero_grad(set_to_none=True)
+            loss.backward()
+            adam.step()
+
+        t0 = time.perf_counter()
+        step()
+        step()
+        print(f"  {opt}: warm-up (2 steps, compilation included) {time.perf_counter() - t0:.1f} s", flush=True)
+        runs[opt] = (step, [])
+    for _ in range(steps):
+        for opt, (step, ts) in runs.items():
+            t0 = time.perf_counter()
+            step()
+            ts.append(time.perf_counter() - t0)
+    base = statistics.median(runs["eager"][1])
+    for opt, (_, ts) in runs.items():
+        med = statistics.median(ts)
+        print(f"CNN step, batch {batch}, {opt:10s}: {1e3 * med:.0f} ms (median of {steps}), {base / med:.2f}x eager")
+    return 0
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m train.bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data-dir", help="dataset folder (default $TKHEUR_DATA; none: generated maps)")
     p.add_argument("--env", default="forest")
     p.add_argument("--steps", type=int, default=8, help="timed steps per figure (default 8; one warm-up step first)")
     p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--step-options", action="store_true",
+                   help="only the CNN step (forward, backward, Adam) at batch --batch-size under each speed option, "
+                        "interleaved in one run: eager, fused Adam, torch.compile, canvas 208")
+    p.add_argument("--threads", type=int, default=0, help="torch threads (default: all cores)")
     args = p.parse_args(argv)
     if args.steps < 1 or args.batch_size < 1:
         raise ValueError("--steps and --batch-size must be >= 1")
+    if args.threads:
+        torch.set_num_threads(args.threads)
     tkheur.init("cpu")
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, {torch.get_num_threads()} threads, "
           f"bf16 CPU: {cpu_has_bf16()}")
+    if args.step_options:
+        return step_options(args.batch_size, args.steps)
     quiet = lambda *_: None  # noqa: E731
     with tempfile.TemporaryDirectory() as tmp:
         for target in ("bd", "sparse", "sparse-td"):

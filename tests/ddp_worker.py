@@ -1,0 +1,37 @@
+"""A torchrun worker for tests/test_distributed.py (not a test module itself).
+
+    python -m torch.distributed.run --nproc-per-node 2 tests/ddp_worker.py OUT STEPS [die]
+
+Each rank trains a tiny run with the real Trainer and writes its weights after every step to
+OUT/rank<r>_step<k>.pt. With ``die``, rank 1 exits abruptly after its first step.
+"""
+import os
+import sys
+
+import torch
+
+import tkheur
+from tkheur import distributed
+from tkheur.training import TrainConfig, Trainer
+
+
+def main():
+    out, steps = sys.argv[1], int(sys.argv[2])
+    die = len(sys.argv) > 3 and sys.argv[3] == "die"
+    tkheur.init("cpu")
+    world = distributed.world_from_env()
+    world = distributed.init(world, torch.device("cpu"), timeout_s=60)
+    cfg = TrainConfig(env="forest", target="bd", steps=steps, batch_size=2, val_maps=1, eval_every=1000, ckpt_every=1000,
+                      generated_maps=6, device="cpu", out=os.path.join(out, "run"), threads=1, amp="off", compile="off", seed=3)
+    t = Trainer(cfg, say=lambda *_: None, world=world)
+    for k in range(1, steps + 1):
+        t.train_step()
+        torch.save({n: p.detach().clone() for n, p in t.model.named_parameters()}, os.path.join(out, f"rank{world.rank}_step{k}.pt"))
+        if die and world.rank == 1:
+            os._exit(1)
+    distributed.barrier(world)
+    distributed.shutdown(world)
+
+
+if __name__ == "__main__":
+    main()
