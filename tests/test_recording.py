@@ -58,7 +58,7 @@ def test_eval_recording_and_animation(tmp_path, tiny_model):
     for m in ("optimal-greedy", "euclid-greedy", "learned-greedy"):
         assert rows[f"/world/path/{m}"] == 4 and rows[f"/world/expanded/{m}"] == 4
         assert rows[f"/world/search/{m}"] >= 2  # animated: frames on the search_step timeline
-        assert rows[f"/eval/forest/{m}/search_cost"] == 2
+        assert rows[f"/eval/forest/{m}/search_cost"] == 3  # 2 maps, and the curve's colour and name once
     assert reader.blueprints()
 
 
@@ -119,3 +119,15 @@ def test_eval_models_per_target(tmp_path, tiny_model):
     assert {"learned-bd-greedy", "learned-sparse-greedy"} <= methods
     p = _run("eval", args + ["--methods", "learned-sparse-td-greedy"], tmp_path)
     assert p.returncode == 2 and "--target sparse-td" in p.stderr
+
+
+def test_every_method_has_its_own_colour():
+    """One colour per method everywhere (paths, expanded cells, animation, curves); learned-greedy and
+    learned-sparse-greedy are one model and share one."""
+    from tkheur.evaluation import METHODS
+    from tkheur.recording import method_color
+
+    colours = {m: method_color(m) for m in METHODS if m != "learned-sparse-greedy"}
+    assert len(set(colours.values())) == len(colours), colours
+    assert method_color("learned-sparse-greedy") == method_color("learned-greedy")
+    assert (127, 127, 127) not in colours.values()  # no method falls back to the default grey

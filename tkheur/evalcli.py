@@ -123,12 +123,14 @@ def main(argv=None) -> int:
     if root is not None:
         for env in envs:  # check every env before the long work starts
             files[env] = dataset_files(root, env, args.split)[: args.limit]
-    rr = recording.setup(args, "tkheur_eval", blueprint=recording.eval_blueprint())
+    first = files[envs[0]][0] if root is not None and files.get(envs[0]) else None  # the views frame on the map size
+    shape = load_map(first).shape if first is not None else generate_maps(envs[0], 1, seed=args.seed)[0].shape
+    rr = recording.setup(args, "tkheur_eval", blueprint=recording.eval_blueprint(shape))
     counter = {"map": 0, "search_step": 0}
 
     def on_map(o):
         recording.log_eval_map(rr, counter["map"], o.env, o.name, o.free, o.start, o.goal, o.heuristics, o.results,
-                               {k: np.unique(v, axis=0) for k, v in o.orders.items()})
+                               {k: np.unique(v, axis=0) for k, v in o.orders.items()}, style_series=o.index == 0)
         if o.index < args.animate and o.orders:
             rr.set_time("map", sequence=counter["map"])
             for method, order in o.orders.items():

@@ -14,15 +14,23 @@ import argparse
 import numpy as np
 
 FREE, OBSTACLE = 0, 1
+OKABE_ITO = {  # a palette that stays distinct under the common colour-vision deficiencies
+    "orange": (230, 159, 0), "sky blue": (86, 180, 233), "bluish green": (0, 158, 115), "yellow": (240, 228, 66),
+    "blue": (0, 114, 178), "vermillion": (213, 94, 0), "reddish purple": (204, 121, 167), "grey": (153, 153, 153),
+}
 METHOD_COLORS = {
-    "optimal-greedy": (46, 160, 67),
-    "euclid-greedy": (31, 119, 180),
-    "euclid-greedy-noreopen": (23, 190, 207),
-    "euclid-astar": (148, 103, 189),
-    "octile-astar": (188, 189, 34),
-    "dijkstra": (140, 86, 75),
-    "learned-greedy": (255, 127, 14),
-    "target": (214, 39, 40),
+    # one colour per method, the same in every view and curve; learned variants get their own
+    "optimal-greedy": OKABE_ITO["bluish green"],
+    "euclid-greedy": OKABE_ITO["blue"],
+    "euclid-greedy-noreopen": OKABE_ITO["sky blue"],
+    "euclid-astar": OKABE_ITO["reddish purple"],
+    "octile-astar": OKABE_ITO["yellow"],
+    "dijkstra": OKABE_ITO["grey"],
+    "learned-greedy": OKABE_ITO["vermillion"],
+    "learned-sparse-greedy": OKABE_ITO["vermillion"],  # learned-greedy is the sparse model (Table 2)
+    "learned-bd-greedy": OKABE_ITO["orange"],
+    "learned-sparse-td-greedy": (120, 60, 160),  # dark violet: apart from reddish purple in lightness
+    "target": (110, 110, 110),
 }
 
 
@@ -64,16 +72,31 @@ def teardown(args, rr) -> None:
         rr.script_teardown(args)
 
 
-def train_blueprint():
-    """Map, heuristic and target side by side above the training curves."""
+def _bounds(shape):
+    """Visual bounds of a 2D view framed on a (H, W) map (image coordinates), or None."""
     import rerun.blueprint as rrb
 
+    if shape is None:
+        return None
+    H, W = int(shape[0]), int(shape[1])
+    return rrb.VisualBounds2D(x_range=[-0.5, W + 0.5], y_range=[-0.5, H + 0.5])
+
+
+def train_blueprint(shape=None):
+    """Map, heuristic and target side by side above the training curves; 2D views framed on a
+    (H, W) map when ``shape`` is given."""
+    import rerun.blueprint as rrb
+
+    vb = _bounds(shape)
     return rrb.Blueprint(
         rrb.Vertical(
             rrb.Horizontal(
-                rrb.Spatial2DView(name="map and path", origin="world", contents=["world/map", "world/path/**", "world/start", "world/goal"]),
-                rrb.Spatial2DView(name="predicted heuristic", origin="world", contents=["world/heuristic", "world/path/**"]),
-                rrb.Spatial2DView(name="target and mask", origin="world", contents=["world/target", "world/mask"]),
+                rrb.Spatial2DView(name="map and path", origin="world", visual_bounds=vb,
+                                  contents=["world/map", "world/path/**", "world/start", "world/goal"]),
+                rrb.Spatial2DView(name="predicted heuristic", origin="world", visual_bounds=vb,
+                                  contents=["world/heuristic", "world/obstacles", "world/path/**"]),
+                rrb.Spatial2DView(name="target and mask", origin="world", visual_bounds=vb,
+                                  contents=["world/target", "world/obstacles", "world/mask"]),
             ),
             rrb.Horizontal(
                 rrb.TimeSeriesView(name="loss", origin="train/loss"),
@@ -85,31 +108,43 @@ def train_blueprint():
 
 
 def log_annotation(rr) -> None:
-    """The free/obstacle annotation context for every segmentation image under ``world/`` (once)."""
+    """The free/obstacle annotation contexts (once): ``world`` draws free cells white, and
+    ``world/obstacles`` (the mask laid over heuristic views) leaves free cells transparent."""
     rr.log("world", rr.AnnotationContext([(FREE, "free", (255, 255, 255)), (OBSTACLE, "obstacle", (40, 40, 40))]), static=True)
+    rr.log("world/obstacles", rr.AnnotationContext([(FREE, "free", (0, 0, 0, 0)), (OBSTACLE, "obstacle", (40, 40, 40, 255))]),
+           static=True)
 
 
 def log_map(rr, free: np.ndarray, path: str = "world/map") -> None:
-    """The occupancy map as a segmentation image (classes from :func:`log_annotation`)."""
-    rr.log(path, rr.SegmentationImage(np.where(free, FREE, OBSTACLE).astype(np.uint8)))
+    """The occupancy map as a segmentation image (classes from :func:`log_annotation`), and the same
+    obstacles as ``world/obstacles``, drawn over the heuristic views so that their colour range shows
+    only cost-to-go."""
+    classes = np.where(free, FREE, OBSTACLE).astype(np.uint8)
+    rr.log(path, rr.SegmentationImage(classes))
+    if path == "world/map":
+        rr.log("world/obstacles", rr.SegmentationImage(classes, draw_order=5.0))
 
 
-def log_field(rr, path: str, values: np.ndarray, colormap: str = "viridis") -> None:
-    """A cost-to-go or heuristic map as a colormapped depth image (inf and NaN shown as 0).
+def log_field(rr, path: str, values: np.ndarray, colormap: str = "viridis", value_range=None) -> None:
+    """A cost-to-go or heuristic map as a colormapped depth image (inf and NaN shown as 0; obstacles
+    are covered by ``world/obstacles``). ``value_range`` (lo, hi) fixes the colour scale, so that
+    several fields share one.
 
     Stored as float16 (half the size; about 0.1-cell resolution at 200 cells), enough to look at.
     """
     v = np.where(np.isfinite(values), values, 0.0).astype(np.float16)
-    rr.log(path, rr.DepthImage(v, colormap=colormap, meter=1.0))
+    rng = None if value_range is None else [float(value_range[0]), float(value_range[1])]
+    rr.log(path, rr.DepthImage(v, colormap=colormap, meter=1.0, depth_range=rng, draw_order=0.0))
 
 
 def log_path(rr, path: str, cells: np.ndarray, label: str, color) -> None:
-    """A path of (row, col) cells as a line strip in image coordinates (x = col, y = row)."""
+    """A path of (row, col) cells as a line strip in image coordinates (x = col, y = row). Its label
+    shows on hover only, so it covers no part of the map."""
     if len(cells) == 0:
         rr.log(path, rr.Clear(recursive=False))
         return
     xy = np.asarray(cells, np.float32)[:, ::-1] + 0.5
-    rr.log(path, rr.LineStrips2D([xy], colors=[color], labels=[label], radii=0.6))
+    rr.log(path, rr.LineStrips2D([xy], colors=[color], labels=[label], show_labels=False, radii=0.6, draw_order=10.0))
 
 
 def log_endpoints(rr, start, goal) -> None:
@@ -117,23 +152,42 @@ def log_endpoints(rr, start, goal) -> None:
     rr.log("world/goal", rr.Points2D([[goal[1] + 0.5, goal[0] + 0.5]], colors=[(220, 0, 0)], radii=2.5, labels=["goal"]))
 
 
-def eval_blueprint():
-    """The map with every path, the heuristics, and the per-map search costs."""
+def eval_blueprint(shape=None):
+    """The map with every path, the heuristics, and the per-map search costs; 2D views framed on a
+    (H, W) map when ``shape`` is given."""
     import rerun.blueprint as rrb
 
+    vb = _bounds(shape)
     return rrb.Blueprint(
         rrb.Vertical(
             rrb.Horizontal(
-                rrb.Spatial2DView(name="map, paths, expanded", origin="world",
+                rrb.Spatial2DView(name="map, paths, expanded", origin="world", visual_bounds=vb,
                                   contents=["world/map", "world/expanded/**", "world/path/**", "world/start", "world/goal"]),
-                rrb.Spatial2DView(name="learned heuristic", origin="world", contents=["world/heuristic/learned", "world/path/**"]),
-                rrb.Spatial2DView(name="optimal heuristic (BD)", origin="world", contents=["world/heuristic/optimal", "world/path/**"]),
-                rrb.Spatial2DView(name="search, step by step", origin="world", contents=["world/map", "world/search/**", "world/start", "world/goal"]),
+                rrb.Spatial2DView(name="learned heuristic", origin="world", visual_bounds=vb,
+                                  contents=["world/heuristic/learned", "world/obstacles", "world/path/**"]),
+                rrb.Spatial2DView(name="optimal heuristic (BD)", origin="world", visual_bounds=vb,
+                                  contents=["world/heuristic/optimal", "world/obstacles", "world/path/**"]),
+                rrb.Spatial2DView(name="search, step by step", origin="world", visual_bounds=vb,
+                                  contents=["world/map", "world/search/**", "world/start", "world/goal"]),
             ),
             rrb.TimeSeriesView(name="search cost per map", origin="eval"),
         ),
         collapse_panels=True,
     )
+
+
+def shared_range(heuristics: dict, free: np.ndarray):
+    """One colour scale (lo, hi) for every heuristic of a map: 0 to the largest finite value of the
+    optimal field on free cells (or of any field when there is no optimal one)."""
+    ref = heuristics.get("optimal")
+    fields = [ref] if ref is not None else list(heuristics.values())
+    hi = 0.0
+    for h in fields:
+        v = np.asarray(h, np.float64)[free]
+        v = v[np.isfinite(v)]
+        if v.size:
+            hi = max(hi, float(v.max()))
+    return (0.0, hi if hi > 0 else 1.0)
 
 
 def method_color(name: str):
@@ -148,22 +202,28 @@ def log_cells(rr, path: str, cells: np.ndarray, color, radius: float = 0.5) -> N
     rr.log(path, rr.Points2D(np.asarray(cells, np.float32)[:, ::-1] + 0.5, colors=[color], radii=radius))
 
 
-def log_eval_map(rr, index: int, env: str, name: str, free, start, goal, heuristics: dict, results: dict, expanded: dict) -> None:
-    """Everything about one evaluated map at ``map`` = index.
+def log_eval_map(rr, index: int, env: str, name: str, free, start, goal, heuristics: dict, results: dict, expanded: dict,
+                 style_series: bool = True) -> None:
+    """Everything about one evaluated map at ``map`` = index; ``style_series`` also logs each
+    method's curve colour and name (once per env is enough).
 
     heuristics: {"learned" | "optimal": (H, W) array}; results: {method: SearchResult};
     expanded: {method: (K, 2) unique expanded cells}.
     """
     rr.set_time("map", sequence=index)
     log_map(rr, free)
+    scale = shared_range(heuristics, free)
     for key, h in heuristics.items():
-        log_field(rr, f"world/heuristic/{key}", h)
+        log_field(rr, f"world/heuristic/{key}", h, value_range=scale)
     log_endpoints(rr, start, goal)
     for method, res in results.items():
         label = f"{method}: {res.expanded} expanded" + ("" if res.found else " (not found)")
         log_path(rr, f"world/path/{method}", res.path, label, method_color(method))
         log_cells(rr, f"world/expanded/{method}", expanded.get(method, np.zeros((0, 2))), method_color(method), 0.35)
-        rr.log(f"eval/{env}/{method}/search_cost", rr.Scalars(float(res.expanded)))
+        series = f"eval/{env}/{method}/search_cost"
+        if style_series:  # the curve in the method's colour
+            rr.log(series, rr.SeriesLines(colors=[method_color(method)], names=[method], widths=[2.0]), static=True)
+        rr.log(series, rr.Scalars(float(res.expanded)))
     rr.log("eval/map_name", rr.TextLog(f"{env}/{name}"))
 
 

@@ -107,11 +107,14 @@ def main(argv=None) -> int:
             if world.distributed:
                 print(f"  world_size = {world.world_size} ({world.backend}; global batch {world.world_size * cfg.batch_size})",
                       file=sys.stderr)
-            rr = recording.setup(args, "tkheur_train", default_save=Path(cfg.out) / "train.rrd", blueprint=recording.train_blueprint())
+        say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
+        trainer = Trainer(cfg, say=say, world=world)
+        if world.is_writer:  # after the data: the views frame on the map size
+            rr = recording.setup(args, "tkheur_train", default_save=Path(cfg.out) / "train.rrd",
+                                 blueprint=recording.train_blueprint(trainer.shape))
+            trainer.rr = rr
             if rr is not None and getattr(args, "save", None):
                 print(f"train: recording to {args.save}", file=sys.stderr)
-        say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
-        trainer = Trainer(cfg, rr=rr, say=say, world=world)
         if ckpt is not None:
             trainer.restore(ckpt, extend=args.extend_schedule)
             say(f"train: resumed from step {trainer.step}")

@@ -601,8 +601,11 @@ class Trainer:
         batch, offsets, pred = self._last
         H, W = self.shape
         recording.log_map(rr, batch.free[0])
-        recording.log_field(rr, "world/heuristic", pred[0].float().cpu().numpy() * self.cfg.target_scale)
-        recording.log_field(rr, "world/target", np.where(batch.mask[0], batch.target[0], np.nan), colormap="turbo")
+        h = pred[0].float().cpu().numpy() * self.cfg.target_scale
+        tgt = np.where(batch.mask[0], batch.target[0], np.nan)
+        scale = recording.shared_range({"heuristic": h, "target": tgt}, batch.free[0])  # one colour scale for both
+        recording.log_field(rr, "world/heuristic", h, value_range=scale)
+        recording.log_field(rr, "world/target", tgt, colormap="turbo", value_range=scale)
         rr.log("world/mask", rr.AnnotationContext([(0, "no target", (0, 0, 0, 0)), (1, "target", (214, 39, 40))]), static=True)
         rr.log("world/mask", rr.SegmentationImage(batch.mask[0].astype(np.uint8)))
         if batch.paths:
