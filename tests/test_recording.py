@@ -131,3 +131,20 @@ def test_every_method_has_its_own_colour():
     assert len(set(colours.values())) == len(colours), colours
     assert method_color("learned-sparse-greedy") == method_color("learned-greedy")
     assert (127, 127, 127) not in colours.values()  # no method falls back to the default grey
+
+
+def test_fig4_draws_the_maps_evaluation_ran():
+    """The report's best and worst maps are the outcomes eval produced, ratio learned / euclid."""
+    from types import SimpleNamespace as NS
+
+    from tkheur.evaluation import MapOutcome
+    from tkheur.report import ExtremeMaps
+
+    ex = ExtremeMaps()
+    free = np.ones((4, 4), bool)
+    for name, learned, euclid in (("a", 50, 100), ("b", 10, 100), ("c", 300, 100), ("d", 5, 0)):
+        res = {"learned-greedy": NS(expanded=learned, path=np.zeros((1, 2), int)), "euclid-greedy": NS(expanded=euclid, path=np.zeros((1, 2), int))}
+        ex.update(MapOutcome("forest", 0, name, free, (0, 0), (3, 3), {"learned": np.zeros((4, 4))}, res, {}))
+    (best, *_), (worst, *_) = ex.picks()["forest"]
+    assert best == "best (b)" and worst == "worst (d)"  # d: 5 / max(0, 1) = 5, the largest ratio
+    assert ex.picks()["forest"][1][3]["learned-greedy"][1] == 5

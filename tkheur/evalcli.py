@@ -128,7 +128,17 @@ def main(argv=None) -> int:
     rr = recording.setup(args, "tkheur_eval", blueprint=recording.eval_blueprint(shape))
     counter = {"map": 0, "search_step": 0}
 
+    extremes = None
+    if args.report:
+        from tkheur.report import ExtremeMaps
+
+        extremes = ExtremeMaps()  # Fig. 4's maps, kept as evaluation produces them
+
     def on_map(o):
+        if extremes is not None:
+            extremes.update(o)
+        if rr is None:
+            return
         recording.log_eval_map(rr, counter["map"], o.env, o.name, o.free, o.start, o.goal, o.heuristics, o.results,
                                {k: np.unique(v, axis=0) for k, v in o.orders.items()}, style_series=o.index == 0)
         if o.index < args.animate and o.orders:
@@ -150,7 +160,7 @@ def main(argv=None) -> int:
         env_methods = [m for m in methods if not m.heuristic.startswith("learned") or m.heuristic in providers or args.model]
         rows += evaluate_maps(
             env, maps, names, env_methods, start, goal, not args.no_corner_cutting, args.max_expansions, providers,
-            progress=not args.quiet, trace_limit=1_000_000 if rr is not None else 0, on_map=on_map if rr is not None else None,
+            progress=not args.quiet, trace_limit=1_000_000 if rr is not None else 0, on_map=on_map if rr is not None or extremes is not None else None,
         )
     summary = summarize(rows)
     protocol = dict(
@@ -189,7 +199,7 @@ def main(argv=None) -> int:
         from tkheur.report import write_report
 
         curves = [f"{h.env} {h.target}={c}" for hs in models.values() for h in hs for c in [metrics_csv_of(h.path)] if c]
-        path = write_report(args.report, results, learned, list(dict.fromkeys(curves)) + args.train_csv, sys.argv, maps_source=(root, args),
+        path = write_report(args.report, results, learned, list(dict.fromkeys(curves)) + args.train_csv, sys.argv, extremes=extremes,
                             notes=Path(args.notes).read_text() if args.notes else None)
         print(f"report written to {path}")
     return 0

@@ -12,9 +12,11 @@ import shlex
 import sys
 from pathlib import Path
 
+from typing import Optional
+
 import numpy as np
 
-from tkheur.evaluation import METHODS, default_query, format_timing, paper_tables
+from tkheur.evaluation import METHODS, format_timing, paper_tables
 from tkheur.io import atomic_write_bytes, atomic_write_text
 from tkheur.runtime import describe_machine, machine_info
 
@@ -255,11 +257,37 @@ def format_models(models: dict) -> str:
     return "\n".join(lines)
 
 
-def write_report(target, results: dict, learned: dict, extra_csvs, argv, maps_source, notes=None) -> Path:
-    """Write the report (DIR/report.md, or FILE.md) and its PNGs; return the report's path."""
-    from tkheur.maps import data_dir, dataset_files, load_map
-    from tkheur.planning import MODE_GREEDY, run_search
+class ExtremeMaps:
+    """The best and the worst map of each env by learned-greedy / euclid-greedy search cost, kept
+    while eval runs (feed it each ``MapOutcome``), for the paper's Fig. 4: the report draws the
+    heuristics and paths that evaluation produced, under its own protocol, and searches nothing."""
 
+    def __init__(self):
+        self.best, self.worst = {}, {}  # env -> (ratio, name, free, learned h, {method: (path, expanded)})
+
+    def update(self, o) -> None:
+        res = o.results
+        if "learned-greedy" not in res or "euclid-greedy" not in res or "learned" not in o.heuristics:
+            return
+        ratio = res["learned-greedy"].expanded / max(res["euclid-greedy"].expanded, 1)
+        paths = {m: (res[m].path, res[m].expanded) for m in ("euclid-greedy", "learned-greedy", "optimal-greedy") if m in res}
+        entry = (ratio, o.name, o.free, o.heuristics["learned"], paths)
+        if o.env not in self.best or ratio < self.best[o.env][0]:
+            self.best[o.env] = entry
+        if o.env not in self.worst or ratio > self.worst[o.env][0]:
+            self.worst[o.env] = entry
+
+    def picks(self) -> dict:
+        """{env: [(title, free, learned h, paths)]}: the best map, then the worst."""
+        return {env: [(f"{kind} ({e[1]})", e[2], e[3], e[4]) for kind, e in (("best", self.best[env]), ("worst", self.worst[env]))]
+                for env in self.best}
+
+
+def write_report(target, results: dict, learned: dict, extra_csvs, argv, extremes: Optional[ExtremeMaps] = None, notes=None) -> Path:
+    """Write the report (DIR/report.md, or FILE.md) and its PNGs; return the report's path.
+
+    ``extremes`` holds the best and worst maps that evaluation produced (Fig. 4); nothing is searched here.
+    """
     report_file, out = report_paths(target)
     out.mkdir(parents=True, exist_ok=True)
     learned_targets = {env: h.target for env, h in learned.items()}
@@ -271,31 +299,8 @@ def write_report(target, results: dict, learned: dict, extra_csvs, argv, maps_so
         csvs[label if sep else Path(spec).parent.name] = Path(path if sep else spec)
     if csvs:
         figures.append(fig_learning_curves(csvs, out))
-    # Fig. 4: best and worst maps by the learned / euclid search-cost ratio
-    root, args = maps_source
-    by_map = {}
-    for r in results["maps"]:
-        by_map.setdefault((r["env"], r["map"]), {})[r["method"]] = r
-    for env, h in learned.items():
-        ratios = [(m["learned-greedy"]["expanded"] / max(m["euclid-greedy"]["expanded"], 1), name)
-                  for (e, name), m in by_map.items() if e == env and "learned-greedy" in m and "euclid-greedy" in m
-                  and m["learned-greedy"]["solvable"]]
-        if not ratios or root is None:
-            continue
-        ratios.sort()
-        files = {f.name: f for f in dataset_files(root, env, args.split)}
-        picks = []
-        for kind, (_, name) in (("best", ratios[0]), ("worst", ratios[-1])):
-            free = load_map(files[name])
-            s, g = default_query(env, free.shape)
-            hl, _ = h(free, s, g)
-            from tkheur.fields import cost_to_go
-
-            paths = {}
-            for method, heur in (("euclid-greedy", "euclid"), ("learned-greedy", hl), ("optimal-greedy", cost_to_go(free, g).astype(np.float64))):
-                res = run_search(free, s, g, MODE_GREEDY, heur, True)
-                paths[method] = (res.path, res.expanded)
-            picks.append((f"{kind} ({name})", free, hl, paths))
+    # Fig. 4: best and worst maps by the learned / euclid search-cost ratio, as evaluation ran them
+    for env, picks in (extremes.picks() if extremes is not None else {}).items():
         figures.append(fig_best_worst(env, picks, out))
     proto = results["protocol"]
     rel = lambda f: Path(f).relative_to(report_file.parent).as_posix() if report_file.parent in Path(f).parents else Path(f).name  # noqa: E731
