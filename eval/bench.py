@@ -8,6 +8,13 @@ Reports medians over maps, and ratios measured in the same run:
 - ``plan(astar, octile)`` against ``pyastar2d.astar_path(allow_diagonal=True)`` on the same queries
   (skipped, and said so, when pyastar2d is not installed: ``pip install -e .[bench]``);
 - time per expanded vertex of the compiled search.
+
+    python -m eval.bench --backends [--model PATH] [--maps 30] [--threads N]
+
+instead times the CNN of a learned heuristic (the shipped sparse model of ``--env`` by default) under
+every ``--cnn-backend``, map by map in turns, after each backend's warm-up; prints each one's
+``cnn_ms`` median, its ratio to eager, its learned-greedy search cost against eager's, and the
+batched throughput (maps per second at batch 1, 8 and 32).
 """
 import argparse
 import os
@@ -44,10 +51,19 @@ def main(argv=None) -> int:
     p.add_argument("--env", default="forest")
     p.add_argument("--maps", type=int, default=100, help="validation maps (queries) to use (default 100)")
     p.add_argument("--repeats", type=int, default=5, help="repeats per timing; the median is kept (default 5)")
+    p.add_argument("--backends", action="store_true", help="time the CNN under every --cnn-backend instead (see above)")
+    p.add_argument("--model", help="with --backends: the checkpoint (default: the shipped sparse model of --env)")
+    p.add_argument("--threads", type=int, default=0, help="torch threads (default: all cores)")
     args = p.parse_args(argv)
     if args.maps < 1 or args.repeats < 1:
         raise ValueError("--maps and --repeats must be >= 1")
     tkheur.init("cpu")
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    if args.backends:
+        return backends(args)
     root = data_dir(args.data_dir)
     if root:
         maps = load_dataset(root, args.env, "validation", limit=args.maps)
@@ -113,6 +129,49 @@ def main(argv=None) -> int:
         print(f"astar octile, {len(maps)} queries: ours {total_ours:8.1f} ms total  pyastar2d {total_py:8.1f} ms total  ours/pyastar2d {total_ours / total_py:5.2f}x  (target <= 2x)")
     for k, v in per_exp.items():
         print(f"search kernel {k:14s}: {v:6.1f} ns per expanded vertex")
+    return 0
+
+
+def backends(args) -> int:
+    """The CNN under every backend on the same maps, in turns (see the module docstring)."""
+    import torch
+
+    from tkheur import zoo
+    from tkheur.learned import BACKENDS, LearnedHeuristic
+    from tkheur.planning import MODE_GREEDY
+
+    root = data_dir(args.data_dir)
+    maps = load_dataset(root, args.env, "validation", limit=args.maps) if root else generate_maps(args.env, args.maps, seed=0)
+    model = args.model or zoo.shipped_path(zoo.models_dir(), args.env, "sparse")
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, {torch.get_num_threads()} threads; "
+          f"model {model}; {len(maps)} {'validation' if root else 'generated'} {args.env} maps")
+    hs = {b: LearnedHeuristic(model, backend=b) for b in BACKENDS}
+    queries = [default_query(args.env, m.shape) for m in maps]
+    for b, h in hs.items():  # warm-up, outside every timing
+        t0 = time.perf_counter()
+        h(maps[0], *queries[0])
+        print(f"  {b}: warm-up {time.perf_counter() - t0:.1f} s")
+    cnn = {b: [] for b in hs}
+    cost = {b: [] for b in hs}
+    for m, (s, g) in zip(maps, queries):
+        for b, h in hs.items():
+            runs = [h(m, s, g) for _ in range(args.repeats)]
+            cnn[b].append(statistics.median(t.cnn_ms for _, t in runs))
+            cost[b].append(run_search(m, s, g, MODE_GREEDY, runs[0][0], True).expanded)
+    base_ms, base_cost = statistics.median(cnn["eager"]), float(np.mean(cost["eager"]))
+    for b in hs:
+        ms, c = statistics.median(cnn[b]), float(np.mean(cost[b]))
+        print(f"cnn {b:13s}: {ms:6.2f} ms median, {base_ms / ms:4.2f}x eager; learned-greedy search cost {c:8.1f} "
+              f"({100 * (c / base_cost - 1):+.2f}% against eager)")
+    for b in ("eager", hs and max(hs, key=lambda k: base_ms / statistics.median(cnn[k]))):
+        h = hs[b]
+        for B in (1, 8, 32):
+            frees = np.stack([maps[i % len(maps)] for i in range(B)])
+            goals = [queries[i % len(maps)][1] for i in range(B)]
+            h.batch(frees, goals)  # warm-up at this batch size
+            ts = [h.batch(frees, goals)[1] for _ in range(args.repeats)]
+            per = statistics.median(t.features_ms + t.cnn_ms for t in ts)
+            print(f"batched {b:13s} B={B:2d}: {1e3 * B / per:7.1f} maps/s (features + CNN {per / B:6.2f} ms per map)")
     return 0
 
 

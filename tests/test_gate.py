@@ -48,7 +48,7 @@ def test_shipped_sparse_model_holds_its_search_cost(env, data_dir, request):
             "see RESULTS.md")))
     files = dataset_files(data_dir, env, "validation")[: gate["maps"]]
     maps = [load_map(f) for f in files]
-    h = LearnedHeuristic(ROOT / g["model"])
+    h = LearnedHeuristic(ROOT / g["model"], backend="eager")  # the figures gate.json was made with
     assert h.target == "sparse" and h.env == env
     rows = evaluate_maps(env, maps, [f.name for f in files], [METHODS["learned-greedy"], METHODS["euclid-greedy"]],
                          providers={"learned": h}, progress=False)
@@ -70,7 +70,7 @@ def test_gate_fails_a_model_that_learned_nothing(data_dir):
     gate = _gate()
     g = gate["envs"]["forest"]
     files = dataset_files(data_dir, "forest", "validation")[: gate["maps"]]
-    h = LearnedHeuristic(ROOT / g["model"])
+    h = LearnedHeuristic(ROOT / g["model"], backend="eager")  # the figures gate.json was made with
     last = [m for m in h.model.modules() if isinstance(m, torch.nn.Conv2d)][-1]
     with torch.no_grad():
         last.weight.zero_()

@@ -396,3 +396,27 @@ def test_multi_environment_model_serves_each_of_its_envs(tmp_path):
 def test_bad_environment_lists(tmp_path, env, needle):
     p = run_module("train", ["--env", env, "--out", str(tmp_path / "x"), *TINY], tmp_path)
     assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr
+
+
+def test_cnn_backends_agree_with_eager(tmp_path, monkeypatch):
+    """compile matches eager to float32 rounding; bf16 backends to bfloat16's (8 bits of mantissa:
+    about 0.4% of a value, and a heuristic here is at most a few hundred cells)."""
+    from tkheur.learned import BACKENDS, LearnedHeuristic
+
+    monkeypatch.delenv("TKHEUR_DATA", raising=False)
+    t = Trainer(_tiny_cfg(tmp_path, steps=2), say=lambda *_: None)
+    t.train_step()
+    t.save()
+    free = generate_maps("forest", 2, seed=11)
+    goals = [(200, 200), (150, 20)]
+    eager = LearnedHeuristic(tmp_path / "run" / "model.pt", backend="eager")
+    want = [eager(f, (0, 0), g)[0] for f, g in zip(free, goals)]
+    for b in BACKENDS:
+        h = LearnedHeuristic(tmp_path / "run" / "model.pt", backend=b)
+        got, timing = h.batch(np.stack(free), goals)  # batched: both maps in one call
+        assert timing.cnn_ms > 0
+        for g_, w, f in zip(got, want, free):
+            tol = 1e-3 * (1 + np.abs(w)) if not b.endswith("bf16") else 0.01 * (1 + np.abs(w))
+            assert (np.abs(g_ - w)[f] <= tol[f]).all(), (b, float(np.abs(g_ - w)[f].max()))
+    with pytest.raises(ValueError, match="--cnn-backend"):
+        LearnedHeuristic(tmp_path / "run" / "model.pt", backend="tpu")

@@ -34,6 +34,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="checkpoint for learned-greedy; repeat for several envs. A bare PATH serves the env in its "
                         "config (or every env when it is the only one given)")
     p.add_argument("--models-dir", help="shipped models used when no --model is given (default: $TKHEUR_MODELS or models/)")
+    p.add_argument("--cnn-backend", default=None, metavar="NAME",
+                   help="how the CNN runs: eager (float32 torch, the baseline), bf16, compile or compile-bf16 "
+                        "(default: compile-bf16, the fastest within 1%% of eager's search cost; README, 'Inference backends')")
     p.add_argument("--device", default="cpu", help="the CNN's device: auto, cpu or cuda (default cpu); Taichi runs on the CPU")
     p.add_argument("--out", default="results.json", help="where to write results (default results.json)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -95,14 +98,19 @@ def main(argv=None) -> int:
     torch_dev = str(torch_device(args.device))  # raises the one-line --device error
     arch = runtime.init("cpu")  # the search and the BD sweeps are serial per map: the CPU is their device
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
-    models = load_models(args.model, envs, torch_dev) if args.model else {}
+    from tkheur.learned import BACKENDS, DEFAULT_BACKEND
+
+    backend = args.cnn_backend or DEFAULT_BACKEND
+    if backend not in BACKENDS:
+        raise UsageError(f"--cnn-backend: unknown backend {backend!r}; choose from {', '.join(BACKENDS)}")
+    models = load_models(args.model, envs, torch_dev, backend) if args.model else {}
     env_providers = {env: providers_of(hs) for env, hs in models.items()}
     wanted = [m.heuristic for m in methods if m.heuristic.startswith("learned")]
     if wanted and not args.model:  # the shipped models of each env
         from tkheur import zoo
 
         mdir = zoo.models_dir(args.models_dir)
-        env_providers = zoo.load_shipped(mdir, envs, wanted, torch_dev)
+        env_providers = zoo.load_shipped(mdir, envs, wanted, torch_dev, backend)
         for m in methods:
             if not m.heuristic.startswith("learned"):
                 continue
@@ -177,6 +185,7 @@ def main(argv=None) -> int:
         split=args.split if root else None,
         limit=args.limit,
         device=f"taichi {arch}, torch {torch_dev}",
+        cnn_backend=backend,
         tkheur_version=tkheur.__version__,
         python=platform.python_version(),
         machine=platform.machine(),
@@ -205,9 +214,9 @@ def main(argv=None) -> int:
     return 0
 
 
-def load_models(specs, envs, device):
+def load_models(specs, envs, device, backend=None):
     """Map each env to its LearnedHeuristics, in flag order, from ``--model [ENV=]PATH`` flags."""
-    from tkheur.learned import LearnedHeuristic
+    from tkheur.learned import DEFAULT_BACKEND, LearnedHeuristic
 
     out, bare = {}, []
     cache = {}
@@ -218,7 +227,7 @@ def load_models(specs, envs, device):
 
     def get(path):
         if path not in cache:
-            cache[path] = LearnedHeuristic(path, device)
+            cache[path] = LearnedHeuristic(path, device, backend or DEFAULT_BACKEND)
         return cache[path]
 
     for spec in specs:

@@ -1,6 +1,15 @@
-"""The learned heuristic at eval time: map -> features -> CNN -> heuristic map (in cells)."""
+"""The learned heuristic at eval time: map -> features -> CNN -> heuristic map (in cells).
+
+The CNN runs on one of :data:`BACKENDS` (``--cnn-backend``): ``eager`` is plain float32 torch, the
+baseline; ``bf16`` runs it under bfloat16 autocast (AMX / AVX512-BF16 on this CPU, tensor cores on
+CUDA); ``compile`` and ``compile-bf16`` are the same through ``torch.compile`` (inductor). Inductor's
+``freezing`` (BatchNorm folded, weights as constants) is not used: on torch 2.13 it returned
+heuristics off by up to 108 cells for a shipped model, while plain compile matches eager to 1e-6.
+Every backend warms up on a new input shape before it is timed: compilation and first-call set-up
+never count as inference.
+"""
 import time
-from typing import NamedTuple
+from typing import List, NamedTuple, Sequence
 
 import numpy as np
 import torch
@@ -17,6 +26,28 @@ class Timing(NamedTuple):
     cnn_ms: float
 
 
+BACKENDS = ("eager", "bf16", "compile", "compile-bf16")
+DEFAULT_BACKEND = "compile-bf16"
+"""The fastest backend whose learned-greedy search cost stays within 1% of eager's
+(``python -m eval.bench --backends``; README, "Inference backends")."""
+
+
+def make_forward(model: torch.nn.Module, backend: str, device: torch.device):
+    """``f(x (B, 3, S_r, S_c)) -> (B, S_r, S_c)`` float32 for ``backend`` (see :data:`BACKENDS`)."""
+    if backend not in BACKENDS:
+        raise ValueError(f"--cnn-backend: unknown backend {backend!r}; choose from {', '.join(BACKENDS)}")
+    bf16 = backend.endswith("bf16")
+    net = model
+    if backend.startswith("compile"):
+        net = torch.compile(model)
+
+    def forward(x):
+        with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=bf16):
+            return net(x).float()
+
+    return forward
+
+
 class LearnedHeuristic:
     """A trained model, rebuilt from its checkpoint alone, as a heuristic provider.
 
@@ -24,7 +55,7 @@ class LearnedHeuristic:
     any size work: the canvas is the map padded (with obstacles) to a multiple of 8, at least 224.
     """
 
-    def __init__(self, path, device: str = "cpu"):
+    def __init__(self, path, device: str = "cpu", backend: str = DEFAULT_BACKEND):
         self.path = str(path)
         ckpt = load_checkpoint(path)
         self.config = dict(ckpt["config"])
@@ -36,21 +67,50 @@ class LearnedHeuristic:
         self.canvas_min = int(self.config.get("canvas", 224))
         self.target = str(self.config.get("target", "sparse"))
         self.env = str(self.config.get("env", ""))
+        self.backend = backend
+        self._forward = make_forward(self.model, backend, self.device)
+        self._warm = set()  # input shapes already run once (compiled, caches set up)
         try:  # the environments it was trained on (several for a multi-environment model)
             self.envs = parse_envs(self.env)
         except ValueError:
             self.envs = []
 
-    @torch.inference_mode()
+    def warm_up(self, shape) -> None:
+        """Run the CNN once on an input of ``shape`` (B, 3, S_r, S_c) unless done: compilation and
+        first-call set-up happen here, outside every timing."""
+        shape = tuple(int(v) for v in shape)
+        if shape in self._warm:
+            return
+        x = torch.zeros(shape).to(self.device).to(memory_format=torch.channels_last)
+        with torch.inference_mode():
+            for _ in range(2):
+                self._forward(x)
+        self._warm.add(shape)
+
     def __call__(self, free: np.ndarray, start, goal):
+        """The heuristic of one map, float64 (H, W) in cells, and its :class:`Timing`."""
+        hs, timing = self.batch(free[None], [goal])
+        return hs[0], timing
+
+    @torch.inference_mode()
+    def batch(self, free: np.ndarray, goals: Sequence) -> tuple:
+        """Heuristics of B maps of one size (bool (B, H, W)) to their ``goals`` ((B, 2)) in one CNN
+        call: (list of B float64 (H, W) in cells, :class:`Timing` of the whole batch). The same map
+        may appear several times with different goals."""
+        free = np.asarray(free, bool)
+        if free.ndim != 3 or len(goals) != free.shape[0]:
+            raise ValueError(f"batch: expected maps (B, H, W) and B goals, got {free.shape} and {len(goals)} goals")
+        B, H, W = free.shape
+        canvas = canvas_shape((H, W), self.canvas_min)
+        self.warm_up((B, 3, *canvas))
         t0 = time.perf_counter()
-        canvas = canvas_shape(free.shape, self.canvas_min)
-        off = np.array([center_offset(free.shape, canvas)])
-        x = features(free[None], np.array([goal]), off, canvas)
+        off = np.array([center_offset((H, W), canvas)] * B)
+        x = features(free, np.asarray(goals, np.int64).reshape(B, 2), off, canvas)  # (B, 3, S_r, S_c)
         t1 = time.perf_counter()
         xt = torch.from_numpy(x).to(self.device).to(memory_format=torch.channels_last)
-        y = self.model(xt)[0]  # (S_r, S_c)
+        y = self._forward(xt)  # (B, S_r, S_c) float32
         r0, c0 = off[0]
-        h = y[r0 : r0 + free.shape[0], c0 : c0 + free.shape[1]].to(torch.float64).cpu().numpy() * self.scale
+        h = y[:, r0 : r0 + H, c0 : c0 + W].to(torch.float64).cpu().numpy() * self.scale
         t2 = time.perf_counter()
-        return np.ascontiguousarray(h), Timing((t1 - t0) * 1e3, (t2 - t1) * 1e3)
+        out: List[np.ndarray] = [np.ascontiguousarray(h[b]) for b in range(B)]
+        return out, Timing((t1 - t0) * 1e3, (t2 - t1) * 1e3)

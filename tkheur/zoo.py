@@ -159,8 +159,8 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
     tmp16 = root / f".{name}.fp16.pt"
     save_checkpoint(tmp16, export(ckpt, fp16=True))
     try:
-        h32 = LearnedHeuristic(src)
-        h16 = LearnedHeuristic(tmp16)
+        h32 = LearnedHeuristic(src, backend="eager")  # the weights' own figures: float32 torch for both
+        h16 = LearnedHeuristic(tmp16, backend="eager")
         methods = [METHODS["optimal-greedy"], METHODS["euclid-greedy"], Method("fp32", "greedy", "fp32"), Method("fp16", "greedy", "fp16")]
         say(f"ship {name}: evaluating float32 and float16 weights on {len(maps)} validation maps")
         rows = evaluate_maps(env, maps, names, methods, providers={"fp32": h32, "fp16": h16}, progress=False)
@@ -362,7 +362,7 @@ def multi_env_models(root, target: str):
     return out
 
 
-def load_shipped(root, envs, providers_needed, device="cpu") -> Dict[str, Dict[str, object]]:
+def load_shipped(root, envs, providers_needed, device="cpu", backend=None) -> Dict[str, Dict[str, object]]:
     """{env: {provider name: LearnedHeuristic}} of the shipped models that exist, for the asked providers."""
     from tkheur.learned import LearnedHeuristic
 
@@ -375,7 +375,7 @@ def load_shipped(root, envs, providers_needed, device="cpu") -> Dict[str, Dict[s
                 path = next((p for p in multi_env_models(root, TARGET_OF_PROVIDER[prov]) if env in p[1]), (path, None))[0]
             if path.exists():
                 if path not in cache:
-                    cache[path] = LearnedHeuristic(path, device)
+                    cache[path] = LearnedHeuristic(path, device, **({"backend": backend} if backend else {}))
                 out.setdefault(env, {})[prov] = cache[path]
     return out
 
