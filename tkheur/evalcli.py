@@ -36,7 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--models-dir", help="shipped models used when no --model is given (default: $TKHEUR_MODELS or models/)")
     p.add_argument("--cnn-backend", default=None, metavar="NAME",
                    help="how the CNN runs: eager (float32 torch, the baseline), bf16, compile or compile-bf16 "
-                        "(default: compile-bf16, the fastest within 1%% of eager's search cost; README, 'Inference backends')")
+                        "(default: compile, the fastest within 1%% of eager's search cost; README, 'Inference backends')")
     p.add_argument("--device", default="cpu", help="the CNN's device: auto, cpu or cuda (default cpu); Taichi runs on the CPU")
     p.add_argument("--out", default="results.json", help="where to write results (default results.json)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
