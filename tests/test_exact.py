@@ -108,3 +108,36 @@ def test_summarize_counts_failures_and_leaves_them_out_of_the_means():
     s = summarize(rows)[0]
     assert (s["n_maps"], s["n_solvable"], s["n_solved"], s["n_failed"]) == (4, 3, 2, 1)
     assert s["search_cost_mean"] == 200.0 and s["path_quality_mean"] == 20.0
+
+
+def test_feature_channels_on_a_hand_made_map():
+    """Each channel's scale as the README's feature table states it: obstacles 1, obstacle distance in
+    cells / 32 clipped at 1, goal distance in cells / 100, on a map whose distances are known by hand."""
+    from tkheur.features import features
+
+    free = np.ones((1, 40, 40), bool)
+    free[0, :, 0] = False  # a wall along column 0
+    x = features(free, np.array([[10, 10]]), np.array([[0, 0]]), (40, 40))[0]  # (3, 40, 40), no padding
+    assert x[0, 5, 0] == 1.0 and x[0, 5, 1] == 0.0
+    assert x[1, 5, 17] == pytest.approx(17 / 32)  # 17 cells from the wall along the row
+    assert x[1, 5, 39] == pytest.approx(1.0)  # 39 cells: clipped
+    assert x[2, 10, 10] == 0.0
+    assert x[2, 10, 40 - 1] == pytest.approx(29 / 100)
+    assert x[2, 13, 14] == pytest.approx(5 / 100)  # a 3-4-5 triangle
+
+
+def test_the_query_of_each_environment():
+    """The protocol's start and goal: (0, 0) -> (H-1, W-1); mazes use (H-1, 0) -> (0, W-1)."""
+    from tkheur.evaluation import default_query
+    from tkheur.maps import ENVS
+
+    for env in ENVS:
+        want = ((200, 0), (0, 200)) if env == "mazes" else ((0, 0), (200, 200))
+        assert default_query(env, (201, 201)) == want, env
+    assert default_query("forest", (30, 50)) == ((0, 0), (29, 49))
+
+
+def test_training_validates_under_the_protocols_query(tmp_path, monkeypatch):
+    t = _trainer(tmp_path, monkeypatch, env="mazes")
+    H, W = t.shape
+    assert t.vals["mazes"].queries[0] == ((H - 1, 0), (0, W - 1))
