@@ -2,7 +2,7 @@
 import sys
 
 from tkheur.cli import run_cli
-from tkheur.zoo import main
+from tkheur.shipcli import main
 
 if __name__ == "__main__":
     sys.exit(run_cli(main, "train.ship"))

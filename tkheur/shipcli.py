@@ -1,0 +1,39 @@
+"""The ``python -m train.ship`` command (``train/ship.py`` is a thin wrapper over this)."""
+import argparse
+import sys
+from pathlib import Path
+
+from tkheur import runtime
+from tkheur.cli import UsageError
+from tkheur.maps import data_dir
+from tkheur.zoo import MODELS_ENV, models_dir, ship
+
+
+def main(argv=None) -> int:
+    """``python -m train.ship RUN [RUN ...]``: ship training runs into the models folder."""
+    p = argparse.ArgumentParser(prog="python -m train.ship", description="Export trained runs as shipped models with cards.")
+    p.add_argument("runs", nargs="+", help="run folders of python -m train (with model.pt), or checkpoint files")
+    p.add_argument("--models-dir", help=f"destination (default: ${MODELS_ENV} or models/ of this checkout)")
+    p.add_argument("--data-dir", help="dataset folder (default: $TKHEUR_DATA); its validation split is evaluated")
+    p.add_argument("--limit", type=int, help="only the first N validation maps (the card says so)")
+    p.add_argument("--raw-bn", action="store_true", help="ship the EMA weights with the raw model's BatchNorm statistics "
+                   "(measures --ema-bn copy against recompute on one run; use another --models-dir)")
+    args = p.parse_args(argv)
+    if args.limit is not None and args.limit < 1:
+        raise UsageError(f"--limit: must be >= 1, got {args.limit}")
+    for r in args.runs:
+        src = Path(r) / "model.pt" if Path(r).is_dir() else Path(r)
+        if not src.exists():
+            raise UsageError(f"{r}: no checkpoint (expected {src})")
+    if data_dir(args.data_dir) is None:
+        raise UsageError("--data-dir: shipping evaluates on the real validation split; pass --data-dir or set $TKHEUR_DATA")
+    root = models_dir(args.models_dir)
+    runtime.init("cpu")
+    say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
+    for r in args.runs:
+        s = ship(Path(r), root, args.data_dir, args.limit, say, raw_bn=args.raw_bn)
+        e = s.figures["eval"]
+        print(f"{s.name}: search cost {e['learned_search_cost']:.1f} (optimal {e['optimal_search_cost']:.1f}, "
+              f"euclid {e['euclid_search_cost']:.1f}), path {e['learned_path_quality']:.1f} "
+              f"(optimal {e['optimal_path_quality']:.1f}), {s.figures['dtype']}")
+    return 0
