@@ -149,3 +149,23 @@ def test_path_variables_reach_the_tests_absolute():
     for name in ("TKHEUR_DATA", "TKHEUR_MOVINGAI", "TKHEUR_MODELS"):
         if os.environ.get(name):
             assert Path(os.environ[name]).is_absolute(), (name, os.environ[name])
+
+
+@pytest.mark.parametrize("args,needle", [(["--td-sweeps", "-1"], "--td-sweeps: must be >= 0"), (["--weight", "0"], "--weight: must be"),
+                                         (["--weight", "0.9"], "--weight: must be"), (["--cnn-backend", "tpu"], "--cnn-backend: unknown")])
+def test_refinement_and_weight_flags_are_checked(tmp_path, args, needle):
+    p = run_eval(["--envs", "forest", "--limit", "1", *args], tmp_path)
+    assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr
+
+
+def test_euclid_td_greedy_with_enough_sweeps_is_optimal_greedy(tmp_path):
+    """Enough TD sweeps from the Euclidean heuristic give the exact cost-to-go: the same search as
+    optimal-greedy (a reference computed by the protocol's own BD field)."""
+    out = tmp_path / "r.json"
+    p = run_eval(["--envs", "forest", "--limit", "2", "--methods", "optimal-greedy,euclid-td-greedy", "--td-sweeps", "1000",
+                  "--out", str(out)], tmp_path)
+    assert p.returncode == 0, p.stderr
+    rows = {(r["map"], r["method"]): r for r in json.loads(out.read_text())["maps"]}
+    for (m, meth), r in rows.items():
+        if meth == "euclid-td-greedy":
+            assert r["expanded"] == rows[(m, "optimal-greedy")]["expanded"] and r["path_quality"] == pytest.approx(rows[(m, "optimal-greedy")]["path_quality"])

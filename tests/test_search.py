@@ -164,3 +164,25 @@ def test_in_kernel_heuristics_equal_arrays(rng, hname, planner):
         b = tkheur.plan(free, s, g, planner, heuristic_map(free, g, hname))
         assert (a.expanded, a.evaluated) == (b.expanded, b.evaluated)
         np.testing.assert_array_equal(a.path, b.path)
+
+
+def test_refine_heuristic_is_k_sweeps_of_eq5_and_converges_to_the_cost_to_go(rng):
+    from tkheur import reference as ref
+    from tkheur.planning import refine_heuristic
+
+    free = rng.random((30, 30)) > 0.25
+    free[0, 0] = free[29, 29] = True
+    g = (29, 29)
+    h0 = rng.uniform(0, 40, free.shape)
+    for k in (0, 1, 5):
+        want = ref.td_sweep(h0, free, g, k)
+        got = refine_heuristic(h0, free, g, k)
+        fin = np.isfinite(want)
+        np.testing.assert_array_equal(np.isfinite(got), fin)
+        np.testing.assert_allclose(got[fin], want[fin], rtol=1e-5, atol=1e-4)  # float32 sweeps
+    exact = ref.cost_to_go(free, g)
+    got = refine_heuristic("euclid", free, g, 900)  # more sweeps than any shortest path has edges
+    reach = np.isfinite(exact)
+    np.testing.assert_allclose(got[reach], exact[reach], rtol=1e-5, atol=1e-3)
+    with pytest.raises(ValueError, match="sweeps"):
+        refine_heuristic(h0, free, g, -1)

@@ -1,6 +1,7 @@
 """The ``python -m eval`` command (the module ``eval/__main__.py`` is a thin wrapper over this)."""
 import argparse
 import json
+import math
 import platform
 import sys
 import time
@@ -29,6 +30,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--start", help="ROW,COL start for every env (default: per env, see README)")
     p.add_argument("--goal", help="ROW,COL goal for every env (default: per env, see README)")
     p.add_argument("--no-corner-cutting", action="store_true", help="diagonal moves need both cardinal cells free")
+    p.add_argument("--td-sweeps", type=int, default=100, metavar="K",
+                   help="TD sweeps on the heuristic of learned-td-greedy and euclid-td-greedy (default 100)")
+    p.add_argument("--weight", type=float, default=2.0, metavar="W",
+                   help="w of learned-wastar, f = g + w h (default 2; >= 1)")
     p.add_argument("--max-expansions", type=int, help="cap on expansions per search; a capped search counts as failed")
     p.add_argument("--model", action="append", default=[], metavar="[ENV=]PATH",
                    help="checkpoint for learned-greedy; repeat for several envs. A bare PATH serves the env in its "
@@ -71,6 +76,10 @@ def main(argv=None) -> int:
         raise UsageError(f"--limit: must be >= 1, got {args.limit}")
     if args.generated < 1:
         raise UsageError(f"--generated: must be >= 1, got {args.generated}")
+    if args.td_sweeps < 0:
+        raise UsageError(f"--td-sweeps: must be >= 0, got {args.td_sweeps}")
+    if not (args.weight >= 1.0 and math.isfinite(args.weight)):
+        raise UsageError(f"--weight: must be a number >= 1, got {args.weight}")
     if args.max_expansions is not None and args.max_expansions < 1:
         raise UsageError(f"--max-expansions: must be >= 1, got {args.max_expansions}")
     if args.device not in runtime.DEVICES:
@@ -168,7 +177,7 @@ def main(argv=None) -> int:
         env_methods = [m for m in methods if not m.heuristic.startswith("learned") or m.heuristic in providers or args.model]
         rows += evaluate_maps(
             env, maps, names, env_methods, start, goal, not args.no_corner_cutting, args.max_expansions, providers,
-            progress=not args.quiet, trace_limit=1_000_000 if rr is not None else 0, on_map=on_map if rr is not None or extremes is not None else None,
+            progress=not args.quiet, trace_limit=1_000_000 if rr is not None else 0, td_sweeps=args.td_sweeps, weight=args.weight, on_map=on_map if rr is not None or extremes is not None else None,
         )
     summary = summarize(rows)
     protocol = dict(

@@ -13,7 +13,7 @@ from typing import Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple
 import numpy as np
 
 from tkheur.fields import cost_to_go_batch
-from tkheur.planning import PLANNERS, heuristic_map, run_search, trace_search
+from tkheur.planning import PLANNERS, heuristic_map, refine_heuristic, run_search, trace_search
 from tkheur.progress import Progress
 
 
@@ -24,6 +24,8 @@ class Method:
     name: the CLI name. planner: "greedy", "astar" or "dijkstra". heuristic: a name of
     ``tkheur.planning.HEURISTICS`` or the name of a heuristic provider (e.g. "learned").
     reopen: Algorithm 1's re-opening. paper_column: the column of the paper's tables, if any.
+    refine: the heuristic first takes ``td_sweeps`` TD sweeps (:func:`tkheur.planning.refine_heuristic`).
+    weighted: A* with f = g + ``weight`` x h (weighted A*).
     """
 
     name: str
@@ -31,6 +33,8 @@ class Method:
     heuristic: str
     reopen: bool = True
     paper_column: Optional[str] = None
+    refine: bool = False
+    weighted: bool = False
 
 
 METHODS: Dict[str, Method] = {
@@ -46,6 +50,9 @@ METHODS: Dict[str, Method] = {
         Method("learned-bd-greedy", "greedy", "learned-bd", True, "learned_bd_greedy"),
         Method("learned-sparse-greedy", "greedy", "learned-sparse", True, "learned_sparse_greedy"),
         Method("learned-sparse-td-greedy", "greedy", "learned-sparse-td", True, "learned_sparse_td_greedy"),
+        Method("learned-td-greedy", "greedy", "learned", True, None, refine=True),
+        Method("euclid-td-greedy", "greedy", "euclid", True, None, refine=True),
+        Method("learned-wastar", "astar", "learned", True, None, weighted=True),
     )
 }
 DEFAULT_METHODS = ("optimal-greedy", "euclid-greedy", "euclid-greedy-noreopen", "euclid-astar")
@@ -90,6 +97,7 @@ class MapRow(NamedTuple):
     optimal_cost: float
     features_ms: float = math.nan
     cnn_ms: float = math.nan
+    refine_ms: float = math.nan
 
 
 def evaluate_maps(
@@ -105,6 +113,8 @@ def evaluate_maps(
     progress: bool = True,
     trace_limit: int = 0,
     on_map: Optional[Callable] = None,
+    td_sweeps: int = 100,
+    weight: float = 2.0,
 ) -> List[MapRow]:
     """Run every method on every map of one env; return one :class:`MapRow` per (map, method).
 
@@ -114,6 +124,7 @@ def evaluate_maps(
     where timing has ``features_ms`` and ``cnn_ms`` (see ``tkheur.learned``).
     ``on_map(MapOutcome)``, if given, receives each map's heuristics, results and (with
     ``trace_limit`` > 0) expansion orders, e.g. for a recording; searches are timed without it.
+    ``td_sweeps`` is the refinement of the ``refine`` methods, ``weight`` the w of the ``weighted`` ones.
     """
     providers = providers or {}
     rows: List[MapRow] = []
@@ -154,6 +165,14 @@ def evaluate_maps(
             else:
                 h = heuristic_map(free, g, m.heuristic, corner_cutting)
                 h_ms = (time.perf_counter() - t0) * 1e3
+            r_ms = math.nan
+            if m.refine:  # TD sweeps on the heuristic before the search, timed apart
+                t_r = time.perf_counter()
+                h = refine_heuristic(h, free, g, td_sweeps, corner_cutting)
+                r_ms = (time.perf_counter() - t_r) * 1e3
+                h_ms += r_ms
+            if m.weighted:
+                h = weight * heuristic_map(free, g, h, corner_cutting)
             t1 = time.perf_counter()
             if trace_limit and on_map is not None:  # the same search, also writing its expansion order
                 res, outcome.orders[m.name] = trace_search(free, s, g, PLANNERS[m.planner], h, m.reopen, corner_cutting,
@@ -161,10 +180,10 @@ def evaluate_maps(
             else:
                 res = run_search(free, s, g, PLANNERS[m.planner], h, m.reopen, corner_cutting, max_expansions)
             t_ms = (time.perf_counter() - t1) * 1e3
-            if m.heuristic in providers:
+            if m.heuristic in providers and not (m.refine or m.weighted):
                 outcome.heuristics[m.heuristic] = h
             outcome.results[m.name] = res
-            rows.append(MapRow(env, name, m.name, solvable, res.found, res.expanded, res.evaluated, res.cost, t_ms, h_ms, opt, f_ms, c_ms))
+            rows.append(MapRow(env, name, m.name, solvable, res.found, res.expanded, res.evaluated, res.cost, t_ms, h_ms, opt, f_ms, c_ms, r_ms))
         if on_map is not None:
             on_map(outcome)
         prog.update()
@@ -203,6 +222,7 @@ def summarize(rows: Sequence[MapRow]) -> List[dict]:
                 heuristic_ms_median=med([r.heuristic_ms for r in ran]),
                 features_ms_median=med([r.features_ms for r in ran]),
                 cnn_ms_median=med([r.cnn_ms for r in ran]),
+                refine_ms_median=med([r.refine_ms for r in ran]),
             )
         )
     return out
@@ -273,7 +293,8 @@ def format_table(summary: Sequence[dict], methods: Sequence[Method], paper_colum
 
 def format_timing(summary: Sequence[dict]) -> str:
     """The paper's timing breakdown: features, CNN and search ms (medians), per env and method."""
-    lines = ["| env | method | features ms | CNN ms | search ms |", "|---|---|---|---|---|"]
+    lines = ["| env | method | features ms | CNN ms | refine ms | search ms |", "|---|---|---|---|---|---|"]
     for s in summary:
-        lines.append(f"| {s['env']} | {s['method']} | {_fmt(s['features_ms_median'], 2)} | {_fmt(s['cnn_ms_median'], 2)} | {_fmt(s['search_ms_median'], 2)} |")
+        lines.append(f"| {s['env']} | {s['method']} | {_fmt(s['features_ms_median'], 2)} | {_fmt(s['cnn_ms_median'], 2)} | "
+                     f"{_fmt(s.get('refine_ms_median', math.nan), 2)} | {_fmt(s['search_ms_median'], 2)} |")
     return "\n".join(lines)

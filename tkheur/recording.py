@@ -30,6 +30,9 @@ METHOD_COLORS = {
     "learned-sparse-greedy": OKABE_ITO["vermillion"],  # learned-greedy is the sparse model (Table 2)
     "learned-bd-greedy": OKABE_ITO["orange"],
     "learned-sparse-td-greedy": (120, 60, 160),  # dark violet: apart from reddish purple in lightness
+    "learned-td-greedy": (0, 90, 60),  # dark green: the learned heuristic refined by TD sweeps
+    "euclid-td-greedy": (0, 50, 110),  # dark blue: its euclid control
+    "learned-wastar": (140, 50, 0),  # dark vermillion: weighted A* on the learned heuristic
     "target": (110, 110, 110),
 }
 
