@@ -116,6 +116,22 @@ def test_other_sizes_work_everywhere(tmp_path, ckpt_path):
     assert p.returncode == 0, p.stderr
     import json
 
-    rows = {r["method"]: r for r in json.loads(out.read_text())["results"]}
+    res = json.loads(out.read_text())
+    rows = {r["method"]: r for r in res["results"]}
     assert rows["dijkstra"]["n_maps"] == 2
     assert rows["learned-greedy"]["cnn_ms_median"] > 0
+    from tkheur import reference as ref
+    from tkheur.maps import load_map
+
+    for i in range(2):  # A* and Dijkstra are optimal on each non-square map; every method's path is a path
+        free = load_map(root / "forest" / "validation" / f"{i}.png")
+        H, W = free.shape
+        best = ref.cost_to_go(free, (H - 1, W - 1))[0, 0]
+        per = {r["method"]: r for r in res["maps"] if r["map"] == f"{i}.png"}
+        if not np.isfinite(best):
+            assert not per["dijkstra"]["solvable"]
+            continue
+        for m in ("euclid-astar", "dijkstra", "optimal-greedy"):
+            assert per[m]["path_quality"] == pytest.approx(best, rel=1e-9), m
+        for m in ("euclid-greedy", "learned-greedy"):
+            assert not per[m]["found"] or per[m]["path_quality"] >= best - 1e-9, m

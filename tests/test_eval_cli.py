@@ -169,3 +169,31 @@ def test_euclid_td_greedy_with_enough_sweeps_is_optimal_greedy(tmp_path):
     for (m, meth), r in rows.items():
         if meth == "euclid-td-greedy":
             assert r["expanded"] == rows[(m, "optimal-greedy")]["expanded"] and r["path_quality"] == pytest.approx(rows[(m, "optimal-greedy")]["path_quality"])
+
+
+@pytest.mark.parametrize("corner_cutting", [True, False])
+def test_eval_figures_equal_the_plain_python_references(tmp_path, corner_cutting):
+    """End to end: eval's optimal-greedy path quality is the BD optimum, and every search cost equals
+    the plain-Python planner's (heapq Algorithm 1) on the same generated maps, under either edge rule."""
+    from tkheur import reference as ref
+    from tkheur.evaluation import default_query
+    from tkheur.generators import generate_maps
+    from tkheur.planning import euclid_heuristic, octile_heuristic
+
+    out = tmp_path / "r.json"
+    args = ["--envs", "forest,mazes", "--limit", "2", "--methods", "optimal-greedy,euclid-greedy,octile-astar", "--out", str(out)]
+    p = run_eval(args + ([] if corner_cutting else ["--no-corner-cutting"]), tmp_path)
+    assert p.returncode == 0, p.stderr
+    rows = json.loads(out.read_text())["maps"]
+    for env in ("forest", "mazes"):
+        maps = generate_maps(env, 2, seed=0)  # eval's generated maps (seed 0)
+        for i, free in enumerate(maps):
+            s, g = default_query(env, free.shape)
+            ctg = ref.cost_to_go(free, g, corner_cutting)
+            got = {r["method"]: r for r in rows if r["env"] == env and r["map"] == f"generated-0-{i}"}
+            assert got["optimal-greedy"]["path_quality"] == pytest.approx(ctg[s], rel=1e-9)
+            assert got["octile-astar"]["path_quality"] == pytest.approx(ctg[s], rel=1e-9)
+            for method, mode, h in (("optimal-greedy", "greedy", ctg), ("euclid-greedy", "greedy", euclid_heuristic(free.shape, g)),
+                                    ("octile-astar", "astar", octile_heuristic(free.shape, g))):
+                want = ref.search(free, s, g, mode, h, True, corner_cutting)
+                assert got[method]["expanded"] == want.expanded, (env, i, method)
