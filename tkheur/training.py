@@ -9,12 +9,9 @@ SIGINT/SIGTERM.
 import copy
 import csv
 import io
-import math
-import os
 import signal
-import sys
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict
 from pathlib import Path
 from typing import List, Optional
 
@@ -22,222 +19,19 @@ import numpy as np
 import torch
 
 from tkheur import recording, runtime
+from tkheur.checkpoint import save_checkpoint
 from tkheur.distributed import World, any_rank, rank_seed, torch_device_for
-from tkheur.checkpoint import load_checkpoint, save_checkpoint
-from tkheur.evaluation import default_query
-from tkheur.features import GOAL_SCALE, canvas_shape, center_offset, features, random_offsets
-from tkheur.fields import cost_to_go_batch
+from tkheur.features import GOAL_SCALE, canvas_shape, features, random_offsets
 from tkheur.generators import generate_maps
 from tkheur.io import atomic_write_text
 from tkheur.maps import data_dir, load_dataset, parse_envs
 from tkheur.model import HeuristicNet, ModelConfig, count_parameters
 from tkheur.planning import MODE_GREEDY, run_search
 from tkheur.progress import format_seconds
-from tkheur.targets import SPARSE_LABELS, TARGETS, Batch, corner_mask, make_targets, symmetry, td_targets
-
-
-@dataclass
-class TrainConfig:
-    """Everything a training run depends on; saved in every checkpoint."""
-
-    env: str = "forest"
-    """Environment type: one of the 8 of the dataset, a comma list of them, or all (one model for
-    several; each map of a batch draws its environment uniformly, then a map of it uniformly)."""
-    target: str = "bd"
-    """Training target: bd (dense backward Dijkstra), sparse (A* paths) or sparse-td (sparse + TD)."""
-    steps: int = 1500
-    """Optimiser steps (the default fits the CPU budget; --preset paper runs 10,000)."""
-    batch_size: int = 32
-    """Maps per step."""
-    lr: float = 0.002
-    """Adam learning rate (the paper uses 0.01; 0.002 with the cosine decay learns faster on CPU budgets)."""
-    beta1: float = 0.9
-    """Adam beta1."""
-    beta2: float = 0.999
-    """Adam beta2."""
-    lr_schedule: str = "cosine"
-    """constant (the paper) or cosine (decay to 1% of lr over the run)."""
-    seed: int = 0
-    """Seed of the map sampling, the targets, the placements and the weights."""
-    device: str = "auto"
-    """Torch device for the CNN: auto, cpu or cuda (the Taichi kernels run on the CPU)."""
-    out: str = "runs/forest"
-    """Folder for model.pt, metrics.csv and the default recording."""
-    data_dir: Optional[str] = None
-    """Dataset folder (<env>/train/<n>.png); None means $TKHEUR_DATA, and without it generated maps."""
-    generated_maps: int = 800
-    """Size of the generated training pool when there is no dataset."""
-    canvas: int = 224
-    """Input side: maps are placed at random on this canvas (padding = obstacles)."""
-    target_scale: float = 100.0
-    """The CNN predicts cost-to-go / target_scale (cells)."""
-    residual: bool = True
-    """Add the goal-distance feature to the CNN's output (it learns the detour over the straight line)."""
-    sparse_paths: int = 1
-    """A* searches per map for sparse targets, all to the map's one goal (the paper's 1)."""
-    sparse_labels: str = "path"
-    """Cells a sparse A* search labels: path (its path, the paper) or closed (run backward from the
-    goal, every vertex it closed: exact cost-to-go, still no whole-map search)."""
-    td_steps: int = 3
-    """TD sweeps for sparse-td (the paper's 3)."""
-    td_lambda: float = 0.001
-    """Weight of the TD term (the paper's 0.001)."""
-    eval_every: int = 100
-    """Validation MAE and search cost every this many steps (and at the end)."""
-    ckpt_every: int = 100
-    """Checkpoint every this many steps (and at the end)."""
-    log_every: int = 10
-    """Progress line every this many steps."""
-    val_maps: int = 20
-    """Fixed validation maps (the first ones of the validation split, or generated)."""
-    corner_cutting: bool = True
-    """Edge rule of the grid (see the protocol)."""
-    threads: int = 0
-    """Torch CPU threads; 0 means all cores."""
-    ema: float = 0.0
-    """Decay of the exponential moving average of the weights that validation, checkpoints and eval
-    use (0 = off: use the raw weights). It smooths the step-to-step swings of greedy search cost."""
-    ema_bn: str = "recompute"
-    """BatchNorm statistics of the EMA model: recompute (re-estimated for the EMA weights on
-    ema_bn_batches training-like batches before each validation and checkpoint) or copy (the raw
-    model's, which belong to other weights)."""
-    ema_bn_batches: int = 4
-    """Batches of batch_size maps that re-estimate the EMA model's BatchNorm statistics."""
-    augment: str = "none"
-    """none (the paper) or d8: each training map is turned by a random one of the grid's 8 symmetries
-    (flips and transposes keep 8-connected costs); square maps only."""
-    corner_goals: float = 0.0
-    """Share of training maps whose goal is drawn near a map corner, where eval puts it (0 = the
-    paper's uniform goals over free cells)."""
-    corner_box: int = 20
-    """Side in cells of the square at each corner that corner_goals draws from."""
-    amp: str = "auto"
-    """bfloat16 autocast for the CNN's forward/backward: on, off, or auto (on where the CPU has
-    AVX512-BF16/AMX, or on CUDA). The heuristic output layer stays float32."""
-    compile: str = "auto"
-    """torch.compile the CNN for the training step: on, off, or auto (on for runs of 1,000 steps or more,
-    where its 30-45 s of compilation pays back; measured 1.36x on the step, python -m train.bench --step-options)."""
-    preset: str = "default"
-    """default (CPU budget) or paper (10,000 steps of batch 32, constant lr)."""
-
-
-EMA_BN = ("recompute", "copy")
-AUGMENTS = ("none", "d8")
-EXTEND = ("restart", "hold")
-
-PRESETS = {
-    "default": {},
-    "paper": {"steps": 10000, "batch_size": 32, "lr": 0.01, "lr_schedule": "constant", "residual": False, "amp": "off"},
-}
-
-
-def check_config(cfg: TrainConfig) -> None:
-    """Raise ValueError naming the first bad field."""
-    parse_envs(cfg.env)  # raises the one-line --env error
-    if cfg.target not in TARGETS:
-        raise ValueError(f"--target: unknown target {cfg.target!r}; choose from {', '.join(TARGETS)}")
-    for name in ("steps", "batch_size", "sparse_paths", "eval_every", "ckpt_every", "log_every", "val_maps", "generated_maps"):
-        v = getattr(cfg, name)
-        if not isinstance(v, int) or v < 1:
-            raise ValueError(f"--{name.replace('_', '-')}: must be a positive integer, got {v!r}")
-    if not (cfg.lr > 0 and math.isfinite(cfg.lr)):
-        raise ValueError(f"--lr: must be a positive number, got {cfg.lr}")
-    if cfg.lr_schedule not in ("constant", "cosine"):
-        raise ValueError(f"--lr-schedule: unknown schedule {cfg.lr_schedule!r}; choose constant or cosine")
-    if cfg.device not in runtime.DEVICES:
-        raise ValueError(f"--device: unknown device {cfg.device!r}; choose from {', '.join(runtime.DEVICES)}")
-    if cfg.preset not in PRESETS:
-        raise ValueError(f"--preset: unknown preset {cfg.preset!r}; choose from {', '.join(PRESETS)}")
-    if cfg.canvas < 8 or cfg.canvas % 8:
-        raise ValueError(f"--canvas: must be a positive multiple of 8, got {cfg.canvas}")
-    if not (0.0 <= cfg.ema < 1.0):
-        raise ValueError(f"--ema: must be in [0, 1), got {cfg.ema}")
-    if cfg.sparse_labels not in SPARSE_LABELS:
-        raise ValueError(f"--sparse-labels: unknown value {cfg.sparse_labels!r}; choose from {', '.join(SPARSE_LABELS)}")
-    if cfg.amp not in ("auto", "on", "off"):
-        raise ValueError(f"--amp: expected auto, on or off, got {cfg.amp!r}")
-    if cfg.td_steps < 0 or cfg.td_lambda < 0:
-        raise ValueError("--td-steps and --td-lambda must be >= 0")
-    if cfg.compile not in ("auto", "on", "off"):
-        raise ValueError(f"--compile: expected auto, on or off, got {cfg.compile!r}")
-    if cfg.ema_bn not in EMA_BN:
-        raise ValueError(f"--ema-bn: expected {' or '.join(EMA_BN)}, got {cfg.ema_bn!r}")
-    if not isinstance(cfg.ema_bn_batches, int) or cfg.ema_bn_batches < 1:
-        raise ValueError(f"--ema-bn-batches: must be a positive integer, got {cfg.ema_bn_batches!r}")
-    if cfg.augment not in AUGMENTS:
-        raise ValueError(f"--augment: expected {' or '.join(AUGMENTS)}, got {cfg.augment!r}")
-    if not (0.0 <= cfg.corner_goals <= 1.0):
-        raise ValueError(f"--corner-goals: must be a share in [0, 1], got {cfg.corner_goals}")
-    if not isinstance(cfg.corner_box, int) or cfg.corner_box < 1:
-        raise ValueError(f"--corner-box: must be a positive integer, got {cfg.corner_box!r}")
-
-
-def make_adam(params, cfg: "TrainConfig") -> torch.optim.Optimizer:
-    """Adam with the config's lr and betas; the fused kernel where this torch has it (the same update,
-    1.08x faster on the step here), else the default."""
-    params = list(params)
-    try:
-        return torch.optim.Adam(params, lr=cfg.lr, betas=(cfg.beta1, cfg.beta2), fused=True)
-    except (RuntimeError, TypeError, ValueError):
-        return torch.optim.Adam(params, lr=cfg.lr, betas=(cfg.beta1, cfg.beta2))
-
-
-def cpu_has_bf16() -> bool:
-    """True if this CPU advertises native bfloat16 arithmetic (AVX512-BF16 or AMX)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            flags = next((ln for ln in f if ln.startswith("flags")), "")
-    except OSError:
-        return False
-    return "avx512_bf16" in flags or "amx_bf16" in flags
-
-
-def use_amp(cfg: TrainConfig, device: torch.device) -> bool:
-    if cfg.amp == "auto":
-        return device.type == "cuda" or cpu_has_bf16()
-    return cfg.amp == "on"
-
-
-def config_from_dict(d: dict) -> TrainConfig:
-    known = {f.name for f in fields(TrainConfig)}
-    return TrainConfig(**{k: v for k, v in d.items() if k in known})
-
-
-def torch_device(device: str) -> torch.device:
-    if device == "cuda" and not torch.cuda.is_available():
-        raise ValueError("--device: 'cuda' was asked for but torch sees no CUDA device on this machine")
-    if device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
-
-
-def schedule_segment(start: int, end: int, kind: str, lr: float) -> dict:
-    """One segment of a run's learning-rate schedule: steps [start, end), constant or cosine from ``lr``."""
-    return {"from": int(start), "to": int(end), "kind": kind, "lr": float(lr)}
-
-
-class ValSet:
-    """Fixed validation maps with the protocol's query, their BD fields and the Euclid baseline."""
-
-    def __init__(self, maps: List[np.ndarray], env: str, cfg: TrainConfig):
-        self.maps = [m for m in maps]
-        self.queries = [default_query(env, m.shape) for m in self.maps]
-        goals = np.array([q[1] for q in self.queries])
-        self.ctg = cost_to_go_batch(np.stack(self.maps), goals, cfg.corner_cutting)
-        self.ok = [bool(m[q[0]] and np.isfinite(c[q[0]])) for m, q, c in zip(self.maps, self.queries, self.ctg)]
-        shape = self.maps[0].shape
-        self.canvas = canvas_shape(shape, cfg.canvas)
-        self.offsets = np.array([center_offset(shape, self.canvas)] * len(self.maps))
-        self.x = features(np.stack(self.maps), goals, self.offsets, self.canvas)
-        self.optimal_cost = self._mean_cost([c.astype(np.float64) for c in self.ctg], cfg)
-        self.euclid_cost = self._mean_cost(["euclid"] * len(self.maps), cfg)
-
-    def _mean_cost(self, heuristics, cfg) -> float:
-        costs = []
-        for m, (s, g), h, ok in zip(self.maps, self.queries, heuristics, self.ok):
-            if ok:
-                costs.append(run_search(m, s, g, MODE_GREEDY, h, True, cfg.corner_cutting, max_expansions=200_000).expanded)
-        return float(np.mean(costs)) if costs else math.nan
+from tkheur.targets import Batch, corner_mask, make_targets, symmetry, td_targets
+from tkheur.trainconfig import (AUGMENTS, EMA_BN, EXTEND, PRESETS, TrainConfig, check_config, config_from_dict, cpu_has_bf16,  # noqa: F401
+                                extend_schedule, lr_at, make_adam, schedule_segment, torch_device, use_amp)
+from tkheur.validation import ValSet, validate
 
 
 class Trainer:
@@ -424,30 +218,17 @@ class Trainer:
         self.step = int(ckpt["step"])
         self._bn_step = self.step  # the checkpoint's statistics are this step's
         old = config_from_dict(ckpt["config"])
-        self.schedule = [dict(x) for x in ckpt.get("schedule") or [schedule_segment(0, old.steps, old.lr_schedule, old.lr)]]
-        end = self.schedule[-1]["to"]
+        planned = ckpt.get("schedule") or [schedule_segment(0, old.steps, old.lr_schedule, old.lr)]
+        self.schedule = extend_schedule(planned, self.step, self.cfg.steps, extend, self.cfg)
         session = self._session(self.step, self.cfg.steps)
-        if self.cfg.steps > end:
-            if extend is None:
-                raise ValueError(f"--steps: {self.cfg.steps} runs past the end of the run's learning-rate schedule "
-                                 f"(step {end}); pass --extend-schedule hold (keep its last lr) or restart (a new "
-                                 f"{self.cfg.lr_schedule} segment from lr {self.cfg.lr:g})")
-            if extend == "hold":
-                self.schedule.append(schedule_segment(end, self.cfg.steps, "constant", self.lr_at(end)))
-            elif extend == "restart":
-                self.schedule = [seg for seg in self.schedule if seg["from"] < self.step]  # a segment's shape
-                self.schedule.append(schedule_segment(self.step, self.cfg.steps, self.cfg.lr_schedule, self.cfg.lr))
-            else:
-                raise ValueError(f"--extend-schedule: expected {' or '.join(EXTEND)}, got {extend!r}")
+        if self.cfg.steps > planned[-1]["to"]:
             session["extend"] = extend
         before = ckpt.get("sessions") or [{"from": 0, "to": int(ckpt["config"]["steps"])}]
         self.sessions = [dict(x) for x in before] + [session]
         if self.world.distributed:  # fresh per-rank streams from (seed, rank, step), whatever the old world size
             self.rng = np.random.default_rng(rank_seed(self.cfg.seed, self.world, self.step))
-        elif int(ckpt["config"].get("world_size", 1)) > 1:  # one process after several: rank 0's stream goes on
-            self.rng.bit_generator.state = ckpt["rng"]["numpy"]
-        else:  # one process after one: exactly the stream of an unbroken run
-            self.rng.bit_generator.state = ckpt["rng"]["numpy"]
+        else:  # one process: the saved stream goes on (rank 0's after a multi-process sitting), exactly
+            self.rng.bit_generator.state = ckpt["rng"]["numpy"]  # as an unbroken one-process run draws
         torch.set_rng_state(ckpt["rng"]["torch"])
         csv_path = self.out / "metrics.csv"
         if csv_path.exists():
@@ -469,12 +250,8 @@ class Trainer:
 
     # ---- one step
     def lr_at(self, step: int) -> float:
-        """The learning rate of ``step``: from the last schedule segment that starts at or before it."""
-        seg = next((g for g in reversed(self.schedule) if g["from"] <= step), self.schedule[0])
-        if seg["kind"] == "constant":
-            return seg["lr"]
-        t = min(max(step - seg["from"], 0) / max(seg["to"] - seg["from"], 1), 1.0)
-        return seg["lr"] * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * t)))
+        """The learning rate of ``step`` under this run's schedule."""
+        return lr_at(self.schedule, step)
 
     def draw_maps(self, rng: np.random.Generator):
         """``batch_size`` training maps, bool (B, H, W), turned by ``augment``, and the goal masks
@@ -556,43 +333,15 @@ class Trainer:
         return out
 
     # ---- validation (Fig. 3 of the paper) and learned-greedy search cost
-    @torch.inference_mode()
     def validate(self) -> dict:
+        """Validation of the eval weights (the EMA's, with their own BatchNorm statistics, when on)."""
         self.refresh_ema_bn()
         model = self.eval_model
         model.eval()
-        per_env = {env: self._validate_env(model, val) for env, val in self.vals.items()}
-        self.model.train()
-        if len(per_env) == 1:
-            return next(iter(per_env.values()))
-        out = {k: float(np.nanmean([v[k] for v in per_env.values()])) for k in next(iter(per_env.values()))}  # means over envs
-        for env, v in per_env.items():
-            out.update({f"{k}_{env}": x for k, x in v.items()})
-        return out
-
-    def _validate_env(self, model, val: "ValSet") -> dict:
-        """MAE against BD and learned-greedy search cost of ``model`` on one environment's validation maps."""
-        H, W = self.shape
-        maes, costs, preds = [], [], []
-        for i in range(0, len(val.maps), 8):
-            xt = torch.from_numpy(val.x[i : i + 8]).to(self.device).to(memory_format=torch.channels_last)
-            y = model(xt).float().cpu().numpy() * self.cfg.target_scale
-            for j in range(y.shape[0]):
-                r0, c0 = val.offsets[i + j]
-                preds.append(y[j, r0 : r0 + H, c0 : c0 + W].astype(np.float64))
-        for m, (s, g), ctg, h, ok in zip(val.maps, val.queries, val.ctg, preds, val.ok):
-            fin = np.isfinite(ctg)
-            if fin.any():
-                maes.append(float(np.abs(h[fin] - ctg[fin]).mean()))
-            if ok:
-                res = run_search(m, s, g, MODE_GREEDY, h, True, self.cfg.corner_cutting, max_expansions=200_000)
-                costs.append(res.expanded)
-        return {
-            "val_mae": float(np.mean(maes)) if maes else math.nan,
-            "val_search_cost": float(np.mean(costs)) if costs else math.nan,
-            "val_optimal_cost": val.optimal_cost,
-            "val_euclid_cost": val.euclid_cost,
-        }
+        try:
+            return validate(model, self.vals, self.cfg, self.device)
+        finally:
+            self.model.train()
 
     def log_images(self) -> None:
         rr = self.rr

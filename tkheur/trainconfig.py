@@ -1,0 +1,223 @@
+"""The training run's configuration: one dataclass, its checks, presets, and the pieces that follow
+from it alone (device, mixed precision, the optimiser, the learning-rate schedule).
+
+Saved in every checkpoint (``config``), so that eval and ``--resume`` rebuild a run from it.
+"""
+import math
+from dataclasses import dataclass, fields
+from typing import List, Optional
+
+import torch
+
+from tkheur import runtime
+from tkheur.maps import parse_envs
+from tkheur.targets import SPARSE_LABELS, TARGETS
+
+
+@dataclass
+class TrainConfig:
+    """Everything a training run depends on; saved in every checkpoint."""
+
+    env: str = "forest"
+    """Environment type: one of the 8 of the dataset, a comma list of them, or all (one model for
+    several; each map of a batch draws its environment uniformly, then a map of it uniformly)."""
+    target: str = "bd"
+    """Training target: bd (dense backward Dijkstra), sparse (A* paths) or sparse-td (sparse + TD)."""
+    steps: int = 1500
+    """Optimiser steps (the default fits the CPU budget; --preset paper runs 10,000)."""
+    batch_size: int = 32
+    """Maps per step."""
+    lr: float = 0.002
+    """Adam learning rate (the paper uses 0.01; 0.002 with the cosine decay learns faster on CPU budgets)."""
+    beta1: float = 0.9
+    """Adam beta1."""
+    beta2: float = 0.999
+    """Adam beta2."""
+    lr_schedule: str = "cosine"
+    """constant (the paper) or cosine (decay to 1% of lr over the run)."""
+    seed: int = 0
+    """Seed of the map sampling, the targets, the placements and the weights."""
+    device: str = "auto"
+    """Torch device for the CNN: auto, cpu or cuda (the Taichi kernels run on the CPU)."""
+    out: str = "runs/forest"
+    """Folder for model.pt, metrics.csv and the default recording."""
+    data_dir: Optional[str] = None
+    """Dataset folder (<env>/train/<n>.png); None means $TKHEUR_DATA, and without it generated maps."""
+    generated_maps: int = 800
+    """Size of the generated training pool when there is no dataset."""
+    canvas: int = 224
+    """Input side: maps are placed at random on this canvas (padding = obstacles)."""
+    target_scale: float = 100.0
+    """The CNN predicts cost-to-go / target_scale (cells)."""
+    residual: bool = True
+    """Add the goal-distance feature to the CNN's output (it learns the detour over the straight line)."""
+    sparse_paths: int = 1
+    """A* searches per map for sparse targets, all to the map's one goal (the paper's 1)."""
+    sparse_labels: str = "path"
+    """Cells a sparse A* search labels: path (its path, the paper) or closed (run backward from the
+    goal, every vertex it closed: exact cost-to-go, still no whole-map search)."""
+    td_steps: int = 3
+    """TD sweeps for sparse-td (the paper's 3)."""
+    td_lambda: float = 0.001
+    """Weight of the TD term (the paper's 0.001)."""
+    eval_every: int = 100
+    """Validation MAE and search cost every this many steps (and at the end)."""
+    ckpt_every: int = 100
+    """Checkpoint every this many steps (and at the end)."""
+    log_every: int = 10
+    """Progress line every this many steps."""
+    val_maps: int = 20
+    """Fixed validation maps (the first ones of the validation split, or generated)."""
+    corner_cutting: bool = True
+    """Edge rule of the grid (see the protocol)."""
+    threads: int = 0
+    """Torch CPU threads; 0 means all cores."""
+    ema: float = 0.0
+    """Decay of the exponential moving average of the weights that validation, checkpoints and eval
+    use (0 = off: use the raw weights). It smooths the step-to-step swings of greedy search cost."""
+    ema_bn: str = "recompute"
+    """BatchNorm statistics of the EMA model: recompute (re-estimated for the EMA weights on
+    ema_bn_batches training-like batches before each validation and checkpoint) or copy (the raw
+    model's, which belong to other weights)."""
+    ema_bn_batches: int = 4
+    """Batches of batch_size maps that re-estimate the EMA model's BatchNorm statistics."""
+    augment: str = "none"
+    """none (the paper) or d8: each training map is turned by a random one of the grid's 8 symmetries
+    (flips and transposes keep 8-connected costs); square maps only."""
+    corner_goals: float = 0.0
+    """Share of training maps whose goal is drawn near a map corner, where eval puts it (0 = the
+    paper's uniform goals over free cells)."""
+    corner_box: int = 20
+    """Side in cells of the square at each corner that corner_goals draws from."""
+    amp: str = "auto"
+    """bfloat16 autocast for the CNN's forward/backward: on, off, or auto (on where the CPU has
+    AVX512-BF16/AMX, or on CUDA). The heuristic output layer stays float32."""
+    compile: str = "auto"
+    """torch.compile the CNN for the training step: on, off, or auto (on for runs of 1,000 steps or more,
+    where its 30-45 s of compilation pays back; measured 1.36x on the step, python -m train.bench --step-options)."""
+    preset: str = "default"
+    """default (CPU budget) or paper (10,000 steps of batch 32, constant lr)."""
+
+
+EMA_BN = ("recompute", "copy")
+AUGMENTS = ("none", "d8")
+EXTEND = ("restart", "hold")
+
+PRESETS = {
+    "default": {},
+    "paper": {"steps": 10000, "batch_size": 32, "lr": 0.01, "lr_schedule": "constant", "residual": False, "amp": "off"},
+}
+
+
+def check_config(cfg: TrainConfig) -> None:
+    """Raise ValueError naming the first bad field."""
+    parse_envs(cfg.env)  # raises the one-line --env error
+    if cfg.target not in TARGETS:
+        raise ValueError(f"--target: unknown target {cfg.target!r}; choose from {', '.join(TARGETS)}")
+    for name in ("steps", "batch_size", "sparse_paths", "eval_every", "ckpt_every", "log_every", "val_maps", "generated_maps"):
+        v = getattr(cfg, name)
+        if not isinstance(v, int) or v < 1:
+            raise ValueError(f"--{name.replace('_', '-')}: must be a positive integer, got {v!r}")
+    if not (cfg.lr > 0 and math.isfinite(cfg.lr)):
+        raise ValueError(f"--lr: must be a positive number, got {cfg.lr}")
+    if cfg.lr_schedule not in ("constant", "cosine"):
+        raise ValueError(f"--lr-schedule: unknown schedule {cfg.lr_schedule!r}; choose constant or cosine")
+    if cfg.device not in runtime.DEVICES:
+        raise ValueError(f"--device: unknown device {cfg.device!r}; choose from {', '.join(runtime.DEVICES)}")
+    if cfg.preset not in PRESETS:
+        raise ValueError(f"--preset: unknown preset {cfg.preset!r}; choose from {', '.join(PRESETS)}")
+    if cfg.canvas < 8 or cfg.canvas % 8:
+        raise ValueError(f"--canvas: must be a positive multiple of 8, got {cfg.canvas}")
+    if not (0.0 <= cfg.ema < 1.0):
+        raise ValueError(f"--ema: must be in [0, 1), got {cfg.ema}")
+    if cfg.sparse_labels not in SPARSE_LABELS:
+        raise ValueError(f"--sparse-labels: unknown value {cfg.sparse_labels!r}; choose from {', '.join(SPARSE_LABELS)}")
+    if cfg.amp not in ("auto", "on", "off"):
+        raise ValueError(f"--amp: expected auto, on or off, got {cfg.amp!r}")
+    if cfg.td_steps < 0 or cfg.td_lambda < 0:
+        raise ValueError("--td-steps and --td-lambda must be >= 0")
+    if cfg.compile not in ("auto", "on", "off"):
+        raise ValueError(f"--compile: expected auto, on or off, got {cfg.compile!r}")
+    if cfg.ema_bn not in EMA_BN:
+        raise ValueError(f"--ema-bn: expected {' or '.join(EMA_BN)}, got {cfg.ema_bn!r}")
+    if not isinstance(cfg.ema_bn_batches, int) or cfg.ema_bn_batches < 1:
+        raise ValueError(f"--ema-bn-batches: must be a positive integer, got {cfg.ema_bn_batches!r}")
+    if cfg.augment not in AUGMENTS:
+        raise ValueError(f"--augment: expected {' or '.join(AUGMENTS)}, got {cfg.augment!r}")
+    if not (0.0 <= cfg.corner_goals <= 1.0):
+        raise ValueError(f"--corner-goals: must be a share in [0, 1], got {cfg.corner_goals}")
+    if not isinstance(cfg.corner_box, int) or cfg.corner_box < 1:
+        raise ValueError(f"--corner-box: must be a positive integer, got {cfg.corner_box!r}")
+
+
+def make_adam(params, cfg: "TrainConfig") -> torch.optim.Optimizer:
+    """Adam with the config's lr and betas; the fused kernel where this torch has it (the same update,
+    1.08x faster on the step here), else the default."""
+    params = list(params)
+    try:
+        return torch.optim.Adam(params, lr=cfg.lr, betas=(cfg.beta1, cfg.beta2), fused=True)
+    except (RuntimeError, TypeError, ValueError):
+        return torch.optim.Adam(params, lr=cfg.lr, betas=(cfg.beta1, cfg.beta2))
+
+
+def cpu_has_bf16() -> bool:
+    """True if this CPU advertises native bfloat16 arithmetic (AVX512-BF16 or AMX)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((ln for ln in f if ln.startswith("flags")), "")
+    except OSError:
+        return False
+    return "avx512_bf16" in flags or "amx_bf16" in flags
+
+
+def use_amp(cfg: TrainConfig, device: torch.device) -> bool:
+    if cfg.amp == "auto":
+        return device.type == "cuda" or cpu_has_bf16()
+    return cfg.amp == "on"
+
+
+def config_from_dict(d: dict) -> TrainConfig:
+    known = {f.name for f in fields(TrainConfig)}
+    return TrainConfig(**{k: v for k, v in d.items() if k in known})
+
+
+def torch_device(device: str) -> torch.device:
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ValueError("--device: 'cuda' was asked for but torch sees no CUDA device on this machine")
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+def schedule_segment(start: int, end: int, kind: str, lr: float) -> dict:
+    """One segment of a run's learning-rate schedule: steps [start, end), constant or cosine from ``lr``."""
+    return {"from": int(start), "to": int(end), "kind": kind, "lr": float(lr)}
+
+
+def lr_at(schedule: List[dict], step: int) -> float:
+    """The learning rate of ``step``: from the last segment of ``schedule`` that starts at or before it
+    (constant, or a cosine from the segment's lr down to 1% of it over the segment)."""
+    seg = next((g for g in reversed(schedule) if g["from"] <= step), schedule[0])
+    if seg["kind"] == "constant":
+        return seg["lr"]
+    t = min(max(step - seg["from"], 0) / max(seg["to"] - seg["from"], 1), 1.0)
+    return seg["lr"] * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * t)))
+
+
+def extend_schedule(schedule: List[dict], step: int, steps: int, extend: Optional[str], cfg: "TrainConfig") -> List[dict]:
+    """The schedule of a run resumed at ``step`` towards ``steps``: unchanged when ``steps`` is within
+    it; past its end, "hold" keeps its last lr and "restart" starts a new ``cfg.lr_schedule`` segment
+    from ``cfg.lr`` at ``step``. Anything else past the end is a ValueError (never a silent restart)."""
+    schedule = [dict(x) for x in schedule]
+    end = schedule[-1]["to"]
+    if steps <= end:
+        return schedule
+    if extend is None:
+        raise ValueError(f"--steps: {steps} runs past the end of the run's learning-rate schedule "
+                         f"(step {end}); pass --extend-schedule hold (keep its last lr) or restart (a new "
+                         f"{cfg.lr_schedule} segment from lr {cfg.lr:g})")
+    if extend == "hold":
+        return schedule + [schedule_segment(end, steps, "constant", lr_at(schedule, end))]
+    if extend == "restart":  # earlier segments keep their shape; the new one takes over at ``step``
+        return [seg for seg in schedule if seg["from"] < step] + [schedule_segment(step, steps, cfg.lr_schedule, cfg.lr)]
+    raise ValueError(f"--extend-schedule: expected {' or '.join(EXTEND)}, got {extend!r}")

@@ -1,0 +1,79 @@
+"""Validation of a training run (the paper's Fig. 3): the mean absolute error against the BD
+cost-to-go on fixed validation maps, under the protocol's query, and the learned-greedy search cost
+there, beside optimal-greedy's and euclid-greedy's on the same maps."""
+import math
+from typing import Dict, List
+
+import numpy as np
+import torch
+
+from tkheur.evaluation import default_query
+from tkheur.features import canvas_shape, center_offset, features
+from tkheur.fields import cost_to_go_batch
+from tkheur.planning import MODE_GREEDY, run_search
+from tkheur.trainconfig import TrainConfig
+
+
+class ValSet:
+    """Fixed validation maps with the protocol's query, their BD fields and the Euclid baseline."""
+
+    def __init__(self, maps: List[np.ndarray], env: str, cfg: TrainConfig):
+        self.maps = [m for m in maps]
+        self.queries = [default_query(env, m.shape) for m in self.maps]
+        goals = np.array([q[1] for q in self.queries])
+        self.ctg = cost_to_go_batch(np.stack(self.maps), goals, cfg.corner_cutting)
+        self.ok = [bool(m[q[0]] and np.isfinite(c[q[0]])) for m, q, c in zip(self.maps, self.queries, self.ctg)]
+        shape = self.maps[0].shape
+        self.canvas = canvas_shape(shape, cfg.canvas)
+        self.offsets = np.array([center_offset(shape, self.canvas)] * len(self.maps))
+        self.x = features(np.stack(self.maps), goals, self.offsets, self.canvas)
+        self.optimal_cost = self._mean_cost([c.astype(np.float64) for c in self.ctg], cfg)
+        self.euclid_cost = self._mean_cost(["euclid"] * len(self.maps), cfg)
+
+    def _mean_cost(self, heuristics, cfg) -> float:
+        costs = []
+        for m, (s, g), h, ok in zip(self.maps, self.queries, heuristics, self.ok):
+            if ok:
+                costs.append(run_search(m, s, g, MODE_GREEDY, h, True, cfg.corner_cutting, max_expansions=200_000).expanded)
+        return float(np.mean(costs)) if costs else math.nan
+
+
+@torch.inference_mode()
+def validate_env(model: torch.nn.Module, val: ValSet, cfg: TrainConfig, device: torch.device) -> dict:
+    """MAE against BD and learned-greedy search cost of ``model`` (in eval mode) on one env's maps."""
+    H, W = val.maps[0].shape
+    maes, costs, preds = [], [], []
+    for i in range(0, len(val.maps), 8):
+        xt = torch.from_numpy(val.x[i : i + 8]).to(device).to(memory_format=torch.channels_last)
+        y = model(xt).float().cpu().numpy() * cfg.target_scale
+        for j in range(y.shape[0]):
+            r0, c0 = val.offsets[i + j]
+            preds.append(y[j, r0 : r0 + H, c0 : c0 + W].astype(np.float64))
+    for m, (s, g), ctg, h, ok in zip(val.maps, val.queries, val.ctg, preds, val.ok):
+        fin = np.isfinite(ctg)
+        if fin.any():
+            maes.append(float(np.abs(h[fin] - ctg[fin]).mean()))
+        if ok:
+            res = run_search(m, s, g, MODE_GREEDY, h, True, cfg.corner_cutting, max_expansions=200_000)
+            costs.append(res.expanded)
+    return {
+        "val_mae": float(np.mean(maes)) if maes else math.nan,
+        "val_search_cost": float(np.mean(costs)) if costs else math.nan,
+        "val_optimal_cost": val.optimal_cost,
+        "val_euclid_cost": val.euclid_cost,
+    }
+
+
+def validate(model: torch.nn.Module, vals: Dict[str, ValSet], cfg: TrainConfig, device: torch.device) -> dict:
+    """:func:`validate_env` for each env; one env gives its own keys, several give the means over
+    envs under the same keys and each env's figures as ``<key>_<env>``."""
+    per_env = {env: validate_env(model, val, cfg, device) for env, val in vals.items()}
+    if len(per_env) == 1:
+        return next(iter(per_env.values()))
+    out = {k: float(np.nanmean([v[k] for v in per_env.values()])) for k in next(iter(per_env.values()))}
+    for env, v in per_env.items():
+        out.update({f"{k}_{env}": x for k, x in v.items()})
+    return out
+
+
+__all__ = ["ValSet", "validate", "validate_env"]
