@@ -420,3 +420,24 @@ def test_cnn_backends_agree_with_eager(tmp_path, monkeypatch):
             assert (np.abs(g_ - w)[f] <= tol[f]).all(), (b, float(np.abs(g_ - w)[f].max()))
     with pytest.raises(ValueError, match="--cnn-backend"):
         LearnedHeuristic(tmp_path / "run" / "model.pt", backend="tpu")
+
+
+def test_compiled_training_step_matches_eager(tmp_path, monkeypatch):
+    """--compile on (what --compile auto picks for the default 1500-step run) computes the same loss
+    and gradients as eager from the same weights and batch, to float32 rounding (inductor reorders
+    sums). Weights after an Adam step are not compared: Adam's first step is lr x sign(gradient),
+    which turns rounding noise on near-zero gradients into full-size steps."""
+    monkeypatch.delenv("TKHEUR_DATA", raising=False)
+    runs = {}
+    for mode in ("off", "on"):
+        t = Trainer(_tiny_cfg(tmp_path, steps=2, amp="off", compile=mode, out=str(tmp_path / mode)), say=lambda *_: None)
+        assert t.compiled == (mode == "on")
+        main, td, _ = t.loss(*t.sample_batch())
+        (main + td).backward()
+        runs[mode] = (float(main.detach()), [p.grad.clone() for p in t.model.parameters()])
+    assert runs["on"][0] == pytest.approx(runs["off"][0], rel=1e-4)  # float32 sums reordered over ~1e5 terms
+    for a, b in zip(runs["on"][1], runs["off"][1]):
+        # element-wise, float32 gradients through BatchNorm on a batch of 2 differ by a few percent
+        # between two eager kernel orders (channels_last against contiguous) too; their direction does not
+        cos = float(torch.nn.functional.cosine_similarity(a.flatten(), b.flatten(), dim=0))
+        assert cos > 0.999, cos
