@@ -27,8 +27,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--limit", type=int, help="only the first N maps of each env")
     p.add_argument("--generated", type=int, default=100, help="maps per env when no dataset is given (default 100)")
     p.add_argument("--seed", type=int, default=0, help="seed of the generated maps (default 0)")
-    p.add_argument("--start", help="ROW,COL start for every env (default: per env, see README)")
-    p.add_argument("--goal", help="ROW,COL goal for every env (default: per env, see README)")
+    p.add_argument("--start", help="ROW,COL start for every env (default: per env, see docs/protocol.md)")
+    p.add_argument("--goal", help="ROW,COL goal for every env (default: per env, see docs/protocol.md)")
     p.add_argument("--no-corner-cutting", action="store_true", help="diagonal moves need both cardinal cells free")
     p.add_argument("--td-sweeps", type=int, default=100, metavar="K",
                    help="TD sweeps on the heuristic of learned-td-greedy and euclid-td-greedy (default 100)")
@@ -41,7 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--models-dir", help="shipped models used when no --model is given (default: $TKHEUR_MODELS or models/)")
     p.add_argument("--cnn-backend", default=None, metavar="NAME",
                    help="how the CNN runs: eager (float32 torch, the baseline), bf16, compile or compile-bf16 "
-                        "(default: compile, the fastest within 1%% of eager's search cost; README, 'Inference backends')")
+                        "(default: compile, the fastest within 1%% of eager's search cost; docs/planning.md)")
     p.add_argument("--device", default="cpu", help="the CNN's device: auto, cpu or cuda (default cpu); Taichi runs on the CPU")
     p.add_argument("--out", default="results.json", help="where to write results (default results.json)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")

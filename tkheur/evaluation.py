@@ -1,7 +1,7 @@
 """The evaluation protocol: run methods over maps, collect per-map rows and per-env summaries.
 
 map -> (cost_to_go for solvability and the optimal heuristic) -> heuristic -> search -> metrics.
-See the README ("Evaluation protocol") for the rules every number here follows.
+See docs/protocol.md for the rules every number here follows.
 """
 import csv
 import math

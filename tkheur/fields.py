@@ -85,7 +85,7 @@ def cost_to_go(free, goal, corner_cutting: bool = True) -> np.ndarray:
     """Backward cost-to-go to ``goal`` of every cell: float32 (H, W), inf where unreachable.
 
     This is the "BD" field of the paper, the ``optimal`` heuristic and the dense training target,
-    over the 8-connected grid of the evaluation protocol (see README).
+    over the 8-connected grid of the evaluation protocol (see docs/protocol.md).
     """
     fr = as_free(free)
     r, c = as_cell(goal, fr.shape, "goal")

@@ -29,7 +29,7 @@ class Timing(NamedTuple):
 BACKENDS = ("eager", "bf16", "compile", "compile-bf16")
 DEFAULT_BACKEND = "compile"
 """The fastest backend whose learned-greedy search cost stays within 1% of eager's
-(``python -m eval.bench --backends``; README, "Inference backends"): on 30 forest validation maps,
+(``python -m eval.bench --backends``; docs/planning.md, "Inference backends"): on 30 forest validation maps,
 compile gave eager's search cost exactly at 1.16x its speed, while bf16 (1.39x) and compile-bf16
 (1.49x) moved it by +3.7% and +2.5%."""
 

@@ -9,7 +9,7 @@ Decoder module: the same, but the first convolution is a 4x4 transposed convolut
 map, in units of ``target_scale`` cells) with no normalisation or activation.
 
 Optionally (``goal_residual``) the goal-distance input channel is added to that output, so the
-network predicts only the detour over the straight line; see the README for why the default
+network predicts only the detour over the straight line; see docs/learning.md for why the default
 training recipe uses it.
 """
 from dataclasses import asdict, dataclass

@@ -36,7 +36,7 @@ GATE_MARGIN = 1.5
 """Gate threshold = this times the shipped model's own mean on those maps, capped at euclid / 3."""
 FP16_TOLERANCE = 0.01
 """float16 weights ship only when their mean search cost is at most this much worse (relative) than
-float32's: 1%, well inside the spread between two training seeds (see the README)."""
+float32's: 1%, well inside the spread between two training seeds (see docs/models.md)."""
 
 
 def models_dir(given=None) -> Path:
