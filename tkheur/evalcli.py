@@ -187,7 +187,7 @@ def main(argv=None) -> int:
         query="start/goal from --start/--goal" if (start or goal) else "start (0,0), goal (H-1,W-1); mazes: start (H-1,0), goal (0,W-1)",
         start=start,
         goal=goal,
-        search="Algorithm 1: lazy binary heap, ties by push order; search cost = closings incl. re-expansions",
+        search="Algorithm 1: lazy 4-ary heap, ties by push order; search cost = closings incl. re-expansions",
         unsolvable="start or goal blocked, or no path: counted, left out of the means",
         max_expansions=args.max_expansions,
         data=str(root) if root else f"generated (seed {args.seed})",

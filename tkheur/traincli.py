@@ -10,7 +10,6 @@ from tkheur.cli import UsageError, absolute
 from tkheur.io import check_writable
 from tkheur.training import EXTEND, PRESETS, TrainConfig, Trainer, check_config, config_from_dict
 
-_FLAG_TYPES = {int: int, float: float, str: str}
 
 
 def build_parser() -> argparse.ArgumentParser:
