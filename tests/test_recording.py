@@ -148,3 +148,23 @@ def test_fig4_draws_the_maps_evaluation_ran():
     (best, *_), (worst, *_) = ex.picks()["forest"]
     assert best == "best (b)" and worst == "worst (d)"  # d: 5 / max(0, 1) = 5, the largest ratio
     assert ex.picks()["forest"][1][3]["learned-greedy"][1] == 5
+
+
+def test_viewer_check_takes_a_screenshot(tmp_path, tiny_model):
+    """The repeatable viewer check, where Chromium and the websocket client are installed."""
+    import shutil
+
+    from eval.viewer_check import BROWSERS
+
+    pytest.importorskip("websocket")
+    if not any(shutil.which(b) for b in BROWSERS):
+        pytest.skip("no Chromium on PATH")
+    out = tmp_path / "shot.png"
+    p = _run("eval.viewer_check", [str(tiny_model / "train.rrd"), "--out", str(out), "--wait", "8", "--size", "800x500"], tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert Image.open(out).size == (800, 500)
+
+
+def test_viewer_check_bad_input(tmp_path):
+    p = _run("eval.viewer_check", [str(tmp_path / "none.rrd")], tmp_path)
+    assert p.returncode == 2 and "no such recording" in p.stderr and "Traceback" not in p.stderr

@@ -125,7 +125,7 @@ def log_map(rr, free: np.ndarray, path: str = "world/map") -> None:
     classes = np.where(free, FREE, OBSTACLE).astype(np.uint8)
     rr.log(path, rr.SegmentationImage(classes))
     if path == "world/map":
-        rr.log("world/obstacles", rr.SegmentationImage(classes, draw_order=5.0))
+        rr.log("world/obstacles", rr.SegmentationImage(classes, opacity=1.0, draw_order=5.0))
 
 
 def log_field(rr, path: str, values: np.ndarray, colormap: str = "viridis", value_range=None) -> None:
@@ -151,8 +151,9 @@ def log_path(rr, path: str, cells: np.ndarray, label: str, color) -> None:
 
 
 def log_endpoints(rr, start, goal) -> None:
-    rr.log("world/start", rr.Points2D([[start[1] + 0.5, start[0] + 0.5]], colors=[(0, 200, 0)], radii=2.5, labels=["start"]))
-    rr.log("world/goal", rr.Points2D([[goal[1] + 0.5, goal[0] + 0.5]], colors=[(220, 0, 0)], radii=2.5, labels=["goal"]))
+    # labels on hover only: at a map's corner they would be cut by the view's edge
+    rr.log("world/start", rr.Points2D([[start[1] + 0.5, start[0] + 0.5]], colors=[(0, 200, 0)], radii=2.5, labels=["start"], show_labels=False))
+    rr.log("world/goal", rr.Points2D([[goal[1] + 0.5, goal[0] + 0.5]], colors=[(220, 0, 0)], radii=2.5, labels=["goal"], show_labels=False))
 
 
 def eval_blueprint(shape=None):
