@@ -31,8 +31,11 @@ def ckpt_path(tmp_path_factory):
 
 
 class Evil:
+    def __init__(self, marker):
+        self.marker = str(marker)
+
     def __reduce__(self):
-        return (os.system, ("touch /tmp/tkheur_evil_marker",))
+        return (os.system, (f"touch {self.marker}",))
 
 
 def test_bad_checkpoints(tmp_path, ckpt_path):
@@ -66,10 +69,8 @@ def test_bad_checkpoints(tmp_path, ckpt_path):
 
 
 def test_checkpoint_never_runs_code(tmp_path):
-    marker = "/tmp/tkheur_evil_marker"
-    if os.path.exists(marker):
-        os.unlink(marker)
-    (tmp_path / "evil.pt").write_bytes(pickle.dumps({"format": "tkheur-checkpoint", "x": Evil()}))
+    marker = tmp_path / "evil_marker"  # this test's own folder: parallel runs never share it
+    (tmp_path / "evil.pt").write_bytes(pickle.dumps({"format": "tkheur-checkpoint", "x": Evil(marker)}))
     with pytest.raises(CheckpointError):
         load_checkpoint(tmp_path / "evil.pt")
     assert not os.path.exists(marker)

@@ -101,7 +101,11 @@ def test_ship_writes_weights_card_figures_and_gate(tmp_path, data_dir):
     shipped = zoo.ship(run, tmp_path / "models", str(data_dir), limit=3, say=lambda m: None)
     fig = json.loads((tmp_path / "models" / "forest-sparse.json").read_text())
     assert fig["eval"]["n_maps"] == 3 and fig["train"]["val_mae"] == 3.5 and fig["train"]["wall_s"] == 12.5
-    assert fig["dtype"] in ("float16", "float32") and shipped.weights.exists()
+    e = fig["eval"]  # the 1% rule: float16 ships only within 1% of float32's search cost
+    assert fig["dtype"] == ("float16" if e["fp16_search_cost"] <= 1.01 * e["fp32_search_cost"] else "float32")
+    assert shipped.weights.exists()
+    dtypes = {v.dtype for k, v in load_checkpoint(shipped.weights)["model"].items() if v.is_floating_point()}
+    assert dtypes == ({torch.float16} if fig["dtype"] == "float16" else {torch.float32})
     card = shipped.card.read_text()
     assert "python -m train --env forest --target sparse --steps 7" in card and "3.50 cells" in card
     gate = json.loads((tmp_path / "models" / "gate.json").read_text())
