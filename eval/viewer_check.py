@@ -11,7 +11,9 @@ while: ``--wait`` seconds after the page loads.
 import argparse
 import base64
 import json
+import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -55,7 +57,7 @@ def screenshot(browser: str, url: str, out: Path, size=(1600, 1000), wait_s: flo
 
     port = free_port()
     with tempfile.TemporaryDirectory() as profile:
-        proc = subprocess.Popen([browser, "--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+        proc = subprocess.Popen(start_new_session=True, args=[browser, "--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
                                  f"--remote-debugging-port={port}", f"--user-data-dir={profile}", f"--window-size={size[0]},{size[1]}",
                                  "--hide-scrollbars", "about:blank"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
@@ -80,12 +82,22 @@ def screenshot(browser: str, url: str, out: Path, size=(1600, 1000), wait_s: flo
             png = base64.b64decode(call("Page.captureScreenshot", format="png")["data"])
             ws.close()
         finally:
-            proc.terminate()
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+            _stop_group(proc)
     atomic_write_bytes(out, png)
+
+
+def _stop_group(proc: subprocess.Popen) -> None:
+    """Stop ``proc`` and every process it started (its process group): SIGTERM, then SIGKILL."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            return
+        try:
+            proc.wait(timeout=10)
+            return
+        except subprocess.TimeoutExpired:
+            continue
 
 
 def main(argv=None) -> int:
@@ -116,19 +128,16 @@ def main(argv=None) -> int:
     if rerun is None:
         raise UsageError("rerun: the rerun-sdk command is not on PATH")
     web, grpc = free_port(), free_port()
+    # its own process group: the rerun command starts the viewer binary as a child, and both must go
     server = subprocess.Popen([rerun, "--serve-web", "--web-viewer-port", str(web), "--port", str(grpc), str(rrd)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         _wait_http(f"http://127.0.0.1:{web}/", 30)
         url = f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy"
         out = Path(absolute(args.out))
         screenshot(browser, url, out, size, args.wait)
     finally:
-        server.terminate()
-        try:
-            server.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            server.kill()
+        _stop_group(server)
     print(f"viewer_check: screenshot of {rrd.name} written to {out}")
     return 0
 
