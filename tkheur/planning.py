@@ -5,32 +5,8 @@ from typing import NamedTuple
 import numpy as np
 
 from kernels.common import COSTS, OFFSETS, GridConfig
-from kernels.search import (
-    H_ARRAY,
-    H_EUCLID,
-    H_OCTILE,
-    H_ZERO,
-    IO_CAP,
-    IO_EVALUATED,
-    IO_EXPANDED,
-    IO_FOUND,
-    IO_GC,
-    IO_GR,
-    IO_HKIND,
-    IO_MAX_EXP,
-    IO_MODE,
-    IO_OVERFLOW,
-    IO_PATH_LEN,
-    IO_REOPEN,
-    IO_SC,
-    IO_SIZE,
-    IO_SR,
-    MODE_ASTAR,
-    MODE_DIJKSTRA,
-    MODE_GREEDY,
-    search_kernel,
-    work_sizes,
-)
+from kernels.search import (H_ARRAY, H_EUCLID, H_OCTILE, H_ZERO, MODE_ASTAR, MODE_DIJKSTRA, MODE_GREEDY, SearchIO, SearchOutput,
+                            search_kernel, work_sizes)
 from tkheur import runtime
 from tkheur.fields import cost_to_go
 from tkheur.validate import as_free, as_free_cell
@@ -200,29 +176,22 @@ def _search(free, start, goal, mode, h, reopen, corner_cutting, max_expansions, 
         hkind, harr = _H_KIND[h], _DUMMY_H
     else:
         hkind, harr = H_ARRAY, h
-    io = np.zeros(IO_SIZE, np.int64)
-    io[[IO_SR, IO_SC, IO_GR, IO_GC]] = start[0], start[1], goal[0], goal[1]
-    io[IO_MODE], io[IO_REOPEN], io[IO_HKIND] = mode, int(bool(reopen)), hkind
-    io[IO_MAX_EXP] = 0 if max_expansions is None else int(max_expansions)
     closed = np.empty(n, np.uint8)
     cap = max(1024, 2 * n)
+    max_exp = 0 if max_expansions is None else int(max_expansions)
     while True:
-        io[IO_CAP] = cap
+        io = SearchIO(tuple(start), tuple(goal), mode, bool(reopen), max_exp, hkind, cap).pack()
         nf, npk, ni = work_sizes(n, cap)
         wf = np.empty(nf, np.float64)
         wp = np.empty(npk, np.int64)
         wi = np.empty(ni, np.int32)
         kernel(fu, harr, io, wf, wp, wi, closed, _NO_TRACE if trace is None else trace)
-        if io[IO_OVERFLOW] == 0:
+        out = SearchOutput.unpack(io, wf, wi, n)
+        if not out.overflow:
             break
         cap *= 2  # the heap was full: rerun with twice the room (needs > 2 pushes per cell)
-    g = wf[:n]  # the kernel keeps g in the first n work floats
-    if io[IO_FOUND]:
-        k = int(io[IO_PATH_LEN])
-        off = n
-        p = wi[off : off + 2 * k].reshape(k, 2)[::-1].astype(np.int64)
-        return SearchResult(True, p, path_cost(p), int(io[IO_EXPANDED]), int(io[IO_EVALUATED])), g, closed
-    return SearchResult(False, np.zeros((0, 2), np.int64), math.inf, int(io[IO_EXPANDED]), int(io[IO_EVALUATED])), g, closed
+    cost = path_cost(out.path) if out.found else math.inf
+    return SearchResult(out.found, out.path, cost, out.expanded, out.evaluated), out.g, closed
 
 
 def closed_cost_to_go(free, start, goal, corner_cutting=True):
