@@ -144,3 +144,19 @@ def test_shipped_lookup_finds_a_multi_environment_model(tmp_path, monkeypatch):
     got = load_shipped(root, ["forest", "mazes", "shifting_gaps"], ["learned"])
     assert set(got) == {"forest", "mazes"}
     assert got["forest"]["learned"] is got["mazes"]["learned"] and got["forest"]["learned"].envs == ["forest", "mazes"]
+
+
+def test_learned_greedy_takes_the_best_shipped_model_of_its_env(tmp_path):
+    from tkheur.zoo import best_shipped, load_shipped
+
+    root = tmp_path / "models"
+    root.mkdir()
+    for target, cost in (("sparse", 900.0), ("bd", 300.0), ("sparse-td", 500.0)):
+        save_checkpoint(zoo.shipped_path(root, "forest", target), zoo.export(_training_ckpt("forest", target)))
+        (root / f"forest-{target}.json").write_text(json.dumps({"eval": {"learned_search_cost": cost}}))
+    assert best_shipped(root, "forest") == zoo.shipped_path(root, "forest", "bd")
+    got = load_shipped(root, ["forest"], ["learned", "learned-sparse"])["forest"]
+    assert got["learned"].target == "bd" and got["learned-sparse"].target == "sparse"
+    for target in ("bd", "sparse-td"):
+        (root / f"forest-{target}.json").write_text(json.dumps({"eval": {"learned_search_cost": 900.0}}))
+    assert best_shipped(root, "forest") == zoo.shipped_path(root, "forest", "sparse")  # a tie goes to sparse

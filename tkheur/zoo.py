@@ -29,7 +29,8 @@ from tkheur.runtime import machine_info
 
 MODELS_ENV = "TKHEUR_MODELS"
 TARGET_OF_PROVIDER = {"learned": "sparse", "learned-sparse": "sparse", "learned-bd": "bd", "learned-sparse-td": "sparse-td"}
-"""Which shipped model serves each learned heuristic: learned-greedy is the paper's Table 2 (Sparse)."""
+"""Which shipped model serves each learned heuristic. learned-greedy ("learned") takes the env's best
+shipped model on the validation split (:func:`best_shipped`), the sparse one when none has figures."""
 GATE_MAPS = 10
 """The CI gate evaluates this many validation maps per env (the first ones)."""
 GATE_MARGIN = 1.5
@@ -362,6 +363,25 @@ def multi_env_models(root, target: str):
     return out
 
 
+def best_shipped(root, env: str) -> Optional[Path]:
+    """The shipped model of ``env`` with the lowest learned-greedy search cost on the validation split
+    (from each model's ``.json`` figures), whatever its target: the model behind ``learned-greedy``.
+    None when no model of ``env`` has figures (then learned-greedy takes the sparse one)."""
+    best = None
+    for target in ("sparse", "bd", "sparse-td"):  # ties go to the paper's Table 2 target, sparse
+        path = shipped_path(root, env, target)
+        fig = Path(root) / f"{env}-{target}.json"
+        if not (path.exists() and fig.exists()):
+            continue
+        try:
+            cost = float(json.loads(fig.read_text())["eval"]["learned_search_cost"])
+        except (ValueError, KeyError, TypeError):
+            continue
+        if math.isfinite(cost) and (best is None or cost < best[0]):
+            best = (cost, path)
+    return None if best is None else best[1]
+
+
 def load_shipped(root, envs, providers_needed, device="cpu", backend=None) -> Dict[str, Dict[str, object]]:
     """{env: {provider name: LearnedHeuristic}} of the shipped models that exist, for the asked providers."""
     from tkheur.learned import LearnedHeuristic
@@ -370,7 +390,8 @@ def load_shipped(root, envs, providers_needed, device="cpu", backend=None) -> Di
     cache = {}
     for env in envs:
         for prov in providers_needed:
-            path = shipped_path(root, env, TARGET_OF_PROVIDER[prov])
+            path = best_shipped(root, env) if prov == "learned" else None
+            path = path or shipped_path(root, env, TARGET_OF_PROVIDER[prov])
             if not path.exists():  # a multi-environment model of that target that covers env
                 path = next((p for p in multi_env_models(root, TARGET_OF_PROVIDER[prov]) if env in p[1]), (path, None))[0]
             if path.exists():
