@@ -142,7 +142,8 @@ def main(argv=None) -> int:
             files[env] = dataset_files(root, env, args.split)[: args.limit]
     first = files[envs[0]][0] if root is not None and files.get(envs[0]) else None  # the views frame on the map size
     shape = load_map(first).shape if first is not None else generate_maps(envs[0], 1, seed=args.seed)[0].shape
-    rr = recording.setup(args, "tkheur_eval", blueprint=recording.eval_blueprint(shape))
+    rec = recording.setup(args, "tkheur_eval", blueprint=recording.eval_blueprint(shape))
+    rr = rec.rr if rec is not None else None
     counter = {"map": 0, "search_step": 0}
 
     extremes = None
@@ -203,7 +204,7 @@ def main(argv=None) -> int:
     )
     results = {"protocol": protocol, "results": summary, "maps": [r._asdict() for r in rows]}
     atomic_write_json(out, results)
-    recording.teardown(args, rr)
+    recording.teardown(rec)
     paper_cols = {(env, "learned-greedy"): f"learned_{h.target.replace('-', '_')}_greedy" for env, h in learned.items()}
     print(format_table(summary, methods, paper_cols))
     if learned:

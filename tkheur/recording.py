@@ -10,6 +10,7 @@ y = row. Timelines: ``step`` (training), ``map`` (eval, one per evaluated map), 
 Nothing here draws inside an algorithm: callers pass arrays that the pipeline already produced.
 """
 import argparse
+from typing import NamedTuple, Optional
 
 import numpy as np
 
@@ -50,29 +51,42 @@ def wants_recording(args) -> bool:
                 or getattr(args, "stdout", False) or getattr(args, "headless", False))
 
 
-def setup(args, application_id: str, default_save=None, blueprint=None):
-    """Start the recording for ``args``; with no rerun flag, save to ``default_save`` if given.
+class Recording(NamedTuple):
+    """A started recording: the ``rerun`` module to log with, and the rerun options it runs under."""
 
-    Returns the ``rerun`` module, or None when recording is off (``RERUN=off`` or nothing asked).
-    """
+    rr: object
+    options: argparse.Namespace
+
+    @property
+    def save(self):
+        """The file it is saved to, or None."""
+        return getattr(self.options, "save", None)
+
+
+def setup(args, application_id: str, default_save=None, blueprint=None) -> Optional[Recording]:
+    """Start the recording for the rerun flags in ``args`` (read, never changed); with none of them,
+    save to ``default_save`` if given. Returns a :class:`Recording`, or None when recording is off
+    (``RERUN=off``, or no flag and no default)."""
     import os
 
     import rerun as rr
 
     if os.environ.get("RERUN", "").lower() in ("off", "0", "false", "no"):
         return None
-    if not wants_recording(args):
+    options = argparse.Namespace(**vars(args))  # a copy: the caller's arguments stay as parsed
+    if not wants_recording(options):
         if default_save is None:
             return None
-        args.save = str(default_save)
-    rr.script_setup(args, application_id, default_blueprint=blueprint)
+        options.save = str(default_save)
+    rr.script_setup(options, application_id, default_blueprint=blueprint)
     log_annotation(rr)
-    return rr
+    return Recording(rr, options)
 
 
-def teardown(args, rr) -> None:
-    if rr is not None:
-        rr.script_teardown(args)
+def teardown(recording: Optional[Recording]) -> None:
+    """Flush and close a recording from :func:`setup` (None: nothing to do)."""
+    if recording is not None:
+        recording.rr.script_teardown(recording.options)
 
 
 def _bounds(shape):

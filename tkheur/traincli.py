@@ -97,7 +97,7 @@ def main(argv=None) -> int:
         check_writable(Path(cfg.out) / "model.pt", "--out")
     runtime.init("cpu")  # BD sweeps and A* are serial per map; the CPU runs them best. --device is torch's.
     world = distributed.init(world, device)
-    rr = None
+    rec = None
     try:
         if world.is_writer:
             print("config:", file=sys.stderr)
@@ -109,16 +109,15 @@ def main(argv=None) -> int:
         say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
         trainer = Trainer(cfg, say=say, world=world)
         if world.is_writer:  # after the data: the views frame on the map size
-            rr = recording.setup(args, "tkheur_train", default_save=Path(cfg.out) / "train.rrd",
-                                 blueprint=recording.train_blueprint(trainer.shape))
-            trainer.rr = rr
-            if rr is not None and getattr(args, "save", None):
-                print(f"train: recording to {args.save}", file=sys.stderr)
+            rec = recording.setup(args, "tkheur_train", default_save=Path(cfg.out) / "train.rrd",
+                                  blueprint=recording.train_blueprint(trainer.shape))
+            trainer.rr = rec.rr if rec is not None else None
+            if rec is not None and rec.save:
+                print(f"train: recording to {rec.save}", file=sys.stderr)
         if ckpt is not None:
             trainer.restore(ckpt, extend=args.extend_schedule)
             say(f"train: resumed from step {trainer.step}")
         return trainer.run()
     finally:
-        if rr is not None:
-            recording.teardown(args, rr)
+        recording.teardown(rec)
         distributed.shutdown(world)
