@@ -168,3 +168,20 @@ def test_viewer_check_takes_a_screenshot(tmp_path, tiny_model):
 def test_viewer_check_bad_input(tmp_path):
     p = _run("eval.viewer_check", [str(tmp_path / "none.rrd")], tmp_path)
     assert p.returncode == 2 and "no such recording" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_recording_setup_leaves_the_parsed_arguments_alone(tmp_path, monkeypatch):
+    import argparse
+
+    from tkheur import recording
+
+    monkeypatch.delenv("RERUN", raising=False)
+    parser = argparse.ArgumentParser()
+    recording.add_args(parser)
+    args = parser.parse_args([])
+    rec = recording.setup(args, "tkheur_test", default_save=tmp_path / "x.rrd")
+    try:
+        assert rec.save == str(tmp_path / "x.rrd") and not getattr(args, "save", None)
+    finally:
+        recording.teardown(rec)
+    assert (tmp_path / "x.rrd").exists()
