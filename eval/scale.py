@@ -27,8 +27,6 @@ def peak_mib() -> float:
 
 
 def run_stages(stages, size, env, model, seed):
-    import torch
-
     import tkheur
     from tkheur.features import canvas_shape, center_offset, features
     from tkheur.generators import generate_map
@@ -44,19 +42,11 @@ def run_stages(stages, size, env, model, seed):
 
     def heuristic():
         if "h" not in cache:
-            if model:
-                from tkheur.learned import LearnedHeuristic
+            from tkheur.learned import LearnedHeuristic
 
-                cache["h"] = LearnedHeuristic(model)(free, s, g)[0]
-            else:
-                net = HeuristicNet().eval()
-                canvas = canvas_shape(free.shape)
-                off = np.array([center_offset(free.shape, canvas)])
-                x = torch.from_numpy(features(free[None], np.array([g]), off, canvas)).to(memory_format=torch.channels_last)
-                with torch.inference_mode():
-                    y = net(x)[0].numpy()
-                r0, c0 = off[0]
-                cache["h"] = np.ascontiguousarray(y[r0 : r0 + size, c0 : c0 + size], np.float64) * 100.0
+            untrained = HeuristicNet()  # no --model: the architecture's cost with random weights
+            src = model or {"model": untrained.state_dict(), "model_config": untrained.cfg.to_dict(), "config": {}, "step": 0}
+            cache["h"] = LearnedHeuristic(src, backend="eager")(free, s, g)[0]
         return cache["h"]
 
     for stage in stages:

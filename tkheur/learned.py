@@ -58,13 +58,16 @@ class LearnedHeuristic:
     """
 
     def __init__(self, path, device: str = "cpu", backend: str = DEFAULT_BACKEND):
-        self.path = str(path)
-        ckpt = load_checkpoint(path)
+        """``path``: a checkpoint file, or a checkpoint dict already in memory (``model``,
+        ``model_config``, ``config``, ``step``), e.g. of an untrained model for a benchmark."""
+        in_memory = isinstance(path, dict)
+        self.path = "<in memory>" if in_memory else str(path)
+        ckpt = path if in_memory else load_checkpoint(path)
         self.config = dict(ckpt["config"])
         self.step = int(ckpt["step"])
         self.metrics = dict(ckpt.get("metrics") or {})
         self.device = torch.device(device)
-        self.model = build_model(ckpt, path).to(self.device).to(memory_format=torch.channels_last)
+        self.model = build_model(ckpt, self.path).to(self.device).to(memory_format=torch.channels_last)
         self.scale = float(self.config.get("target_scale", 100.0))
         self.canvas_min = int(self.config.get("canvas", 224))
         self.target = str(self.config.get("target", "sparse"))
