@@ -441,3 +441,21 @@ def test_compiled_training_step_matches_eager(tmp_path, monkeypatch):
         # between two eager kernel orders (channels_last against contiguous) too; their direction does not
         cos = float(torch.nn.functional.cosine_similarity(a.flatten(), b.flatten(), dim=0))
         assert cos > 0.999, cos
+
+
+def test_warm_up_runs_once_per_input_shape_before_any_timing(tmp_path, monkeypatch):
+    from tkheur.learned import LearnedHeuristic
+
+    monkeypatch.delenv("TKHEUR_DATA", raising=False)
+    t = Trainer(_tiny_cfg(tmp_path, steps=2), say=lambda *_: None)
+    t.save()
+    h = LearnedHeuristic(tmp_path / "run" / "model.pt", backend="eager")
+    calls = []
+    forward = h._forward
+    h._forward = lambda x: (calls.append(tuple(x.shape)), forward(x))[1]
+    free = generate_maps("forest", 1, seed=2)[0]
+    for _ in range(3):
+        h(free, (0, 0), (200, 200))
+    assert calls == [(1, 3, 224, 224)] * 5  # 2 warm-up calls, then one timed call per map
+    h.batch(np.stack([free, free]), [(200, 200), (100, 100)])
+    assert calls[5:] == [(2, 3, 224, 224)] * 3  # a new shape warms up again
