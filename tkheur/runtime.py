@@ -54,17 +54,22 @@ def current_arch() -> str:
     return "cuda" if arch == ti.cuda else "cpu"
 
 
+def cpuinfo_field(name: str) -> str:
+    """The first ``name : value`` line of /proc/cpuinfo ("model name", "flags", ...), or "" where
+    there is none (not Linux, or no such field)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            return next((ln.split(":", 1)[1].strip() for ln in f if ln.split(":", 1)[0].strip() == name), "")
+    except OSError:
+        return ""
+
+
 def machine_info() -> dict:
     """What ran this: CPU model, core count, OS and torch version (for checkpoints and model cards)."""
     import os
     import platform
 
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), cpu)
-    except OSError:
-        pass
+    cpu = cpuinfo_field("model name") or platform.processor() or platform.machine()
     try:
         import torch
 

@@ -162,11 +162,7 @@ def make_adam(params, cfg: "TrainConfig") -> torch.optim.Optimizer:
 
 def cpu_has_bf16() -> bool:
     """True if this CPU advertises native bfloat16 arithmetic (AVX512-BF16 or AMX)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            flags = next((ln for ln in f if ln.startswith("flags")), "")
-    except OSError:
-        return False
+    flags = runtime.cpuinfo_field("flags").split()
     return "avx512_bf16" in flags or "amx_bf16" in flags
 
 
