@@ -459,3 +459,24 @@ def test_warm_up_runs_once_per_input_shape_before_any_timing(tmp_path, monkeypat
     assert calls == [(1, 3, 224, 224)] * 5  # 2 warm-up calls, then one timed call per map
     h.batch(np.stack([free, free]), [(200, 200), (100, 100)])
     assert calls[5:] == [(2, 3, 224, 224)] * 3  # a new shape warms up again
+
+
+def test_stop_at_ends_a_sitting_and_the_resumed_run_equals_an_unbroken_one(tmp_path):
+    from tkheur.zoo import train_command
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    args = ["--env", "forest", *TINY[:1], "5", *TINY[2:], "--ckpt-every", "1"]
+    assert run_module("train", [*args, "--out", str(a)], tmp_path).returncode == 0
+    p = run_module("train", [*args, "--out", str(b), "--stop-at", "3"], tmp_path)
+    assert p.returncode == 0, p.stderr
+    ck = load_checkpoint(b / "model.pt")
+    assert ck["step"] == 3 and ck["sessions"] == [{"from": 0, "to": 5, "stopped": 3}]
+    assert ck["schedule"][-1]["to"] == 5  # the planned schedule, not one of 3 steps
+    p = run_module("train", ["--out", str(b), "--resume"], tmp_path)
+    assert p.returncode == 0, p.stderr
+    ck, full = load_checkpoint(b / "model.pt"), load_checkpoint(a / "model.pt")
+    assert ck["step"] == 5 and "--stop-at 3 && python -m train --resume" in train_command(ck["config"], ck["sessions"])
+    for k in full["model"]:
+        torch.testing.assert_close(ck["model"][k], full["model"][k], rtol=1e-4, atol=1e-5)
+    p = run_module("train", ["--out", str(b), "--resume", "--stop-at", "2"], tmp_path)
+    assert p.returncode == 2 and "--stop-at: 2 is not after" in p.stderr

@@ -26,6 +26,9 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument(flag, dest=f.name, type=typ, default=None, help=f"{docs.get(f.name, '')} (default {f.default})")
     p.add_argument("--resume", action="store_true", help="continue from OUT/model.pt (its config and its learning-rate "
                    "schedule exactly; a --steps past the schedule's end also needs --extend-schedule)")
+    p.add_argument("--stop-at", type=int, default=None, metavar="STEP",
+                   help="stop cleanly at this step (one sitting of a longer run; the schedule stays planned "
+                        "for --steps; resume later with --resume)")
     p.add_argument("--extend-schedule", choices=EXTEND, default=None,
                    help="with --resume and a --steps past the schedule's end: hold (keep its last lr) or restart "
                         "(a new --lr-schedule segment from the peak lr, a warm restart)")
@@ -117,7 +120,9 @@ def main(argv=None) -> int:
         if ckpt is not None:
             trainer.restore(ckpt, extend=args.extend_schedule)
             say(f"train: resumed from step {trainer.step}")
-        return trainer.run()
+        if args.stop_at is not None and args.stop_at <= trainer.step:
+            raise UsageError(f"--stop-at: {args.stop_at} is not after the run's step {trainer.step}")
+        return trainer.run(stop_at=args.stop_at)
     finally:
         recording.teardown(rec)
         distributed.shutdown(world)

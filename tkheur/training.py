@@ -374,9 +374,12 @@ class Trainer:
         old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
         return old
 
-    def run(self) -> int:
-        """Train to ``cfg.steps``; return the exit code (0, or 128 + signal on SIGINT/SIGTERM)."""
+    def run(self, stop_at: Optional[int] = None) -> int:
+        """Train to ``cfg.steps``, or stop cleanly at ``stop_at`` (a sitting of a longer run: the
+        schedule stays the planned one); return the exit code (0, or 128 + signal on SIGINT/SIGTERM).
+        A sitting that ends early records its last step as ``stopped`` in its ``sessions`` entry."""
         cfg = self.cfg
+        end = cfg.steps if stop_at is None else min(int(stop_at), cfg.steps)
         old = self.install_signal_handlers()
         try:
             self.say(f"model: HeuristicNet, {count_parameters(self.model):,} parameters, device {self.device}, "
@@ -384,12 +387,12 @@ class Trainer:
             start_step = self.step
             t_start = time.perf_counter() - (self.metrics[-1]["elapsed_s"] if self.metrics else 0.0)  # cumulative over resumes
             recent = []
-            while self.step < cfg.steps:
+            while self.step < end:
                 t0 = time.perf_counter()
                 out = self.train_step()
                 recent.append(time.perf_counter() - t0)
                 recent = recent[-20:]
-                done = self.step == cfg.steps
+                done = self.step == end
                 if (self.step % cfg.eval_every == 0 or done) and self.world.is_writer:  # the other ranks go on and
                     m = {"step": self.step, **out, **self.validate(), "elapsed_s": time.perf_counter() - t_start}
                     self.metrics.append(m)
@@ -412,10 +415,13 @@ class Trainer:
                 if self.step % cfg.ckpt_every == 0 or done:
                     self.save()
                 if any_rank(self.world, self.stop_signal is not None):  # every rank stops at the same step
+                    self.sessions[-1]["stopped"] = self.step
                     path = self.save()
                     signum = int(self.stop_signal or signal.SIGTERM)
                     self.say(f"train: stopped by signal {signum} at step {self.step}; checkpoint written to {path}")
                     return 128 + signum
+            if self.step < cfg.steps:
+                self.sessions[-1]["stopped"] = self.step
             path = self.save()
             n = max(self.step - start_step, 1)
             self.say(f"train: done, {self.step} steps; checkpoint {path}; per step: "

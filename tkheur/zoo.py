@@ -73,6 +73,7 @@ def train_command(config: dict, sessions=None) -> str:
     first = dict(config)
     if sessions and len(sessions) > 1:
         first["steps"] = sessions[0]["to"]
+    first_stop = f" --stop-at {sessions[0]['stopped']}" if sessions and sessions[0].get("stopped") is not None else ""
     args = ["python", "-m", "train"]
     for f in fields(TrainConfig):
         if f.name in ("data_dir", "preset") or f.name not in first:
@@ -82,10 +83,11 @@ def train_command(config: dict, sessions=None) -> str:
             continue
         flag = "--" + f.name.replace("_", "-")
         args += [flag, str(v).lower() if isinstance(v, bool) else str(v)]
-    cmds = [" ".join(shlex.quote(a) for a in args)]
+    cmds = [" ".join(shlex.quote(a) for a in args) + first_stop]
     for prev, s in zip(sessions or [], (sessions or [])[1:]):
         more = f" --steps {s['to']}" if s["to"] != prev["to"] else ""
         more += f" --extend-schedule {s['extend']}" if s.get("extend") else ""
+        more += f" --stop-at {s['stopped']}" if s.get("stopped") is not None else ""
         cmds.append(f"python -m train --resume{more} --out {shlex.quote(str(config.get('out')))}")
     return " && ".join(cmds)
 
