@@ -75,6 +75,7 @@ def test_report(tmp_path, tiny_model, data_dir):
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert cells[1].startswith(f"{res['optimal-greedy']['search_cost_mean']:,.0f} (252)")
     assert cells[2].startswith(f"{res['euclid-greedy']['search_cost_mean']:,.0f} (9,205)")
+    assert cells[3].startswith(f"{res['learned-greedy']['search_cost_mean']:,.0f} (") and cells[3].endswith("[bd]")  # its model's target
     assert "Table 1" in md and "Table 2" in md and "Versions:" in md and "Command:" in md
     pngs = re.findall(r"\]\(([^)]+\.png)\)", md)
     assert {"search_cost_per_map.png", "learning_curves.png", "best_worst_forest.png"} <= set(pngs)

@@ -60,6 +60,12 @@ def table_rows(results: dict, learned_targets: dict):
                 own = r  # learned-greedy's model has this target
             cols[f"learned_{t}"] = (own["search_cost_mean"] if own else math.nan, own["path_quality_mean"] if own else math.nan,
                                     math.nan, p[0], p[1])
+        # Table 2's Learned: learned-greedy itself (whichever model serves it), beside the paper's figure
+        # for its model's target
+        t = (target or "sparse").replace("-", "_")
+        p = paper.get((env, f"learned_{t}_greedy"), (math.nan, math.nan))
+        cols["learned"] = (r["search_cost_mean"] if r else math.nan, r["path_quality_mean"] if r else math.nan, math.nan, p[0], p[1])
+        cols["learned_target"] = target
         out[env] = cols
     return out
 
@@ -72,12 +78,12 @@ def format_table2(rows) -> str:
     lines = [head]
     for env, c in rows.items():
         o, e, a = c["optimal"], c["euclid"], c["astar"]
-        lk = next((k for k in ("learned_sparse", "learned_bd", "learned_sparse_td") if not math.isnan(c[k][0])), "learned_sparse")
-        lr = c[lk]
+        lr = c["learned"]
         sail = paper.get((env, "sail"), (math.nan, math.nan))
         cell = lambda v, ref, paper: f"{_fmt(v)} ({_fmt(paper)}) {_ratio(v, ref)}"  # noqa: E731
+        which = f" [{c['learned_target']}]" if c.get("learned_target") else ""
         lines.append(
-            f"| {ENV_TITLES.get(env, env)} | {_fmt(o[0])} ({_fmt(o[3])}) | {cell(e[0], o[0], e[3])} | {cell(lr[0], o[0], lr[3])} "
+            f"| {ENV_TITLES.get(env, env)} | {_fmt(o[0])} ({_fmt(o[3])}) | {cell(e[0], o[0], e[3])} | {cell(lr[0], o[0], lr[3])}{which} "
             f"| {_fmt(a[0])} / {_fmt(a[2])} ({_fmt(a[3])}) | {_fmt(sail[0])} | {_fmt(o[1], 1)} ({_fmt(o[4])}) | {_fmt(e[1], 1)} ({_fmt(e[4])}) "
             f"| {_fmt(lr[1], 1)} ({_fmt(lr[4])}) | {_fmt(sail[1])} |"
         )
