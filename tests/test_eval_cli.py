@@ -52,6 +52,19 @@ def test_eval_real_validation(tmp_path, data_dir):
         "alternating_gaps", "bugtrap_forest", "forest", "gaps_and_forest", "mazes", "multiple_bugtraps", "shifting_gaps", "single_bugtrap"
     }
     assert res["maps"][0]["map"] == "800.png"
+    from tkheur import reference as ref
+    from tkheur.evaluation import default_query
+    from tkheur.maps import load_map
+
+    for r in res["maps"]:  # every figure against the BD optimum of the real map (the mazes query mirrored)
+        if r["method"] != "euclid-astar":
+            continue
+        free = load_map(data_dir / r["env"] / "validation" / r["map"])
+        s, g = default_query(r["env"], free.shape)
+        best = ref.cost_to_go(free, g)[s]
+        assert r["solvable"] == bool(np.isfinite(best))
+        if r["solvable"]:
+            assert r["path_quality"] == pytest.approx(best, rel=1e-9) and r["optimal_cost"] == pytest.approx(best, rel=1e-6)
 
 
 def test_eval_unsolvable_query_is_reported(tmp_path):
