@@ -140,8 +140,10 @@ def main(argv=None) -> int:
     if root is not None:
         for env in envs:  # check every env before the long work starts
             files[env] = dataset_files(root, env, args.split)[: args.limit]
-    first = files[envs[0]][0] if root is not None and files.get(envs[0]) else None  # the views frame on the map size
-    shape = load_map(first).shape if first is not None else generate_maps(envs[0], 1, seed=args.seed)[0].shape
+    shape = None  # the views frame on the map size; read only when something is recorded
+    if recording.wants_recording(args):
+        first = files[envs[0]][0] if root is not None and files.get(envs[0]) else None
+        shape = load_map(first).shape if first is not None else generate_maps(envs[0], 1, seed=args.seed)[0].shape
     rec = recording.setup(args, "tkheur_eval", blueprint=recording.eval_blueprint(shape))
     rr = rec.rr if rec is not None else None
     counter = {"map": 0, "search_step": 0}

@@ -28,7 +28,7 @@ from tkheur.maps import data_dir, load_dataset, parse_envs
 from tkheur.model import HeuristicNet, ModelConfig, count_parameters
 from tkheur.planning import MODE_GREEDY, run_search
 from tkheur.progress import format_seconds
-from tkheur.targets import Batch, corner_mask, make_targets, symmetry, td_targets
+from tkheur.targets import Batch, _goal_cells, corner_mask, make_targets, symmetry, td_targets
 from tkheur.trainconfig import (AUGMENTS, EMA_BN, EXTEND, PRESETS, TrainConfig, check_config, config_from_dict, cpu_has_bf16,  # noqa: F401
                                 extend_schedule, lr_at, make_adam, schedule_segment, torch_device, use_amp)
 from tkheur.validation import ValSet, validate
@@ -148,9 +148,9 @@ class Trainer:
         for _ in range(cfg.ema_bn_batches):
             free, goal_masks = self.draw_maps(rng)
             goals = np.empty((len(free), 2), np.int64)
-            for b in range(len(free)):
-                cells = np.argwhere(free[b] & goal_masks[b]) if goal_masks is not None else np.empty((0, 2))
-                cells = cells if len(cells) else np.argwhere(free[b])
+            for b in range(len(free)):  # the goal candidates of training's own sampling
+                cells = _goal_cells(free[b], None if goal_masks is None else goal_masks[b])
+                cells = np.argwhere(free[b]) if cells is None else cells
                 goals[b] = cells[rng.integers(len(cells))]
             offsets = random_offsets(rng, len(free), self.shape, self.canvas)
             out.append(torch.from_numpy(features(free, goals, offsets, self.canvas)))  # (B, 3, S, S)
