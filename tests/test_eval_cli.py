@@ -165,7 +165,8 @@ def test_path_variables_reach_the_tests_absolute():
 
 
 @pytest.mark.parametrize("args,needle", [(["--td-sweeps", "-1"], "--td-sweeps: must be >= 0"), (["--weight", "0"], "--weight: must be"),
-                                         (["--weight", "0.9"], "--weight: must be"), (["--cnn-backend", "tpu"], "--cnn-backend: unknown")])
+                                         (["--weight", "0.9"], "--weight: must be"), (["--cnn-backend", "tpu"], "--cnn-backend: unknown"),
+                                         (["--focal-w", "0.9"], "--focal-w: must be"), (["--focal-w", "inf"], "--focal-w: must be")])
 def test_refinement_and_weight_flags_are_checked(tmp_path, args, needle):
     p = run_eval(["--envs", "forest", "--limit", "1", *args], tmp_path)
     assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr

@@ -186,3 +186,52 @@ def test_refine_heuristic_is_k_sweeps_of_eq5_and_converges_to_the_cost_to_go(rng
     np.testing.assert_allclose(got[reach], exact[reach], rtol=1e-5, atol=1e-3)
     with pytest.raises(ValueError, match="sweeps"):
         refine_heuristic(h0, free, g, -1)
+
+
+@pytest.mark.parametrize("reopen", [True, False])
+@pytest.mark.parametrize("corner_cutting", [True, False])
+def test_focal_kernel_equals_reference(rng, reopen, corner_cutting):
+    """The compiled focal search against the heapq one, step for step, on random maps and a noisy
+    learned-like heuristic (ties, negative values, dead cells)."""
+    for trial in range(8):
+        h_, w_ = int(rng.integers(2, 24)), int(rng.integers(2, 24))
+        free = random_map(rng, h_, w_, float(rng.uniform(0, 0.45)))
+        s = (int(rng.integers(h_)), int(rng.integers(w_)))
+        g = (int(rng.integers(h_)), int(rng.integers(w_)))
+        free[s] = free[g] = True
+        h = _heuristic(rng, free, g, "noise", corner_cutting)
+        h[s] = h[g] = 0.0
+        for w in (1.0, 1.1, 2.0):
+            got = run_search(free, s, g, PLANNERS["focal"], h, reopen, corner_cutting, w=w)
+            want = ref.focal_search(free, s, g, h, w, reopen, corner_cutting)
+            assert (got.found, got.expanded, got.evaluated) == (want.found, want.expanded, want.evaluated)
+            np.testing.assert_array_equal(got.path, want.path)
+
+
+@pytest.mark.parametrize("corner_cutting", [True, False])
+def test_focal_paths_cost_at_most_w_times_optimal(rng, corner_cutting):
+    """The bound: with re-opening, focal search's path costs at most w x the scipy Dijkstra optimum,
+    whatever the heuristic that orders FOCAL (here an adversarial one: the cost-to-go plus large noise,
+    so FOCAL's order is nearly random). w = 1 must give optimal paths."""
+    worst = {}
+    for env in ("forest", "single_bugtrap", "mazes"):
+        for free in generate_maps(env, 2, seed=5, size=64):
+            s, g = ((63, 0), (0, 63)) if env == "mazes" else ((0, 0), (63, 63))
+            opt = ref.cost_to_go(free, g, corner_cutting)[s]
+            if not (free[s] and np.isfinite(opt)):
+                continue
+            h = np.where(np.isfinite(ref.cost_to_go(free, g, corner_cutting)), ref.cost_to_go(free, g, corner_cutting), 0.0)
+            h = h + rng.normal(0, 20, h.shape)
+            for w in (1.0, 1.05, 1.3, 2.0):
+                res = tkheur.plan(free, s, g, "focal", h, corner_cutting=corner_cutting, w=w)
+                assert res.found and is_valid_path(free, res.path, s, g, corner_cutting)
+                assert res.cost <= w * opt + 1e-9, (env, w, res.cost, opt)
+                worst[w] = max(worst.get(w, 0.0), res.cost / opt)
+    assert worst[1.0] == pytest.approx(1.0)
+    assert worst[2.0] > 1.0  # the bound is used: the noisy h leads FOCAL off the optimal path
+
+
+@pytest.mark.parametrize("w", [0.9, 0, float("inf"), float("nan"), "1.1"])
+def test_focal_bound_is_checked(w):
+    with pytest.raises(ValueError, match="w: focal search needs"):
+        tkheur.plan(np.ones((4, 4), bool), (0, 0), (3, 3), "focal", "octile", w=w)

@@ -34,6 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="TD sweeps on the heuristic of learned-td-greedy and euclid-td-greedy (default 100)")
     p.add_argument("--weight", type=float, default=2.0, metavar="W",
                    help="w of learned-wastar, f = g + w h (default 2; >= 1)")
+    p.add_argument("--focal-w", type=float, default=1.1, metavar="W",
+                   help="bound of learned-focal: its paths cost at most W x optimal (default 1.1; >= 1)")
     p.add_argument("--max-expansions", type=int, help="cap on expansions per search; a capped search counts as failed")
     p.add_argument("--model", action="append", default=[], metavar="[ENV=]PATH",
                    help="checkpoint for learned-greedy; repeat for several envs. A bare PATH serves the env in its "
@@ -80,6 +82,8 @@ def main(argv=None) -> int:
         raise UsageError(f"--td-sweeps: must be >= 0, got {args.td_sweeps}")
     if not (args.weight >= 1.0 and math.isfinite(args.weight)):
         raise UsageError(f"--weight: must be a number >= 1, got {args.weight}")
+    if not (args.focal_w >= 1.0 and math.isfinite(args.focal_w)):
+        raise UsageError(f"--focal-w: must be a number >= 1, got {args.focal_w}")
     if args.max_expansions is not None and args.max_expansions < 1:
         raise UsageError(f"--max-expansions: must be >= 1, got {args.max_expansions}")
     if args.device not in runtime.DEVICES:
@@ -180,7 +184,8 @@ def main(argv=None) -> int:
         env_methods = [m for m in methods if not m.heuristic.startswith("learned") or m.heuristic in providers or args.model]
         rows += evaluate_maps(
             env, maps, names, env_methods, start, goal, not args.no_corner_cutting, args.max_expansions, providers,
-            progress=not args.quiet, trace_limit=1_000_000 if rr is not None else 0, td_sweeps=args.td_sweeps, weight=args.weight, on_map=on_map if rr is not None or extremes is not None else None,
+            progress=not args.quiet, trace_limit=1_000_000 if rr is not None else 0, td_sweeps=args.td_sweeps, weight=args.weight, focal_w=args.focal_w,
+            on_map=on_map if rr is not None or extremes is not None else None,
         )
     summary = summarize(rows)
     protocol = dict(
@@ -193,6 +198,9 @@ def main(argv=None) -> int:
         search="Algorithm 1: lazy 4-ary heap, ties by push order; search cost = closings incl. re-expansions",
         unsolvable="start or goal blocked, or no path: counted, left out of the means",
         max_expansions=args.max_expansions,
+        td_sweeps=args.td_sweeps,
+        weight=args.weight,
+        focal_w=args.focal_w,
         data=str(root) if root else f"generated (seed {args.seed})",
         split=args.split if root else None,
         limit=args.limit,

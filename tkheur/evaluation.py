@@ -21,7 +21,7 @@ from tkheur.progress import Progress
 class Method:
     """One evaluated method: a planner, a heuristic and the re-opening rule.
 
-    name: the CLI name. planner: "greedy", "astar" or "dijkstra". heuristic: a name of
+    name: the CLI name. planner: "greedy", "astar", "dijkstra" or "focal". heuristic: a name of
     ``tkheur.planning.HEURISTICS`` or the name of a heuristic provider (e.g. "learned").
     reopen: Algorithm 1's re-opening. paper_column: the column of the paper's tables, if any.
     refine: the heuristic first takes ``td_sweeps`` TD sweeps (:func:`tkheur.planning.refine_heuristic`).
@@ -53,6 +53,7 @@ METHODS: Dict[str, Method] = {
         Method("learned-td-greedy", "greedy", "learned", True, None, refine=True),
         Method("euclid-td-greedy", "greedy", "euclid", True, None, refine=True),
         Method("learned-wastar", "astar", "learned", True, None, weighted=True),
+        Method("learned-focal", "focal", "learned", True, None),
     )
 }
 DEFAULT_METHODS = ("optimal-greedy", "euclid-greedy", "euclid-greedy-noreopen", "euclid-astar")
@@ -115,6 +116,7 @@ def evaluate_maps(
     on_map: Optional[Callable] = None,
     td_sweeps: int = 100,
     weight: float = 2.0,
+    focal_w: float = 1.1,
 ) -> List[MapRow]:
     """Run every method on every map of one env; return one :class:`MapRow` per (map, method).
 
@@ -124,7 +126,8 @@ def evaluate_maps(
     where timing has ``features_ms`` and ``cnn_ms`` (see ``tkheur.learned``).
     ``on_map(MapOutcome)``, if given, receives each map's heuristics, results and (with
     ``trace_limit`` > 0) expansion orders, e.g. for a recording; searches are timed without it.
-    ``td_sweeps`` is the refinement of the ``refine`` methods, ``weight`` the w of the ``weighted`` ones.
+    ``td_sweeps`` is the refinement of the ``refine`` methods, ``weight`` the w of the ``weighted`` ones,
+    ``focal_w`` the bound of the focal ones (path cost at most ``focal_w`` x optimal).
     """
     providers = providers or {}
     rows: List[MapRow] = []
@@ -176,9 +179,9 @@ def evaluate_maps(
             t1 = time.perf_counter()
             if trace_limit and on_map is not None:  # the same search, also writing its expansion order
                 res, outcome.orders[m.name] = trace_search(free, s, g, PLANNERS[m.planner], h, m.reopen, corner_cutting,
-                                                           max_expansions, trace_limit)
+                                                           max_expansions, trace_limit, w=focal_w)
             else:
-                res = run_search(free, s, g, PLANNERS[m.planner], h, m.reopen, corner_cutting, max_expansions)
+                res = run_search(free, s, g, PLANNERS[m.planner], h, m.reopen, corner_cutting, max_expansions, w=focal_w)
             t_ms = (time.perf_counter() - t1) * 1e3
             if m.heuristic in providers and not (m.refine or m.weighted):
                 outcome.heuristics[m.heuristic] = h

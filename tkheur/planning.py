@@ -5,13 +5,14 @@ from typing import NamedTuple
 import numpy as np
 
 from kernels.common import COSTS, OFFSETS, GridConfig
+from kernels.focal import MODE_FOCAL, focal_kernel, focal_work_sizes
 from kernels.search import (H_ARRAY, H_EUCLID, H_OCTILE, H_ZERO, MODE_ASTAR, MODE_DIJKSTRA, MODE_GREEDY, SearchIO, SearchOutput,
                             search_kernel, work_sizes)
 from tkheur import runtime
 from tkheur.fields import cost_to_go
 from tkheur.validate import as_free, as_free_cell
 
-PLANNERS = {"dijkstra": MODE_DIJKSTRA, "astar": MODE_ASTAR, "greedy": MODE_GREEDY}
+PLANNERS = {"dijkstra": MODE_DIJKSTRA, "astar": MODE_ASTAR, "greedy": MODE_GREEDY, "focal": MODE_FOCAL}
 HEURISTICS = ("euclid", "octile", "optimal", "zero")
 
 
@@ -113,13 +114,18 @@ def plan(
     reopen: bool = True,
     corner_cutting: bool = True,
     max_expansions=None,
+    *,
+    w: float = 1.1,
 ) -> SearchResult:
     """Search ``free`` (bool (H, W), True = free) from ``start`` to ``goal``, both (row, col).
 
-    planner: "dijkstra" (score g), "astar" (g + h) or "greedy" (h), Algorithm 1 of the paper.
+    planner: "dijkstra" (score g), "astar" (g + h) or "greedy" (h), Algorithm 1 of the paper; or
+    "focal": focal search, OPEN by g + octile, expanding from FOCAL (f <= w * f_min) the vertex of
+    least ``heuristic``; with ``reopen`` its path costs at most ``w`` x optimal (``kernels.focal``).
     heuristic: "euclid", "octile", "optimal" (the BD cost-to-go), "zero", or a float (H, W) array.
     reopen: re-open closed vertices whose cost-so-far improves (Algorithm 1); False skips them.
     max_expansions: stop, with found=False, after this many expansions.
+    w: focal search's suboptimality bound, a finite number >= 1 (other planners ignore it).
     An unreachable goal is not an error: the result has found=False. Searches that can re-open
     vertices (greedy, or any heuristic array, with ``reopen=True``) first check that the goal is
     reachable at all and answer found=False with ``expanded == 0`` when it is not; the other
@@ -132,17 +138,19 @@ def plan(
     g = as_free_cell(goal, fr, "goal")
     if max_expansions is not None and (not isinstance(max_expansions, (int, np.integer)) or max_expansions < 1):
         raise ValueError(f"max_expansions: must be a positive integer or None, got {max_expansions!r}")
-    if reopen and (planner == "greedy" or not isinstance(heuristic, str)) and not connected(fr, s, g, corner_cutting):
+    if planner == "focal" and not (isinstance(w, (int, float, np.integer, np.floating)) and math.isfinite(w) and w >= 1):
+        raise ValueError(f"w: focal search needs a finite bound >= 1, got {w!r}")
+    if reopen and (planner in ("greedy", "focal") or not isinstance(heuristic, str)) and not connected(fr, s, g, corner_cutting):
         # Re-opening makes an exhaustive search label-correcting: on a large map whose goal cannot
         # be reached it may re-expand for hours. Answer from the connected components instead.
         return SearchResult(False, np.zeros((0, 2), np.int64), math.inf, 0, 0)
     if planner == "dijkstra":
         h = "zero"
-    elif isinstance(heuristic, str) and heuristic in _H_KIND:
+    elif isinstance(heuristic, str) and heuristic in _H_KIND and planner != "focal":
         h = heuristic  # computed on the fly inside the kernel
     else:
         h = heuristic_map(fr, g, heuristic, corner_cutting)
-    return run_search(fr, s, g, PLANNERS[planner], h, reopen, corner_cutting, max_expansions)
+    return run_search(fr, s, g, PLANNERS[planner], h, reopen, corner_cutting, max_expansions, w=float(w))
 
 
 def connected(free: np.ndarray, a, b, corner_cutting: bool = True) -> bool:
@@ -155,37 +163,45 @@ def connected(free: np.ndarray, a, b, corner_cutting: bool = True) -> bool:
     return bool(lab[a] == lab[b] and lab[a] != 0)
 
 
-def run_search(free, start, goal, mode, h, reopen=True, corner_cutting=True, max_expansions=None, trace=None) -> SearchResult:
+def run_search(free, start, goal, mode, h, reopen=True, corner_cutting=True, max_expansions=None, trace=None, *,
+               w: float = 1.1) -> SearchResult:
     """Run the compiled search on checked inputs (see :func:`plan`).
 
-    ``h`` is a float64 (H, W) array, or one of "euclid", "octile", "zero", computed in the kernel.
-    ``trace``: an int32 array that receives the first ``len(trace)`` expanded vertices as flat
-    indices (row * W + col), in expansion order; see :func:`trace_search`.
+    ``h`` is a float64 (H, W) array, or one of "euclid", "octile", "zero", computed in the kernel
+    (``MODE_FOCAL`` needs an array). ``trace``: an int32 array that receives the first
+    ``len(trace)`` expanded vertices as flat indices (row * W + col), in expansion order; see
+    :func:`trace_search`. ``w``: the bound of ``MODE_FOCAL``.
     """
-    return _search(free, start, goal, mode, h, reopen, corner_cutting, max_expansions, trace)[0]
+    return _search(free, start, goal, mode, h, reopen, corner_cutting, max_expansions, trace, w)[0]
 
 
-def _search(free, start, goal, mode, h, reopen, corner_cutting, max_expansions, trace):
+def _search(free, start, goal, mode, h, reopen, corner_cutting, max_expansions, trace, w=1.1):
     """The kernel call behind :func:`run_search`: (SearchResult, g float64 (n,), closed uint8 (n,))."""
     runtime.ensure_init()
     H, W = free.shape
     n = H * W
-    kernel = search_kernel(GridConfig(bool(corner_cutting)))
+    cfg = GridConfig(bool(corner_cutting))
     fu = np.ascontiguousarray(free).view(np.uint8)
     if isinstance(h, str):
+        if mode == MODE_FOCAL:
+            raise ValueError("h: focal search reads a heuristic array")
         hkind, harr = _H_KIND[h], _DUMMY_H
     else:
         hkind, harr = H_ARRAY, h
     closed = np.empty(n, np.uint8)
     cap = max(1024, 2 * n)
     max_exp = 0 if max_expansions is None else int(max_expansions)
+    tr = _NO_TRACE if trace is None else trace
     while True:
         io = SearchIO(tuple(start), tuple(goal), mode, bool(reopen), max_exp, hkind, cap).pack()
-        nf, npk, ni = work_sizes(n, cap)
-        wf = np.empty(nf, np.float64)
-        wp = np.empty(npk, np.int64)
-        wi = np.empty(ni, np.int32)
-        kernel(fu, harr, io, wf, wp, wi, closed, _NO_TRACE if trace is None else trace)
+        if mode == MODE_FOCAL:
+            nf, npk, ni, nc = focal_work_sizes(n, cap)
+            wf, wp, wi = np.empty(nf, np.float64), np.empty(npk, np.int64), np.empty(ni, np.int32)
+            focal_kernel(cfg)(fu, harr, float(w), io, wf, wp, wi, np.empty(nc, np.int64), closed, tr)
+        else:
+            nf, npk, ni = work_sizes(n, cap)
+            wf, wp, wi = np.empty(nf, np.float64), np.empty(npk, np.int64), np.empty(ni, np.int32)
+            search_kernel(cfg)(fu, harr, io, wf, wp, wi, closed, tr)
         out = SearchOutput.unpack(io, wf, wi, n)
         if not out.overflow:
             break
@@ -212,11 +228,12 @@ _DUMMY_H = np.zeros((1, 1), np.float64)  # read-only placeholder when the kernel
 _NO_TRACE = np.zeros(0, np.int32)
 
 
-def trace_search(free, start, goal, mode, h, reopen=True, corner_cutting=True, max_expansions=None, limit=1_000_000):
+def trace_search(free, start, goal, mode, h, reopen=True, corner_cutting=True, max_expansions=None, limit=1_000_000, *,
+                 w: float = 1.1):
     """Like :func:`run_search`, also returning the first ``limit`` expanded cells in order, int (K, 2)."""
     H, W = free.shape
     buf = np.empty(max(1, int(limit)), np.int32)
-    res = run_search(free, start, goal, mode, h, reopen, corner_cutting, max_expansions, trace=buf)
+    res = run_search(free, start, goal, mode, h, reopen, corner_cutting, max_expansions, trace=buf, w=w)
     k = min(res.expanded, len(buf))
     flat = buf[:k].astype(np.int64)
     return res, np.stack([flat // W, flat % W], axis=1)

@@ -34,6 +34,7 @@ METHOD_COLORS = {
     "learned-td-greedy": (0, 90, 60),  # dark green: the learned heuristic refined by TD sweeps
     "euclid-td-greedy": (0, 50, 110),  # dark blue: its euclid control
     "learned-wastar": (140, 50, 0),  # dark vermillion: weighted A* on the learned heuristic
+    "learned-focal": (160, 100, 0),  # dark orange: focal search led by the learned heuristic
     "target": (110, 110, 110),
 }
 

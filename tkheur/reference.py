@@ -64,6 +64,88 @@ def search(free, start, goal, mode: str, h, reopen=True, corner_cutting=True, ma
     return SearchResult(True, p, path_cost(p), expanded, pushes)
 
 
+def focal_search(free, start, goal, h, w, reopen=True, corner_cutting=True, max_expansions=None) -> SearchResult:
+    """Focal search with heapq and lazy deletion, step for step as ``kernels.focal``.
+
+    OPEN by f = g + octile, FOCAL (f <= w * f_min) by ``h``; an entry is live iff its vertex is open
+    and the entry is the vertex's latest push. A vertex re-opened after its closing stays out of
+    FOCAL and is expanded when it holds f_min.
+    """
+    free = np.asarray(free, bool)
+    start, goal = tuple(start), tuple(goal)
+
+    def octile(v):
+        dr, dc = abs(float(v[0] - goal[0])), abs(float(v[1] - goal[1]))
+        return max(dr, dc) + (math.sqrt(2.0) - 1.0) * min(dr, dc)
+
+    g = {start: 0.0}
+    parent = {}
+    latest = {start: 0}
+    closed, reopened = set(), set()
+    open_f, pend, focal = [(octile(start), 0, start)], [], [(float(h[start]), 0, start)]
+    pushes, expanded, found = 1, 0, False
+
+    def live(entry):
+        return entry[2] not in closed and latest[entry[2]] == entry[1]
+
+    while True:
+        while open_f and not live(open_f[0]):
+            heapq.heappop(open_f)
+        if not open_f:
+            break
+        bound = w * open_f[0][0]
+        v = None
+        if open_f[0][2] in reopened:
+            v = heapq.heappop(open_f)[2]
+        while v is None and pend and pend[0][0] <= bound:
+            e = heapq.heappop(pend)
+            if live(e):
+                heapq.heappush(focal, (float(h[e[2]]), e[1], e[2]))
+        while v is None and focal:
+            e = heapq.heappop(focal)
+            if live(e):
+                v = e[2]
+                break
+        if v is None:
+            break
+        closed.add(v)
+        reopened.discard(v)
+        expanded += 1
+        if v == goal:
+            found = True
+            break
+        if max_expansions is not None and expanded >= max_expansions:
+            break
+        for (dr, dc), cost in zip(OFFSETS, COSTS):
+            if not _valid(free, v[0], v[1], dr, dc, corner_cutting):
+                continue
+            u = (v[0] + dr, v[1] + dc)
+            ng = g[v] + cost
+            hu = float(h[u])
+            if not ng < g.get(u, math.inf) or not hu < 1e30 or (not reopen and u in closed):
+                continue
+            g[u] = ng
+            parent[u] = v
+            latest[u] = pushes
+            f = ng + octile(u)
+            heapq.heappush(open_f, (f, pushes, u))
+            if u in closed or u in reopened:
+                closed.discard(u)
+                reopened.add(u)
+            elif f <= bound:
+                heapq.heappush(focal, (hu, pushes, u))
+            else:
+                heapq.heappush(pend, (f, pushes, u))
+            pushes += 1
+    if not found:
+        return SearchResult(False, np.zeros((0, 2), np.int64), math.inf, expanded, pushes)
+    path = [goal]
+    while path[-1] != start:
+        path.append(parent[path[-1]])
+    p = np.array(path[::-1], np.int64)
+    return SearchResult(True, p, path_cost(p), expanded, pushes)
+
+
 def grid_graph(free, corner_cutting=True):
     """The protocol's 8-connected grid as a scipy CSR matrix over flattened cells."""
     from scipy.sparse import csr_matrix
