@@ -141,3 +141,46 @@ def td_step_kernel(cfg: GridConfig):
             dst[b, r, c] = out
 
     return td_step
+
+
+@functools.lru_cache(maxsize=None)
+def td_gauss_seidel_kernel(cfg: GridConfig):
+    """td_gs(free u8 (B,H,W), goals i32 (B,2), h f32 (B,H,W), passes i32): TD sweeps in place.
+
+    The update of ``td_step_kernel`` applied cell by cell in raster order, each cell reading its
+    neighbours' newest values (Gauss-Seidel), so one pass carries a change across the whole map in its
+    direction. Pass p uses ordering p % 4: rows down and columns right, rows down and columns left,
+    rows up and columns right, rows up and columns left (the fast sweeping method's four orders).
+    ``h`` must already hold 0 at the goal and inf at blocked cells. One thread per map.
+    """
+    edge_valid = _edge_valid_func(cfg.corner_cutting)
+
+    @ti.kernel
+    def td_gs(
+        free: ti.types.ndarray(dtype=ti.u8, ndim=3),
+        goals: ti.types.ndarray(dtype=ti.i32, ndim=2),
+        h: ti.types.ndarray(dtype=ti.f32, ndim=3),
+        passes: ti.i32,
+    ):
+        B, H, W = free.shape[0], free.shape[1], free.shape[2]
+        for t in range(B * MAP_STRIDE):  # one map per CPU chunk (see kernels.common.MAP_STRIDE)
+            if t % MAP_STRIDE == 0:
+                b = t // MAP_STRIDE
+                gr, gc = goals[b, 0], goals[b, 1]
+                for p in range(passes):
+                    down = (p % 4) < 2
+                    right = (p % 2) == 0
+                    for k in range(H):
+                        r = k if down else H - 1 - k
+                        for j in range(W):
+                            c = j if right else W - 1 - j
+                            if free[b, r, c] != 0 and not (r == gr and c == gc):
+                                out = ti.math.inf
+                                for i in ti.static(range(8)):
+                                    dr, dc = ti.static(OFFSETS[i][0], OFFSETS[i][1])
+                                    if edge_valid(free, b, r, c, dr, dc):
+                                        cand = h[b, r + dr, c + dc] + ti.static(1.0 if (dr == 0 or dc == 0) else SQRT2)
+                                        out = ti.min(out, cand)
+                                h[b, r, c] = out
+
+    return td_gs

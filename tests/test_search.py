@@ -176,12 +176,12 @@ def test_refine_heuristic_is_k_sweeps_of_eq5_and_converges_to_the_cost_to_go(rng
     h0 = rng.uniform(0, 40, free.shape)
     for k in (0, 1, 5):
         want = ref.td_sweep(h0, free, g, k)
-        got = refine_heuristic(h0, free, g, k)
+        got = refine_heuristic(h0, free, g, k, kind="jacobi")
         fin = np.isfinite(want)
         np.testing.assert_array_equal(np.isfinite(got), fin)
         np.testing.assert_allclose(got[fin], want[fin], rtol=1e-5, atol=1e-4)  # float32 sweeps
     exact = ref.cost_to_go(free, g)
-    got = refine_heuristic("euclid", free, g, 900)  # more sweeps than any shortest path has edges
+    got = refine_heuristic("euclid", free, g, 900, kind="jacobi")  # more sweeps than any shortest path has edges
     reach = np.isfinite(exact)
     np.testing.assert_allclose(got[reach], exact[reach], rtol=1e-5, atol=1e-3)
     with pytest.raises(ValueError, match="sweeps"):
@@ -235,3 +235,30 @@ def test_focal_paths_cost_at_most_w_times_optimal(rng, corner_cutting):
 def test_focal_bound_is_checked(w):
     with pytest.raises(ValueError, match="w: focal search needs"):
         tkheur.plan(np.ones((4, 4), bool), (0, 0), (3, 3), "focal", "octile", w=w)
+
+
+@pytest.mark.parametrize("corner_cutting", [True, False])
+def test_gauss_seidel_refinement_equals_reference_and_reaches_the_cost_to_go(rng, corner_cutting):
+    """In-place TD sweeps in the four raster orders, against the loop reference; from an
+    overestimate they reach scipy's exact cost-to-go in a few passes, far fewer than Jacobi needs."""
+    from tkheur.planning import refine_heuristic
+
+    free = rng.random((23, 31)) > 0.3
+    g = (20, 5)
+    free[g] = True
+    h0 = rng.uniform(-5, 60, free.shape)
+    for k in (1, 2, 3, 6):
+        want = ref.td_gauss_seidel(h0, free, g, k, corner_cutting)
+        got = refine_heuristic(h0, free, g, k, corner_cutting, kind="gauss-seidel")
+        fin = np.isfinite(want)
+        np.testing.assert_array_equal(np.isfinite(got), fin)
+        np.testing.assert_allclose(got[fin], want[fin], rtol=1e-5, atol=1e-4)
+    exact = ref.cost_to_go(free, g, corner_cutting)
+    reach = np.isfinite(exact)
+    high = np.where(reach, 1e4, 0.0)  # an overestimate everywhere but the goal
+    gs = refine_heuristic(high, free, g, 12, corner_cutting, kind="gauss-seidel")
+    np.testing.assert_allclose(gs[reach], exact[reach], rtol=1e-5, atol=1e-3)
+    jac = refine_heuristic(high, free, g, 12, corner_cutting, kind="jacobi")
+    assert np.abs(jac[reach] - exact[reach]).max() > 1.0  # 12 Jacobi sweeps carry values 12 cells only
+    with pytest.raises(ValueError, match="kind"):
+        refine_heuristic(h0, free, g, 1, kind="red-black")

@@ -32,6 +32,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-corner-cutting", action="store_true", help="diagonal moves need both cardinal cells free")
     p.add_argument("--td-sweeps", type=int, default=100, metavar="K",
                    help="TD sweeps on the heuristic of learned-td-greedy and euclid-td-greedy (default 100)")
+    p.add_argument("--td-kind", default="gauss-seidel", choices=("jacobi", "gauss-seidel"),
+                   help="how the TD sweeps update: jacobi (all cells from the previous sweep) or gauss-seidel "
+                        "(in place, alternating raster orders; the default, measured in docs/planning.md)")
     p.add_argument("--weight", type=float, default=2.0, metavar="W",
                    help="w of learned-wastar, f = g + w h (default 2; >= 1)")
     p.add_argument("--focal-w", type=float, default=1.1, metavar="W",
@@ -184,7 +187,7 @@ def main(argv=None) -> int:
         env_methods = [m for m in methods if not m.heuristic.startswith("learned") or m.heuristic in providers or args.model]
         rows += evaluate_maps(
             env, maps, names, env_methods, start, goal, not args.no_corner_cutting, args.max_expansions, providers,
-            progress=not args.quiet, trace_limit=1_000_000 if rr is not None else 0, td_sweeps=args.td_sweeps, weight=args.weight, focal_w=args.focal_w,
+            progress=not args.quiet, trace_limit=1_000_000 if rr is not None else 0, td_sweeps=args.td_sweeps, td_kind=args.td_kind, weight=args.weight, focal_w=args.focal_w,
             on_map=on_map if rr is not None or extremes is not None else None,
         )
     summary = summarize(rows)
@@ -199,6 +202,7 @@ def main(argv=None) -> int:
         unsolvable="start or goal blocked, or no path: counted, left out of the means",
         max_expansions=args.max_expansions,
         td_sweeps=args.td_sweeps,
+        td_kind=args.td_kind,
         weight=args.weight,
         focal_w=args.focal_w,
         data=str(root) if root else f"generated (seed {args.seed})",

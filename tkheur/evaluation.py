@@ -117,6 +117,7 @@ def evaluate_maps(
     td_sweeps: int = 100,
     weight: float = 2.0,
     focal_w: float = 1.1,
+    td_kind: str = "gauss-seidel",
 ) -> List[MapRow]:
     """Run every method on every map of one env; return one :class:`MapRow` per (map, method).
 
@@ -126,7 +127,7 @@ def evaluate_maps(
     where timing has ``features_ms`` and ``cnn_ms`` (see ``tkheur.learned``).
     ``on_map(MapOutcome)``, if given, receives each map's heuristics, results and (with
     ``trace_limit`` > 0) expansion orders, e.g. for a recording; searches are timed without it.
-    ``td_sweeps`` is the refinement of the ``refine`` methods, ``weight`` the w of the ``weighted`` ones,
+    ``td_sweeps`` (of kind ``td_kind``) is the refinement of the ``refine`` methods, ``weight`` the w of the ``weighted`` ones,
     ``focal_w`` the bound of the focal ones (path cost at most ``focal_w`` x optimal).
     """
     providers = providers or {}
@@ -171,7 +172,7 @@ def evaluate_maps(
             r_ms = math.nan
             if m.refine:  # TD sweeps on the heuristic before the search, timed apart
                 t_r = time.perf_counter()
-                h = refine_heuristic(h, free, g, td_sweeps, corner_cutting)
+                h = refine_heuristic(h, free, g, td_sweeps, corner_cutting, td_kind)
                 r_ms = (time.perf_counter() - t_r) * 1e3
                 h_ms += r_ms
             if m.weighted:

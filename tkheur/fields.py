@@ -6,7 +6,7 @@ the outputs and call the kernel.
 import numpy as np
 
 from kernels.common import GridConfig
-from kernels.costtogo import sweep_kernel, td_step_kernel
+from kernels.costtogo import sweep_kernel, td_gauss_seidel_kernel, td_step_kernel
 from kernels.distance import edt_kernels, goal_distance_kernel
 from tkheur import runtime
 from tkheur.validate import as_cell, as_free, as_free_batch
@@ -114,13 +114,21 @@ def cost_to_go_jacobi(free, goals, corner_cutting: bool = True, check_every: int
             return a
 
 
-def td_sweep(h, free, goals, steps: int = 3, corner_cutting: bool = True) -> np.ndarray:
+TD_KINDS = ("jacobi", "gauss-seidel")
+
+
+def td_sweep(h, free, goals, steps: int = 3, corner_cutting: bool = True, kind: str = "jacobi") -> np.ndarray:
     """``steps`` TD updates of eq. 5 of the paper, float32 (B, H, W) (or (H, W) for one map).
 
     h~ starts from ``h`` with h~(goal) = 0 and inf at blocked cells; each step sets
     h~(v) = min over valid successors v' of (cost(v, v') + h~(v')).
+    kind: "jacobi" (every cell from the previous step, parallel over cells: the training's TD
+    target) or "gauss-seidel" (in place, cell by cell, the four raster orders in turn; a step is
+    one pass over the map, and a change crosses the whole map in one pass).
     """
     runtime.ensure_init()
+    if kind not in TD_KINDS:
+        raise ValueError(f"kind: unknown TD sweep kind {kind!r}; choose one of {', '.join(TD_KINDS)}")
     single = np.ndim(free) == 2
     fb = as_free_batch(free)
     g = _check_goals(goals, fb)
@@ -129,9 +137,13 @@ def td_sweep(h, free, goals, steps: int = 3, corner_cutting: bool = True) -> np.
         raise ValueError(f"steps: must be >= 0, got {steps}")
     hb[~fb] = np.inf
     hb[np.arange(fb.shape[0]), g[:, 0], g[:, 1]] = np.where(fb[np.arange(fb.shape[0]), g[:, 0], g[:, 1]], 0.0, np.inf)
+    fu = _u8(fb)
+    if kind == "gauss-seidel":
+        if steps:
+            td_gauss_seidel_kernel(GridConfig(bool(corner_cutting)))(fu, g, hb, int(steps))
+        return hb[0] if single else hb
     other = np.empty_like(hb)
     step = td_step_kernel(GridConfig(bool(corner_cutting)))
-    fu = _u8(fb)
     for _ in range(steps):
         step(fu, g, hb, other)
         hb, other = other, hb

@@ -84,13 +84,15 @@ def path_cost(path: np.ndarray) -> float:
     return float(np.count_nonzero(~diag) + math.sqrt(2.0) * np.count_nonzero(diag))
 
 
-def refine_heuristic(h, free, goal, sweeps: int, corner_cutting: bool = True) -> np.ndarray:
+def refine_heuristic(h, free, goal, sweeps: int, corner_cutting: bool = True, kind: str = "gauss-seidel") -> np.ndarray:
     """``sweeps`` TD (Bellman) sweeps of eq. 5 on a heuristic, float64 (H, W) in cells.
 
     Each sweep sets h(v) = min over valid successors v' of (cost(v, v') + h(v')), with h(goal) = 0
-    and inf on blocked cells (Jacobi: every cell from the previous sweep). Started from a learned
-    heuristic, a few sweeps repair its local errors; enough of them give the exact cost-to-go on the
-    goal's region. ``sweeps = 0`` returns ``h`` (as float64, blocked cells inf).
+    and inf on blocked cells. ``kind`` "gauss-seidel" (the default) updates in place, cell by cell,
+    in the four raster orders in turn, one pass per sweep; "jacobi" computes every cell from the
+    previous sweep (:func:`tkheur.fields.td_sweep`). Started from a learned heuristic, a few sweeps
+    repair its local errors; enough of them give the exact cost-to-go on the goal's region.
+    ``sweeps = 0`` returns ``h`` (as float64, blocked cells inf).
     """
     from tkheur.fields import td_sweep
 
@@ -100,7 +102,7 @@ def refine_heuristic(h, free, goal, sweeps: int, corner_cutting: bool = True) ->
         raise ValueError(f"sweeps: must be a non-negative integer, got {sweeps!r}")
     arr = heuristic_map(fr, g, h, corner_cutting)
     finite = np.where(np.isfinite(arr), arr, np.float32(3.0e38))  # td_sweep works in float32
-    out = td_sweep(finite.astype(np.float32), fr, np.array([g]), int(sweeps), corner_cutting).astype(np.float64)
+    out = td_sweep(finite.astype(np.float32), fr, np.array([g]), int(sweeps), corner_cutting, kind).astype(np.float64)
     out[out >= 1e38] = np.inf
     return out
 

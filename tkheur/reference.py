@@ -211,3 +211,22 @@ def td_sweep(h, free, goal, steps, corner_cutting=True) -> np.ndarray:
                         nxt[r, c] = min(nxt[r, c], cost + cur[r + dr, c + dc])
         cur = nxt
     return cur
+
+
+def td_gauss_seidel(h, free, goal, passes, corner_cutting=True) -> np.ndarray:
+    """Loop version of ``td_sweep(..., kind="gauss-seidel")`` for one map: in place, pass p in
+    raster order p % 4 (rows down/up, columns right/left)."""
+    free = np.asarray(free, bool)
+    H, W = free.shape
+    cur = np.array(h, np.float64)
+    cur[~free] = np.inf
+    cur[goal] = 0.0 if free[goal] else np.inf
+    for p in range(passes):
+        rows = range(H) if p % 4 < 2 else range(H - 1, -1, -1)
+        for r in rows:
+            for c in (range(W) if p % 2 == 0 else range(W - 1, -1, -1)):
+                if not free[r, c] or (r, c) == tuple(goal):
+                    continue
+                cur[r, c] = min((cost + cur[r + dr, c + dc] for (dr, dc), cost in zip(OFFSETS, COSTS)
+                                 if _valid(free, r, c, dr, dc, corner_cutting)), default=np.inf)
+    return cur
