@@ -480,3 +480,32 @@ def test_stop_at_ends_a_sitting_and_the_resumed_run_equals_an_unbroken_one(tmp_p
         torch.testing.assert_close(ck["model"][k], full["model"][k], rtol=1e-4, atol=1e-5)
     p = run_module("train", ["--out", str(b), "--resume", "--stop-at", "2"], tmp_path)
     assert p.returncode == 2 and "--stop-at: 2 is not after" in p.stderr
+
+
+def test_best_checkpoint_holds_the_lowest_validation_search_cost(tmp_path, monkeypatch):
+    """best.pt is the validation with the lowest learned-greedy search cost in metrics.csv; its
+    weights give that figure again (validated independently here); it ships but does not resume."""
+    import csv
+
+    from tkheur.learned import LearnedHeuristic
+    from tkheur.planning import MODE_GREEDY, run_search
+
+    monkeypatch.delenv("TKHEUR_DATA", raising=False)
+    cfg = _tiny_cfg(tmp_path, steps=6, eval_every=1, ckpt_every=3, lr=0.01, val_maps=3)
+    t = Trainer(cfg, say=lambda *_: None)
+    assert t.run() == 0
+    rows = list(csv.DictReader(open(tmp_path / "run" / "metrics.csv")))
+    costs = [float(r["val_search_cost"]) for r in rows]
+    want_step = int(rows[int(np.argmin(costs))]["step"])  # the first of the lowest
+    best = load_checkpoint(tmp_path / "run" / "best.pt")
+    assert best["eval_only"] and "optimizer" not in best
+    assert best["step"] == want_step and best["best"]["val_search_cost"] == pytest.approx(min(costs))
+    h = LearnedHeuristic(best, backend="eager")
+    got = []
+    for m, (s, g), ok in zip(t.vals["forest"].maps, t.vals["forest"].queries, t.vals["forest"].ok):
+        if ok:
+            got.append(run_search(m, s, g, MODE_GREEDY, h(m, s, g)[0], True, True, max_expansions=200_000).expanded)
+    assert np.mean(got) == pytest.approx(min(costs))
+    p = run_module("train", ["--out", str(tmp_path / "run"), "--resume", "--steps", "8", "--extend-schedule", "hold"], tmp_path)
+    assert p.returncode == 0, p.stderr  # resumes from model.pt; the best so far carries over
+    assert load_checkpoint(tmp_path / "run" / "model.pt")["best"]["val_search_cost"] <= min(costs)

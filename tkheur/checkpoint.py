@@ -6,7 +6,9 @@ A checkpoint holds ``format`` ("tkheur-checkpoint"), ``format_version``, ``model
 
 A *shipped* checkpoint (``tkheur.zoo``, the files under ``models/``) has ``shipped`` set and no
 optimizer or rng state: it evaluates but does not resume. Its weights may be float16; loading
-casts them into the float32 model.
+casts them into the float32 model. An *eval-only* checkpoint (a run's ``best.pt``) has
+``eval_only`` set and no optimizer or rng state either; it ships (``python -m train.ship``) and
+evaluates, but does not resume.
 """
 import io
 import warnings
@@ -55,7 +57,7 @@ def load_checkpoint(path) -> dict:
     v = ckpt.get("format_version")
     if not isinstance(v, int) or v > FORMAT_VERSION:
         raise CheckpointError(f"{p}: checkpoint format version {v} is newer than this tkheur reads ({FORMAT_VERSION}); upgrade tkheur")
-    missing = [k for k in (REQUIRED_SHIPPED if ckpt.get("shipped") else REQUIRED) if k not in ckpt]
+    missing = [k for k in (REQUIRED_SHIPPED if ckpt.get("shipped") or ckpt.get("eval_only") else REQUIRED) if k not in ckpt]
     if missing:
         raise CheckpointError(f"{p}: checkpoint lacks {', '.join(missing)}")
     return ckpt

@@ -84,11 +84,13 @@ def main(argv=None) -> int:
         if not path.exists():
             raise UsageError(f"--resume: no checkpoint at {path}")
         ckpt = load_checkpoint(path)
-        if ckpt.get("shipped"):
+        if ckpt.get("shipped") or ckpt.get("eval_only"):
             raise UsageError(f"--resume: {path} is a shipped model (weights only, no optimizer state); it cannot resume")
         saved = config_from_dict(ckpt["config"])
         if args.steps is not None:
             saved.steps = args.steps
+        if args.val_maps is not None:  # a larger monitoring set from here on (best.pt restarts on it)
+            saved.val_maps = args.val_maps
         saved.out = cfg.out
         cfg = saved
         check_config(cfg)

@@ -4,7 +4,8 @@ Per step: sample maps -> targets (Taichi BD / A* paths) -> features on a randoml
 CNN -> masked squared error (+ the TD term) -> Adam. Every ``eval_every`` steps: the mean absolute
 error against the BD cost-to-go on fixed validation maps (the paper's Fig. 3) and the learned-greedy
 search cost there. Checkpoints are written atomically every ``ckpt_every`` steps, at the end, and on
-SIGINT/SIGTERM.
+SIGINT/SIGTERM. ``best.pt`` beside ``model.pt`` holds the eval weights of the validation with the
+lowest learned-greedy search cost so far (no optimizer; ``python -m train.ship RUN/best.pt`` ships it).
 """
 import copy
 import csv
@@ -47,6 +48,7 @@ class Trainer:
         self.machine = {**runtime.machine_info(), "torch_device": str(self.device)}
         self.sessions = [self._session(0, cfg.steps)]  # one entry per invocation; --resume appends one
         self.schedule = [schedule_segment(0, cfg.steps, cfg.lr_schedule, cfg.lr)]  # lr segments; see lr_at
+        self.best: Optional[dict] = None  # {"step", "val_search_cost"} of best.pt
         if cfg.threads:
             torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)  # the same initial weights on every rank
@@ -192,6 +194,7 @@ class Trainer:
             "machine": self.machine,
             "sessions": self.sessions,
             "schedule": self.schedule,
+            "best": self.best,
         }
 
     def save(self) -> Path:
@@ -202,6 +205,18 @@ class Trainer:
         save_checkpoint(path, self.state())
         self._write_csv()
         return path
+
+    def keep_if_best(self, m: dict) -> bool:
+        """Write ``best.pt`` (the eval weights just validated, no optimizer) when ``m``'s
+        learned-greedy search cost is the lowest of the run; True if it was."""
+        cost = m.get("val_search_cost", float("nan"))
+        if not self.world.is_writer or not np.isfinite(cost) or (self.best is not None and cost >= self.best["val_search_cost"]):
+            return False
+        self.best = {"step": self.step, "val_search_cost": float(cost)}
+        state = self.state()
+        keep = {k: state[k] for k in ("model", "model_config", "step", "config", "metrics", "machine", "sessions", "schedule", "best")}
+        save_checkpoint(self.out / "best.pt", {**keep, "metrics": m, "sessions": [dict(x) for x in self.sessions], "eval_only": True})
+        return True
 
     def _session(self, start: int, end: int) -> dict:
         """One invocation's entry of ``sessions`` (its world size when several processes ran it)."""
@@ -218,6 +233,7 @@ class Trainer:
         self.step = int(ckpt["step"])
         self._bn_step = self.step  # the checkpoint's statistics are this step's
         old = config_from_dict(ckpt["config"])
+        self.best = ckpt.get("best") if old.val_maps == self.cfg.val_maps else None  # figures on another set do not compare
         planned = ckpt.get("schedule") or [schedule_segment(0, old.steps, old.lr_schedule, old.lr)]
         self.schedule = extend_schedule(planned, self.step, self.cfg.steps, extend, self.cfg)
         session = self._session(self.step, self.cfg.steps)
@@ -396,6 +412,7 @@ class Trainer:
                 if (self.step % cfg.eval_every == 0 or done) and self.world.is_writer:  # the other ranks go on and
                     m = {"step": self.step, **out, **self.validate(), "elapsed_s": time.perf_counter() - t_start}
                     self.metrics.append(m)
+                    self.keep_if_best(m)
                     if self.rr is not None:
                         self.rr.log("train/val_mae", self.rr.Scalars(m["val_mae"]))
                         self.rr.log("train/val_search_cost", self.rr.Scalars(m["val_search_cost"]))

@@ -189,9 +189,11 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
 
     mcsv = (run if run.is_dir() else run.parent) / "metrics.csv"  # beside model.pt
     metrics = _read_metrics(mcsv)
-    last = metrics[-1] if metrics else dict(ckpt.get("metrics") or {})
+    at_step = [r for r in metrics if int(r["step"]) == int(ckpt["step"])]  # best.pt: its own row, not the run's last
+    last = at_step[-1] if at_step else metrics[-1] if metrics else dict(ckpt.get("metrics") or {})
     figures = {
         "name": name, "run": str(run), "env": env, "target": target, "step": int(ckpt["step"]), "dtype": "float16" if fp16 else "float32",
+        "selected": "best.pt: the lowest monitoring search cost so far" if ckpt.get("eval_only") else "model.pt: the run's latest step",
         "weights_bytes": dst.stat().st_size, "shipped_on": machine_info(),
         "train": {
             "command": train_command(cfg, ckpt.get("sessions")), "sessions": ckpt.get("sessions"),
