@@ -1,5 +1,6 @@
 """Recordings read back with rerun's RrdReader, and the results report."""
 import json
+import math
 import os
 import re
 import subprocess
@@ -78,7 +79,7 @@ def test_report(tmp_path, tiny_model, data_dir):
     assert cells[3].startswith(f"{res['learned-greedy']['search_cost_mean']:,.0f} (") and cells[3].endswith("[bd]")  # its model's target
     assert "Table 1" in md and "Table 2" in md and "Versions:" in md and "Command:" in md
     pngs = re.findall(r"\]\(([^)]+\.png)\)", md)
-    assert {"search_cost_per_map.png", "learning_curves.png", "best_worst_forest.png"} <= set(pngs)
+    assert {"search_cost_per_map.png", "pareto.png", "learning_curves.png", "best_worst_forest.png"} <= set(pngs)
     for name in pngs:
         img = np.asarray(Image.open(rep / name).convert("L"), float)
         assert (rep / name).stat().st_size > 10_000 and img.std() > 5, name
@@ -186,3 +187,21 @@ def test_recording_setup_leaves_the_parsed_arguments_alone(tmp_path, monkeypatch
     finally:
         recording.teardown(rec)
     assert (tmp_path / "x.rrd").exists()
+
+
+def test_pareto_points_are_means_of_per_map_ratios():
+    """Hand-made rows: the figure's points are the mean over maps of (search cost / optimal-greedy's
+    on the same map) and of (path / optimal); unsolvable maps and failed searches are left out."""
+    from tkheur.report import pareto_points
+
+    def row(m, method, expanded, path, opt, solvable=True, found=True):
+        return dict(env="forest", map=m, method=method, expanded=expanded, path_quality=path, optimal_cost=opt,
+                    solvable=solvable, found=found)
+
+    maps = [row("a", "optimal-greedy", 100, 10.0, 10.0), row("a", "learned-focal", 300, 11.0, 10.0),
+            row("b", "optimal-greedy", 200, 20.0, 20.0), row("b", "learned-focal", 200, 20.0, 20.0),
+            row("c", "optimal-greedy", 50, 5.0, 5.0), row("c", "learned-focal", 5000, math.inf, 5.0, found=False),
+            row("d", "optimal-greedy", 0, math.inf, math.inf, solvable=False), row("d", "learned-focal", 0, math.inf, math.inf, False, False)]
+    pts = {m: (c, q) for m, c, q in pareto_points({"maps": maps})["forest"]}
+    assert pts["optimal-greedy"] == pytest.approx((1.0, 1.0))
+    assert pts["learned-focal"] == pytest.approx(((3.0 + 1.0) / 2, (1.1 + 1.0) / 2))

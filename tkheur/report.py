@@ -143,6 +143,70 @@ def fig_search_cost_per_map(results: dict, out: Path):
     return path
 
 
+def _setting(method: str, proto: dict) -> str:
+    """The setting a method ran with, from the protocol (TD sweeps, focal bound, WA* weight)."""
+    if method.endswith("td-greedy"):
+        return f" (K={proto.get('td_sweeps')}, {proto.get('td_kind', 'jacobi')})"
+    if method == "learned-focal":
+        return f" (w={proto.get('focal_w')})"
+    if method == "learned-wastar":
+        return f" (w={proto.get('weight')})"
+    return ""
+
+
+def pareto_points(results: dict) -> dict:
+    """{env: [(method, mean search cost / optimal-greedy's, mean path / optimal path)]} over the maps
+    every listed method solved (means of per-map ratios), for the search-cost / path-quality figure."""
+    by = {}
+    for r in results["maps"]:
+        by.setdefault((r["env"], r["map"]), {})[r["method"]] = r
+    out = {}
+    for env in [e for e in PAPER_ENV_ORDER if any(k[0] == e for k in by)]:
+        maps = [v for (e, _), v in by.items() if e == env and "optimal-greedy" in v and v["optimal-greedy"]["solvable"]]
+        methods = list(dict.fromkeys(m for v in maps for m in v))
+        pts = []
+        for m in methods:
+            pairs = [(v[m]["expanded"] / max(v["optimal-greedy"]["expanded"], 1), v[m]["path_quality"] / v[m]["optimal_cost"])
+                     for v in maps if m in v and v[m]["found"]]
+            if pairs:
+                pts.append((m, float(np.mean([a for a, _ in pairs])), float(np.mean([b for _, b in pairs]))))
+        out[env] = pts
+    return out
+
+
+def fig_pareto(results: dict, out: Path):
+    """Per env: mean search cost over optimal-greedy's (log) against mean path suboptimality, one
+    point per method (and its setting)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from tkheur.recording import method_color
+
+    pts = pareto_points(results)
+    envs = list(pts)
+    cols = 2 if len(envs) > 1 else 1
+    rows_n = (len(envs) + cols - 1) // cols
+    fig, axes = plt.subplots(rows_n, cols, figsize=(6 * cols, 3.4 * rows_n), squeeze=False)
+    proto = results.get("protocol", {})
+    for ax, env in zip(axes.flat, envs):
+        for m, cost, path in pts[env]:
+            ax.plot(path, cost, "o", ms=6, color=np.array(method_color(m)) / 255)
+            ax.annotate(m + _setting(m, proto), (path, cost), fontsize=6, xytext=(4, 2), textcoords="offset points")
+        ax.set_yscale("log")
+        ax.set_title(ENV_TITLES.get(env, env))
+        ax.set_xlabel("path / optimal (mean)")
+        ax.set_ylabel("search cost / optimal-greedy's (mean)")
+    for ax in list(axes.flat)[len(envs):]:
+        ax.axis("off")
+    fig.tight_layout()
+    path = out / "pareto.png"
+    _save_fig(fig, path)
+    plt.close(fig)
+    return path
+
+
 def fig_learning_curves(csvs: dict, out: Path):
     import matplotlib
 
@@ -298,7 +362,7 @@ def write_report(target, results: dict, learned: dict, extra_csvs, argv, extreme
     out.mkdir(parents=True, exist_ok=True)
     learned_targets = {env: h.target for env, h in learned.items()}
     rows = table_rows(results, learned_targets)
-    figures = [fig_search_cost_per_map(results, out)]
+    figures = [fig_search_cost_per_map(results, out), fig_pareto(results, out)]
     csvs = {}
     for spec in extra_csvs:
         label, sep, path = spec.partition("=")
