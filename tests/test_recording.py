@@ -205,3 +205,14 @@ def test_pareto_points_are_means_of_per_map_ratios():
     pts = {m: (c, q) for m, c, q in pareto_points({"maps": maps})["forest"]}
     assert pts["optimal-greedy"] == pytest.approx((1.0, 1.0))
     assert pts["learned-focal"] == pytest.approx(((3.0 + 1.0) / 2, (1.1 + 1.0) / 2))
+
+
+def test_map_axis_spans_every_recorded_map_and_at_least_twenty():
+    """The per-map curves' x range: [0, n - 1] maps, never shorter than 20, so ticks are whole maps."""
+    from tkheur.recording import eval_blueprint, map_axis
+
+    for n, end in ((3, 20), (20, 20), (57, 56)):
+        ax = map_axis(n)
+        assert ax.view_range.as_arrow_array().to_pylist() == [{"start": 0, "end": end}]
+    assert map_axis(None) is None
+    eval_blueprint((201, 201), 3)  # builds

@@ -148,10 +148,11 @@ def main(argv=None) -> int:
         for env in envs:  # check every env before the long work starts
             files[env] = dataset_files(root, env, args.split)[: args.limit]
     shape = None  # the views frame on the map size; read only when something is recorded
+    n_maps = sum(len(files[e]) for e in envs) if root is not None else n_gen * len(envs)
     if recording.wants_recording(args):
         first = files[envs[0]][0] if root is not None and files.get(envs[0]) else None
         shape = load_map(first).shape if first is not None else generate_maps(envs[0], 1, seed=args.seed)[0].shape
-    rec = recording.setup(args, "tkheur_eval", blueprint=recording.eval_blueprint(shape))
+    rec = recording.setup(args, "tkheur_eval", blueprint=recording.eval_blueprint(shape, n_maps))
     rr = rec.rr if rec is not None else None
     counter = {"map": 0, "search_step": 0}
 

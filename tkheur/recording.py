@@ -171,9 +171,25 @@ def log_endpoints(rr, start, goal) -> None:
     rr.log("world/goal", rr.Points2D([[goal[1] + 0.5, goal[0] + 0.5]], colors=[(220, 0, 0)], radii=2.5, labels=["goal"], show_labels=False))
 
 
-def eval_blueprint(shape=None):
+def map_axis(n_maps=None):
+    """The x axis of the per-map curves: the ``map`` timeline from 0 to at least ``MIN_MAP_AXIS``
+    maps. A sequence timeline of a few maps would be zoomed in so far that its fractional ticks all
+    read "#0 #0 #1 #1"; on a range of that many maps each tick is a whole map."""
+    import rerun.blueprint as rrb
+
+    if n_maps is None:
+        return None
+    end = max(int(n_maps) - 1, MIN_MAP_AXIS)
+    return rrb.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.absolute(seq=0),
+                                                 end=rrb.TimeRangeBoundary.absolute(seq=end)))
+
+
+MIN_MAP_AXIS = 20
+
+
+def eval_blueprint(shape=None, n_maps=None):
     """The map with every path, the heuristics, and the per-map search costs; 2D views framed on a
-    (H, W) map when ``shape`` is given."""
+    (H, W) map when ``shape`` is given, the curves' axis on ``n_maps`` maps when it is."""
     import rerun.blueprint as rrb
 
     vb = _bounds(shape)
@@ -189,7 +205,7 @@ def eval_blueprint(shape=None):
                 rrb.Spatial2DView(name="search, step by step", origin="world", visual_bounds=vb,
                                   contents=["world/map", "world/search/**", "world/start", "world/goal"]),
             ),
-            rrb.TimeSeriesView(name="search cost per map", origin="eval"),
+            rrb.TimeSeriesView(name="search cost per map", origin="eval", axis_x=map_axis(n_maps)),
         ),
         collapse_panels=True,
     )
