@@ -78,3 +78,45 @@ def test_gate_fails_a_model_that_learned_nothing(data_dir):
     rows = evaluate_maps("forest", [load_map(f) for f in files], [f.name for f in files], [METHODS["learned-greedy"]],
                          providers={"learned": h}, progress=False)
     assert summarize(rows)[0]["search_cost_mean"] > g["threshold"]
+
+
+ALTERNATING_GAPS_BAR = 1.5  # not in the paper; the bar issue 10 set for it
+
+
+def paper_ratio(env: str) -> float:
+    """The paper's Table 2 ratio of Learned (Sparse) search cost to optimal-greedy's for ``env``."""
+    from tkheur.evaluation import paper_tables
+
+    t = paper_tables()
+    if (env, "learned_sparse_greedy") not in t:
+        return ALTERNATING_GAPS_BAR
+    return t[(env, "learned_sparse_greedy")][0] / t[(env, "optimal_greedy")][0]
+
+
+@pytest.mark.parametrize("env", ENVS)
+def test_shipped_sparse_model_against_the_papers_ratio(env, data_dir, request):
+    """An independent bar, not the model's own figure: on the gate's maps, the shipped sparse
+    model's search cost over optimal-greedy's (both computed here) is at most the paper's ratio.
+    Where gate.json records the model above that ratio the test is a strict xfail, so a model that
+    reaches the paper without its gate entry being renewed fails here too."""
+    gate = _gate()
+    g = gate["envs"][env]
+    bar = paper_ratio(env)
+    if g["measured"] / g["optimal"] > bar:
+        request.applymarker(pytest.mark.xfail(strict=True, reason=(
+            f"{env}: the shipped sparse model is {g['measured'] / g['optimal']:.2f}x optimal-greedy on these maps; "
+            f"the paper's ratio is {bar:.2f}x (RESULTS.md, issue 10)")))
+    files = dataset_files(data_dir, env, "validation")[: gate["maps"]]
+    h = LearnedHeuristic(ROOT / g["model"], backend="eager")
+    rows = evaluate_maps(env, [load_map(f) for f in files], [f.name for f in files],
+                         [METHODS["learned-greedy"], METHODS["optimal-greedy"]], providers={"learned": h}, progress=False)
+    s = {r["method"]: r for r in summarize(rows)}
+    ratio = s["learned-greedy"]["search_cost_mean"] / s["optimal-greedy"]["search_cost_mean"]
+    assert ratio <= bar, f"{env}: {ratio:.2f}x optimal-greedy, the paper's ratio is {bar:.2f}x"
+
+
+def test_paper_ratio_reads_table_2():
+    """The bar itself, from the paper's numbers as printed (forest: 308 / 252)."""
+    assert paper_ratio("forest") == pytest.approx(308 / 252)
+    assert paper_ratio("multiple_bugtraps") == pytest.approx(1697 / 274)
+    assert paper_ratio("alternating_gaps") == ALTERNATING_GAPS_BAR
