@@ -15,6 +15,13 @@ instead times the CNN of a learned heuristic (the shipped sparse model of ``--en
 every ``--cnn-backend``, map by map in turns, after each backend's warm-up; prints each one's
 ``cnn_ms`` median, its ratio to eager, its learned-greedy search cost against eager's, and the
 batched throughput (maps per second at batch 1, 8 and 32).
+
+    python -m eval.bench --sizes 201,512,1024,2048 [--model PATH] [--maps 3] [--plot crossover.png]
+
+instead times every planner end to end, from the bare map to the path, on generated ``--env`` maps
+of each size (``tkheur.crossover``): learned-greedy (features + CNN + search), learned-td-greedy (+ 100
+Gauss-Seidel sweeps), euclid-astar, octile-astar, exact BD + optimal-greedy, and pyastar2d when
+installed. Prints the table and the crossing points, and writes the plot.
 """
 import argparse
 import os
@@ -49,14 +56,26 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m eval.bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data-dir", help="dataset folder (default $TKHEUR_DATA; none: generated maps)")
     p.add_argument("--env", default="forest")
-    p.add_argument("--maps", type=int, default=100, help="validation maps (queries) to use (default 100)")
+    p.add_argument("--maps", type=int, default=None, help="validation maps (queries) to use (default 100; with --sizes, 3 per size)")
     p.add_argument("--repeats", type=int, default=5, help="repeats per timing; the median is kept (default 5)")
     p.add_argument("--backends", action="store_true", help="time the CNN under every --cnn-backend instead (see above)")
     p.add_argument("--model", help="with --backends: the checkpoint (default: the shipped sparse model of --env)")
     p.add_argument("--threads", type=int, default=0, help="torch threads (default: all cores)")
+    p.add_argument("--sizes", help="comma-separated map sizes: time every planner end to end instead (see above)")
+    p.add_argument("--plot", default="crossover.png", help="with --sizes: where the plot goes (default crossover.png)")
     args = p.parse_args(argv)
+    if args.maps is None:
+        args.maps = 3 if args.sizes else 100
     if args.maps < 1 or args.repeats < 1:
         raise ValueError("--maps and --repeats must be >= 1")
+    sizes = None
+    if args.sizes:
+        try:
+            sizes = [int(x) for x in args.sizes.split(",")]
+        except ValueError:
+            raise ValueError(f"--sizes: expected comma-separated integers, got {args.sizes!r}") from None
+        if any(n < 8 for n in sizes):
+            raise ValueError(f"--sizes: every size must be >= 8 cells, got {args.sizes!r}")
     tkheur.init("cpu")
     if args.threads:
         import torch
@@ -64,6 +83,8 @@ def main(argv=None) -> int:
         torch.set_num_threads(args.threads)
     if args.backends:
         return backends(args)
+    if sizes:
+        return crossover(args, sizes)
     root = data_dir(args.data_dir)
     if root:
         maps = load_dataset(root, args.env, "validation", limit=args.maps)
@@ -172,6 +193,28 @@ def backends(args) -> int:
             ts = [h.batch(frees, goals)[1] for _ in range(args.repeats)]
             per = statistics.median(t.features_ms + t.cnn_ms for t in ts)
             print(f"batched {b:13s} B={B:2d}: {1e3 * B / per:7.1f} maps/s (features + CNN {per / B:6.2f} ms per map)")
+    return 0
+
+
+def crossover(args, sizes) -> int:
+    """``--sizes``: end-to-end planning time of every planner against map size (tkheur.crossover)."""
+    import torch
+
+    from tkheur import crossover as xo
+    from tkheur import zoo
+    from tkheur.learned import LearnedHeuristic
+
+    model = args.model or zoo.shipped_path(zoo.models_dir(), args.env, "sparse")
+    h = LearnedHeuristic(model)
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, {torch.get_num_threads()} threads; "
+          f"model {model} (CNN backend {h.backend}); {args.maps} generated {args.env} maps per size, query (0,0) -> (N-1,N-1)")
+    rows = xo.measure(sizes, args.env, h, maps=args.maps, say=lambda m: print(m, file=sys.stderr, flush=True))
+    print(xo.format_rows(rows))
+    for a, b in (("learned-greedy", "euclid-astar"), ("learned-greedy", "bd-optimal-greedy"), ("learned-td-greedy", "bd-optimal-greedy")):
+        n = xo.crossing(rows, a, b)
+        print(f"{a} faster than {b}: " + (f"from size {n} on the measured sizes" if n else "at none of the measured sizes"))
+    xo.plot(rows, args.plot, title=f"{args.env}, {args.maps} maps per size, CPU {os.cpu_count()} cores")
+    print(f"plot written to {args.plot}")
     return 0
 
 

@@ -1,0 +1,66 @@
+"""The crossover benchmark (``python -m eval.bench --sizes``): its rows, its invariants and its CLI."""
+import math
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from tkheur.model import HeuristicNet
+
+
+def _untrained():
+    torch.manual_seed(0)
+    net = HeuristicNet()
+    return {"model": net.state_dict(), "model_config": net.cfg.to_dict(), "config": {"env": "forest", "target": "bd"}, "step": 0}
+
+
+def test_crossover_rows_time_every_planner_and_the_exact_ones_are_optimal():
+    from tkheur import crossover as xo
+    from tkheur.learned import LearnedHeuristic
+
+    h = LearnedHeuristic(_untrained(), backend="eager")
+    rows = xo.measure([24, 40], "forest", h, maps=2, td_sweeps=200, say=lambda *_: None)
+    by = {(r.size, r.planner): r for r in rows}
+    for n in (24, 40):
+        for p in ("learned-greedy", "learned-td-greedy", "euclid-astar", "octile-astar", "bd-optimal-greedy"):
+            r = by[(n, p)]
+            assert r.maps >= 1 and r.total_ms > 0
+            assert r.total_ms == pytest.approx(sum(r.stages_ms.values()), rel=0.5)  # medians of sums vs sums of medians
+        for p in ("euclid-astar", "octile-astar", "bd-optimal-greedy", "learned-td-greedy"):  # 200 sweeps on 40x40: exact
+            assert by[(n, p)].path_ratio == pytest.approx(1.0), p
+        assert by[(n, "learned-greedy")].path_ratio >= 1.0 - 1e-12
+        assert set(by[(n, "learned-td-greedy")].stages_ms) == {"features", "cnn", "refine", "search"}
+    text = xo.format_rows(rows)
+    assert text.count("\n") == len(rows) + 1 and "bd-optimal-greedy" in text
+
+
+def test_crossing_is_the_first_size_where_one_planner_is_faster():
+    from tkheur.crossover import CrossoverRow, crossing
+
+    rows = [CrossoverRow(n, p, 1, t, {}, math.nan, 1.0) for n, p, t in
+            ((100, "a", 5.0), (100, "b", 1.0), (200, "a", 3.0), (200, "b", 3.0), (400, "a", 2.0), (400, "b", 9.0))]
+    assert crossing(rows, "a", "b") == 400  # equal at 200 is not faster
+    assert crossing(rows, "b", "a") == 100
+    assert crossing(rows, "a", "c") is None
+
+
+def test_bench_sizes_cli_writes_the_table_and_the_plot(tmp_path):
+    ck = tmp_path / "m.pt"
+    from tkheur.checkpoint import save_checkpoint
+
+    save_checkpoint(ck, {**_untrained(), "optimizer": {}, "rng": {}})
+    env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
+    run = lambda *a: subprocess.run([sys.executable, "-m", "eval.bench", *a], cwd=tmp_path, env=env, capture_output=True,  # noqa: E731
+                                    text=True, timeout=600)
+    p = run("--sizes", "24,32", "--maps", "1", "--model", str(ck), "--plot", str(tmp_path / "x.png"))
+    assert p.returncode == 0, p.stderr
+    assert (tmp_path / "x.png").stat().st_size > 5_000
+    import importlib.util
+
+    planners = 6 if importlib.util.find_spec("pyastar2d") else 5  # pyastar2d only when installed
+    assert sum(ln.startswith("| 24 |") for ln in p.stdout.splitlines()) == planners
+    for bad in ("4", "a,b"):
+        p = run("--sizes", bad, "--model", str(ck))
+        assert p.returncode == 2 and "--sizes" in p.stderr and "Traceback" not in p.stderr

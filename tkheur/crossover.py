@@ -1,0 +1,167 @@
+"""End-to-end planning time against map size: where a learned heuristic pays for itself.
+
+For each size, generated maps of one environment (geometry scaled up) with the query (0, 0) ->
+(N-1, N-1), every planner timed from the bare map to the path:
+
+- ``learned-greedy``: features + CNN + Algorithm 1 on the CNN's heuristic;
+- ``learned-td-greedy``: the same plus K Gauss-Seidel TD sweeps before the search;
+- ``euclid-astar`` and ``octile-astar``: A* with the heuristic computed inside the kernel;
+- ``bd-optimal-greedy``: the exact backward cost-to-go (BD) + Algorithm 1 on it (a perfect heuristic);
+- ``pyastar2d``: A* of the pyastar2d package (8-connected), when it is installed.
+
+Medians over maps; the CNN warms up on each new shape before it is timed (``tkheur.learned``).
+"""
+import math
+import statistics
+import time
+from typing import Dict, List, NamedTuple, Optional, Sequence
+
+import numpy as np
+
+PLANNERS = ("learned-greedy", "learned-td-greedy", "euclid-astar", "octile-astar", "bd-optimal-greedy", "pyastar2d")
+
+
+class CrossoverRow(NamedTuple):
+    """One (size, planner): medians over maps of the total and per-stage times (ms), and the
+    mean search cost (expansions; nan for pyastar2d, which does not report them)."""
+
+    size: int
+    planner: str
+    maps: int
+    total_ms: float
+    stages_ms: Dict[str, float]
+    expanded: float
+    path_ratio: float  # mean path cost / the BD optimum
+
+
+def _ms(t0: float) -> float:
+    return (time.perf_counter() - t0) * 1e3
+
+
+def measure(sizes: Sequence[int], env: str, heuristic, maps: int = 3, seed: int = 0, td_sweeps: int = 100,
+            say=print) -> List[CrossoverRow]:
+    """Time every planner of :data:`PLANNERS` on ``maps`` generated ``env`` maps of each size.
+
+    ``heuristic`` is a :class:`tkheur.learned.LearnedHeuristic`. Every planner runs on the same maps
+    and queries, map by map in turns, so that a slow moment of the machine hits them alike.
+    """
+    import tkheur
+    from tkheur.generators import generate_maps
+    from tkheur.planning import MODE_ASTAR, MODE_GREEDY, refine_heuristic, run_search
+
+    try:
+        import pyastar2d
+    except ImportError:
+        pyastar2d = None
+    rows = []
+    for n in sizes:
+        free_maps = generate_maps(env, maps, seed=seed, size=int(n))
+        s, g = (0, 0), (n - 1, n - 1)
+        times: Dict[str, List[Dict[str, float]]] = {p: [] for p in PLANNERS}
+        exp: Dict[str, List[float]] = {p: [] for p in PLANNERS}
+        ratio: Dict[str, List[float]] = {p: [] for p in PLANNERS}
+
+        def one_map(free) -> Dict[str, tuple]:
+            """{planner: (stage times, expansions, path / optimal)} on one map; {} if unsolvable."""
+            out = {}
+            t0 = time.perf_counter()
+            ctg = tkheur.cost_to_go(free, g).astype(np.float64)
+            ctg_ms = _ms(t0)
+            opt = float(ctg[s])
+            if not math.isfinite(opt):
+                return out
+            t0 = time.perf_counter()
+            res = run_search(free, s, g, MODE_GREEDY, ctg)
+            out["bd-optimal-greedy"] = ({"cost_to_go": ctg_ms, "search": _ms(t0)}, res.expanded, res.cost / opt)
+            h, timing = heuristic(free, s, g)
+            t0 = time.perf_counter()
+            res = run_search(free, s, g, MODE_GREEDY, h)
+            out["learned-greedy"] = ({"features": timing.features_ms, "cnn": timing.cnn_ms, "search": _ms(t0)}, res.expanded, res.cost / opt)
+            t0 = time.perf_counter()
+            hr = refine_heuristic(h, free, g, td_sweeps)
+            r_ms = _ms(t0)
+            t0 = time.perf_counter()
+            res = run_search(free, s, g, MODE_GREEDY, hr)
+            out["learned-td-greedy"] = ({"features": timing.features_ms, "cnn": timing.cnn_ms, "refine": r_ms, "search": _ms(t0)},
+                                        res.expanded, res.cost / opt)
+            for name, hname in (("euclid-astar", "euclid"), ("octile-astar", "octile")):
+                t0 = time.perf_counter()
+                res = run_search(free, s, g, MODE_ASTAR, hname)
+                out[name] = ({"search": _ms(t0)}, res.expanded, res.cost / opt)
+            if pyastar2d is not None:
+                w = np.where(free, 1.0, np.inf).astype(np.float32)
+                t0 = time.perf_counter()
+                path = pyastar2d.astar_path(w, s, g, allow_diagonal=True)
+                out["pyastar2d"] = ({"search": _ms(t0)}, math.nan, tkheur.path_cost(path) / opt if path is not None else math.inf)
+            return out
+
+        warm = free_maps[0].copy()
+        warm[s] = warm[g] = True
+        one_map(warm)  # warm-up outside the timings: every kernel for this size, the CNN for this shape
+        for free in free_maps:
+            free = free.copy()
+            free[s] = free[g] = True
+            for p, (t, e, q) in one_map(free).items():
+                times[p].append(t)
+                exp[p].append(e)
+                ratio[p].append(q)
+        for p in PLANNERS:
+            if not times[p]:
+                continue
+            stages = {k: statistics.median(t[k] for t in times[p]) for k in times[p][0]}
+            total = statistics.median(sum(t.values()) for t in times[p])
+            rows.append(CrossoverRow(int(n), p, len(times[p]), total, stages, float(np.mean(exp[p])), float(np.mean(ratio[p]))))
+        say(f"crossover: size {n} done ({len(times['learned-greedy'])} maps)")
+    return rows
+
+
+def format_rows(rows: Sequence[CrossoverRow]) -> str:
+    """A Markdown table: one line per (size, planner), total and stage times, search cost, path."""
+    lines = ["| size | planner | maps | total ms | stages (ms) | search cost | path / optimal |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        stages = ", ".join(f"{k} {v:.1f}" for k, v in r.stages_ms.items())
+        exp = "-" if math.isnan(r.expanded) else f"{r.expanded:,.0f}"
+        lines.append(f"| {r.size} | {r.planner} | {r.maps} | {r.total_ms:.1f} | {stages} | {exp} | {r.path_ratio:.3f} |")
+    return "\n".join(lines)
+
+
+def plot(rows: Sequence[CrossoverRow], path, title: str = "") -> None:
+    """Total planning time (log) against map size, one line per planner; written atomically."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from tkheur.io import atomic_write_bytes
+    from tkheur.recording import method_color
+
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for p in PLANNERS:
+        rs = [r for r in rows if r.planner == p]
+        if rs:
+            color = method_color("optimal-greedy" if p == "bd-optimal-greedy" else p)
+            ax.plot([r.size for r in rs], [r.total_ms for r in rs], "o-", label=p, color=np.array(color) / 255)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    sizes = sorted({r.size for r in rows})
+    ax.set_xticks(sizes)
+    ax.set_xticklabels([str(s) for s in sizes])
+    ax.set_xlabel("map size (cells a side)")
+    ax.set_ylabel("planning time, map to path (ms, median)")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def crossing(rows: Sequence[CrossoverRow], planner: str, against: str) -> Optional[int]:
+    """The smallest measured size at which ``planner``'s total time is below ``against``'s, or None."""
+    by = {(r.size, r.planner): r.total_ms for r in rows}
+    for n in sorted({r.size for r in rows}):
+        if (n, planner) in by and (n, against) in by and by[(n, planner)] < by[(n, against)]:
+            return n
+    return None
