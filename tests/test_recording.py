@@ -19,6 +19,18 @@ def _run(mod, args, cwd):
     return subprocess.run([sys.executable, "-m", mod, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=900)
 
 
+def _scalars(path, entity):
+    """The values logged as Scalars under ``entity``, in log order (static rows carry none)."""
+    out = []
+    for chunk in rc.RrdReader(str(path)).stream():
+        if chunk.entity_path == entity:
+            rb = chunk.to_record_batch()
+            col = next((n for n in rb.schema.names if n.endswith("scalars")), None)
+            if col is not None:
+                out += [v[0] for v in rb.column(col).to_pylist() if v]
+    return out
+
+
 def _contents(path):
     reader = rc.RrdReader(str(path))
     rows, timelines = Counter(), set()
@@ -41,6 +53,11 @@ def test_training_recording(tiny_model):
     reader, rows, timelines = _contents(tiny_model / "train.rrd")  # saved there by default
     assert "step" in timelines
     assert rows["/train/loss"] == 4 and rows["/train/val_mae"] == 2
+    import csv
+
+    csv_rows = list(csv.DictReader(open(tiny_model / "metrics.csv")))  # the values, not only the rows
+    assert _scalars(tiny_model / "train.rrd", "/train/val_mae") == pytest.approx([float(r["val_mae"]) for r in csv_rows])
+    assert _scalars(tiny_model / "train.rrd", "/train/val_search_cost") == pytest.approx([float(r["val_search_cost"]) for r in csv_rows])
     for e in ("/world/map", "/world/heuristic", "/world/target", "/world/mask", "/world/path/target", "/world/start", "/world/goal"):
         assert rows[e] >= 2, e
     assert reader.blueprints()
@@ -60,6 +77,8 @@ def test_eval_recording_and_animation(tmp_path, tiny_model):
         assert rows[f"/world/path/{m}"] == 4 and rows[f"/world/expanded/{m}"] == 4
         assert rows[f"/world/search/{m}"] >= 2  # animated: frames on the search_step timeline
         assert rows[f"/eval/forest/{m}/search_cost"] == 3  # 2 maps, and the curve's colour and name once
+        want = [r["expanded"] for r in json.loads((tmp_path / "r.json").read_text())["maps"] if r["env"] == "forest" and r["method"] == m]
+        assert _scalars(rrd, f"/eval/forest/{m}/search_cost") == want  # the curve shows eval's own figures
     assert reader.blueprints()
 
 
