@@ -133,6 +133,7 @@ def plot(rows: Sequence[CrossoverRow], path, title: str = "") -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     from tkheur.io import atomic_write_bytes
     from tkheur.recording import method_color
@@ -146,6 +147,7 @@ def plot(rows: Sequence[CrossoverRow], path, title: str = "") -> None:
     ax.set_xscale("log")
     ax.set_yscale("log")
     sizes = sorted({r.size for r in rows})
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())  # only the measured sizes are labelled
     ax.set_xticks(sizes)
     ax.set_xticklabels([str(s) for s in sizes])
     ax.set_xlabel("map size (cells a side)")

@@ -120,7 +120,7 @@ class Trainer:
         """Delete temp files that a killed run left mid-write (never the checkpoint itself)."""
         if self.out.is_dir():
             for f in self.out.glob(".*.tmp"):
-                if f.name.startswith((".model.pt.", ".metrics.csv.")):
+                if f.name.startswith((".model.pt.", ".metrics.csv.", ".best.pt.")):
                     f.unlink(missing_ok=True)
 
     @property
