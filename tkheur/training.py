@@ -7,9 +7,6 @@ search cost there. Checkpoints are written atomically every ``ckpt_every`` steps
 SIGINT/SIGTERM. ``best.pt`` beside ``model.pt`` holds the eval weights of the validation with the
 lowest learned-greedy search cost so far (no optimizer; ``python -m train.ship RUN/best.pt`` ships it).
 """
-import copy
-import csv
-import io
 import signal
 import time
 from dataclasses import asdict
@@ -22,17 +19,17 @@ import torch
 from tkheur import recording, runtime
 from tkheur.checkpoint import save_checkpoint
 from tkheur.distributed import World, any_rank, rank_seed, torch_device_for
-from tkheur.features import GOAL_SCALE, canvas_shape, features, random_offsets
-from tkheur.generators import generate_maps
-from tkheur.io import atomic_write_text
-from tkheur.maps import data_dir, load_dataset, parse_envs
+from tkheur.ema import EMA
+from tkheur.features import GOAL_SCALE, features, random_offsets
 from tkheur.model import HeuristicNet, ModelConfig, count_parameters
 from tkheur.planning import MODE_GREEDY, run_search
 from tkheur.progress import format_seconds
-from tkheur.targets import Batch, _goal_cells, corner_mask, make_targets, symmetry, td_targets
+from tkheur.runstate import read_metrics, remove_stale_temp_files, write_best, write_metrics
+from tkheur.targets import Batch, _goal_cells, make_targets, td_targets
 from tkheur.trainconfig import (AUGMENTS, EMA_BN, EXTEND, PRESETS, TrainConfig, check_config, config_from_dict, cpu_has_bf16,  # noqa: F401
                                 extend_schedule, lr_at, make_adam, schedule_segment, torch_device, use_amp)
-from tkheur.validation import ValSet, validate
+from tkheur.trainingdata import TrainingData
+from tkheur.validation import validate
 
 
 class Trainer:
@@ -57,9 +54,7 @@ class Trainer:
         self.model = HeuristicNet(mcfg).to(self.device).to(memory_format=torch.channels_last)
         if world.distributed and self.device.type == "cuda":  # BatchNorm statistics over the global batch
             self.model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(self.model)
-        self.ema_model = copy.deepcopy(self.model).eval() if cfg.ema > 0 else None
-        for p in (self.ema_model.parameters() if self.ema_model is not None else []):
-            p.requires_grad_(False)
+        self.ema = EMA(self.model, cfg.ema, cfg.ema_bn) if cfg.ema > 0 else None
         self.amp = use_amp(cfg, self.device)
         self.opt = make_adam(self.model.parameters(), cfg)
         # the module the loss runs: DDP averages the gradients over the ranks (and broadcasts rank 0's
@@ -76,69 +71,25 @@ class Trainer:
         self.metrics: List[dict] = []
         self.stop_signal: Optional[int] = None
         if world.is_writer:
-            self._remove_stale_temp_files()
-        self.envs = parse_envs(cfg.env)
-        self.pools, self.vals = self._load_data()  # {env: [maps]}, {env: ValSet}
-        self.pool = self.pools[self.envs[0]] if len(self.envs) == 1 else None  # one env: its maps
-        self.shape = self.pools[self.envs[0]][0].shape
-        if cfg.augment == "d8" and self.shape[0] != self.shape[1]:
-            raise ValueError(f"--augment: d8 needs square maps, the {cfg.env} maps are {self.shape[0]}x{self.shape[1]}")
-        self.corners = corner_mask(self.shape, cfg.corner_box)
-        self.canvas = canvas_shape(self.shape, cfg.canvas)
-        self._bn_step = -1  # the step at which the EMA model's BatchNorm statistics were last re-estimated
+            remove_stale_temp_files(self.out)
+        self.data = TrainingData(cfg, self.say, with_validation=world.is_writer)
+        self.envs, self.pools, self.vals, self.shape, self.canvas = self.data.envs, self.data.pools, self.data.vals, self.data.shape, self.data.canvas
         self.timing = {"targets": 0.0, "features": 0.0, "model": 0.0, "td": 0.0}
 
-    # ---- data
-    def _load_data(self):
-        cfg = self.cfg
-        root = data_dir(cfg.data_dir)
-        pools, val_maps = {}, {}
-        for env in self.envs:
-            if root is not None:
-                pool = load_dataset(root, env, "train")
-                val = load_dataset(root, env, "validation", limit=cfg.val_maps)
-                self.say(f"train: {len(pool)} maps of {root}/{env}/train; validation: first {len(val)} of {env}/validation")
-            else:
-                pool = generate_maps(env, cfg.generated_maps, seed=cfg.seed)
-                val = generate_maps(env, cfg.val_maps, seed=cfg.seed + 10_007)
-                self.say(f"train: no --data-dir or $TKHEUR_DATA: training on {len(pool)} generated {env} maps (seed {cfg.seed}); "
-                         f"validation on {len(val)} other generated maps")
-            shapes = {m.shape for m in pool + val}
-            if len(shapes) != 1:
-                raise ValueError(f"--data-dir: the {env} maps have different sizes {sorted(shapes)}; one size per run")
-            pools[env], val_maps[env] = pool, val
-        sizes = {env: pools[env][0].shape for env in self.envs}
-        if len(set(sizes.values())) != 1:
-            raise ValueError("--env: the environments' maps differ in size (" + ", ".join(f"{e} {h}x{w}" for e, (h, w) in sizes.items())
-                             + "); a multi-environment run needs one map size")
-        if not self.world.is_writer:  # validation runs on rank 0 alone
-            return pools, {}
-        return pools, {env: ValSet(val_maps[env], env, cfg) for env in self.envs}
-
-    # ---- checkpoint
-    def _remove_stale_temp_files(self) -> None:
-        """Delete temp files that a killed run left mid-write (never the checkpoint itself)."""
-        if self.out.is_dir():
-            for f in self.out.glob(".*.tmp"):
-                if f.name.startswith((".model.pt.", ".metrics.csv.", ".best.pt.")):
-                    f.unlink(missing_ok=True)
+    # ---- the EMA (tkheur.ema)
+    @property
+    def ema_model(self) -> Optional[HeuristicNet]:
+        """The EMA model, or None without ``--ema``."""
+        return self.ema.model if self.ema is not None else None
 
     @property
     def eval_model(self) -> HeuristicNet:
         """The weights that are validated, checkpointed as ``model`` and evaluated: the EMA if on."""
         return self.ema_model if self.ema_model is not None else self.model
 
-    @torch.no_grad()
     def update_ema(self) -> None:
-        if self.ema_model is None:
-            return
-        d = self.cfg.ema
-        for e, p in zip(self.ema_model.parameters(), self.model.parameters()):
-            e.mul_(d).add_(p.detach(), alpha=1 - d)
-        if self.cfg.ema_bn == "copy":
-            for e, b in zip(self.ema_model.buffers(), self.model.buffers()):
-                e.copy_(b)  # BatchNorm statistics follow the training model
-        self._bn_step = -1
+        if self.ema is not None:
+            self.ema.update(self.model)
 
     def bn_inputs(self) -> List[torch.Tensor]:
         """Training-like inputs that re-estimate the EMA model's BatchNorm statistics at this step:
@@ -158,26 +109,11 @@ class Trainer:
             out.append(torch.from_numpy(features(free, goals, offsets, self.canvas)))  # (B, 3, S, S)
         return out
 
-    @torch.no_grad()
     def refresh_ema_bn(self) -> None:
-        """Re-estimate the EMA model's BatchNorm statistics for its own weights (as
-        ``torch.optim.swa_utils.update_bn`` does: a cumulative average over :meth:`bn_inputs`)."""
-        if self.ema_model is None or self.cfg.ema_bn != "recompute" or self._bn_step == self.step:
-            return
-        bns = [m for m in self.ema_model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
-        momenta = [m.momentum for m in bns]
-        for m in bns:
-            m.reset_running_stats()
-            m.momentum = None  # cumulative moving average
-        self.ema_model.train()
-        for x in self.bn_inputs():
-            xt = x.to(self.device).to(memory_format=torch.channels_last)
-            with torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=self.amp):
-                self.ema_model(xt)
-        for m, mom in zip(bns, momenta):
-            m.momentum = mom
-        self.ema_model.eval()
-        self._bn_step = self.step
+        """Re-estimate the EMA model's BatchNorm statistics for its own weights at this step (on
+        :meth:`bn_inputs`), with ``--ema-bn recompute``."""
+        if self.ema is not None:
+            self.ema.refresh_bn(self.step, self.bn_inputs, self.device, self.amp)
 
     def state(self) -> dict:
         self.refresh_ema_bn()
@@ -203,7 +139,7 @@ class Trainer:
         if not self.world.is_writer:
             return path
         save_checkpoint(path, self.state())
-        self._write_csv()
+        write_metrics(self.out / "metrics.csv", self.metrics)
         return path
 
     def keep_if_best(self, m: dict) -> bool:
@@ -213,9 +149,7 @@ class Trainer:
         if not self.world.is_writer or not np.isfinite(cost) or (self.best is not None and cost >= self.best["val_search_cost"]):
             return False
         self.best = {"step": self.step, "val_search_cost": float(cost)}
-        state = self.state()
-        keep = {k: state[k] for k in ("model", "model_config", "step", "config", "metrics", "machine", "sessions", "schedule", "best")}
-        save_checkpoint(self.out / "best.pt", {**keep, "metrics": m, "sessions": [dict(x) for x in self.sessions], "eval_only": True})
+        write_best(self.out / "best.pt", self.state(), m)
         return True
 
     def _session(self, start: int, end: int) -> dict:
@@ -227,11 +161,11 @@ class Trainer:
         end needs ``extend``: "hold" keeps the schedule's last lr for the extra steps, "restart" starts
         a new ``lr_schedule`` segment from the peak lr at the current step (a warm restart)."""
         self.model.load_state_dict(ckpt.get("model_train", ckpt["model"]))
-        if self.ema_model is not None:
-            self.ema_model.load_state_dict(ckpt["model"])
+        if self.ema is not None:
+            self.ema.model.load_state_dict(ckpt["model"])
+            self.ema.bn_step = int(ckpt["step"])  # the checkpoint's statistics are this step's
         self.opt.load_state_dict(ckpt["optimizer"])
         self.step = int(ckpt["step"])
-        self._bn_step = self.step  # the checkpoint's statistics are this step's
         old = config_from_dict(ckpt["config"])
         self.best = ckpt.get("best") if old.val_maps == self.cfg.val_maps else None  # figures on another set do not compare
         planned = ckpt.get("schedule") or [schedule_segment(0, old.steps, old.lr_schedule, old.lr)]
@@ -246,23 +180,7 @@ class Trainer:
         else:  # one process: the saved stream goes on (rank 0's after a multi-process sitting), exactly
             self.rng.bit_generator.state = ckpt["rng"]["numpy"]  # as an unbroken one-process run draws
         torch.set_rng_state(ckpt["rng"]["torch"])
-        csv_path = self.out / "metrics.csv"
-        if csv_path.exists():
-            with open(csv_path, newline="") as f:
-                self.metrics = [self._parse(r) for r in csv.DictReader(f) if int(r["step"]) <= self.step]
-
-    @staticmethod
-    def _parse(row: dict) -> dict:
-        return {k: (int(v) if k == "step" else float(v)) for k, v in row.items()}
-
-    def _write_csv(self) -> None:
-        if not self.metrics:
-            return
-        buf = io.StringIO()
-        w = csv.DictWriter(buf, fieldnames=list(self.metrics[0].keys()))
-        w.writeheader()
-        w.writerows(self.metrics)
-        atomic_write_text(self.out / "metrics.csv", buf.getvalue())
+        self.metrics = read_metrics(self.out / "metrics.csv", self.step) or self.metrics
 
     # ---- one step
     def lr_at(self, step: int) -> float:
@@ -270,22 +188,8 @@ class Trainer:
         return lr_at(self.schedule, step)
 
     def draw_maps(self, rng: np.random.Generator):
-        """``batch_size`` training maps, bool (B, H, W), turned by ``augment``, and the goal masks
-        of ``corner_goals`` (B, H, W) bool, or None with the paper's uniform goals."""
-        cfg = self.cfg
-        if self.pool is not None:  # one environment (the stream of earlier runs, unchanged)
-            idx = rng.choice(len(self.pool), cfg.batch_size, replace=len(self.pool) < cfg.batch_size)
-            free = np.stack([self.pool[i] for i in idx])
-        else:  # several: each map draws its environment uniformly, then one of its maps uniformly
-            envs = rng.integers(len(self.envs), size=cfg.batch_size)
-            free = np.stack([self.pools[self.envs[e]][rng.integers(len(self.pools[self.envs[e]]))] for e in envs])
-        if cfg.augment == "d8":
-            free = np.stack([symmetry(f, int(k)) for f, k in zip(free, rng.integers(8, size=len(free)))])
-        goal_masks = None
-        if cfg.corner_goals > 0:
-            near = rng.random(len(free)) < cfg.corner_goals
-            goal_masks = np.where(near[:, None, None], self.corners[None], True)
-        return free, goal_masks
+        """One step's maps and goal masks (:meth:`tkheur.trainingdata.TrainingData.draw_maps`)."""
+        return self.data.draw_maps(rng)
 
     def sample_batch(self):
         """Maps, targets and features of one step (numpy; no gradient anywhere here)."""

@@ -1,0 +1,57 @@
+"""The exponential moving average of a model's weights, with its own BatchNorm statistics.
+
+``--ema D`` keeps e <- D e + (1 - D) w after every step; the EMA model is what validation,
+checkpoints and eval use. Its BatchNorm statistics are re-estimated for its own weights before each
+use (``--ema-bn recompute``, as ``torch.optim.swa_utils.update_bn`` does: a cumulative average over
+training-like batches), or copied from the training model (``copy``).
+"""
+import copy
+from typing import Callable, Iterable
+
+import torch
+
+
+class EMA:
+    """An EMA copy of ``model``: ``update`` after each step, ``refresh_bn`` before each use."""
+
+    def __init__(self, model: torch.nn.Module, decay: float, bn: str = "recompute"):
+        self.model = copy.deepcopy(model).eval()
+        for p in self.model.parameters():
+            p.requires_grad_(False)
+        self.decay, self.bn = decay, bn
+        self.bn_step = -1  # the step at which the statistics were last re-estimated
+
+    @torch.no_grad()
+    def update(self, model: torch.nn.Module) -> None:
+        """e <- decay e + (1 - decay) w for every parameter (and the statistics with ``bn="copy"``)."""
+        d = self.decay
+        for e, p in zip(self.model.parameters(), model.parameters()):
+            e.mul_(d).add_(p.detach(), alpha=1 - d)
+        if self.bn == "copy":
+            for e, b in zip(self.model.buffers(), model.buffers()):
+                e.copy_(b)  # BatchNorm statistics follow the training model
+        self.bn_step = -1
+
+    @torch.no_grad()
+    def refresh_bn(self, step: int, inputs: Callable[[], Iterable[torch.Tensor]], device: torch.device, amp: bool) -> None:
+        """Re-estimate the BatchNorm statistics on ``inputs()`` (B, 3, S, S) batches, once per step,
+        with ``bn="recompute"``; a no-op otherwise."""
+        if self.bn != "recompute" or self.bn_step == step:
+            return
+        bns = [m for m in self.model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+        momenta = [m.momentum for m in bns]
+        for m in bns:
+            m.reset_running_stats()
+            m.momentum = None  # cumulative moving average
+        self.model.train()
+        for x in inputs():
+            xt = x.to(device).to(memory_format=torch.channels_last)
+            with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=amp):
+                self.model(xt)
+        for m, mom in zip(bns, momenta):
+            m.momentum = mom
+        self.model.eval()
+        self.bn_step = step
+
+
+__all__ = ["EMA"]

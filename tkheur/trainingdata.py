@@ -1,0 +1,77 @@
+"""A training run's maps: the train pools and validation sets of its environments, and the draw of
+each step's maps (with the ``--augment`` symmetries and the ``--corner-goals`` masks)."""
+from typing import Dict, List
+
+import numpy as np
+
+from tkheur.features import canvas_shape
+from tkheur.generators import generate_maps
+from tkheur.maps import data_dir, load_dataset, parse_envs
+from tkheur.targets import corner_mask, symmetry
+from tkheur.trainconfig import TrainConfig
+from tkheur.validation import ValSet
+
+
+class TrainingData:
+    """The maps of ``cfg.env`` (one env or several, one map size): ``pools`` {env: [maps]} of the
+    train split (or generated maps), ``vals`` {env: ValSet} (on the writer rank only), ``shape`` (H, W)
+    and the CNN's ``canvas``."""
+
+    def __init__(self, cfg: TrainConfig, say=print, with_validation: bool = True):
+        self.cfg = cfg
+        self.envs: List[str] = parse_envs(cfg.env)
+        self.pools, self.vals = self._load(say, with_validation)
+        self.pool = self.pools[self.envs[0]] if len(self.envs) == 1 else None  # one env: its maps
+        self.shape = self.pools[self.envs[0]][0].shape
+        if cfg.augment == "d8" and self.shape[0] != self.shape[1]:
+            raise ValueError(f"--augment: d8 needs square maps, the {cfg.env} maps are {self.shape[0]}x{self.shape[1]}")
+        self.corners = corner_mask(self.shape, cfg.corner_box)
+        self.canvas = canvas_shape(self.shape, cfg.canvas)
+
+    def _load(self, say, with_validation: bool):
+        cfg = self.cfg
+        root = data_dir(cfg.data_dir)
+        pools: Dict[str, list] = {}
+        val_maps: Dict[str, list] = {}
+        for env in self.envs:
+            if root is not None:
+                pool = load_dataset(root, env, "train")
+                val = load_dataset(root, env, "validation", limit=cfg.val_maps)
+                say(f"train: {len(pool)} maps of {root}/{env}/train; validation: first {len(val)} of {env}/validation")
+            else:
+                pool = generate_maps(env, cfg.generated_maps, seed=cfg.seed)
+                val = generate_maps(env, cfg.val_maps, seed=cfg.seed + 10_007)
+                say(f"train: no --data-dir or $TKHEUR_DATA: training on {len(pool)} generated {env} maps (seed {cfg.seed}); "
+                    f"validation on {len(val)} other generated maps")
+            shapes = {m.shape for m in pool + val}
+            if len(shapes) != 1:
+                raise ValueError(f"--data-dir: the {env} maps have different sizes {sorted(shapes)}; one size per run")
+            pools[env], val_maps[env] = pool, val
+        sizes = {env: pools[env][0].shape for env in self.envs}
+        if len(set(sizes.values())) != 1:
+            raise ValueError("--env: the environments' maps differ in size (" + ", ".join(f"{e} {h}x{w}" for e, (h, w) in sizes.items())
+                             + "); a multi-environment run needs one map size")
+        if not with_validation:  # validation runs on rank 0 alone
+            return pools, {}
+        return pools, {env: ValSet(val_maps[env], env, cfg) for env in self.envs}
+
+    def draw_maps(self, rng: np.random.Generator):
+        """``batch_size`` training maps, bool (B, H, W), turned by ``augment``, and the goal masks
+        of ``corner_goals`` (B, H, W) bool, or None with the paper's uniform goals."""
+        cfg = self.cfg
+        if self.pool is not None:  # one environment (the stream of earlier runs, unchanged)
+            idx = rng.choice(len(self.pool), cfg.batch_size, replace=len(self.pool) < cfg.batch_size)
+            free = np.stack([self.pool[i] for i in idx])
+        else:  # several: each map draws its environment uniformly, then one of its maps uniformly
+            envs = rng.integers(len(self.envs), size=cfg.batch_size)
+            free = np.stack([self.pools[self.envs[e]][rng.integers(len(self.pools[self.envs[e]]))] for e in envs])
+        if cfg.augment == "d8":
+            free = np.stack([symmetry(f, int(k)) for f, k in zip(free, rng.integers(8, size=len(free)))])
+        goal_masks = None
+        if cfg.corner_goals > 0:
+            near = rng.random(len(free)) < cfg.corner_goals
+            goal_masks = np.where(near[:, None, None], self.corners[None], True)
+        return free, goal_masks
+
+
+__all__ = ["TrainingData"]
