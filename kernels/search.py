@@ -1,8 +1,9 @@
 """The search of Algorithm 1 of the paper, compiled: a heap-based best-first search on the grid.
 
-One kernel serves dijkstra (score g), astar (g + h) and greedy (h). The priority queue is an
-implicit 4-ary heap of (score, push order, vertex); ties in score pop the earliest push. Since
-(score, push order) is a strict total order, the pop sequence does not depend on the heap's arity.
+One kernel serves dijkstra (score g), astar (g + h) and greedy (h). The priority queue is the
+implicit 4-ary heap of ``kernels.heap`` over (score, push order, vertex); ties in score pop the
+earliest push. Since (score, push order) is a strict total order, the pop sequence does not depend
+on the heap's arity.
 Stale entries stay in the heap and are skipped when popped closed (lazy deletion), exactly as
 Algorithm 1 reads.
 
@@ -11,7 +12,8 @@ body is serial top-level code (a parallel loop would cost a thread-pool dispatch
 
 - ``io`` int64 (16,): inputs ``IO_*`` below; outputs written by the kernel after the search;
 - ``wf`` float64 (N + cap,): g per cell, then the heap's scores;
-- ``wp`` int64 (cap,): the heap's (push order << 32 | vertex);
+- ``wp`` int64 (N + cap,): the heap's (push order << 32 | vertex) from offset N, beside its scores
+  (the first N unused), as ``kernels.heap`` reads a heap;
 - ``wi`` int32 (3 N,): parent per cell, then the path as (row, col) pairs from the goal back;
 - ``closed`` uint8 (N,);
 - ``trace`` int32 (T,): the first T expanded vertices in order, for recordings (T = 1 when unused).
@@ -23,10 +25,10 @@ import numpy as np
 import taichi as ti
 
 from kernels.common import BIG, COSTS, OFFSETS, SQRT2, GridConfig
+from kernels.heap import VERTEX_MASK, heap_pop, heap_push
 
 MODE_DIJKSTRA, MODE_ASTAR, MODE_GREEDY = 0, 1, 2
 H_ARRAY, H_EUCLID, H_OCTILE, H_ZERO = 0, 1, 2, 3
-ARITY = 4
 # io layout
 IO_SR, IO_SC, IO_GR, IO_GC, IO_MODE, IO_REOPEN, IO_MAX_EXP, IO_HKIND, IO_CAP = range(9)
 IO_FOUND, IO_EXPANDED, IO_EVALUATED, IO_PATH_LEN, IO_OVERFLOW, IO_CAPPED = range(9, 15)
@@ -75,7 +77,7 @@ class SearchOutput(NamedTuple):
 
 def work_sizes(n_cells: int, cap: int):
     """(len(wf), len(wp), len(wi)) for a map of ``n_cells`` cells and a heap of ``cap`` entries."""
-    return n_cells + cap, cap, 3 * n_cells
+    return n_cells + cap, n_cells + cap, 3 * n_cells
 
 
 @functools.lru_cache(maxsize=None)
@@ -124,7 +126,7 @@ def search_kernel(cfg: GridConfig):
             wi[i] = -1
             closed[i] = ti.u8(0)
         cap = io[IO_CAP]
-        K = N  # heap scores start here in wf
+        K = ti.i64(N)  # the heap starts here in wf and wp
         P = N  # path starts here in wi
         mode, reopen, max_exp, hkind = io[IO_MODE], io[IO_REOPEN], io[IO_MAX_EXP], io[IO_HKIND]
         sr, sc = ti.cast(io[IO_SR], ti.i32), ti.cast(io[IO_SC], ti.i32)
@@ -139,35 +141,11 @@ def search_kernel(cfg: GridConfig):
         key0 = heuristic(h, hkind, sr, sc, gr, gc)
         if mode == MODE_DIJKSTRA:
             key0 = 0.0
-        wf[K] = key0
-        wp[0] = ti.i64(start)  # push order 0
-        size = ti.i64(1)
+        size = heap_push(wf, wp, K, 0, key0, ti.i64(start))  # push order 0
         pushes = ti.i64(1)
         while size > 0:
-            # ---- pop the root; move the last entry to the root and sift it down
-            v = ti.cast(wp[0] & ti.i64(0xFFFFFFFF), ti.i32)
-            size -= 1
-            if size > 0:
-                k_key, k_pk = wf[K + size], wp[size]
-                i = ti.i64(0)
-                while True:
-                    first = ARITY * i + 1
-                    if first >= size:
-                        break
-                    best = first
-                    bk, bp = wf[K + first], wp[first]
-                    for t in ti.static(range(1, ARITY)):
-                        ch = first + t
-                        if ch < size:
-                            ck, cp = wf[K + ch], wp[ch]
-                            if ck < bk or (ck == bk and cp < bp):
-                                best, bk, bp = ch, ck, cp
-                    if bk < k_key or (bk == k_key and bp < k_pk):
-                        wf[K + i], wp[i] = bk, bp
-                        i = best
-                    else:
-                        break
-                wf[K + i], wp[i] = k_key, k_pk
+            v = ti.cast(wp[K] & ti.i64(VERTEX_MASK), ti.i32)  # pop the root
+            size = heap_pop(wf, wp, K, size)
             if closed[v] != 0:
                 continue
             closed[v] = ti.u8(1)
@@ -209,18 +187,7 @@ def search_kernel(cfg: GridConfig):
                             if size >= cap:
                                 overflow = 1
                             else:
-                                packed = (pushes << 32) | ti.cast(u, ti.i64)
-                                j = size  # push and sift up
-                                size += 1
-                                while j > 0:
-                                    p = (j - 1) // ARITY
-                                    pk = wf[K + p]
-                                    if key < pk or (key == pk and packed < wp[p]):
-                                        wf[K + j], wp[j] = pk, wp[p]
-                                        j = p
-                                    else:
-                                        break
-                                wf[K + j], wp[j] = key, packed
+                                size = heap_push(wf, wp, K, size, key, (pushes << 32) | ti.cast(u, ti.i64))
                                 pushes += 1
                                 closed[u] = ti.u8(0)
             if overflow != 0:
