@@ -178,7 +178,7 @@ def backends(args) -> int:
         for b, h in hs.items():
             runs = [h(m, s, g) for _ in range(args.repeats)]
             cnn[b].append(statistics.median(t.cnn_ms for _, t in runs))
-            cost[b].append(run_search(m, s, g, MODE_GREEDY, runs[0][0], True).expanded)
+            cost[b].append(run_search(m, s, g, MODE_GREEDY, runs[0][0]).expanded)
     base_ms, base_cost = statistics.median(cnn["eager"]), float(np.mean(cost["eager"]))
     for b in hs:
         ms, c = statistics.median(cnn[b]), float(np.mean(cost[b]))

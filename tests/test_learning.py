@@ -504,7 +504,7 @@ def test_best_checkpoint_holds_the_lowest_validation_search_cost(tmp_path, monke
     got = []
     for m, (s, g), ok in zip(t.vals["forest"].maps, t.vals["forest"].queries, t.vals["forest"].ok):
         if ok:
-            got.append(run_search(m, s, g, MODE_GREEDY, h(m, s, g)[0], True, True, max_expansions=200_000).expanded)
+            got.append(run_search(m, s, g, MODE_GREEDY, h(m, s, g)[0], max_expansions=200_000).expanded)
     assert np.mean(got) == pytest.approx(min(costs))
     p = run_module("train", ["--out", str(tmp_path / "run"), "--resume", "--steps", "8", "--extend-schedule", "hold"], tmp_path)
     assert p.returncode == 0, p.stderr  # resumes from model.pt; the best so far carries over

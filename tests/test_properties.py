@@ -62,7 +62,7 @@ def test_compiled_search_equals_reference(case, ph, reopen, corner_cutting):
     free, s, g = case
     planner, hname = ph
     h = heuristic_map(free, g, hname, corner_cutting)
-    got = run_search(free, s, g, PLANNERS_BY_NAME[planner], h, reopen, corner_cutting)  # the kernel itself
+    got = run_search(free, s, g, PLANNERS_BY_NAME[planner], h, reopen=reopen, corner_cutting=corner_cutting)  # the kernel itself
     want = ref.search(free, s, g, planner, h, reopen, corner_cutting)
     assert (got.found, got.expanded, got.evaluated) == (want.found, want.expanded, want.evaluated)
     np.testing.assert_array_equal(got.path, want.path)

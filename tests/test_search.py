@@ -42,7 +42,7 @@ def test_compiled_equals_reference(rng, planner, hname, reopen, corner_cutting):
         g = (int(rng.integers(h_)), int(rng.integers(w_)))
         free[s] = free[g] = True
         h = _heuristic(rng, free, g, hname, corner_cutting)
-        got = run_search(free, s, g, PLANNERS[planner], h, reopen, corner_cutting)  # the kernel itself
+        got = run_search(free, s, g, PLANNERS[planner], h, reopen=reopen, corner_cutting=corner_cutting)  # the kernel itself
         want = ref.search(free, s, g, planner, h, reopen, corner_cutting)
         assert (got.found, got.expanded, got.evaluated) == (want.found, want.expanded, want.evaluated)
         np.testing.assert_array_equal(got.path, want.path)
@@ -104,7 +104,7 @@ def test_unreachable_goal_terminates_not_found():
     for planner, reopen in [("dijkstra", True), ("greedy", False)]:
         res = tkheur.plan(free, (0, 0), (299, 299), planner, "euclid", reopen=reopen)
         assert not res.found and res.expanded == 300 * 150  # every reachable cell once
-    res = run_search(free, (0, 0), (299, 299), PLANNERS["greedy"], "euclid", True)  # re-opening: many re-expansions
+    res = run_search(free, (0, 0), (299, 299), PLANNERS["greedy"], "euclid", reopen=True)  # re-opening: many re-expansions
     assert not res.found and res.expanded > 300 * 150
     res = tkheur.plan(free, (0, 0), (299, 299), "greedy", "euclid")  # plan() sees the goal is cut off
     assert not res.found and res.expanded == 0 and res.evaluated == 0
@@ -202,7 +202,7 @@ def test_focal_kernel_equals_reference(rng, reopen, corner_cutting):
         h = _heuristic(rng, free, g, "noise", corner_cutting)
         h[s] = h[g] = 0.0
         for w in (1.0, 1.1, 2.0):
-            got = run_search(free, s, g, PLANNERS["focal"], h, reopen, corner_cutting, w=w)
+            got = run_search(free, s, g, PLANNERS["focal"], h, reopen=reopen, corner_cutting=corner_cutting, w=w)
             want = ref.focal_search(free, s, g, h, w, reopen, corner_cutting)
             assert (got.found, got.expanded, got.evaluated) == (want.found, want.expanded, want.evaluated)
             np.testing.assert_array_equal(got.path, want.path)

@@ -179,10 +179,11 @@ def evaluate_maps(
                 h = weight * heuristic_map(free, g, h, corner_cutting)
             t1 = time.perf_counter()
             if trace_limit and on_map is not None:  # the same search, also writing its expansion order
-                res, outcome.orders[m.name] = trace_search(free, s, g, PLANNERS[m.planner], h, m.reopen, corner_cutting,
-                                                           max_expansions, trace_limit, w=focal_w)
+                res, outcome.orders[m.name] = trace_search(free, s, g, PLANNERS[m.planner], h, reopen=m.reopen, corner_cutting=corner_cutting,
+                                                           max_expansions=max_expansions, limit=trace_limit, w=focal_w)
             else:
-                res = run_search(free, s, g, PLANNERS[m.planner], h, m.reopen, corner_cutting, max_expansions, w=focal_w)
+                res = run_search(free, s, g, PLANNERS[m.planner], h, reopen=m.reopen, corner_cutting=corner_cutting,
+                                 max_expansions=max_expansions, w=focal_w)
             t_ms = (time.perf_counter() - t1) * 1e3
             if m.heuristic in providers and not (m.refine or m.weighted):
                 outcome.heuristics[m.heuristic] = h

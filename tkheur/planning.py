@@ -152,7 +152,8 @@ def plan(
         h = heuristic  # computed on the fly inside the kernel
     else:
         h = heuristic_map(fr, g, heuristic, corner_cutting)
-    return run_search(fr, s, g, PLANNERS[planner], h, reopen, corner_cutting, max_expansions, w=float(w))
+    return run_search(fr, s, g, PLANNERS[planner], h, reopen=reopen, corner_cutting=corner_cutting, max_expansions=max_expansions,
+                      w=float(w))
 
 
 def connected(free: np.ndarray, a, b, corner_cutting: bool = True) -> bool:
@@ -165,8 +166,8 @@ def connected(free: np.ndarray, a, b, corner_cutting: bool = True) -> bool:
     return bool(lab[a] == lab[b] and lab[a] != 0)
 
 
-def run_search(free, start, goal, mode, h, reopen=True, corner_cutting=True, max_expansions=None, trace=None, *,
-               w: float = 1.1) -> SearchResult:
+def run_search(free, start, goal, mode, h, *, reopen: bool = True, corner_cutting: bool = True, max_expansions=None,
+               trace=None, w: float = 1.1) -> SearchResult:
     """Run the compiled search on checked inputs (see :func:`plan`).
 
     ``h`` is a float64 (H, W) array, or one of "euclid", "octile", "zero", computed in the kernel
@@ -230,12 +231,13 @@ _DUMMY_H = np.zeros((1, 1), np.float64)  # read-only placeholder when the kernel
 _NO_TRACE = np.zeros(0, np.int32)
 
 
-def trace_search(free, start, goal, mode, h, reopen=True, corner_cutting=True, max_expansions=None, limit=1_000_000, *,
-                 w: float = 1.1):
+def trace_search(free, start, goal, mode, h, *, reopen: bool = True, corner_cutting: bool = True, max_expansions=None,
+                 limit: int = 1_000_000, w: float = 1.1):
     """Like :func:`run_search`, also returning the first ``limit`` expanded cells in order, int (K, 2)."""
     H, W = free.shape
     buf = np.empty(max(1, int(limit)), np.int32)
-    res = run_search(free, start, goal, mode, h, reopen, corner_cutting, max_expansions, trace=buf, w=w)
+    res = run_search(free, start, goal, mode, h, reopen=reopen, corner_cutting=corner_cutting, max_expansions=max_expansions,
+                     trace=buf, w=w)
     k = min(res.expanded, len(buf))
     flat = buf[:k].astype(np.int64)
     return res, np.stack([flat // W, flat % W], axis=1)

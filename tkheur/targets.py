@@ -81,7 +81,7 @@ def sample_path(free: np.ndarray, rng: np.random.Generator, corner_cutting=True,
     gc = _goal_cells(free, goal_mask)
     for _ in range(tries):
         s, g = _draw_pair(cells, gc, rng)
-        res = run_search(free, s, g, MODE_ASTAR, "octile", True, corner_cutting)
+        res = run_search(free, s, g, MODE_ASTAR, "octile", corner_cutting=corner_cutting)
         if res.found:
             return s, g, res.path
     raise ValueError(f"map: no connected start/goal pair found in {tries} tries")
@@ -140,7 +140,7 @@ def sparse_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=Tr
                 if s2 == g or mask[b, s2[0], s2[1]]:
                     continue
                 if labels == "path":
-                    res = run_search(free[b], s2, g, MODE_ASTAR, "octile", True, corner_cutting)
+                    res = run_search(free[b], s2, g, MODE_ASTAR, "octile", corner_cutting=corner_cutting)
                 else:
                     res, ctg, closed = closed_cost_to_go(free[b], s2, g, corner_cutting)
                     new = closed & ~mask[b]

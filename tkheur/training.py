@@ -281,7 +281,8 @@ class Trainer:
             path, label = batch.paths[0], f"{self.cfg.target} path"
         else:  # bd searches no path per step; the recording shows the optimal greedy path on its target
             h = np.where(batch.mask[0], batch.target[0], np.inf).astype(np.float64)
-            path = run_search(batch.free[0], tuple(batch.starts[0]), tuple(batch.goals[0]), MODE_GREEDY, h, True, self.cfg.corner_cutting).path
+            path = run_search(batch.free[0], tuple(batch.starts[0]), tuple(batch.goals[0]), MODE_GREEDY, h,
+                              corner_cutting=self.cfg.corner_cutting).path
             label = "optimal path to the bd goal"
         recording.log_path(rr, "world/path/target", path, label, recording.METHOD_COLORS["target"])
         recording.log_endpoints(rr, batch.starts[0], batch.goals[0])

@@ -34,7 +34,7 @@ class ValSet:
         costs = []
         for m, (s, g), h, ok in zip(self.maps, self.queries, heuristics, self.ok):
             if ok:
-                costs.append(run_search(m, s, g, MODE_GREEDY, h, True, cfg.corner_cutting, max_expansions=200_000).expanded)
+                costs.append(run_search(m, s, g, MODE_GREEDY, h, corner_cutting=cfg.corner_cutting, max_expansions=200_000).expanded)
         return float(np.mean(costs)) if costs else math.nan
 
 
@@ -54,7 +54,7 @@ def validate_env(model: torch.nn.Module, val: ValSet, cfg: TrainConfig, device: 
         if fin.any():
             maes.append(float(np.abs(h[fin] - ctg[fin]).mean()))
         if ok:
-            res = run_search(m, s, g, MODE_GREEDY, h, True, cfg.corner_cutting, max_expansions=200_000)
+            res = run_search(m, s, g, MODE_GREEDY, h, corner_cutting=cfg.corner_cutting, max_expansions=200_000)
             costs.append(res.expanded)
     return {
         "val_mae": float(np.mean(maes)) if maes else math.nan,
