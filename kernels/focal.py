@@ -32,10 +32,10 @@ import functools
 
 import taichi as ti
 
-from kernels.common import BIG, COSTS, OFFSETS, SQRT2, GridConfig
+from kernels.common import BIG, COSTS, OFFSETS, GridConfig
 from kernels.heap import VERTEX_MASK, heap_pop, heap_push
-from kernels.search import (IO_CAP, IO_CAPPED, IO_EVALUATED, IO_EXPANDED, IO_FOUND, IO_GC, IO_GR, IO_MAX_EXP, IO_OVERFLOW,
-                            IO_PATH_LEN, IO_REOPEN, IO_SC, IO_SR)
+from kernels.search_io import IO_CAP, IO_GC, IO_GR, IO_MAX_EXP, IO_REOPEN, IO_SC, IO_SR
+from kernels.searchparts import edge_valid_func, octile, write_outputs, write_path
 
 
 MODE_FOCAL = 3  # beside kernels.search's MODE_* constants
@@ -52,13 +52,7 @@ def focal_kernel(cfg: GridConfig):
 
     ``h`` = inf marks a dead cell, never pushed. ``io[IO_MAX_EXP] <= 0`` means no cap.
     """
-    corner_cutting = cfg.corner_cutting
-
-    @ti.func
-    def octile(r: ti.i32, c: ti.i32, gr: ti.i32, gc: ti.i32) -> ti.f64:
-        dr = ti.abs(ti.cast(r - gr, ti.f64))
-        dc = ti.abs(ti.cast(c - gc, ti.f64))
-        return ti.max(dr, dc) + ti.f64(SQRT2 - 1.0) * ti.min(dr, dc)
+    edge_valid = edge_valid_func(cfg.corner_cutting)
 
     @ti.kernel
     def focal(
@@ -152,15 +146,8 @@ def focal_kernel(cfg: GridConfig):
             gv = wf[v]
             for n in ti.static(range(8)):
                 dr, dc = ti.static(OFFSETS[n][0], OFFSETS[n][1])
-                nr, nc = r + dr, c + dc
-                valid = 0
-                if 0 <= nr < H and 0 <= nc < W:
-                    if free[nr, nc] != 0:
-                        valid = 1
-                        if ti.static(not corner_cutting and dr != 0 and dc != 0):
-                            if free[r + dr, c] == 0 or free[r, c + dc] == 0:
-                                valid = 0
-                if valid == 1:
+                if edge_valid(free, r, c, dr, dc) == 1:
+                    nr, nc = r + dr, c + dc
                     u = nr * W + nc
                     ng = gv + ti.f64(ti.static(COSTS[n]))
                     if ng < wf[u] and (reopen != 0 or closed[u] != 1) and overflow == 0:
@@ -186,19 +173,7 @@ def focal_kernel(cfg: GridConfig):
                 break
         n_path = 0
         if found == 1:
-            P = N
-            x = goal
-            while x >= 0:
-                xr = x // W
-                wi[P + 2 * n_path] = xr
-                wi[P + 2 * n_path + 1] = x - xr * W
-                n_path += 1
-                x = wi[x]
-        io[IO_FOUND] = found
-        io[IO_EXPANDED] = expanded
-        io[IO_EVALUATED] = pushes
-        io[IO_PATH_LEN] = n_path
-        io[IO_OVERFLOW] = overflow
-        io[IO_CAPPED] = capped
+            n_path = write_path(wi, goal, W, N)
+        write_outputs(io, found, expanded, pushes, n_path, overflow, capped)
 
     return focal

@@ -19,65 +19,16 @@ body is serial top-level code (a parallel loop would cost a thread-pool dispatch
 - ``trace`` int32 (T,): the first T expanded vertices in order, for recordings (T = 1 when unused).
 """
 import functools
-from typing import NamedTuple
 
-import numpy as np
 import taichi as ti
 
-from kernels.common import BIG, COSTS, OFFSETS, SQRT2, GridConfig
+from kernels.common import BIG, COSTS, OFFSETS, GridConfig
 from kernels.heap import VERTEX_MASK, heap_pop, heap_push
-
-MODE_DIJKSTRA, MODE_ASTAR, MODE_GREEDY = 0, 1, 2
-H_ARRAY, H_EUCLID, H_OCTILE, H_ZERO = 0, 1, 2, 3
-# io layout
-IO_SR, IO_SC, IO_GR, IO_GC, IO_MODE, IO_REOPEN, IO_MAX_EXP, IO_HKIND, IO_CAP = range(9)
-IO_FOUND, IO_EXPANDED, IO_EVALUATED, IO_PATH_LEN, IO_OVERFLOW, IO_CAPPED = range(9, 15)
-IO_SIZE = 16
-
-
-class SearchIO(NamedTuple):
-    """The ``io`` array of the kernel, typed: inputs (``pack``) and outputs (``unpack``)."""
-
-    start: tuple
-    goal: tuple
-    mode: int
-    reopen: bool
-    max_expansions: int  # <= 0: no cap
-    hkind: int
-    cap: int
-
-    def pack(self) -> np.ndarray:
-        """The int64 (IO_SIZE,) array the kernel reads."""
-        io = np.zeros(IO_SIZE, np.int64)
-        io[[IO_SR, IO_SC, IO_GR, IO_GC]] = self.start[0], self.start[1], self.goal[0], self.goal[1]
-        io[IO_MODE], io[IO_REOPEN], io[IO_HKIND] = self.mode, int(bool(self.reopen)), self.hkind
-        io[IO_MAX_EXP], io[IO_CAP] = self.max_expansions, self.cap
-        return io
-
-
-class SearchOutput(NamedTuple):
-    """What the kernel wrote: counters from ``io``, g per cell and the path from the work arrays."""
-
-    found: bool
-    expanded: int
-    evaluated: int
-    overflow: bool
-    capped: bool
-    g: np.ndarray  # float64 (N,): cost-so-far per cell (BIG where never reached)
-    path: np.ndarray  # int64 (K, 2), start first; (0, 2) when not found
-
-    @staticmethod
-    def unpack(io: np.ndarray, wf: np.ndarray, wi: np.ndarray, n_cells: int) -> "SearchOutput":
-        """Read the outputs of a kernel call on a map of ``n_cells`` cells (layout in the module docstring)."""
-        k = int(io[IO_PATH_LEN]) if io[IO_FOUND] else 0
-        path = wi[n_cells : n_cells + 2 * k].reshape(k, 2)[::-1].astype(np.int64)
-        return SearchOutput(bool(io[IO_FOUND]), int(io[IO_EXPANDED]), int(io[IO_EVALUATED]), bool(io[IO_OVERFLOW]),
-                            bool(io[IO_CAPPED]), wf[:n_cells], path)
-
-
-def work_sizes(n_cells: int, cap: int):
-    """(len(wf), len(wp), len(wi)) for a map of ``n_cells`` cells and a heap of ``cap`` entries."""
-    return n_cells + cap, n_cells + cap, 3 * n_cells
+from kernels.search_io import (H_ARRAY, H_EUCLID, H_OCTILE, H_ZERO, IO_CAP, IO_GC, IO_GR, IO_HKIND,  # noqa: F401 (re-exported)
+                               IO_MAX_EXP, IO_MODE, IO_REOPEN, IO_SC, IO_SIZE, IO_SR, MODE_ASTAR, MODE_DIJKSTRA, MODE_GREEDY,
+                               SearchIO, SearchOutput, work_sizes)
+from kernels.search_io import IO_CAPPED, IO_EVALUATED, IO_EXPANDED, IO_FOUND, IO_OVERFLOW, IO_PATH_LEN  # noqa: F401
+from kernels.searchparts import edge_valid_func, octile, write_outputs, write_path
 
 
 @functools.lru_cache(maxsize=None)
@@ -90,7 +41,7 @@ def search_kernel(cfg: GridConfig):
     pushed); otherwise euclid, octile or zero is computed on the fly and ``h`` is not read.
     ``io[IO_MAX_EXP] <= 0`` means no cap.
     """
-    corner_cutting = cfg.corner_cutting
+    edge_valid = edge_valid_func(cfg.corner_cutting)
 
     @ti.func
     def heuristic(h: ti.template(), hkind: ti.i64, r: ti.i32, c: ti.i32, gr: ti.i32, gc: ti.i32) -> ti.f64:
@@ -103,7 +54,7 @@ def search_kernel(cfg: GridConfig):
             if hkind == H_EUCLID:
                 out = ti.sqrt(dr * dr + dc * dc)
             else:
-                out = ti.max(dr, dc) + ti.f64(SQRT2 - 1.0) * ti.min(dr, dc)
+                out = octile(r, c, gr, gc)
         return out
 
     @ti.kernel
@@ -163,15 +114,8 @@ def search_kernel(cfg: GridConfig):
             gv = wf[v]
             for n in ti.static(range(8)):
                 dr, dc = ti.static(OFFSETS[n][0], OFFSETS[n][1])
-                nr, nc = r + dr, c + dc
-                valid = 0
-                if 0 <= nr < H and 0 <= nc < W:
-                    if free[nr, nc] != 0:
-                        valid = 1
-                        if ti.static(not corner_cutting and dr != 0 and dc != 0):
-                            if free[r + dr, c] == 0 or free[r, c + dc] == 0:
-                                valid = 0
-                if valid == 1:
+                if edge_valid(free, r, c, dr, dc) == 1:
+                    nr, nc = r + dr, c + dc
                     u = nr * W + nc
                     ng = gv + ti.f64(ti.static(COSTS[n]))
                     if ng < wf[u] and (reopen != 0 or closed[u] == 0) and overflow == 0:
@@ -194,18 +138,7 @@ def search_kernel(cfg: GridConfig):
                 break
         n_path = 0
         if found == 1:
-            x = goal
-            while x >= 0:
-                xr = x // W
-                wi[P + 2 * n_path] = xr
-                wi[P + 2 * n_path + 1] = x - xr * W
-                n_path += 1
-                x = wi[x]
-        io[IO_FOUND] = found
-        io[IO_EXPANDED] = expanded
-        io[IO_EVALUATED] = pushes
-        io[IO_PATH_LEN] = n_path
-        io[IO_OVERFLOW] = overflow
-        io[IO_CAPPED] = capped
+            n_path = write_path(wi, goal, W, P)
+        write_outputs(io, found, expanded, pushes, n_path, overflow, capped)
 
     return search

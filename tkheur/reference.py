@@ -21,6 +21,22 @@ def _valid(free, r, c, dr, dc, corner_cutting):
     return True
 
 
+def _successors(free, v, corner_cutting):
+    """(u, edge cost) for every valid edge from cell ``v``, in the kernels' neighbour order."""
+    for (dr, dc), cost in zip(OFFSETS, COSTS):
+        if _valid(free, v[0], v[1], dr, dc, corner_cutting):
+            yield (v[0] + dr, v[1] + dc), cost
+
+
+def _walk_back(parent, start, goal, expanded, pushes) -> SearchResult:
+    """The found path from the parents, start first, as a SearchResult."""
+    path = [tuple(goal)]
+    while path[-1] != tuple(start):
+        path.append(parent[path[-1]])
+    p = np.array(path[::-1], np.int64)
+    return SearchResult(True, p, path_cost(p), expanded, pushes)
+
+
 def search(free, start, goal, mode: str, h, reopen=True, corner_cutting=True, max_expansions=None) -> SearchResult:
     """Algorithm 1 with heapq; ``mode`` is "dijkstra", "astar" or "greedy"; ``h`` a (H, W) array."""
     free = np.asarray(free, bool)
@@ -41,10 +57,7 @@ def search(free, start, goal, mode: str, h, reopen=True, corner_cutting=True, ma
             break
         if max_expansions is not None and expanded >= max_expansions:
             break
-        for (dr, dc), cost in zip(OFFSETS, COSTS):
-            if not _valid(free, v[0], v[1], dr, dc, corner_cutting):
-                continue
-            u = (v[0] + dr, v[1] + dc)
+        for u, cost in _successors(free, v, corner_cutting):
             ng = g[v] + cost
             hu = float(h[u])
             if not ng < g.get(u, math.inf) or not hu < 1e30 or (not reopen and u in closed):
@@ -57,11 +70,7 @@ def search(free, start, goal, mode: str, h, reopen=True, corner_cutting=True, ma
             closed.discard(u)
     if not found:
         return SearchResult(False, np.zeros((0, 2), np.int64), math.inf, expanded, pushes)
-    path = [tuple(goal)]
-    while path[-1] != tuple(start):
-        path.append(parent[path[-1]])
-    p = np.array(path[::-1], np.int64)
-    return SearchResult(True, p, path_cost(p), expanded, pushes)
+    return _walk_back(parent, start, goal, expanded, pushes)
 
 
 def focal_search(free, start, goal, h, w, reopen=True, corner_cutting=True, max_expansions=None) -> SearchResult:
@@ -116,10 +125,7 @@ def focal_search(free, start, goal, h, w, reopen=True, corner_cutting=True, max_
             break
         if max_expansions is not None and expanded >= max_expansions:
             break
-        for (dr, dc), cost in zip(OFFSETS, COSTS):
-            if not _valid(free, v[0], v[1], dr, dc, corner_cutting):
-                continue
-            u = (v[0] + dr, v[1] + dc)
+        for u, cost in _successors(free, v, corner_cutting):
             ng = g[v] + cost
             hu = float(h[u])
             if not ng < g.get(u, math.inf) or not hu < 1e30 or (not reopen and u in closed):
@@ -139,11 +145,7 @@ def focal_search(free, start, goal, h, w, reopen=True, corner_cutting=True, max_
             pushes += 1
     if not found:
         return SearchResult(False, np.zeros((0, 2), np.int64), math.inf, expanded, pushes)
-    path = [goal]
-    while path[-1] != start:
-        path.append(parent[path[-1]])
-    p = np.array(path[::-1], np.int64)
-    return SearchResult(True, p, path_cost(p), expanded, pushes)
+    return _walk_back(parent, start, goal, expanded, pushes)
 
 
 def grid_graph(free, corner_cutting=True):
