@@ -69,8 +69,9 @@ def _absolute_model(spec: str) -> str:
     return absolute(spec)
 
 
-def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+def check_args(args):
+    """Resolve paths and check every flag before any work: (envs, methods, start, goal, out);
+    raises UsageError (one line, exit 2) on the first bad one."""
     # user paths are relative to the folder they were typed in: resolve them once, here
     args.data_dir, args.models_dir = absolute(args.data_dir), absolute(args.models_dir)
     args.model = [_absolute_model(m) for m in args.model]
@@ -108,17 +109,13 @@ def main(argv=None) -> int:
             import matplotlib  # noqa: F401
         except ImportError:
             raise UsageError("--report: needs matplotlib (pip install -e .[report])") from None
-    root = data_dir(args.data_dir)
-    from tkheur.training import torch_device
+    return envs, methods, start, goal, out
 
-    torch_dev = str(torch_device(args.device))  # raises the one-line --device error
-    arch = runtime.init("cpu")  # the search and the BD sweeps are serial per map: the CPU is their device
-    say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
-    from tkheur.learned import BACKENDS, DEFAULT_BACKEND
 
-    backend = args.cnn_backend or DEFAULT_BACKEND
-    if backend not in BACKENDS:
-        raise UsageError(f"--cnn-backend: unknown backend {backend!r}; choose from {', '.join(BACKENDS)}")
+def resolve_models(args, envs, methods, torch_dev: str, backend: str, say):
+    """The learned heuristics of every env: (models {env: [LearnedHeuristic]}, providers {env:
+    {provider name: LearnedHeuristic}}, learned {env: learned-greedy's model}), from ``--model`` or
+    the shipped models."""
     models = load_models(args.model, envs, torch_dev, backend) if args.model else {}
     env_providers = {env: providers_of(hs) for env, hs in models.items()}
     wanted = [m.heuristic for m in methods if m.heuristic.startswith("learned")]
@@ -138,6 +135,24 @@ def main(argv=None) -> int:
                 say(f"eval: {m.name}: no shipped model for {', '.join(e for e in envs if e not in have)}; left out there")
         models = {env: list(dict.fromkeys(p.values())) for env, p in env_providers.items()}
     learned = {env: p["learned"] for env, p in env_providers.items() if "learned" in p}  # learned-greedy's model
+    return models, env_providers, learned
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    envs, methods, start, goal, out = check_args(args)
+    root = data_dir(args.data_dir)
+    from tkheur.training import torch_device
+
+    torch_dev = str(torch_device(args.device))  # raises the one-line --device error
+    arch = runtime.init("cpu")  # the search and the BD sweeps are serial per map: the CPU is their device
+    say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
+    from tkheur.learned import BACKENDS, DEFAULT_BACKEND
+
+    backend = args.cnn_backend or DEFAULT_BACKEND
+    if backend not in BACKENDS:
+        raise UsageError(f"--cnn-backend: unknown backend {backend!r}; choose from {', '.join(BACKENDS)}")
+    models, env_providers, learned = resolve_models(args, envs, methods, torch_dev, backend, say)
     n_gen = args.generated if args.limit is None else min(args.limit, args.generated)
     if root is None:
         say(f"eval: no --data-dir or $TKHEUR_DATA: evaluating {n_gen} generated maps per env (seed {args.seed})")
@@ -192,7 +207,24 @@ def main(argv=None) -> int:
             on_map=on_map if rr is not None or extremes is not None else None,
         )
     summary = summarize(rows)
-    protocol = dict(
+    protocol = protocol_of(args, start, goal, root, arch, torch_dev, backend, time.perf_counter() - t0, models)
+    results = {"protocol": protocol, "results": summary, "maps": [r._asdict() for r in rows]}
+    atomic_write_json(out, results)
+    recording.teardown(rec)
+    print_summary(summary, methods, learned, out)
+    if args.report:
+        from tkheur.report import write_report
+
+        curves = [f"{h.env} {h.target}={c}" for hs in models.values() for h in hs for c in [metrics_csv_of(h.path)] if c]
+        path = write_report(args.report, results, learned, list(dict.fromkeys(curves)) + args.train_csv, sys.argv, extremes=extremes,
+                            notes=Path(args.notes).read_text() if args.notes else None)
+        print(f"report written to {path}")
+    return 0
+
+
+def protocol_of(args, start, goal, root, arch, torch_dev, backend, wall_s, models) -> dict:
+    """results.json's ``protocol``: the rules and settings every figure of the run follows."""
+    return dict(
         graph="8-connected grid, cells (row, col); an edge is valid iff both ends are free",
         corner_cutting=not args.no_corner_cutting,
         edge_cost={"cardinal": 1.0, "diagonal": float(np.sqrt(2.0))},
@@ -214,12 +246,13 @@ def main(argv=None) -> int:
         tkheur_version=tkheur.__version__,
         python=platform.python_version(),
         machine=platform.machine(),
-        wall_s=round(time.perf_counter() - t0, 2),
+        wall_s=round(wall_s, 2),
         models={env: [{"path": h.path, "target": h.target, "step": h.step, "trained_env": h.env} for h in hs] for env, hs in models.items()},
     )
-    results = {"protocol": protocol, "results": summary, "maps": [r._asdict() for r in rows]}
-    atomic_write_json(out, results)
-    recording.teardown(rec)
+
+
+def print_summary(summary, methods, learned, out) -> None:
+    """The paper's table of the run (and the timing table when a learned method ran) on stdout."""
     paper_cols = {(env, "learned-greedy"): f"learned_{h.target.replace('-', '_')}_greedy" for env, h in learned.items()}
     print(format_table(summary, methods, paper_cols))
     if learned:
@@ -229,14 +262,6 @@ def main(argv=None) -> int:
     if any(unsolv.values()):
         print("unsolvable maps (left out of the means): " + ", ".join(f"{e} {n}" for e, n in unsolv.items() if n))
     print(f"paper's test-split figures in parentheses; results written to {out}")
-    if args.report:
-        from tkheur.report import write_report
-
-        curves = [f"{h.env} {h.target}={c}" for hs in models.values() for h in hs for c in [metrics_csv_of(h.path)] if c]
-        path = write_report(args.report, results, learned, list(dict.fromkeys(curves)) + args.train_csv, sys.argv, extremes=extremes,
-                            notes=Path(args.notes).read_text() if args.notes else None)
-        print(f"report written to {path}")
-    return 0
 
 
 def load_models(specs, envs, device, backend=None):
