@@ -237,6 +237,20 @@ def log_cells(rr, path: str, cells: np.ndarray, color, radius: float = 0.5) -> N
     rr.log(path, rr.Points2D(np.asarray(cells, np.float32)[:, ::-1] + 0.5, colors=[color], radii=radius))
 
 
+def log_training_map(rr, free, heuristic, target, mask, path, label: str, start, goal) -> None:
+    """A training step's first map: the map, the predicted heuristic and the target (one colour
+    scale for both, cells without a target blank), the target mask, and the path behind the target."""
+    log_map(rr, free)
+    tgt = np.where(mask, target, np.nan)
+    scale = shared_range({"heuristic": heuristic, "target": tgt}, free)
+    log_field(rr, "world/heuristic", heuristic, value_range=scale)
+    log_field(rr, "world/target", tgt, colormap="turbo", value_range=scale)
+    rr.log("world/mask", rr.AnnotationContext([(0, "no target", (0, 0, 0, 0)), (1, "target", (214, 39, 40))]), static=True)
+    rr.log("world/mask", rr.SegmentationImage(np.asarray(mask).astype(np.uint8)))
+    log_path(rr, "world/path/target", path, label, METHOD_COLORS["target"])
+    log_endpoints(rr, start, goal)
+
+
 def log_eval_map(rr, index: int, env: str, name: str, free, start, goal, heuristics: dict, results: dict, expanded: dict,
                  style_series: bool = True) -> None:
     """Everything about one evaluated map at ``map`` = index; ``style_series`` also logs each

@@ -25,7 +25,7 @@ from tkheur.model import HeuristicNet, ModelConfig, count_parameters
 from tkheur.planning import MODE_GREEDY, run_search
 from tkheur.progress import format_seconds
 from tkheur.runstate import read_metrics, remove_stale_temp_files, write_best, write_metrics
-from tkheur.targets import Batch, _goal_cells, make_targets, td_targets
+from tkheur.targets import Batch, make_targets, td_targets
 from tkheur.trainconfig import (AUGMENTS, EMA_BN, EXTEND, PRESETS, TrainConfig, check_config, config_from_dict, cpu_has_bf16,  # noqa: F401
                                 extend_schedule, lr_at, make_adam, schedule_segment, torch_device, use_amp)
 from tkheur.trainingdata import TrainingData
@@ -33,7 +33,13 @@ from tkheur.validation import validate
 
 
 class Trainer:
-    """One training run: owns the model, optimiser, RNG, metrics and recording of ``cfg``."""
+    """One training run: owns the model, optimiser, RNG, metrics and recording of ``cfg``.
+
+    It is longer than the other classes because it is the one place where the run's pieces meet:
+    the maps (``tkheur.trainingdata``), the EMA (``tkheur.ema``), the files (``tkheur.runstate``),
+    the schedule (``tkheur.trainconfig``) and validation (``tkheur.validation``) live in their own
+    modules; what stays here is the step, the loss, the checkpoint's state and its restore, and the loop.
+    """
 
     def __init__(self, cfg: TrainConfig, rr=None, say=print, world: World = World()):
         check_config(cfg)
@@ -92,22 +98,9 @@ class Trainer:
             self.ema.update(self.model)
 
     def bn_inputs(self) -> List[torch.Tensor]:
-        """Training-like inputs that re-estimate the EMA model's BatchNorm statistics at this step:
-        maps, goals and placements drawn as in training, from an RNG of (seed, step) alone, so the
-        training stream is untouched and a resumed run gets the same statistics."""
-        cfg = self.cfg
-        rng = np.random.default_rng([cfg.seed, self.step, 0xB17])
-        out = []
-        for _ in range(cfg.ema_bn_batches):
-            free, goal_masks = self.draw_maps(rng)
-            goals = np.empty((len(free), 2), np.int64)
-            for b in range(len(free)):  # the goal candidates of training's own sampling
-                cells = _goal_cells(free[b], None if goal_masks is None else goal_masks[b])
-                cells = np.argwhere(free[b]) if cells is None else cells
-                goals[b] = cells[rng.integers(len(cells))]
-            offsets = random_offsets(rng, len(free), self.shape, self.canvas)
-            out.append(torch.from_numpy(features(free, goals, offsets, self.canvas)))  # (B, 3, S, S)
-        return out
+        """Training-like inputs that re-estimate the EMA model's BatchNorm statistics at this step,
+        from an RNG of (seed, step) alone (:meth:`tkheur.trainingdata.TrainingData.bn_batches`)."""
+        return self.data.bn_batches(np.random.default_rng([self.cfg.seed, self.step, 0xB17]), self.cfg.ema_bn_batches)
 
     def refresh_ema_bn(self) -> None:
         """Re-estimate the EMA model's BatchNorm statistics for its own weights at this step (on
@@ -268,15 +261,7 @@ class Trainer:
         if rr is None:
             return
         batch, offsets, pred = self._last
-        H, W = self.shape
-        recording.log_map(rr, batch.free[0])
         h = pred[0].float().cpu().numpy() * self.cfg.target_scale
-        tgt = np.where(batch.mask[0], batch.target[0], np.nan)
-        scale = recording.shared_range({"heuristic": h, "target": tgt}, batch.free[0])  # one colour scale for both
-        recording.log_field(rr, "world/heuristic", h, value_range=scale)
-        recording.log_field(rr, "world/target", tgt, colormap="turbo", value_range=scale)
-        rr.log("world/mask", rr.AnnotationContext([(0, "no target", (0, 0, 0, 0)), (1, "target", (214, 39, 40))]), static=True)
-        rr.log("world/mask", rr.SegmentationImage(batch.mask[0].astype(np.uint8)))
         if batch.paths:
             path, label = batch.paths[0], f"{self.cfg.target} path"
         else:  # bd searches no path per step; the recording shows the optimal greedy path on its target
@@ -284,8 +269,7 @@ class Trainer:
             path = run_search(batch.free[0], tuple(batch.starts[0]), tuple(batch.goals[0]), MODE_GREEDY, h,
                               corner_cutting=self.cfg.corner_cutting).path
             label = "optimal path to the bd goal"
-        recording.log_path(rr, "world/path/target", path, label, recording.METHOD_COLORS["target"])
-        recording.log_endpoints(rr, batch.starts[0], batch.goals[0])
+        recording.log_training_map(rr, batch.free[0], h, batch.target[0], batch.mask[0], path, label, batch.starts[0], batch.goals[0])
 
     # ---- the loop
     def install_signal_handlers(self):

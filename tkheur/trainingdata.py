@@ -3,11 +3,12 @@ each step's maps (with the ``--augment`` symmetries and the ``--corner-goals`` m
 from typing import Dict, List
 
 import numpy as np
+import torch
 
-from tkheur.features import canvas_shape
+from tkheur.features import canvas_shape, features, random_offsets
 from tkheur.generators import generate_maps
 from tkheur.maps import data_dir, load_dataset, parse_envs
-from tkheur.targets import corner_mask, symmetry
+from tkheur.targets import _goal_cells, corner_mask, symmetry
 from tkheur.trainconfig import TrainConfig
 from tkheur.validation import ValSet
 
@@ -72,6 +73,21 @@ class TrainingData:
             near = rng.random(len(free)) < cfg.corner_goals
             goal_masks = np.where(near[:, None, None], self.corners[None], True)
         return free, goal_masks
+
+    def bn_batches(self, rng: np.random.Generator, n: int) -> List[torch.Tensor]:
+        """``n`` feature batches (B, 3, S, S) drawn as training draws them (maps, goals among
+        training's own goal candidates, placements) from ``rng``: the EMA's BatchNorm inputs."""
+        out = []
+        for _ in range(n):
+            free, goal_masks = self.draw_maps(rng)
+            goals = np.empty((len(free), 2), np.int64)
+            for b in range(len(free)):  # the goal candidates of training's own sampling
+                cells = _goal_cells(free[b], None if goal_masks is None else goal_masks[b])
+                cells = np.argwhere(free[b]) if cells is None else cells
+                goals[b] = cells[rng.integers(len(cells))]
+            offsets = random_offsets(rng, len(free), self.shape, self.canvas)
+            out.append(torch.from_numpy(features(free, goals, offsets, self.canvas)))  # (B, 3, S, S)
+        return out
 
 
 __all__ = ["TrainingData"]
