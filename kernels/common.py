@@ -6,6 +6,8 @@ N, S, W, E, NW, NE, SW, SE, as (d_row, d_col).
 import math
 from dataclasses import dataclass
 
+import taichi as ti
+
 OFFSETS = ((-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1))
 COSTS = (1.0, 1.0, 1.0, 1.0, math.sqrt(2.0), math.sqrt(2.0), math.sqrt(2.0), math.sqrt(2.0))
 SQRT2 = math.sqrt(2.0)
@@ -24,3 +26,15 @@ class GridConfig:
     """
 
     corner_cutting: bool = True
+
+
+def _nd(dtype, ndim: int):
+    return ti.types.ndarray(dtype=dtype, ndim=ndim)
+
+
+# Kernel argument types: numpy arrays (or torch tensors) of this dtype and rank, passed zero-copy.
+U8_1, U8_2, U8_3 = _nd(ti.u8, 1), _nd(ti.u8, 2), _nd(ti.u8, 3)
+I32_1, I32_2, I32_3 = _nd(ti.i32, 1), _nd(ti.i32, 2), _nd(ti.i32, 3)
+I64_1 = _nd(ti.i64, 1)
+F32_3 = _nd(ti.f32, 3)
+F64_1, F64_2, F64_3 = _nd(ti.f64, 1), _nd(ti.f64, 2), _nd(ti.f64, 3)

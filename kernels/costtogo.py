@@ -18,7 +18,7 @@ import functools
 
 import taichi as ti
 
-from kernels.common import BIG, MAP_STRIDE, OFFSETS, SQRT2, GridConfig
+from kernels.common import BIG, F32_3, F64_3, GridConfig, I32_1, I32_2, MAP_STRIDE, OFFSETS, SQRT2, U8_3
 
 
 def _edge_valid_func(corner_cutting: bool):
@@ -39,6 +39,23 @@ def _edge_valid_func(corner_cutting: bool):
     return edge_valid
 
 
+def _bellman_func(corner_cutting: bool):
+    """``bellman(free, h, b, r, c) -> f32``: eq. 5's update at free cell (r, c) of map b, the min over
+    valid successors v' of cost(v, v') + h(v') (inf with none); the TD step and the in-place sweeps."""
+    edge_valid = _edge_valid_func(corner_cutting)
+
+    @ti.func
+    def bellman(free: ti.template(), h: ti.template(), b: ti.i32, r: ti.i32, c: ti.i32) -> ti.f32:
+        out = ti.math.inf
+        for i in ti.static(range(8)):
+            dr, dc = ti.static(OFFSETS[i][0], OFFSETS[i][1])
+            if edge_valid(free, b, r, c, dr, dc):
+                out = ti.min(out, h[b, r + dr, c + dc] + ti.static(1.0 if (dr == 0 or dc == 0) else SQRT2))
+        return out
+
+    return bellman
+
+
 @functools.lru_cache(maxsize=None)
 def sweep_kernel(cfg: GridConfig):
     """cost_to_go(free u8 (B,H,W), goals i32 (B,2), dist f64 (B,H,W), out f32 (B,H,W), rounds i32 (B,)).
@@ -50,13 +67,7 @@ def sweep_kernel(cfg: GridConfig):
     edge_valid = _edge_valid_func(cfg.corner_cutting)
 
     @ti.kernel
-    def cost_to_go(
-        free: ti.types.ndarray(dtype=ti.u8, ndim=3),
-        goals: ti.types.ndarray(dtype=ti.i32, ndim=2),
-        dist: ti.types.ndarray(dtype=ti.f64, ndim=3),
-        out: ti.types.ndarray(dtype=ti.f32, ndim=3),
-        rounds: ti.types.ndarray(dtype=ti.i32, ndim=1),
-    ):
+    def cost_to_go(free: U8_3, goals: I32_2, dist: F64_3, out: F32_3, rounds: I32_1):
         B, H, W = free.shape[0], free.shape[1], free.shape[2]
         for t in range(B * MAP_STRIDE):  # one map per CPU chunk (see kernels.common.MAP_STRIDE)
             if t % MAP_STRIDE == 0:
@@ -117,15 +128,10 @@ def td_step_kernel(cfg: GridConfig):
     One Bellman step: dst(v) = min over valid successors (cost + src(v')); dst(goal) = 0; inf at
     blocked cells and at free cells with no valid successor.
     """
-    edge_valid = _edge_valid_func(cfg.corner_cutting)
+    bellman = _bellman_func(cfg.corner_cutting)
 
     @ti.kernel
-    def td_step(
-        free: ti.types.ndarray(dtype=ti.u8, ndim=3),
-        goals: ti.types.ndarray(dtype=ti.i32, ndim=2),
-        src: ti.types.ndarray(dtype=ti.f32, ndim=3),
-        dst: ti.types.ndarray(dtype=ti.f32, ndim=3),
-    ):
+    def td_step(free: U8_3, goals: I32_2, src: F32_3, dst: F32_3):
         B, H, W = free.shape[0], free.shape[1], free.shape[2]
         for b, r, c in ti.ndrange(B, H, W):
             out = ti.math.inf
@@ -133,11 +139,7 @@ def td_step_kernel(cfg: GridConfig):
                 if r == goals[b, 0] and c == goals[b, 1]:
                     out = 0.0
                 else:
-                    for i in ti.static(range(8)):
-                        dr, dc = ti.static(OFFSETS[i][0], OFFSETS[i][1])
-                        if edge_valid(free, b, r, c, dr, dc):
-                            cand = src[b, r + dr, c + dc] + ti.static(1.0 if (dr == 0 or dc == 0) else SQRT2)
-                            out = ti.min(out, cand)
+                    out = bellman(free, src, b, r, c)
             dst[b, r, c] = out
 
     return td_step
@@ -153,15 +155,10 @@ def td_gauss_seidel_kernel(cfg: GridConfig):
     rows up and columns right, rows up and columns left (the fast sweeping method's four orders).
     ``h`` must already hold 0 at the goal and inf at blocked cells. One thread per map.
     """
-    edge_valid = _edge_valid_func(cfg.corner_cutting)
+    bellman = _bellman_func(cfg.corner_cutting)
 
     @ti.kernel
-    def td_gs(
-        free: ti.types.ndarray(dtype=ti.u8, ndim=3),
-        goals: ti.types.ndarray(dtype=ti.i32, ndim=2),
-        h: ti.types.ndarray(dtype=ti.f32, ndim=3),
-        passes: ti.i32,
-    ):
+    def td_gs(free: U8_3, goals: I32_2, h: F32_3, passes: ti.i32):
         B, H, W = free.shape[0], free.shape[1], free.shape[2]
         for t in range(B * MAP_STRIDE):  # one map per CPU chunk (see kernels.common.MAP_STRIDE)
             if t % MAP_STRIDE == 0:
@@ -175,12 +172,6 @@ def td_gauss_seidel_kernel(cfg: GridConfig):
                         for j in range(W):
                             c = j if right else W - 1 - j
                             if free[b, r, c] != 0 and not (r == gr and c == gc):
-                                out = ti.math.inf
-                                for i in ti.static(range(8)):
-                                    dr, dc = ti.static(OFFSETS[i][0], OFFSETS[i][1])
-                                    if edge_valid(free, b, r, c, dr, dc):
-                                        cand = h[b, r + dr, c + dc] + ti.static(1.0 if (dr == 0 or dc == 0) else SQRT2)
-                                        out = ti.min(out, cand)
-                                h[b, r, c] = out
+                                h[b, r, c] = bellman(free, h, b, r, c)
 
     return td_gs

@@ -9,7 +9,7 @@ import functools
 
 import taichi as ti
 
-from kernels.common import BIG
+from kernels.common import BIG, F32_3, F64_3, I32_2, I32_3, U8_3
 
 
 @functools.lru_cache(maxsize=None)
@@ -21,7 +21,7 @@ def edt_kernels():
     """
 
     @ti.kernel
-    def column_pass(free: ti.types.ndarray(dtype=ti.u8, ndim=3), g: ti.types.ndarray(dtype=ti.f32, ndim=3)):
+    def column_pass(free: U8_3, g: F32_3):
         B, H, W = free.shape[0], free.shape[1], free.shape[2]
         for b, c in ti.ndrange(B, W):
             d = ti.cast(BIG, ti.f32)
@@ -45,12 +45,7 @@ def edt_kernels():
                     g[b, r, c] = g[b, r, c] * g[b, r, c]
 
     @ti.kernel
-    def row_pass(
-        g: ti.types.ndarray(dtype=ti.f32, ndim=3),
-        v: ti.types.ndarray(dtype=ti.i32, ndim=3),
-        z: ti.types.ndarray(dtype=ti.f64, ndim=3),
-        out: ti.types.ndarray(dtype=ti.f32, ndim=3),
-    ):
+    def row_pass(g: F32_3, v: I32_3, z: F64_3, out: F32_3):
         B, H, W = g.shape[0], g.shape[1], g.shape[2]
         for b, r in ti.ndrange(B, H):
             # lower envelope of the parabolas y = (x - q)^2 + g[q] over the finite g[q]
@@ -98,7 +93,7 @@ def goal_distance_kernel():
     """goal_distance(goals i32 (B,2), out f32 (B,H,W)): Euclidean distance of each cell to its goal."""
 
     @ti.kernel
-    def goal_distance(goals: ti.types.ndarray(dtype=ti.i32, ndim=2), out: ti.types.ndarray(dtype=ti.f32, ndim=3)):
+    def goal_distance(goals: I32_2, out: F32_3):
         B, H, W = out.shape[0], out.shape[1], out.shape[2]
         for b, r, c in ti.ndrange(B, H, W):
             dr = ti.cast(r - goals[b, 0], ti.f32)

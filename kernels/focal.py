@@ -32,10 +32,10 @@ import functools
 
 import taichi as ti
 
-from kernels.common import BIG, COSTS, OFFSETS, GridConfig
+from kernels.common import BIG, COSTS, F64_1, F64_2, GridConfig, I32_1, I64_1, OFFSETS, U8_1, U8_2
 from kernels.heap import VERTEX_MASK, heap_pop, heap_push
 from kernels.search_io import IO_CAP, IO_GC, IO_GR, IO_MAX_EXP, IO_REOPEN, IO_SC, IO_SR
-from kernels.searchparts import edge_valid_func, octile, write_outputs, write_path
+from kernels.searchparts import close, edge_valid_func, octile, write_outputs, write_path
 
 
 MODE_FOCAL = 3  # beside kernels.search's MODE_* constants
@@ -55,20 +55,9 @@ def focal_kernel(cfg: GridConfig):
     edge_valid = edge_valid_func(cfg.corner_cutting)
 
     @ti.kernel
-    def focal(
-        free: ti.types.ndarray(dtype=ti.u8, ndim=2),
-        h: ti.types.ndarray(dtype=ti.f64, ndim=2),
-        w: ti.f64,
-        io: ti.types.ndarray(dtype=ti.i64, ndim=1),
-        wf: ti.types.ndarray(dtype=ti.f64, ndim=1),
-        wp: ti.types.ndarray(dtype=ti.i64, ndim=1),
-        wi: ti.types.ndarray(dtype=ti.i32, ndim=1),
-        cur: ti.types.ndarray(dtype=ti.i64, ndim=1),
-        closed: ti.types.ndarray(dtype=ti.u8, ndim=1),
-        trace: ti.types.ndarray(dtype=ti.i32, ndim=1),
-    ):
+    def focal(free: U8_2, h: F64_2, w: ti.f64, io: I64_1, wf: F64_1, wp: I64_1, wi: I32_1, cur: I64_1, closed: U8_1,
+              trace: I32_1):
         H, W = free.shape[0], free.shape[1]
-        T = trace.shape[0]
         N = H * W
         ti.loop_config(serialize=True)
         for i in range(N):
@@ -131,10 +120,7 @@ def focal_kernel(cfg: GridConfig):
                     break
             if v < 0:
                 break
-            closed[v] = ti.u8(1)
-            if expanded < T:
-                trace[expanded] = v
-            expanded += 1
+            expanded = close(closed, trace, v, expanded)
             if v == goal:
                 found = 1
                 break

@@ -22,13 +22,13 @@ import functools
 
 import taichi as ti
 
-from kernels.common import BIG, COSTS, OFFSETS, GridConfig
+from kernels.common import BIG, COSTS, F64_1, F64_2, GridConfig, I32_1, I64_1, OFFSETS, U8_1, U8_2
 from kernels.heap import VERTEX_MASK, heap_pop, heap_push
 from kernels.search_io import (H_ARRAY, H_EUCLID, H_OCTILE, H_ZERO, IO_CAP, IO_GC, IO_GR, IO_HKIND,  # noqa: F401 (re-exported)
                                IO_MAX_EXP, IO_MODE, IO_REOPEN, IO_SC, IO_SIZE, IO_SR, MODE_ASTAR, MODE_DIJKSTRA, MODE_GREEDY,
                                SearchIO, SearchOutput, work_sizes)
 from kernels.search_io import IO_CAPPED, IO_EVALUATED, IO_EXPANDED, IO_FOUND, IO_OVERFLOW, IO_PATH_LEN  # noqa: F401
-from kernels.searchparts import edge_valid_func, octile, write_outputs, write_path
+from kernels.searchparts import close, edge_valid_func, octile, write_outputs, write_path
 
 
 @functools.lru_cache(maxsize=None)
@@ -58,18 +58,8 @@ def search_kernel(cfg: GridConfig):
         return out
 
     @ti.kernel
-    def search(
-        free: ti.types.ndarray(dtype=ti.u8, ndim=2),
-        h: ti.types.ndarray(dtype=ti.f64, ndim=2),
-        io: ti.types.ndarray(dtype=ti.i64, ndim=1),
-        wf: ti.types.ndarray(dtype=ti.f64, ndim=1),
-        wp: ti.types.ndarray(dtype=ti.i64, ndim=1),
-        wi: ti.types.ndarray(dtype=ti.i32, ndim=1),
-        closed: ti.types.ndarray(dtype=ti.u8, ndim=1),
-        trace: ti.types.ndarray(dtype=ti.i32, ndim=1),
-    ):
+    def search(free: U8_2, h: F64_2, io: I64_1, wf: F64_1, wp: I64_1, wi: I32_1, closed: U8_1, trace: I32_1):
         H, W = free.shape[0], free.shape[1]
-        T = trace.shape[0]  # record the first T expanded vertices, in order (T = 1 and unused: off)
         N = H * W
         ti.loop_config(serialize=True)
         for i in range(N):
@@ -99,10 +89,7 @@ def search_kernel(cfg: GridConfig):
             size = heap_pop(wf, wp, K, size)
             if closed[v] != 0:
                 continue
-            closed[v] = ti.u8(1)
-            if expanded < T:
-                trace[expanded] = v
-            expanded += 1
+            expanded = close(closed, trace, v, expanded)
             if v == goal:
                 found = 1
                 break

@@ -37,6 +37,16 @@ def octile(r: ti.i32, c: ti.i32, gr: ti.i32, gc: ti.i32) -> ti.f64:
 
 
 @ti.func
+def close(closed: ti.template(), trace: ti.template(), v: ti.i32, expanded: ti.i64) -> ti.i64:
+    """Close ``v`` (the ``expanded``-th expansion), record it in ``trace`` while there is room;
+    return the new count of expansions."""
+    closed[v] = ti.u8(1)
+    if expanded < trace.shape[0]:
+        trace[expanded] = v
+    return expanded + 1
+
+
+@ti.func
 def write_path(wi: ti.template(), goal: ti.i32, W: ti.i32, P: ti.i32) -> ti.i32:
     """Follow the parents ``wi[:N]`` from ``goal`` and write (row, col) pairs from ``wi[P]`` on,
     goal first; return the number of cells."""

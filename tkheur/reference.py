@@ -28,6 +28,27 @@ def _successors(free, v, corner_cutting):
             yield (v[0] + dr, v[1] + dc), cost
 
 
+def _close(closed: set, v, expanded: int, goal, max_expansions):
+    """Close ``v``: (expansions so far, "found" at the goal, "capped" at ``max_expansions``, else None)."""
+    closed.add(v)
+    expanded += 1
+    if v == tuple(goal):
+        return expanded, "found"
+    if max_expansions is not None and expanded >= max_expansions:
+        return expanded, "capped"
+    return expanded, None
+
+
+def _improving(free, v, g: dict, h, reopen: bool, closed: set, corner_cutting: bool):
+    """(u, new g, h(u)) for each successor of ``v`` whose cost-so-far improves, with a finite h,
+    and (without ``reopen``) not closed: the vertices Algorithm 1 pushes."""
+    for u, cost in _successors(free, v, corner_cutting):
+        ng = g[v] + cost
+        hu = float(h[u])
+        if ng < g.get(u, math.inf) and hu < 1e30 and (reopen or u not in closed):
+            yield u, ng, hu
+
+
 def _walk_back(parent, start, goal, expanded, pushes) -> SearchResult:
     """The found path from the parents, start first, as a SearchResult."""
     path = [tuple(goal)]
@@ -50,20 +71,12 @@ def search(free, start, goal, mode: str, h, reopen=True, corner_cutting=True, ma
         _, _, v = heapq.heappop(heap)
         if v in closed:
             continue
-        closed.add(v)
-        expanded += 1
-        if v == tuple(goal):
-            found = True
+        expanded, stop = _close(closed, v, expanded, goal, max_expansions)
+        if stop is not None:
+            found = stop == "found"
             break
-        if max_expansions is not None and expanded >= max_expansions:
-            break
-        for u, cost in _successors(free, v, corner_cutting):
-            ng = g[v] + cost
-            hu = float(h[u])
-            if not ng < g.get(u, math.inf) or not hu < 1e30 or (not reopen and u in closed):
-                continue
-            g[u] = ng
-            parent[u] = v
+        for u, ng, hu in _improving(free, v, g, h, reopen, closed, corner_cutting):
+            g[u], parent[u] = ng, v
             key = {"dijkstra": ng, "astar": ng + hu, "greedy": hu}[mode]
             heapq.heappush(heap, (key, pushes, u))
             pushes += 1
@@ -117,22 +130,13 @@ def focal_search(free, start, goal, h, w, reopen=True, corner_cutting=True, max_
                 break
         if v is None:
             break
-        closed.add(v)
         reopened.discard(v)
-        expanded += 1
-        if v == goal:
-            found = True
+        expanded, stop = _close(closed, v, expanded, goal, max_expansions)
+        if stop is not None:
+            found = stop == "found"
             break
-        if max_expansions is not None and expanded >= max_expansions:
-            break
-        for u, cost in _successors(free, v, corner_cutting):
-            ng = g[v] + cost
-            hu = float(h[u])
-            if not ng < g.get(u, math.inf) or not hu < 1e30 or (not reopen and u in closed):
-                continue
-            g[u] = ng
-            parent[u] = v
-            latest[u] = pushes
+        for u, ng, hu in _improving(free, v, g, h, reopen, closed, corner_cutting):
+            g[u], parent[u], latest[u] = ng, v, pushes
             f = ng + octile(u)
             heapq.heappush(open_f, (f, pushes, u))
             if u in closed or u in reopened:
@@ -192,25 +196,31 @@ def obstacle_distance(free) -> np.ndarray:
     return distance_transform_edt(np.asarray(free, bool))
 
 
+def _td_start(h, free, goal):
+    """The TD sweeps' starting field: ``h`` as float64, inf on blocked cells, 0 at a free goal."""
+    cur = np.array(h, np.float64)
+    cur[~free] = np.inf
+    cur[goal] = 0.0 if free[goal] else np.inf
+    return cur
+
+
+def _bellman(free, cur, r, c, corner_cutting) -> float:
+    """Eq. 5 at cell (r, c): the min over valid successors of edge cost + ``cur`` (inf with none)."""
+    return min((cost + cur[u] for u, cost in _successors(free, (r, c), corner_cutting)), default=np.inf)
+
+
 def td_sweep(h, free, goal, steps, corner_cutting=True) -> np.ndarray:
     """numpy loop version of ``tkheur.fields.td_sweep`` for one map."""
     free = np.asarray(free, bool)
     H, W = free.shape
-    cur = np.array(h, np.float64)
-    cur[~free] = np.inf
-    cur[goal] = 0.0 if free[goal] else np.inf
+    cur = _td_start(h, free, goal)
     for _ in range(steps):
         nxt = np.full((H, W), np.inf)
         for r in range(H):
             for c in range(W):
                 if not free[r, c]:
                     continue
-                if (r, c) == tuple(goal):
-                    nxt[r, c] = 0.0
-                    continue
-                for (dr, dc), cost in zip(OFFSETS, COSTS):
-                    if _valid(free, r, c, dr, dc, corner_cutting):
-                        nxt[r, c] = min(nxt[r, c], cost + cur[r + dr, c + dc])
+                nxt[r, c] = 0.0 if (r, c) == tuple(goal) else _bellman(free, cur, r, c, corner_cutting)
         cur = nxt
     return cur
 
@@ -220,15 +230,12 @@ def td_gauss_seidel(h, free, goal, passes, corner_cutting=True) -> np.ndarray:
     raster order p % 4 (rows down/up, columns right/left)."""
     free = np.asarray(free, bool)
     H, W = free.shape
-    cur = np.array(h, np.float64)
-    cur[~free] = np.inf
-    cur[goal] = 0.0 if free[goal] else np.inf
+    cur = _td_start(h, free, goal)
     for p in range(passes):
         rows = range(H) if p % 4 < 2 else range(H - 1, -1, -1)
         for r in rows:
             for c in (range(W) if p % 2 == 0 else range(W - 1, -1, -1)):
                 if not free[r, c] or (r, c) == tuple(goal):
                     continue
-                cur[r, c] = min((cost + cur[r + dr, c + dc] for (dr, dc), cost in zip(OFFSETS, COSTS)
-                                 if _valid(free, r, c, dr, dc, corner_cutting)), default=np.inf)
+                cur[r, c] = _bellman(free, cur, r, c, corner_cutting)
     return cur
