@@ -194,17 +194,17 @@ def test_viewer_check_bad_input(tmp_path):
 def test_recording_setup_leaves_the_parsed_arguments_alone(tmp_path, monkeypatch):
     import argparse
 
-    from tkheur import recording
+    from tkheur import cli
 
     monkeypatch.delenv("RERUN", raising=False)
     parser = argparse.ArgumentParser()
-    recording.add_args(parser)
+    cli.add_args(parser)
     args = parser.parse_args([])
-    rec = recording.setup(args, "tkheur_test", default_save=tmp_path / "x.rrd")
+    rec = cli.setup(args, "tkheur_test", default_save=tmp_path / "x.rrd")
     try:
         assert rec.save == str(tmp_path / "x.rrd") and not getattr(args, "save", None)
     finally:
-        recording.teardown(rec)
+        cli.teardown(rec)
     assert (tmp_path / "x.rrd").exists()
 
 

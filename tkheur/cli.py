@@ -1,7 +1,10 @@
-"""Helpers shared by the entry points: one-line errors, cell parsing."""
+"""Helpers shared by the entry points: one-line errors, cell parsing, and rerun's command-line
+flags (a recording is started from them here; ``tkheur.recording`` logs to it)."""
+import argparse
 import os
 import sys
 from pathlib import Path
+from typing import NamedTuple, Optional
 
 
 class UsageError(ValueError):
@@ -51,3 +54,54 @@ def run_cli(main, prog: str, argv=None) -> int:
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
+
+
+def add_args(parser: argparse.ArgumentParser) -> None:
+    """rerun's own flags (--headless, --connect, --serve, --save, ...)."""
+    import rerun as rr
+
+    rr.script_add_args(parser)
+
+
+def wants_recording(args) -> bool:
+    """True if the user passed one of rerun's output flags."""
+    return bool(getattr(args, "save", None) or getattr(args, "connect", False) or getattr(args, "serve", False)
+                or getattr(args, "stdout", False) or getattr(args, "headless", False))
+
+
+class Recording(NamedTuple):
+    """A started recording: the ``rerun`` module to log with, and the rerun options it runs under."""
+
+    rr: object
+    options: argparse.Namespace
+
+    @property
+    def save(self):
+        """The file it is saved to, or None."""
+        return getattr(self.options, "save", None)
+
+
+def setup(args, application_id: str, default_save=None, blueprint=None) -> Optional[Recording]:
+    """Start the recording for the rerun flags in ``args`` (read, never changed); with none of them,
+    save to ``default_save`` if given. Returns a :class:`Recording`, or None when recording is off
+    (``RERUN=off``, or no flag and no default)."""
+    import rerun as rr
+
+    if os.environ.get("RERUN", "").lower() in ("off", "0", "false", "no"):
+        return None
+    options = argparse.Namespace(**vars(args))  # a copy: the caller's arguments stay as parsed
+    if not wants_recording(options):
+        if default_save is None:
+            return None
+        options.save = str(default_save)
+    rr.script_setup(options, application_id, default_blueprint=blueprint)
+    from tkheur.recording import log_annotation
+
+    log_annotation(rr)
+    return Recording(rr, options)
+
+
+def teardown(recording: Optional[Recording]) -> None:
+    """Flush and close a recording from :func:`setup` (None: nothing to do)."""
+    if recording is not None:
+        recording.rr.script_teardown(recording.options)

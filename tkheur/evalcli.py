@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 import tkheur
-from tkheur import recording, runtime
+from tkheur import cli, recording, runtime
 from tkheur.cli import UsageError, absolute, parse_cell, parse_list
 from tkheur.evaluation import DEFAULT_METHODS, METHODS, evaluate_maps, format_table, format_timing, summarize
 from tkheur.generators import generate_maps
@@ -57,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--notes", metavar="FILE", help="Markdown appended to the report as its discussion")
     p.add_argument("--train-csv", action="append", default=[], metavar="[LABEL=]PATH",
                    help="extra training metrics.csv files for the report's learning curves (the models' own are found)")
-    recording.add_args(p)
+    cli.add_args(p)
     return p
 
 
@@ -164,10 +164,10 @@ def main(argv=None) -> int:
             files[env] = dataset_files(root, env, args.split)[: args.limit]
     shape = None  # the views frame on the map size; read only when something is recorded
     n_maps = sum(len(files[e]) for e in envs) if root is not None else n_gen * len(envs)
-    if recording.wants_recording(args):
+    if cli.wants_recording(args):
         first = files[envs[0]][0] if root is not None and files.get(envs[0]) else None
         shape = load_map(first).shape if first is not None else generate_maps(envs[0], 1, seed=args.seed)[0].shape
-    rec = recording.setup(args, "tkheur_eval", blueprint=recording.eval_blueprint(shape, n_maps))
+    rec = cli.setup(args, "tkheur_eval", blueprint=recording.eval_blueprint(shape, n_maps))
     rr = rec.rr if rec is not None else None
     counter = {"map": 0, "search_step": 0}
 
@@ -210,7 +210,7 @@ def main(argv=None) -> int:
     protocol = protocol_of(args, start, goal, root, arch, torch_dev, backend, time.perf_counter() - t0, models)
     results = {"protocol": protocol, "results": summary, "maps": [r._asdict() for r in rows]}
     atomic_write_json(out, results)
-    recording.teardown(rec)
+    cli.teardown(rec)
     print_summary(summary, methods, learned, out)
     if args.report:
         from tkheur.report import write_report

@@ -9,8 +9,7 @@ y = row. Timelines: ``step`` (training), ``map`` (eval, one per evaluated map), 
 
 Nothing here draws inside an algorithm: callers pass arrays that the pipeline already produced.
 """
-import argparse
-from typing import NamedTuple, Optional
+from typing import Optional
 
 import numpy as np
 
@@ -37,57 +36,6 @@ METHOD_COLORS = {
     "learned-focal": (160, 100, 0),  # dark orange: focal search led by the learned heuristic
     "target": (110, 110, 110),
 }
-
-
-def add_args(parser: argparse.ArgumentParser) -> None:
-    """rerun's own flags (--headless, --connect, --serve, --save, ...)."""
-    import rerun as rr
-
-    rr.script_add_args(parser)
-
-
-def wants_recording(args) -> bool:
-    """True if the user passed one of rerun's output flags."""
-    return bool(getattr(args, "save", None) or getattr(args, "connect", False) or getattr(args, "serve", False)
-                or getattr(args, "stdout", False) or getattr(args, "headless", False))
-
-
-class Recording(NamedTuple):
-    """A started recording: the ``rerun`` module to log with, and the rerun options it runs under."""
-
-    rr: object
-    options: argparse.Namespace
-
-    @property
-    def save(self):
-        """The file it is saved to, or None."""
-        return getattr(self.options, "save", None)
-
-
-def setup(args, application_id: str, default_save=None, blueprint=None) -> Optional[Recording]:
-    """Start the recording for the rerun flags in ``args`` (read, never changed); with none of them,
-    save to ``default_save`` if given. Returns a :class:`Recording`, or None when recording is off
-    (``RERUN=off``, or no flag and no default)."""
-    import os
-
-    import rerun as rr
-
-    if os.environ.get("RERUN", "").lower() in ("off", "0", "false", "no"):
-        return None
-    options = argparse.Namespace(**vars(args))  # a copy: the caller's arguments stay as parsed
-    if not wants_recording(options):
-        if default_save is None:
-            return None
-        options.save = str(default_save)
-    rr.script_setup(options, application_id, default_blueprint=blueprint)
-    log_annotation(rr)
-    return Recording(rr, options)
-
-
-def teardown(recording: Optional[Recording]) -> None:
-    """Flush and close a recording from :func:`setup` (None: nothing to do)."""
-    if recording is not None:
-        recording.rr.script_teardown(recording.options)
 
 
 def _bounds(shape):

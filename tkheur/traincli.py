@@ -4,7 +4,7 @@ import sys
 from dataclasses import asdict, fields
 from pathlib import Path
 
-from tkheur import distributed, recording, runtime
+from tkheur import cli, distributed, recording, runtime
 from tkheur.checkpoint import load_checkpoint
 from tkheur.cli import UsageError, absolute
 from tkheur.io import check_writable
@@ -32,7 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--extend-schedule", choices=EXTEND, default=None,
                    help="with --resume and a --steps past the schedule's end: hold (keep its last lr) or restart "
                         "(a new --lr-schedule segment from the peak lr, a warm restart)")
-    recording.add_args(p)
+    cli.add_args(p)
     return p
 
 
@@ -114,7 +114,7 @@ def main(argv=None) -> int:
         say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
         trainer = Trainer(cfg, say=say, world=world)
         if world.is_writer:  # after the data: the views frame on the map size
-            rec = recording.setup(args, "tkheur_train", default_save=Path(cfg.out) / "train.rrd",
+            rec = cli.setup(args, "tkheur_train", default_save=Path(cfg.out) / "train.rrd",
                                   blueprint=recording.train_blueprint(trainer.shape))
             trainer.rr = rec.rr if rec is not None else None
             if rec is not None and rec.save:
@@ -126,5 +126,5 @@ def main(argv=None) -> int:
             raise UsageError(f"--stop-at: {args.stop_at} is not after the run's step {trainer.step}")
         return trainer.run(stop_at=args.stop_at)
     finally:
-        recording.teardown(rec)
+        cli.teardown(rec)
         distributed.shutdown(world)
