@@ -175,7 +175,7 @@ def test_viewer_check_takes_a_screenshot(tmp_path, tiny_model):
     """The repeatable viewer check, where Chromium and the websocket client are installed."""
     import shutil
 
-    from eval.viewer_check import BROWSERS
+    from tkheur.viewercli import BROWSERS
 
     pytest.importorskip("websocket")
     if not any(shutil.which(b) for b in BROWSERS):
