@@ -64,3 +64,31 @@ def test_bench_sizes_cli_writes_the_table_and_the_plot(tmp_path):
     for bad in ("4", "a,b"):
         p = run("--sizes", bad, "--model", str(ck))
         assert p.returncode == 2 and "--sizes" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_scale_benchmark_runs_every_stage_and_its_figures_agree(tmp_path):
+    """``python -m eval.scale`` on a small map: every stage reports; the optimal planners' costs agree
+    with each other and with scipy's Dijkstra on the same generated map; the walled-off goal is found
+    by none."""
+    import re
+
+    import numpy as np
+
+    from tkheur import reference as ref
+    from tkheur.generators import generate_map
+
+    env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
+    p = subprocess.run([sys.executable, "-m", "eval.scale", "--size", "48"], cwd=tmp_path, env=env, capture_output=True,
+                       text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    lines = {ln.split()[0]: ln for ln in p.stdout.splitlines() if ln and ln.split()[0] in (
+        "features", "cost_to_go", "cnn", "optimal-greedy", "euclid-astar", "octile-astar", "dijkstra", "learned-greedy", "unreachable")}
+    assert len(lines) == 9, p.stdout
+    free = generate_map("forest", np.random.default_rng(0), 48)
+    free[0, 0] = free[47, 47] = True
+    want = ref.cost_to_go(free, (47, 47))[0, 0]
+    for name in ("optimal-greedy", "euclid-astar", "octile-astar", "dijkstra"):
+        cost = float(re.search(r"'cost': ([0-9.]+)", lines[name]).group(1))
+        assert cost == pytest.approx(want, abs=0.01), (name, cost, want)
+    assert "True" not in lines["unreachable"].split("{", 1)[1]
+    assert re.search(r"whole pipeline in one process: [0-9.]+ s, peak RSS", p.stdout)
