@@ -509,3 +509,21 @@ def test_best_checkpoint_holds_the_lowest_validation_search_cost(tmp_path, monke
     p = run_module("train", ["--out", str(tmp_path / "run"), "--resume", "--steps", "8", "--extend-schedule", "hold"], tmp_path)
     assert p.returncode == 0, p.stderr  # resumes from model.pt; the best so far carries over
     assert load_checkpoint(tmp_path / "run" / "model.pt")["best"]["val_search_cost"] <= min(costs)
+
+
+def test_a_resume_with_a_larger_monitoring_set_is_in_the_card_command(tmp_path):
+    """--val-maps on --resume: the new set validates from there on, best.pt restarts on it, and the
+    command chain gives each sitting the set it ran with."""
+    from tkheur.zoo import train_command
+
+    out = tmp_path / "r"
+    p = run_module("train", ["--out", str(out), "--env", "forest", *TINY, "--steps", "4", "--stop-at", "2"], tmp_path)
+    assert p.returncode == 0, p.stderr
+    p = run_module("train", ["--out", str(out), "--resume", "--val-maps", "3"], tmp_path)
+    assert p.returncode == 0, p.stderr
+    ck = load_checkpoint(out / "model.pt")
+    assert ck["config"]["val_maps"] == 3 and ck["sessions"][1]["val_maps"] == 3 and ck["sessions"][1]["val_maps_before"] == 2
+    assert ck["best"]["step"] > 2  # the best of the new set only
+    cmd = train_command(ck["config"], ck["sessions"])
+    first, second = cmd.split(" && ")
+    assert "--val-maps 2" in first and "--val-maps 3" in second and "--resume" in second

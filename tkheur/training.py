@@ -166,6 +166,8 @@ class Trainer:
         session = self._session(self.step, self.cfg.steps)
         if self.cfg.steps > planned[-1]["to"]:
             session["extend"] = extend
+        if old.val_maps != self.cfg.val_maps:  # a new monitoring set from here on (the card's --val-maps)
+            session["val_maps"], session["val_maps_before"] = self.cfg.val_maps, old.val_maps
         before = ckpt.get("sessions") or [{"from": 0, "to": int(ckpt["config"]["steps"])}]
         self.sessions = [dict(x) for x in before] + [session]
         if self.world.distributed:  # fresh per-rank streams from (seed, rank, step), whatever the old world size

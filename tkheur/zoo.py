@@ -65,7 +65,9 @@ def train_command(config: dict, sessions=None) -> str:
     """The ``python -m train`` command line that reproduces ``config`` (non-default flags only).
 
     With ``sessions`` (a checkpoint's list of ``{"from", "to"}`` steps, one per invocation), a run
-    that was resumed reads as its first command followed by its ``--resume`` commands.
+    that was resumed reads as its first command followed by its ``--resume`` commands. A resume that
+    changed the monitoring set records ``val_maps`` (and the earlier ``val_maps_before``): the first
+    command gets the value it ran with, and that resume its ``--val-maps``.
     """
     from tkheur.training import TrainConfig
 
@@ -73,6 +75,9 @@ def train_command(config: dict, sessions=None) -> str:
     first = dict(config)
     if sessions and len(sessions) > 1:
         first["steps"] = sessions[0]["to"]
+        changed = [x for x in sessions[1:] if "val_maps_before" in x]
+        if changed:
+            first["val_maps"] = changed[0]["val_maps_before"]
     first_stop = f" --stop-at {sessions[0]['stopped']}" if sessions and sessions[0].get("stopped") is not None else ""
     args = ["python", "-m", "train"]
     for f in fields(TrainConfig):
@@ -87,6 +92,7 @@ def train_command(config: dict, sessions=None) -> str:
     for prev, s in zip(sessions or [], (sessions or [])[1:]):
         more = f" --steps {s['to']}" if s["to"] != prev["to"] else ""
         more += f" --extend-schedule {s['extend']}" if s.get("extend") else ""
+        more += f" --val-maps {s['val_maps']}" if "val_maps_before" in s else ""
         more += f" --stop-at {s['stopped']}" if s.get("stopped") is not None else ""
         cmds.append(f"python -m train --resume{more} --out {shlex.quote(str(config.get('out')))}")
     return " && ".join(cmds)
