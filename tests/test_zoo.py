@@ -160,3 +160,24 @@ def test_learned_greedy_takes_the_best_shipped_model_of_its_env(tmp_path):
     for target in ("bd", "sparse-td"):
         (root / f"forest-{target}.json").write_text(json.dumps({"eval": {"learned_search_cost": 900.0}}))
     assert best_shipped(root, "forest") == zoo.shipped_path(root, "forest", "sparse")  # a tie goes to sparse
+
+
+def test_glance_table_takes_each_envs_best_shipped_model(tmp_path):
+    """Hand-made figures: the table's row of an env is its lowest-search-cost model, with the ratio
+    computed from those figures and the paper's Table 2 ratio beside it."""
+    import json
+
+    from tkheur.zoo import glance_table
+
+    def ship_fake(name, step, learned, optimal=250.0, euclid=9000.0):
+        (tmp_path / f"{name}.pt").write_bytes(b"")
+        ev = {"learned_search_cost": learned, "optimal_search_cost": optimal, "euclid_search_cost": euclid}
+        (tmp_path / f"{name}.json").write_text(json.dumps({"name": name, "step": step, "eval": ev}))
+
+    ship_fake("forest-sparse", 500, 400.0)
+    ship_fake("forest-bd", 900, 300.0)
+    rows = [ln for ln in glance_table(tmp_path).splitlines() if ln.startswith("| forest |")]
+    assert len(rows) == 1
+    cells = [c.strip() for c in rows[0].strip("|").split("|")]
+    assert cells[3] == "**300**" and cells[4] == f"{300 / 250:.2f}x" and cells[5] == f"{308 / 252:.2f}x"
+    assert "forest-bd" in cells[6] and "(900)" in cells[6]

@@ -12,13 +12,21 @@ from tkheur.zoo import MODELS_ENV, models_dir, ship
 def main(argv=None) -> int:
     """``python -m train.ship RUN [RUN ...]``: ship training runs into the models folder."""
     p = argparse.ArgumentParser(prog="python -m train.ship", description="Export trained runs as shipped models with cards.")
-    p.add_argument("runs", nargs="+", help="run folders of python -m train (with model.pt), or checkpoint files")
+    p.add_argument("runs", nargs="*", help="run folders of python -m train (with model.pt), or checkpoint files")
     p.add_argument("--models-dir", help=f"destination (default: ${MODELS_ENV} or models/ of this checkout)")
     p.add_argument("--data-dir", help="dataset folder (default: $TKHEUR_DATA); its validation split is evaluated")
     p.add_argument("--limit", type=int, help="only the first N validation maps (the card says so)")
     p.add_argument("--raw-bn", action="store_true", help="ship the EMA weights with the raw model's BatchNorm statistics "
                    "(measures --ema-bn copy against recompute on one run; use another --models-dir)")
+    p.add_argument("--glance", action="store_true", help="only print the README's results table from the shipped models' figures")
     args = p.parse_args(argv)
+    if args.glance:
+        from tkheur.zoo import glance_table
+
+        print(glance_table(models_dir(args.models_dir)))
+        return 0
+    if not args.runs:
+        raise UsageError("runs: give at least one run folder or checkpoint to ship (or --glance)")
     if args.limit is not None and args.limit < 1:
         raise UsageError(f"--limit: must be >= 1, got {args.limit}")
     for r in args.runs:

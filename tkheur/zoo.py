@@ -392,6 +392,29 @@ def best_shipped(root, env: str) -> Optional[Path]:
     return None if best is None else best[1]
 
 
+def glance_table(root) -> str:
+    """The README's "Results at a glance": per env, its best shipped model's figures on the whole
+    validation split (from the ``.json`` files ``python -m train.ship`` wrote) beside the paper's
+    Learned (Sparse) ratio."""
+    from tkheur.evaluation import paper_tables
+
+    paper = paper_tables()
+    lines = ["| env | optimal-greedy | euclid-greedy | **learned-greedy (ours)** | ours / optimal | paper's Learned(Sparse) / optimal "
+             "| model (steps) |", "|---|---|---|---|---|---|---|"]
+    for env in ENVS:
+        path = best_shipped(root, env)
+        if path is None:
+            continue
+        fig = json.loads(path.with_suffix(".json").read_text())
+        e = fig["eval"]
+        ps, po = paper.get((env, "learned_sparse_greedy"), (math.nan,))[0], paper.get((env, "optimal_greedy"), (math.nan,))[0]
+        pr = "-" if math.isnan(ps) or math.isnan(po) else f"{ps / po:.2f}x"
+        lines.append(f"| {env} | {e['optimal_search_cost']:,.0f} | {e['euclid_search_cost']:,.0f} | **{e['learned_search_cost']:,.0f}** "
+                     f"| {e['learned_search_cost'] / e['optimal_search_cost']:.2f}x | {pr} "
+                     f"| [{fig['name']}](models/{fig['name']}.md) ({fig['step']}) |")
+    return "\n".join(lines)
+
+
 def load_shipped(root, envs, providers_needed, device="cpu", backend=None) -> Dict[str, Dict[str, object]]:
     """{env: {provider name: LearnedHeuristic}} of the shipped models that exist, for the asked providers."""
     from tkheur.learned import LearnedHeuristic
