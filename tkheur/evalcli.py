@@ -1,6 +1,5 @@
 """The ``python -m eval`` command (the module ``eval/__main__.py`` is a thin wrapper over this)."""
 import argparse
-import json
 import math
 import platform
 import sys

@@ -9,7 +9,6 @@ y = row. Timelines: ``step`` (training), ``map`` (eval, one per evaluated map), 
 
 Nothing here draws inside an algorithm: callers pass arrays that the pipeline already produced.
 """
-from typing import Optional
 
 import numpy as np
 

@@ -9,7 +9,6 @@ import io
 import math
 import platform
 import shlex
-import sys
 from pathlib import Path
 
 from typing import Optional

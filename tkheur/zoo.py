@@ -17,7 +17,6 @@ from pathlib import Path
 from typing import Dict, NamedTuple, Optional
 
 import numpy as np
-import torch
 
 from tkheur.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from tkheur.cli import absolute
