@@ -235,3 +235,22 @@ def test_map_axis_spans_every_recorded_map_and_at_least_twenty():
         assert ax.view_range.as_arrow_array().to_pylist() == [{"start": 0, "end": end}]
     assert map_axis(None) is None
     eval_blueprint((201, 201), 3)  # builds
+
+
+def test_robust_table_ratios_from_hand_made_rows():
+    """The repaired-heuristics table: mean cost over mean optimal cost, the worst map's ratio, and
+    the mean path ratio, from hand-made rows (a failed search left out)."""
+    from tkheur.report import format_robust
+
+    def row(m, method, expanded, path, opt, found=True):
+        return dict(env="forest", map=m, method=method, expanded=expanded, path_quality=path, optimal_cost=opt, solvable=True, found=found)
+
+    maps = [row("a", "optimal-greedy", 100, 10.0, 10.0), row("a", "learned-focal", 150, 10.5, 10.0),
+            row("b", "optimal-greedy", 300, 20.0, 20.0), row("b", "learned-focal", 300, 20.0, 20.0),
+            row("c", "optimal-greedy", 50, 5.0, 5.0), row("c", "learned-focal", 9999, math.inf, 5.0, found=False)]
+    text = format_robust({"maps": maps, "protocol": {"focal_w": 1.1}})
+    line = next(ln for ln in text.splitlines() if "learned-focal" in ln)
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    assert cells[1] == "learned-focal (w=1.1)" and cells[2] == "2"
+    assert cells[3] == f"{450 / 400:.2f}x" and cells[4] == "1.50x" and cells[5] == f"{(1.05 + 1.0) / 2:.3f}x"
+    assert format_robust({"maps": [row("a", "optimal-greedy", 1, 1.0, 1.0)]}) == ""

@@ -315,6 +315,33 @@ def format_spread(results: dict) -> str:
     return "\n".join(lines)
 
 
+ROBUST_METHODS = ("learned-td-greedy", "euclid-td-greedy", "learned-focal", "learned-wastar")
+
+
+def format_robust(results: dict) -> str:
+    """Per env and repaired-heuristic method: mean search cost / optimal-greedy's, the worst map's
+    ratio, and mean path / optimal, over the maps both solved ("" when no such method ran)."""
+    by = {}
+    for r in results["maps"]:
+        by.setdefault((r["env"], r["map"]), {})[r["method"]] = r
+    methods = [m for m in ROBUST_METHODS if any(r["method"] == m for r in results["maps"])]
+    if not methods:
+        return ""
+    proto = results.get("protocol", {})
+    lines = ["| env | method | maps | search cost / optimal-greedy (mean) | worst map | path / optimal (mean) |", "|---|---|---|---|---|---|"]
+    for env in [e for e in PAPER_ENV_ORDER if any(k[0] == e for k in by)]:
+        for m in methods:
+            rs = [v for (e, _), v in by.items() if e == env and m in v and "optimal-greedy" in v and v[m]["solvable"] and v[m]["found"]]
+            if not rs:
+                continue
+            cost = np.array([v[m]["expanded"] for v in rs], float)
+            opt = np.array([max(v["optimal-greedy"]["expanded"], 1) for v in rs], float)
+            path = np.array([v[m]["path_quality"] / v[m]["optimal_cost"] for v in rs])
+            lines.append(f"| {ENV_TITLES.get(env, env)} | {m}{_setting(m, proto)} | {len(rs)} | {cost.mean() / opt.mean():.2f}x "
+                         f"| {(cost / opt).max():.2f}x | {path.mean():.3f}x |")
+    return "\n".join(lines)
+
+
 def format_models(models: dict) -> str:
     """The checkpoints behind the learned columns (paths relative to the working folder when inside it)."""
     lines = ["| env | model | target | steps |", "|---|---|---|---|"]
@@ -405,6 +432,10 @@ def write_report(target, results: dict, learned: dict, extra_csvs, argv, extreme
         "",
         format_spread(results),
         "",
+        *(["## Repaired heuristics: TD refinement, focal search, weighted A*", "",
+            "Not the paper's method: the CNN's heuristic refined by TD sweeps before Algorithm 1, or searched with a bound "
+            "(docs/planning.md). Ratios to optimal-greedy on the same maps.", "", format_robust(results), ""]
+          if format_robust(results) else []),
         "## Timing (medians per map, this machine)",
         "",
         "features and CNN: the learned heuristic's cost before the search; search: the search itself. "
