@@ -49,6 +49,12 @@ MUTANTS = (
     Mutant("mazes start and goal swapped", "tkheur/evaluation.py", "return (H - 1, 0), (0, W - 1)", "return (0, W - 1), (H - 1, 0)", EVAL),
     Mutant("focal search without its bound", "kernels/focal.py", "if closed[top] == 2:", "if closed[top] == 3:", SEARCH),
     Mutant("Gauss-Seidel in one order only", "kernels/costtogo.py", "down = (p % 4) < 2", "down = True", SEARCH),
+    Mutant("EMA weights swapped", "tkheur/ema.py", "e.mul_(d).add_(p.detach(), alpha=1 - d)", "e.mul_(1 - d).add_(p.detach(), alpha=d)", LEARN),
+    Mutant("cosine schedule without its floor", "tkheur/trainconfig.py", "(0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * t)))",
+           "(0.5 * (1 + math.cos(math.pi * t)))", LEARN),
+    Mutant("goal residual dropped", "tkheur/model.py", "y = y + self.cfg.goal_residual * x[:, 2].float()", "y = y + 0 * x[:, 2].float()", LEARN),
+    Mutant("search kernels cut corners always", "kernels/searchparts.py", "if ti.static(not corner_cutting and dr != 0 and dc != 0):",
+           "if ti.static(False):", SEARCH),
 )
 
 
