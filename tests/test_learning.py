@@ -411,7 +411,13 @@ def test_cnn_backends_agree_with_eager(tmp_path, monkeypatch):
     goals = [(200, 200), (150, 20)]
     eager = LearnedHeuristic(tmp_path / "run" / "model.pt", backend="eager")
     want = [eager(f, (0, 0), g)[0] for f, g in zip(free, goals)]
+    import importlib.util
+
     for b in BACKENDS:
+        if b == "onnx" and importlib.util.find_spec("onnxruntime") is None:  # the optional extra
+            with pytest.raises(ValueError, match="onnx needs onnxruntime"):
+                LearnedHeuristic(tmp_path / "run" / "model.pt", backend=b)
+            continue
         h = LearnedHeuristic(tmp_path / "run" / "model.pt", backend=b)
         got, timing = h.batch(np.stack(free), goals)  # batched: both maps in one call
         assert timing.cnn_ms > 0

@@ -101,6 +101,22 @@ class MapRow(NamedTuple):
     refine_ms: float = math.nan
 
 
+def warm_up_kernels(corner_cutting: bool = True) -> None:
+    """Run every kernel an evaluation times once, on a tiny map, so that Taichi's compilation (or its
+    offline cache's load) and first-launch set-up never count in a map's timings."""
+    from tkheur.features import canvas_shape, center_offset, features
+
+    free = np.ones((8, 8), bool)
+    s, g = (0, 0), (7, 7)
+    ctg = cost_to_go_batch(free[None], np.array([g]), corner_cutting)[0].astype(np.float64)
+    canvas = canvas_shape(free.shape)
+    features(free[None], np.array([g]), np.array([center_offset(free.shape, canvas)]), canvas)
+    for mode in ("greedy", "focal"):
+        run_search(free, s, g, PLANNERS[mode], ctg, corner_cutting=corner_cutting)
+    for kind in ("jacobi", "gauss-seidel"):
+        refine_heuristic(ctg, free, g, 1, corner_cutting, kind)
+
+
 def evaluate_maps(
     env: str,
     maps: Sequence[np.ndarray],
@@ -131,6 +147,7 @@ def evaluate_maps(
     ``focal_w`` the bound of the focal ones (path cost at most ``focal_w`` x optimal).
     """
     providers = providers or {}
+    warm_up_kernels(corner_cutting)  # compilation and first launches stay out of every timing
     rows: List[MapRow] = []
     prog = Progress(len(maps), env, enabled=progress)
     for index, (free, name) in enumerate(zip(maps, names)):

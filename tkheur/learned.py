@@ -5,6 +5,8 @@ baseline; ``bf16`` runs it under bfloat16 autocast (AMX / AVX512-BF16 on this CP
 CUDA); ``compile`` and ``compile-bf16`` are the same through ``torch.compile`` (inductor). Inductor's
 ``freezing`` (BatchNorm folded, weights as constants) is not used: on torch 2.13 it returned
 heuristics off by up to 108 cells for a shipped model, while plain compile matches eager to 1e-6.
+``onnx`` exports the model to ONNX (in memory, height and width dynamic) and runs it with ONNX
+Runtime's CPU provider, float32; it needs the optional ``onnx`` extra (``pip install -e .[onnx]``).
 Every backend warms up on a new input shape before it is timed: compilation and first-call set-up
 never count as inference.
 """
@@ -26,7 +28,7 @@ class Timing(NamedTuple):
     cnn_ms: float
 
 
-BACKENDS = ("eager", "bf16", "compile", "compile-bf16")
+BACKENDS = ("eager", "bf16", "compile", "compile-bf16", "onnx")
 DEFAULT_BACKEND = "compile"
 """The fastest backend whose learned-greedy search cost stays within 1% of eager's
 (``python -m eval.bench --backends``; docs/planning.md, "Inference backends"): on 30 forest validation maps,
@@ -38,6 +40,8 @@ def make_forward(model: torch.nn.Module, backend: str, device: torch.device):
     """``f(x (B, 3, S_r, S_c)) -> (B, S_r, S_c)`` float32 for ``backend`` (see :data:`BACKENDS`)."""
     if backend not in BACKENDS:
         raise ValueError(f"--cnn-backend: unknown backend {backend!r}; choose from {', '.join(BACKENDS)}")
+    if backend == "onnx":
+        return _onnx_forward(model, device)
     bf16 = backend.endswith("bf16")
     net = model
     if backend.startswith("compile"):
@@ -46,6 +50,34 @@ def make_forward(model: torch.nn.Module, backend: str, device: torch.device):
     def forward(x):
         with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=bf16):
             return net(x).float()
+
+    return forward
+
+
+def _onnx_forward(model: torch.nn.Module, device: torch.device):
+    """The ``onnx`` backend: the model exported to ONNX in memory and run by ONNX Runtime (CPU)."""
+    import io
+
+    try:
+        import onnxruntime as ort
+    except ImportError:
+        raise ValueError("--cnn-backend: onnx needs onnxruntime; pip install -e .[onnx]") from None
+    if device.type != "cpu":
+        raise ValueError("--cnn-backend: onnx runs on the CPU; use --device cpu")
+    buf = io.BytesIO()
+    x = torch.zeros(1, 3, 224, 224)
+    model.eval()
+    with torch.inference_mode():
+        torch.onnx.export(model, (x,), buf, input_names=["x"], output_names=["y"], dynamo=False, opset_version=17,
+                          dynamic_axes={"x": {0: "B", 2: "H", 3: "W"}, "y": {0: "B", 1: "H", 2: "W"}})
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = torch.get_num_threads()
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    sess = ort.InferenceSession(buf.getvalue(), opts, providers=["CPUExecutionProvider"])
+
+    def forward(x):
+        y = sess.run(None, {"x": np.ascontiguousarray(x.detach().cpu().float().numpy())})[0]
+        return torch.from_numpy(y)
 
     return forward
 
