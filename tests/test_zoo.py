@@ -181,3 +181,47 @@ def test_glance_table_takes_each_envs_best_shipped_model(tmp_path):
     cells = [c.strip() for c in rows[0].strip("|").split("|")]
     assert cells[3] == "**300**" and cells[4] == f"{300 / 250:.2f}x" and cells[5] == f"{308 / 252:.2f}x"
     assert "forest-bd" in cells[6] and "(900)" in cells[6]
+
+
+def test_ship_a_multi_environment_model_per_environment(tmp_path, data_dir):
+    """A model trained on forest and mazes ships as forest+mazes-<target> with figures per env: each
+    env's optimal-greedy figure is greedy search on that env's BD field (tkheur.plan here) under
+    its own query, the totals cover both, and eval's shipped lookup serves both envs with it."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    import numpy as np
+
+    import tkheur
+    from tkheur.evaluation import default_query
+    from tkheur.maps import dataset_files, load_map
+
+    env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
+    env["RERUN"] = "off"
+    p = subprocess.run([sys.executable, "-m", "train", "--env", "forest,mazes", "--steps", "2", "--batch-size", "2", "--val-maps", "2",
+                        "--eval-every", "2", "--generated-maps", "6", "--device", "cpu", "--out", str(tmp_path / "run")],
+                       cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    out = tmp_path / "models"
+    env["TKHEUR_DATA"] = str(data_dir)
+    p = subprocess.run([sys.executable, "-m", "train.ship", str(tmp_path / "run"), "--models-dir", str(out), "--limit", "2"],
+                       cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    fig = json.loads((out / "forest+mazes-bd.json").read_text())
+    assert fig["envs"] == ["forest", "mazes"] and fig["eval"]["n_maps"] == 4
+    for e in ("forest", "mazes"):
+        costs = []
+        for f in dataset_files(data_dir, e, "validation")[:2]:
+            free = load_map(f)
+            s, g = default_query(e, free.shape)
+            costs.append(tkheur.plan(free, s, g, "greedy", "optimal").expanded)
+        assert fig["eval_by_env"][e]["optimal_search_cost"] == pytest.approx(np.mean(costs))
+    card = (out / "forest+mazes-bd.md").read_text()
+    assert "| forest | 2 |" in card and "| mazes | 2 |" in card
+    assert not (out / "gate.json").exists()  # the gate holds per-env models only
+    from tkheur import zoo
+
+    served = zoo.load_shipped(out, ["forest", "mazes"], ["learned-bd"])
+    assert set(served) == {"forest", "mazes"} and served["forest"]["learned-bd"] is served["mazes"]["learned-bd"]

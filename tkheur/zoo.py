@@ -22,7 +22,7 @@ from tkheur.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from tkheur.cli import absolute
 from tkheur.evaluation import METHODS, Method, evaluate_maps, summarize
 from tkheur.io import atomic_write_json, atomic_write_text
-from tkheur.maps import ENVS, data_dir, dataset_files, load_map
+from tkheur.maps import ENVS, data_dir, dataset_files, load_map, parse_envs
 from tkheur.report import _fmt as _f  # the report's number format
 from tkheur.runtime import machine_info
 
@@ -153,32 +153,35 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
         save_checkpoint(src, ckpt)
     cfg = ckpt["config"]
     env, target = cfg["env"], cfg["target"]
-    name = f"{env}-{target}"
+    envs = parse_envs(env)
+    name = multi_env_name(envs, target) if len(envs) > 1 else f"{env}-{target}"
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
     dataset = data_dir(data)
     if dataset is None:
         raise ValueError("--data-dir: shipping evaluates on the real validation split; pass --data-dir or set $TKHEUR_DATA")
-    files = dataset_files(dataset, env, "validation")[:limit]
-    maps = [load_map(f) for f in files]
-    names = [f.name for f in files]
+    files = {e: dataset_files(dataset, e, "validation")[:limit] for e in envs}
+    n_maps = sum(len(f) for f in files.values())
 
-    dst = shipped_path(root, env, target)
+    dst = root / f"{name}.pt"
     tmp16 = root / f".{name}.fp16.pt"
     save_checkpoint(tmp16, export(ckpt, fp16=True))
     try:
         h32 = LearnedHeuristic(src, backend="eager")  # the weights' own figures: float32 torch for both
         h16 = LearnedHeuristic(tmp16, backend="eager")
         methods = [METHODS["optimal-greedy"], METHODS["euclid-greedy"], Method("fp32", "greedy", "fp32"), Method("fp16", "greedy", "fp16")]
-        say(f"ship {name}: evaluating float32 and float16 weights on {len(maps)} validation maps")
-        rows = evaluate_maps(env, maps, names, methods, providers={"fp32": h32, "fp16": h16}, progress=False)
+        say(f"ship {name}: evaluating float32 and float16 weights on {n_maps} validation maps")
+        rows = []
+        for e in envs:  # a multi-environment model: each env's validation split, under its own query
+            rows += evaluate_maps(e, [load_map(f) for f in files[e]], [f.name for f in files[e]], methods,
+                                  providers={"fp32": h32, "fp16": h16}, progress=False)
     except BaseException:
         tmp16.unlink(missing_ok=True)
         raise
     finally:
         if raw_bn:
             src.unlink(missing_ok=True)
-    summary = summarize(rows)
+    summary = summarize([r._replace(env=name) for r in rows])  # over every map (of every env)
     c32, c16 = _mean(summary, "fp32", "search_cost_mean"), _mean(summary, "fp16", "search_cost_mean")
     fp16 = c16 <= c32 * (1 + FP16_TOLERANCE)
     if fp16:
@@ -188,9 +191,30 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
         save_checkpoint(dst, export(ckpt, fp16=False))
     shipped = "fp16" if fp16 else "fp32"
 
-    def first(method, n=GATE_MAPS):
-        vals = [r.expanded for r in rows if r.method == method and r.solvable and r.found][:n]
-        return float(np.mean(vals)) if vals else math.nan
+    def eval_figures(rs) -> dict:
+        """The ``eval`` figures of rows ``rs`` (one env's, or every env's)."""
+        sm = summarize([r._replace(env=name) for r in rs])
+
+        def first(method, n=GATE_MAPS):
+            vals = [r.expanded for r in rs if r.method == method and r.solvable and r.found][:n]
+            return float(np.mean(vals)) if vals else math.nan
+
+        return {
+            "split": "validation", "n_maps": sum(1 for r in rs if r.method == "optimal-greedy"),
+            "n_solvable": int(next(x["n_solvable"] for x in sm if x["method"] == "optimal-greedy")),
+            "learned_search_cost": _mean(sm, shipped, "search_cost_mean"),
+            "learned_path_quality": _mean(sm, shipped, "path_quality_mean"),
+            "learned_solved": _mean(sm, shipped, "n_solved"),
+            "fp32_search_cost": _mean(sm, "fp32", "search_cost_mean"), "fp16_search_cost": _mean(sm, "fp16", "search_cost_mean"),
+            "fp32_path_quality": _mean(sm, "fp32", "path_quality_mean"), "fp16_path_quality": _mean(sm, "fp16", "path_quality_mean"),
+            "optimal_search_cost": _mean(sm, "optimal-greedy", "search_cost_mean"),
+            "optimal_path_quality": _mean(sm, "optimal-greedy", "path_quality_mean"),
+            "euclid_search_cost": _mean(sm, "euclid-greedy", "search_cost_mean"),
+            "euclid_path_quality": _mean(sm, "euclid-greedy", "path_quality_mean"),
+            "cnn_ms_median": _mean(sm, shipped, "cnn_ms_median"),
+            "first_maps": GATE_MAPS, "first_learned": first(shipped), "first_euclid": first("euclid-greedy"),
+            "first_optimal": first("optimal-greedy"),
+        }
 
     mcsv = (run if run.is_dir() else run.parent) / "metrics.csv"  # beside model.pt
     metrics = _read_metrics(mcsv)
@@ -207,29 +231,15 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
             "val_search_cost_monitor": float(last.get("val_search_cost", math.nan)), "val_maps_monitor": int(cfg.get("val_maps", 0)),
             "machine": ckpt.get("machine"),
         },
-        "eval": {
-            "split": "validation", "n_maps": len(maps),
-            "n_solvable": int(next(s["n_solvable"] for s in summary if s["method"] == "optimal-greedy")),
-            "learned_search_cost": _mean(summary, shipped, "search_cost_mean"),
-            "learned_path_quality": _mean(summary, shipped, "path_quality_mean"),
-            "learned_solved": _mean(summary, shipped, "n_solved"),
-            "fp32_search_cost": c32, "fp16_search_cost": c16,
-            "fp32_path_quality": _mean(summary, "fp32", "path_quality_mean"), "fp16_path_quality": _mean(summary, "fp16", "path_quality_mean"),
-            "optimal_search_cost": _mean(summary, "optimal-greedy", "search_cost_mean"),
-            "optimal_path_quality": _mean(summary, "optimal-greedy", "path_quality_mean"),
-            "euclid_search_cost": _mean(summary, "euclid-greedy", "search_cost_mean"),
-            "euclid_path_quality": _mean(summary, "euclid-greedy", "path_quality_mean"),
-            "cnn_ms_median": _mean(summary, shipped, "cnn_ms_median"),
-            "first_maps": GATE_MAPS, "first_learned": first(shipped), "first_euclid": first("euclid-greedy"),
-            "first_optimal": first("optimal-greedy"),
-        },
+        "eval": eval_figures(rows),
+        **({"envs": envs, "eval_by_env": {e: eval_figures([r for r in rows if r.env == e]) for e in envs}} if len(envs) > 1 else {}),
     }
     atomic_write_json(root / f"{name}.json", figures)
     if mcsv.exists():  # the learning curve travels with the weights (the report draws it)
         atomic_write_text(root / f"{name}.csv", mcsv.read_text())
     card = root / f"{name}.md"
     atomic_write_text(card, model_card(figures))
-    if target == "sparse":
+    if target == "sparse" and len(envs) == 1:  # the gate holds per-env models
         update_gate(root, figures)
     write_index(root)
     say(f"ship {name}: {figures['dtype']} weights {dst} ({figures['weights_bytes'] / 1024:.0f} KiB), card {card}")
@@ -352,14 +362,31 @@ def model_card(fig: dict) -> str:
         f"Regenerate this card: `python -m train.ship {fig.get('run', 'runs/' + fig['name'])}` (evaluates the run's checkpoint again).",
         "",
     ]
+    if fig.get("eval_by_env"):  # a multi-environment model: every env it serves, beside the paper's ratio
+        lines[lines.index(f"## Evaluation: validation split, {e['n_maps']} maps ({e['n_solvable']} solvable)")] = (
+            f"## Evaluation: validation split of {len(fig['envs'])} environments, {e['n_maps']} maps ({e['n_solvable']} solvable)")
+        lines += ["## Per environment", "",
+                  f"`python -m eval --model models/{fig['name']}.pt` serves each of these envs with this one model.", "",
+                  "| env | maps | learned-greedy | optimal-greedy | / optimal | path / optimal | the paper's Learned "
+                  f"({fig['target']}) / optimal |", "|---|---|---|---|---|---|---|"]
+        for env, x in fig["eval_by_env"].items():
+            pc = paper.get((env, col), (math.nan,))[0]
+            po = paper.get((env, "optimal_greedy"), (math.nan,))[0]
+            pq = x["learned_path_quality"] / x["optimal_path_quality"] if x["learned_path_quality"] and x["optimal_path_quality"] else None
+            lines.append(f"| {env} | {x['n_maps']} | {_f(x['learned_search_cost'], 1)} | {_f(x['optimal_search_cost'], 1)} "
+                         f"| {ratio(x['learned_search_cost'], x['optimal_search_cost'])} | {_f(pq, 3)}x | {ratio(pc, po)} |")
+        lines.append("")
     return "\n".join(lines)
+
+
+def multi_env_name(envs, target: str) -> str:
+    """The shipped name of a model of several envs: ``all-<target>`` for all 8, else ``a+b-<target>``."""
+    return f"{'all' if sorted(envs) == sorted(ENVS) else '+'.join(envs)}-{target}"
 
 
 def multi_env_models(root, target: str):
     """[(path, envs)] of the shipped multi-environment models of ``target`` in ``root``, by name
     (``all-<target>.pt`` or ``<env>+<env>...-<target>.pt``), sorted."""
-    from tkheur.maps import parse_envs
-
     out = []
     for p in sorted(Path(root).glob(f"*-{target}.pt")):
         prefix = p.name[: -len(f"-{target}.pt")]
