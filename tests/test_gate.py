@@ -85,7 +85,7 @@ ALTERNATING_GAPS_BAR = 1.5  # not in the paper; the bar issue 10 set for it
 
 def paper_ratio(env: str) -> float:
     """The paper's Table 2 ratio of Learned (Sparse) search cost to optimal-greedy's for ``env``."""
-    from tkheur.evaluation import paper_tables
+    from tkheur.tables import paper_tables
 
     t = paper_tables()
     if (env, "learned_sparse_greedy") not in t:

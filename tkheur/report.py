@@ -15,7 +15,8 @@ from typing import Optional
 
 import numpy as np
 
-from tkheur.evaluation import METHODS, format_timing, paper_tables
+from tkheur.evaluation import METHODS
+from tkheur.tables import fmt_grouped, format_timing, paper_tables
 from tkheur.io import atomic_write_bytes, atomic_write_text
 from tkheur.runtime import describe_machine, machine_info
 
@@ -27,8 +28,7 @@ ENV_TITLES = {
 PAPER_ENV_ORDER = ["shifting_gaps", "bugtrap_forest", "forest", "gaps_and_forest", "single_bugtrap", "mazes", "multiple_bugtraps", "alternating_gaps"]
 
 
-def _fmt(x, nd=0):
-    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:,.{nd}f}"
+_fmt = fmt_grouped  # the report's number format (tkheur.tables)
 
 
 def _ratio(x, base):

@@ -23,7 +23,7 @@ from tkheur.cli import absolute
 from tkheur.evaluation import METHODS, Method, evaluate_maps, summarize
 from tkheur.io import atomic_write_json, atomic_write_text
 from tkheur.maps import ENVS, data_dir, dataset_files, load_map, parse_envs
-from tkheur.report import _fmt as _f  # the report's number format
+from tkheur.tables import fmt_grouped as _f  # the report's number format
 from tkheur.runtime import machine_info
 
 MODELS_ENV = "TKHEUR_MODELS"
@@ -309,7 +309,7 @@ def write_index(root: Path) -> Path:
 
 def model_card(fig: dict) -> str:
     """The Markdown model card of one shipped model, from its figures."""
-    from tkheur.evaluation import paper_tables
+    from tkheur.tables import paper_tables
     from tkheur.progress import format_seconds
     from tkheur.runtime import describe_machine
 
@@ -422,7 +422,7 @@ def glance_table(root) -> str:
     """The README's "Results at a glance": per env, its best shipped model's figures on the whole
     validation split (from the ``.json`` files ``python -m train.ship`` wrote) beside the paper's
     Learned (Sparse) ratio."""
-    from tkheur.evaluation import paper_tables
+    from tkheur.tables import paper_tables
 
     paper = paper_tables()
     lines = ["| env | optimal-greedy | euclid-greedy | **learned-greedy (ours)** | ours / optimal | paper's Learned(Sparse) / optimal "
