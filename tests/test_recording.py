@@ -254,3 +254,14 @@ def test_robust_table_ratios_from_hand_made_rows():
     assert cells[1] == "learned-focal (w=1.1)" and cells[2] == "2"
     assert cells[3] == f"{450 / 400:.2f}x" and cells[4] == "1.50x" and cells[5] == f"{(1.05 + 1.0) / 2:.3f}x"
     assert format_robust({"maps": [row("a", "optimal-greedy", 1, 1.0, 1.0)]}) == ""
+
+
+def test_settings_label_only_the_repaired_methods():
+    """The figure's and table's labels name TD sweeps for the refinement methods only, never for the
+    sparse-td training target."""
+    from tkheur.report import _setting
+
+    proto = {"td_sweeps": 100, "td_kind": "gauss-seidel", "focal_w": 1.1, "weight": 2.0}
+    assert _setting("learned-sparse-td-greedy", proto) == "" and _setting("learned-greedy", proto) == ""
+    assert _setting("euclid-td-greedy", proto) == " (K=100, gauss-seidel)"
+    assert _setting("learned-focal", proto) == " (w=1.1)" and _setting("learned-wastar", proto) == " (w=2.0)"

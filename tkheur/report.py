@@ -144,7 +144,7 @@ def fig_search_cost_per_map(results: dict, out: Path):
 
 def _setting(method: str, proto: dict) -> str:
     """The setting a method ran with, from the protocol (TD sweeps, focal bound, WA* weight)."""
-    if method.endswith("td-greedy"):
+    if method in ("learned-td-greedy", "euclid-td-greedy"):  # not learned-sparse-td-greedy: a training target
         return f" (K={proto.get('td_sweeps')}, {proto.get('td_kind', 'jacobi')})"
     if method == "learned-focal":
         return f" (w={proto.get('focal_w')})"
