@@ -191,9 +191,9 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
         save_checkpoint(dst, export(ckpt, fp16=False))
     shipped = "fp16" if fp16 else "fp32"
 
-    def eval_figures(rs) -> dict:
-        """The ``eval`` figures of rows ``rs`` (one env's, or every env's)."""
-        sm = summarize([r._replace(env=name) for r in rs])
+    def eval_figures(rs, sm=None) -> dict:
+        """The ``eval`` figures of rows ``rs`` (one env's, or every env's; ``sm`` their summary if known)."""
+        sm = sm if sm is not None else summarize([r._replace(env=name) for r in rs])
 
         def first(method, n=GATE_MAPS):
             vals = [r.expanded for r in rs if r.method == method and r.solvable and r.found][:n]
@@ -231,7 +231,7 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
             "val_search_cost_monitor": float(last.get("val_search_cost", math.nan)), "val_maps_monitor": int(cfg.get("val_maps", 0)),
             "machine": ckpt.get("machine"),
         },
-        "eval": eval_figures(rows),
+        "eval": eval_figures(rows, summary),  # the summary over every map, already made for the fp16 choice
         **({"envs": envs, "eval_by_env": {e: eval_figures([r for r in rows if r.env == e]) for e in envs}} if len(envs) > 1 else {}),
     }
     atomic_write_json(root / f"{name}.json", figures)
