@@ -11,7 +11,7 @@ import torch
 import tkheur
 from tkheur import reference as ref
 from tkheur.checkpoint import load_checkpoint
-from tkheur.features import DIST_SCALE, GOAL_SCALE, canvas_shape, center_offset, crop, features
+from tkheur.features import DIST_SCALE, GOAL_SCALE, canvas_shape, center_offset, crop, features, random_offsets
 from tkheur.generators import generate_maps
 from tkheur.model import HeuristicNet, ModelConfig, count_parameters
 from tkheur.targets import bd_targets, path_cost_to_go, sparse_targets, td_targets
@@ -43,6 +43,29 @@ def test_goal_residual_adds_the_goal_channel():
     b.load_state_dict(a.state_dict())
     x = torch.rand(1, 3, 64, 64)
     torch.testing.assert_close(b(x), a(x) + x[:, 2])
+
+
+def test_features_batch_matches_numpy(rng):
+    """The fused feature pass (one kernel for all three channels, parallel over chunks of rows and
+    columns) against numpy/scipy, map by map: batches of odd sizes, random offsets and goals, and a
+    map with no obstacle on a canvas of its own size (channel 1 is then 1 everywhere)."""
+    cases = [(3, 37, 53, 64, 0.3), (2, 201, 201, 224, 0.2), (1, 9, 70, 8, 0.5), (1, 24, 24, 24, 0.0)]
+    for B, H, W, minimum, density in cases:
+        free = rng.random((B, H, W)) >= density
+        canvas = canvas_shape((H, W), minimum)
+        off = random_offsets(rng, B, (H, W), canvas)
+        goals = np.stack([rng.integers(0, H, B), rng.integers(0, W, B)], 1)
+        x = features(free, goals, off, canvas)
+        assert x.shape == (B, 3) + canvas
+        rr, cc = np.indices(canvas)
+        for i in range(B):
+            placed = np.zeros(canvas, bool)
+            placed[off[i, 0] : off[i, 0] + H, off[i, 1] : off[i, 1] + W] = free[i]
+            np.testing.assert_array_equal(x[i, 0], (~placed).astype(np.float32))
+            d = ref.obstacle_distance(placed) if (~placed).any() else np.full(canvas, np.inf)
+            np.testing.assert_allclose(x[i, 1], np.minimum(d / DIST_SCALE, 1.0), atol=1e-6)
+            gr, gc = goals[i] + off[i]
+            np.testing.assert_allclose(x[i, 2], np.hypot(rr - gr, cc - gc) / GOAL_SCALE, rtol=1e-6, atol=1e-7)
 
 
 def test_features_channels(rng):

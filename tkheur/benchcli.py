@@ -4,7 +4,8 @@
 
 Reports medians over maps, and ratios measured in the same run:
 - ``tkheur.cost_to_go`` per map against scipy (graph build + ``dijkstra``), single and batched (32);
-- ``tkheur.obstacle_distance`` against ``scipy.ndimage.distance_transform_edt``;
+- ``tkheur.obstacle_distance`` against ``scipy.ndimage.distance_transform_edt``, and the CNN's whole
+  input (``tkheur.features.features``, eval's ``features_ms``) against that EDT alone;
 - ``plan(astar, octile)`` against ``pyastar2d.astar_path(allow_diagonal=True)`` on the same queries
   (skipped, and said so, when pyastar2d is not installed: ``pip install -e .[bench]``);
 - time per expanded vertex of the compiled search.
@@ -35,6 +36,7 @@ import numpy as np
 import tkheur
 from tkheur import reference as ref
 from tkheur.evaluation import default_query
+from tkheur.features import canvas_shape, center_offset, features
 from tkheur.fields import cost_to_go_batch
 from tkheur.generators import generate_maps
 from tkheur.maps import data_dir, load_dataset
@@ -123,6 +125,12 @@ def main(argv=None) -> int:
     theirs = [_time(lambda m=m: ref.obstacle_distance(m), args.repeats) for m in maps]
     ratios = [t / o for o, t in zip(ours, theirs)]
     print(f"obstacle distance (EDT) : ours {statistics.median(ours):7.2f} ms  scipy {statistics.median(theirs):7.2f} ms  ratio {statistics.median(ratios):5.2f}x  (target >= 1x)")
+    # the CNN's whole input (3 channels on the centred canvas, as eval's features_ms) against scipy's EDT alone
+    canvas = canvas_shape(maps[0].shape)
+    off = np.array([center_offset(maps[0].shape, canvas)])
+    feats = [_time(lambda m=m, q=q: features(m[None], np.array([q[1]]), off, canvas), args.repeats) for m, q in zip(maps, queries)]
+    ratios = [t / o for o, t in zip(feats, theirs)]
+    print(f"features (3 channels)   : ours {statistics.median(feats):7.2f} ms  scipy EDT alone {statistics.median(theirs):7.2f} ms  ratio {statistics.median(ratios):5.2f}x  (target >= 1x)")
 
     # the search: plan() end to end (heuristic map included), and the kernel alone per expansion
     t_plan, per_exp = [], {}

@@ -18,7 +18,7 @@ channel 2), so targets are about 0-4 on 201x201 maps.
 """
 import numpy as np
 
-from tkheur.fields import goal_distance, obstacle_distance
+from tkheur.fields import feature_channels
 
 DIST_SCALE = 32.0
 GOAL_SCALE = 100.0
@@ -54,12 +54,8 @@ def features(free_batch: np.ndarray, goals: np.ndarray, offsets: np.ndarray, can
     for i in range(B):
         r0, c0 = offsets[i]
         placed[i, r0 : r0 + H, c0 : c0 + W] = free_batch[i]
-    out = np.empty((B, 3, Sr, Sc), np.float32)
-    out[:, 0] = ~placed
-    d = obstacle_distance(placed)  # (B, Sr, Sc); padding is obstacle, so always finite
-    np.minimum(d / DIST_SCALE, 1.0, out=out[:, 1])
-    out[:, 2] = goal_distance((B, Sr, Sc), np.asarray(goals) + np.asarray(offsets)) / GOAL_SCALE
-    return out
+    # one fused pass (kernels.distance.features_kernels); the padding is obstacle
+    return feature_channels(placed, np.asarray(goals) + np.asarray(offsets), DIST_SCALE, GOAL_SCALE)
 
 
 def crop(canvas_images: np.ndarray, offsets: np.ndarray, shape) -> np.ndarray:

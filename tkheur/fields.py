@@ -7,7 +7,7 @@ import numpy as np
 
 from kernels.common import GridConfig
 from kernels.costtogo import sweep_kernel, td_gauss_seidel_kernel, td_step_kernel
-from kernels.distance import edt_kernels, goal_distance_kernel
+from kernels.distance import edt_kernels, features_kernels, goal_distance_kernel
 from tkheur import runtime
 from tkheur.validate import as_cell, as_free, as_free_batch
 
@@ -34,6 +34,30 @@ def obstacle_distance(free) -> np.ndarray:
     column_pass(_u8(fb), g)
     row_pass(g, v, z, out)
     return out[0] if single else out
+
+
+def feature_channels(free, goals, dist_scale: float, goal_scale: float) -> np.ndarray:
+    """The CNN's three feature channels of B maps in one pass, float32 (B, 3, H, W).
+
+    ``free`` bool (B, H, W), ``goals`` int (B, 2) (any cell, in or out of the map). Channel 0 is 1
+    on obstacles; channel 1 is ``min(obstacle_distance / dist_scale, 1)``; channel 2 is the
+    Euclidean distance to the goal / ``goal_scale``.
+    """
+    runtime.ensure_init()
+    fb = as_free_batch(free)
+    B, H, W = fb.shape
+    g = np.asarray(goals, np.int32).reshape(-1, 2)
+    if g.shape[0] != B:
+        raise ValueError(f"goals: expected {B} goals, got {g.shape[0]}")
+    sq = np.empty((B, H, W), np.float32)
+    v = np.empty((B, H, W), np.int32)
+    z = np.empty((B, H, W + 1), np.float64)
+    out = np.empty((B, 3, H, W), np.float32)
+    column_pass, feature_rows = features_kernels()
+    u8 = _u8(fb)
+    column_pass(u8, sq)
+    feature_rows(u8, np.ascontiguousarray(g), sq, v, z, float(dist_scale), float(goal_scale), out)
+    return out
 
 
 def goal_distance(shape, goals) -> np.ndarray:
