@@ -422,8 +422,9 @@ def test_bad_environment_lists(tmp_path, env, needle):
 
 
 def test_cnn_backends_agree_with_eager(tmp_path, monkeypatch):
-    """compile matches eager to float32 rounding; bf16 backends to bfloat16's (8 bits of mantissa:
-    about 0.4% of a value, and a heuristic here is at most a few hundred cells)."""
+    """compile and onnx match eager to float32 rounding; bf16 backends to bfloat16's (8 bits of
+    mantissa: about 0.4% of a value, and a heuristic here is at most a few hundred cells); onnx-int8
+    to a few percent of the heuristic's range on average (256 levels per activation)."""
     from tkheur.learned import BACKENDS, LearnedHeuristic
 
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
@@ -437,7 +438,7 @@ def test_cnn_backends_agree_with_eager(tmp_path, monkeypatch):
     import importlib.util
 
     for b in BACKENDS:
-        if b == "onnx" and importlib.util.find_spec("onnxruntime") is None:  # the optional extra
+        if b.startswith("onnx") and importlib.util.find_spec("onnxruntime") is None:  # the optional extra
             with pytest.raises(ValueError, match="onnx needs onnxruntime"):
                 LearnedHeuristic(tmp_path / "run" / "model.pt", backend=b)
             continue
@@ -445,6 +446,10 @@ def test_cnn_backends_agree_with_eager(tmp_path, monkeypatch):
         got, timing = h.batch(np.stack(free), goals)  # batched: both maps in one call
         assert timing.cnn_ms > 0
         for g_, w, f in zip(got, want, free):
+            if b == "onnx-int8":
+                span = float(w[f].max() - w[f].min())
+                assert np.isfinite(g_[f]).all() and float(np.abs(g_ - w)[f].mean()) <= 0.05 * span, (b, float(np.abs(g_ - w)[f].mean()), span)
+                continue
             tol = 1e-3 * (1 + np.abs(w)) if not b.endswith("bf16") else 0.01 * (1 + np.abs(w))
             assert (np.abs(g_ - w)[f] <= tol[f]).all(), (b, float(np.abs(g_ - w)[f].max()))
     with pytest.raises(ValueError, match="--cnn-backend"):

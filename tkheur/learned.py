@@ -7,6 +7,10 @@ CUDA); ``compile`` and ``compile-bf16`` are the same through ``torch.compile`` (
 heuristics off by up to 108 cells for a shipped model, while plain compile matches eager to 1e-6.
 ``onnx`` exports the model to ONNX (in memory, height and width dynamic) and runs it with ONNX
 Runtime's CPU provider, float32; it needs the optional ``onnx`` extra (``pip install -e .[onnx]``).
+``onnx-int8`` is the same model after ONNX Runtime's static int8 quantization (QDQ, per-channel
+weights, unsigned activations; the last convolution, which writes the heuristic, stays float32),
+calibrated on the features of ``INT8_CALIBRATION_MAPS`` seeded generated maps of the model's
+environment, so it needs no data. It is a measured candidate, not a recommendation (docs/planning.md).
 Every backend warms up on a new input shape before it is timed: compilation and first-call set-up
 never count as inference.
 """
@@ -28,7 +32,8 @@ class Timing(NamedTuple):
     cnn_ms: float
 
 
-BACKENDS = ("eager", "bf16", "compile", "compile-bf16", "onnx")
+BACKENDS = ("eager", "bf16", "compile", "compile-bf16", "onnx", "onnx-int8")
+INT8_CALIBRATION_MAPS = 16
 DEFAULT_BACKEND = "compile"
 """The fastest backend whose learned-greedy search cost stays within 1% of eager's
 (``python -m eval.bench --backends``; docs/planning.md, "Inference backends"): on 30 forest validation maps,
@@ -36,12 +41,15 @@ compile gave eager's search cost exactly at 1.16x its speed, while bf16 (1.39x) 
 (1.49x) moved it by +3.7% and +2.5%."""
 
 
-def make_forward(model: torch.nn.Module, backend: str, device: torch.device):
-    """``f(x (B, 3, S_r, S_c)) -> (B, S_r, S_c)`` float32 for ``backend`` (see :data:`BACKENDS`)."""
+def make_forward(model: torch.nn.Module, backend: str, device: torch.device, calibration=None):
+    """``f(x (B, 3, S_r, S_c)) -> (B, S_r, S_c)`` float32 for ``backend`` (see :data:`BACKENDS`).
+
+    ``calibration``: for ``onnx-int8``, a callable returning the float32 (1, 3, S_r, S_c) feature
+    images to calibrate the activation ranges on."""
     if backend not in BACKENDS:
         raise ValueError(f"--cnn-backend: unknown backend {backend!r}; choose from {', '.join(BACKENDS)}")
-    if backend == "onnx":
-        return _onnx_forward(model, device)
+    if backend.startswith("onnx"):
+        return _onnx_forward(model, device, calibration if backend == "onnx-int8" else None)
     bf16 = backend.endswith("bf16")
     net = model
     if backend.startswith("compile"):
@@ -54,8 +62,9 @@ def make_forward(model: torch.nn.Module, backend: str, device: torch.device):
     return forward
 
 
-def _onnx_forward(model: torch.nn.Module, device: torch.device):
-    """The ``onnx`` backend: the model exported to ONNX in memory and run by ONNX Runtime (CPU)."""
+def _onnx_forward(model: torch.nn.Module, device: torch.device, calibration=None):
+    """The ``onnx`` backend: the model exported to ONNX in memory and run by ONNX Runtime (CPU);
+    with ``calibration``, quantized to int8 first (``onnx-int8``)."""
     import io
 
     try:
@@ -70,16 +79,45 @@ def _onnx_forward(model: torch.nn.Module, device: torch.device):
     with torch.inference_mode():
         torch.onnx.export(model, (x,), buf, input_names=["x"], output_names=["y"], dynamo=False, opset_version=17,
                           dynamic_axes={"x": {0: "B", 2: "H", 3: "W"}, "y": {0: "B", 1: "H", 2: "W"}})
+    graph = buf.getvalue()
+    if calibration is not None:
+        graph = _quantize_int8(graph, calibration())
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = torch.get_num_threads()
     opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    sess = ort.InferenceSession(buf.getvalue(), opts, providers=["CPUExecutionProvider"])
+    sess = ort.InferenceSession(graph, opts, providers=["CPUExecutionProvider"])
 
     def forward(x):
         y = sess.run(None, {"x": np.ascontiguousarray(x.detach().cpu().float().numpy())})[0]
         return torch.from_numpy(y)
 
     return forward
+
+
+def _quantize_int8(graph: bytes, inputs: List[np.ndarray]) -> bytes:
+    """ONNX Runtime static int8 quantization of an exported model (see the module docstring)."""
+    import os
+    import tempfile
+
+    import onnx
+    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+
+    class Reader(CalibrationDataReader):
+        def __init__(self):
+            self.it = iter([{"x": np.ascontiguousarray(x, np.float32)} for x in inputs])
+
+        def get_next(self):
+            return next(self.it, None)
+
+    convs = [n.name for n in onnx.load_from_string(graph).graph.node if n.op_type in ("Conv", "ConvTranspose")]
+    with tempfile.TemporaryDirectory() as tmp:  # quantize_static reads and writes files
+        src, dst = os.path.join(tmp, "fp32.onnx"), os.path.join(tmp, "int8.onnx")
+        with open(src, "wb") as f:
+            f.write(graph)
+        quantize_static(src, dst, Reader(), quant_format=QuantFormat.QDQ, activation_type=QuantType.QUInt8,
+                        weight_type=QuantType.QInt8, per_channel=True, nodes_to_exclude=convs[-1:])
+        with open(dst, "rb") as f:
+            return f.read()
 
 
 class LearnedHeuristic:
@@ -104,13 +142,27 @@ class LearnedHeuristic:
         self.canvas_min = int(self.config.get("canvas", 224))
         self.target = str(self.config.get("target", "sparse"))
         self.env = str(self.config.get("env", ""))
-        self.backend = backend
-        self._forward = make_forward(self.model, backend, self.device)
-        self._warm = set()  # input shapes already run once (compiled, caches set up)
         try:  # the environments it was trained on (several for a multi-environment model)
             self.envs = parse_envs(self.env)
         except ValueError:
             self.envs = []
+        self.backend = backend
+        self._forward = make_forward(self.model, backend, self.device, calibration=self._calibration_inputs)
+        self._warm = set()  # input shapes already run once (compiled, caches set up)
+
+    def _calibration_inputs(self) -> List[np.ndarray]:
+        """Feature images of ``INT8_CALIBRATION_MAPS`` seeded generated maps of the model's (first)
+        environment with the protocol's query: what ``onnx-int8`` calibrates on."""
+        from tkheur.evaluation import default_query
+        from tkheur.generators import generate_maps
+        from tkheur.maps import ENVS
+
+        env = self.envs[0] if self.envs else ENVS[0]
+        out = []
+        for m in generate_maps(env, INT8_CALIBRATION_MAPS, seed=1):
+            canvas = canvas_shape(m.shape, self.canvas_min)
+            out.append(features(m[None], np.array([default_query(env, m.shape)[1]]), np.array([center_offset(m.shape, canvas)]), canvas))
+        return out
 
     def warm_up(self, shape) -> None:
         """Run the CNN once on an input of ``shape`` (B, 3, S_r, S_c) unless done: compilation and
