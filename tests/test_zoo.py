@@ -112,6 +112,46 @@ def test_ship_writes_weights_card_figures_and_gate(tmp_path, data_dir):
     g = gate["envs"]["forest"]
     assert g["threshold"] == zoo.gate_threshold(fig["eval"]["first_learned"], fig["eval"]["first_euclid"])
     assert (tmp_path / "models" / "forest-sparse.csv").exists()
+    # --cnn-backend auto: compile-bf16 only within 1% of eager's search cost, measured here again
+    c = fig["cnn_backend"]
+    assert c["eager_search_cost"] == pytest.approx(e["learned_search_cost"])
+    from tkheur.evaluation import default_query
+    from tkheur.maps import dataset_files, load_map
+    from tkheur.planning import MODE_GREEDY, run_search
+
+    h = LearnedHeuristic(shipped.weights, backend="compile-bf16")
+    costs = []
+    for f in dataset_files(data_dir, "forest", "validation")[:3]:
+        m = load_map(f)
+        s, g = default_query("forest", m.shape)
+        res = run_search(m, s, g, MODE_GREEDY, h(m, s, g)[0])
+        if res.found:
+            costs.append(res.expanded)
+    assert c["bf16_search_cost"] == pytest.approx(float(np.mean(costs)))
+    assert c["backend"] == ("compile-bf16" if c["bf16_search_cost"] <= 1.01 * c["eager_search_cost"] else "compile")
+    assert LearnedHeuristic(shipped.weights).backend == c["backend"] and "--cnn-backend auto" in card
+
+
+def test_auto_backend_reads_the_shipped_choice(tmp_path):
+    """``auto`` (the default) runs a shipped model under the backend recorded when it shipped; a
+    training checkpoint, or a shipped model with no record, runs under compile; a named backend wins."""
+    save_checkpoint(tmp_path / "run.pt", _training_ckpt())
+    shipped = zoo.export(load_checkpoint(tmp_path / "run.pt"))
+    save_checkpoint(tmp_path / "plain.pt", shipped)
+    save_checkpoint(tmp_path / "bf16.pt", {**shipped, "shipped": {**shipped["shipped"], "cnn_backend": "bf16"}})
+    assert LearnedHeuristic(tmp_path / "run.pt").backend == "compile"
+    assert LearnedHeuristic(tmp_path / "plain.pt").backend == "compile"
+    assert LearnedHeuristic(tmp_path / "bf16.pt").backend == "bf16"
+    assert LearnedHeuristic(tmp_path / "bf16.pt", backend="eager").backend == "eager"
+    env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
+    for argv, needle in ((["--pick-backend", str(tmp_path / "run.pt")], "not a shipped model"),
+                         (["--pick-backend", str(tmp_path / "bf16.pt")], "not a shipped model")):
+        p = subprocess.run([sys.executable, "-m", "train.ship", *argv], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+        assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr
+    (tmp_path / "bf16.json").write_text("{}")
+    p = subprocess.run([sys.executable, "-m", "train.ship", "--pick-backend", str(tmp_path / "bf16.pt")], cwd=tmp_path, env=env,
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2 and "--data-dir" in p.stderr and "Traceback" not in p.stderr
 
 
 @pytest.mark.parametrize("args,needle", [

@@ -44,8 +44,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "config (or every env when it is the only one given)")
     p.add_argument("--models-dir", help="shipped models used when no --model is given (default: $TKHEUR_MODELS or models/)")
     p.add_argument("--cnn-backend", default=None, metavar="NAME",
-                   help="how the CNN runs: eager (float32 torch, the baseline), bf16, compile or compile-bf16 "
-                        "(default: compile, the fastest within 1%% of eager's search cost; docs/planning.md)")
+                   help="how the CNN runs: auto (default: each shipped model's recorded choice, the fastest within 1%% of "
+                        "eager's search cost on validation, else compile), eager (float32 torch, the baseline), bf16, compile, "
+                        "compile-bf16, onnx or onnx-int8 (docs/planning.md)")
     p.add_argument("--device", default="cpu", help="the CNN's device: auto, cpu or cuda (default cpu); Taichi runs on the CPU")
     p.add_argument("--out", default="results.json", help="where to write results (default results.json)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -146,11 +147,11 @@ def main(argv=None) -> int:
     torch_dev = str(torch_device(args.device))  # raises the one-line --device error
     arch = runtime.init("cpu")  # the search and the BD sweeps are serial per map: the CPU is their device
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
-    from tkheur.learned import BACKENDS, DEFAULT_BACKEND
+    from tkheur.learned import AUTO, BACKENDS, DEFAULT_BACKEND
 
     backend = args.cnn_backend or DEFAULT_BACKEND
-    if backend not in BACKENDS:
-        raise UsageError(f"--cnn-backend: unknown backend {backend!r}; choose from {', '.join(BACKENDS)}")
+    if backend not in BACKENDS + (AUTO,):
+        raise UsageError(f"--cnn-backend: unknown backend {backend!r}; choose from {AUTO}, {', '.join(BACKENDS)}")
     models, env_providers, learned = resolve_models(args, envs, methods, torch_dev, backend, say)
     n_gen = args.generated if args.limit is None else min(args.limit, args.generated)
     if root is None:
@@ -246,7 +247,8 @@ def protocol_of(args, start, goal, root, arch, torch_dev, backend, wall_s, model
         python=platform.python_version(),
         machine=platform.machine(),
         wall_s=round(wall_s, 2),
-        models={env: [{"path": h.path, "target": h.target, "step": h.step, "trained_env": h.env} for h in hs] for env, hs in models.items()},
+        models={env: [{"path": h.path, "target": h.target, "step": h.step, "trained_env": h.env, "cnn_backend": h.backend} for h in hs]
+                for env, hs in models.items()},
     )
 
 

@@ -34,11 +34,26 @@ class Timing(NamedTuple):
 
 BACKENDS = ("eager", "bf16", "compile", "compile-bf16", "onnx", "onnx-int8")
 INT8_CALIBRATION_MAPS = 16
-DEFAULT_BACKEND = "compile"
-"""The fastest backend whose learned-greedy search cost stays within 1% of eager's
-(``python -m eval.bench --backends``; docs/planning.md, "Inference backends"): on 30 forest validation maps,
-compile gave eager's search cost exactly at 1.16x its speed, while bf16 (1.39x) and compile-bf16
-(1.49x) moved it by +3.7% and +2.5%."""
+AUTO = "auto"
+DEFAULT_BACKEND = AUTO
+"""``auto``: the backend recorded in a shipped model (``shipped.cnn_backend``, chosen when it
+shipped), else ``AUTO_FALLBACK``. Shipping picks the fastest backend whose learned-greedy search
+cost on the validation split stays within ``BACKEND_TOLERANCE`` of eager's: ``compile-bf16`` when
+it does, else ``compile`` (exact). The choice is per model: bfloat16 moved one 500-step model's
+search cost by +2.5% and a later one by -0.5% (docs/planning.md, "Inference backends")."""
+AUTO_FALLBACK = "compile"
+"""Where a checkpoint records no choice (a training run's model.pt): compile, which gives eager's
+search cost exactly."""
+BACKEND_TOLERANCE = 0.01
+"""A faster backend is chosen only while its mean search cost is at most this much above eager's."""
+
+
+def resolve_backend(backend: str, ckpt: dict) -> str:
+    """The concrete backend for ``backend`` (``auto`` reads the checkpoint's shipped choice)."""
+    if backend != AUTO:
+        return backend
+    choice = (ckpt.get("shipped") or {}).get("cnn_backend")
+    return choice if choice in BACKENDS else AUTO_FALLBACK
 
 
 def make_forward(model: torch.nn.Module, backend: str, device: torch.device, calibration=None):
@@ -47,7 +62,7 @@ def make_forward(model: torch.nn.Module, backend: str, device: torch.device, cal
     ``calibration``: for ``onnx-int8``, a callable returning the float32 (1, 3, S_r, S_c) feature
     images to calibrate the activation ranges on."""
     if backend not in BACKENDS:
-        raise ValueError(f"--cnn-backend: unknown backend {backend!r}; choose from {', '.join(BACKENDS)}")
+        raise ValueError(f"--cnn-backend: unknown backend {backend!r}; choose from {AUTO}, {', '.join(BACKENDS)}")
     if backend.startswith("onnx"):
         return _onnx_forward(model, device, calibration if backend == "onnx-int8" else None)
     bf16 = backend.endswith("bf16")
@@ -146,8 +161,8 @@ class LearnedHeuristic:
             self.envs = parse_envs(self.env)
         except ValueError:
             self.envs = []
-        self.backend = backend
-        self._forward = make_forward(self.model, backend, self.device, calibration=self._calibration_inputs)
+        self.backend = resolve_backend(backend, ckpt)  # concrete: auto resolved
+        self._forward = make_forward(self.model, self.backend, self.device, calibration=self._calibration_inputs)
         self._warm = set()  # input shapes already run once (compiled, caches set up)
 
     def _calibration_inputs(self) -> List[np.ndarray]:

@@ -344,12 +344,12 @@ def format_robust(results: dict) -> str:
 
 def format_models(models: dict) -> str:
     """The checkpoints behind the learned columns (paths relative to the working folder when inside it)."""
-    lines = ["| env | model | target | steps |", "|---|---|---|---|"]
+    lines = ["| env | model | target | steps | CNN backend |", "|---|---|---|---|---|"]
     for env, ms in models.items():
         for m in ms:
             p = Path(m["path"]).resolve()
             shown = p.relative_to(Path.cwd().resolve()) if Path.cwd().resolve() in p.parents else p
-            lines.append(f"| {env} | `{shown}` | {m['target']} | {m['step']} |")
+            lines.append(f"| {env} | `{shown}` | {m['target']} | {m['step']} | {m.get('cnn_backend', '-')} |")
     return "\n".join(lines)
 
 
@@ -439,7 +439,8 @@ def write_report(target, results: dict, learned: dict, extra_csvs, argv, extreme
         "## Timing (medians per map, this machine)",
         "",
         "features and CNN: the learned heuristic's cost before the search; search: the search itself. "
-        "Compare the learned rows' CNN + search with euclid-astar's search.",
+        "Compare the learned rows' CNN + search with euclid-astar's search. "
+        f"CNN backend: `--cnn-backend {proto.get('cnn_backend', 'auto')}` (each model's, in the Models table below).",
         "",
         format_timing(results["results"]),
         "",

@@ -19,6 +19,9 @@ def main(argv=None) -> int:
     p.add_argument("--raw-bn", action="store_true", help="ship the EMA weights with the raw model's BatchNorm statistics "
                    "(measures --ema-bn copy against recompute on one run; use another --models-dir)")
     p.add_argument("--glance", action="store_true", help="only print the README's results table from the shipped models' figures")
+    p.add_argument("--pick-backend", action="store_true", help="the given paths are shipped models (models/NAME.pt): measure "
+                   "compile-bf16 against eager on their validation split and record the --cnn-backend auto choice "
+                   "in each model, its figures and its card (shipping does this itself)")
     args = p.parse_args(argv)
     if args.glance:
         from tkheur.zoo import glance_table
@@ -29,6 +32,8 @@ def main(argv=None) -> int:
         raise UsageError("runs: give at least one run folder or checkpoint to ship (or --glance)")
     if args.limit is not None and args.limit < 1:
         raise UsageError(f"--limit: must be >= 1, got {args.limit}")
+    if args.pick_backend:
+        return _pick_backends(args)
     for r in args.runs:
         src = Path(r) / "model.pt" if Path(r).is_dir() else Path(r)
         if not src.exists():
@@ -44,4 +49,35 @@ def main(argv=None) -> int:
         print(f"{s.name}: search cost {e['learned_search_cost']:.1f} (optimal {e['optimal_search_cost']:.1f}, "
               f"euclid {e['euclid_search_cost']:.1f}), path {e['learned_path_quality']:.1f} "
               f"(optimal {e['optimal_path_quality']:.1f}), {s.figures['dtype']}")
+    return 0
+
+
+def _pick_backends(args) -> int:
+    """``--pick-backend MODEL ...``: record the auto backend of shipped models (``zoo.pick_backend``)."""
+    import json
+
+    from tkheur.checkpoint import load_checkpoint
+    from tkheur.io import atomic_write_json, atomic_write_text
+    from tkheur.maps import dataset_files, parse_envs
+    from tkheur.zoo import model_card, pick_backend
+
+    models = [Path(r) for r in args.runs]
+    for m in models:
+        if not m.is_file() or not m.with_suffix(".json").is_file():
+            raise UsageError(f"{m}: not a shipped model (expected the file and its {m.with_suffix('.json').name} beside it)")
+        if not load_checkpoint(m).get("shipped"):
+            raise UsageError(f"{m}: is a training checkpoint; --pick-backend takes shipped models (models/NAME.pt)")
+    dataset = data_dir(args.data_dir)
+    if dataset is None:
+        raise UsageError("--data-dir: --pick-backend evaluates on the real validation split; pass --data-dir or set $TKHEUR_DATA")
+    runtime.init("cpu")
+    say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
+    for m in models:
+        fig = json.loads(m.with_suffix(".json").read_text())
+        files = {e: dataset_files(dataset, e, "validation")[: args.limit] for e in parse_envs(fig["env"])}
+        choice = pick_backend(m, files, say=say)
+        fig["cnn_backend"] = choice._asdict()
+        atomic_write_json(m.with_suffix(".json"), fig)
+        atomic_write_text(m.with_suffix(".md"), model_card(fig))
+        print(f"{m.stem}: {choice.backend} (compile-bf16 search cost {choice.bf16_search_cost:.1f}, eager {choice.eager_search_cost:.1f})")
     return 0

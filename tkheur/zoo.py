@@ -134,6 +134,42 @@ def with_raw_batchnorm(ckpt: dict) -> dict:
     return {**ckpt, "model": model}
 
 
+class BackendChoice(NamedTuple):
+    """The CNN backend a shipped model runs under ``--cnn-backend auto``, and the evidence."""
+
+    backend: str
+    eager_search_cost: float
+    bf16_search_cost: float
+
+
+def pick_backend(model: Path, files: Dict[str, list], eager_cost: Optional[float] = None, say=print) -> BackendChoice:
+    """Measure the shipped ``model`` under ``compile-bf16`` on the validation maps ``files`` ({env:
+    [map files]}) against eager (``eager_cost``: its mean search cost there, if already known), and
+    record the fastest backend within ``BACKEND_TOLERANCE`` of eager in the model file
+    (``shipped.cnn_backend``): ``compile-bf16``, else ``compile``."""
+    from tkheur.learned import AUTO_FALLBACK, BACKEND_TOLERANCE, LearnedHeuristic
+
+    model = Path(model)
+    providers = {"bf16": LearnedHeuristic(model, backend="compile-bf16")}
+    methods = [Method("bf16", "greedy", "bf16")]
+    if eager_cost is None:
+        providers["eager"] = LearnedHeuristic(model, backend="eager")
+        methods.append(Method("eager", "greedy", "eager"))
+    say(f"backend {model.name}: compile-bf16 against eager on {sum(len(f) for f in files.values())} validation maps")
+    rows = []
+    for e, fs in files.items():
+        rows += evaluate_maps(e, [load_map(f) for f in fs], [f.name for f in fs], methods, providers=providers, progress=False)
+    sm = summarize([r._replace(env="all") for r in rows])
+    bf16 = _mean(sm, "bf16", "search_cost_mean")
+    eager = eager_cost if eager_cost is not None else _mean(sm, "eager", "search_cost_mean")
+    choice = "compile-bf16" if bf16 <= eager * (1 + BACKEND_TOLERANCE) else AUTO_FALLBACK
+    ckpt = load_checkpoint(model)
+    ckpt["shipped"] = {**(ckpt.get("shipped") or {}), "cnn_backend": choice,
+                       "backend_evidence": {"eager_search_cost": eager, "bf16_search_cost": bf16, "tolerance": BACKEND_TOLERANCE}}
+    save_checkpoint(model, ckpt)
+    return BackendChoice(choice, eager, bf16)
+
+
 def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int] = None, say=print, raw_bn: bool = False) -> Shipped:
     """Export ``run``/model.pt into ``root``, evaluate it on the validation split, write its card.
 
@@ -190,6 +226,7 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
         tmp16.unlink(missing_ok=True)
         save_checkpoint(dst, export(ckpt, fp16=False))
     shipped = "fp16" if fp16 else "fp32"
+    choice = pick_backend(dst, files, eager_cost=c16 if fp16 else c32, say=say)
 
     def eval_figures(rs, sm=None) -> dict:
         """The ``eval`` figures of rows ``rs`` (one env's, or every env's; ``sm`` their summary if known)."""
@@ -223,7 +260,7 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
     figures = {
         "name": name, "run": str(run), "env": env, "target": target, "step": int(ckpt["step"]), "dtype": "float16" if fp16 else "float32",
         "selected": "best.pt: the lowest monitoring search cost so far" if ckpt.get("eval_only") else "model.pt: the run's latest step",
-        "weights_bytes": dst.stat().st_size, "shipped_on": machine_info(),
+        "weights_bytes": dst.stat().st_size, "shipped_on": machine_info(), "cnn_backend": choice._asdict(),
         "train": {
             "command": train_command(cfg, ckpt.get("sessions")), "sessions": ckpt.get("sessions"),
             "schedule": ckpt.get("schedule"), "data": "the real train split ($TKHEUR_DATA)" if cfg.get("data_dir") is None else cfg["data_dir"],
@@ -244,6 +281,16 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
     write_index(root)
     say(f"ship {name}: {figures['dtype']} weights {dst} ({figures['weights_bytes'] / 1024:.0f} KiB), card {card}")
     return Shipped(name, dst, card, figures)
+
+
+def backend_line(c: dict) -> str:
+    """The card's line on the CNN backend that ``--cnn-backend auto`` uses for this model."""
+    from tkheur.learned import BACKEND_TOLERANCE
+
+    pct = 100 * (c["bf16_search_cost"] / c["eager_search_cost"] - 1) if c["eager_search_cost"] else math.nan
+    return (f"- CNN backend under `--cnn-backend auto`: **{c['backend']}**. compile-bf16's search cost is "
+            f"{_f(c['bf16_search_cost'], 1)} against eager's {_f(c['eager_search_cost'], 1)} ({pct:+.2f}%); it is chosen "
+            f"when within {100 * BACKEND_TOLERANCE:.0f}%, else compile (exact).")
 
 
 def _read_metrics(path: Path):
@@ -352,6 +399,7 @@ def model_card(fig: dict) -> str:
         f"float16: {_f(e['fp16_search_cost'], 1)}, path {_f(e['fp16_path_quality'], 1)}. "
         + (f"float16 ships (it ships when within {100 * FP16_TOLERANCE:.0f}% of float32's search cost)." if fig["dtype"] == "float16"
            else f"float32 ships: float16 raised the search cost by more than {100 * FP16_TOLERANCE:.0f}%."),
+        *([backend_line(fig["cnn_backend"])] if fig.get("cnn_backend") else []),
         f"- Path quality is the path length in cells; this model's paths are "
         f"{_f(e['learned_path_quality'] / e['optimal_path_quality'] if e['learned_path_quality'] and e['optimal_path_quality'] else None, 3)}x "
         f"the optimal length. It solved {e['learned_solved']} of {e['n_solvable']} solvable maps.",
