@@ -136,3 +136,13 @@ def test_other_sizes_work_everywhere(tmp_path, ckpt_path):
             assert per[m]["path_quality"] == pytest.approx(best, rel=1e-9), m
         for m in ("euclid-greedy", "learned-greedy"):
             assert not per[m]["found"] or per[m]["path_quality"] >= best - 1e-9, m
+
+
+@pytest.mark.parametrize("module", ["train", "eval", "train.ship", "train.bench", "eval.bench", "eval.scale", "eval.viewer_check"])
+def test_every_command_prints_its_help(module, tmp_path):
+    """``--help`` of every entry point exits 0 with its usage (a stray % in a help text, e.g. "1% of
+    lr", once made argparse's formatter raise)."""
+    env = {**os.environ, "RERUN": "off"}
+    p = subprocess.run([sys.executable, "-m", module, "--help"], cwd=os.path.dirname(os.path.dirname(__file__)), env=env,
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0 and p.stdout.startswith(f"usage: python -m {module}") and "Traceback" not in p.stderr

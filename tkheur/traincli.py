@@ -46,7 +46,8 @@ def _parse_bool(text: str) -> bool:
 
 
 def _field_docs() -> dict:
-    """Field docstrings of TrainConfig (the string literal under each field)."""
+    """Field docstrings of TrainConfig (the string literal under each field), with ``%`` escaped for
+    argparse's help formatting ("1% of lr" would otherwise read as a format)."""
     import ast
     import inspect
 
@@ -55,7 +56,7 @@ def _field_docs() -> dict:
     docs = {}
     for a, b in zip(body, body[1:]):
         if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(getattr(b, "value", None), ast.Constant):
-            docs[a.target.id] = str(b.value.value)
+            docs[a.target.id] = " ".join(str(b.value.value).split()).replace("%", "%%")
     return docs
 
 
