@@ -265,3 +265,29 @@ def test_ship_a_multi_environment_model_per_environment(tmp_path, data_dir):
 
     served = zoo.load_shipped(out, ["forest", "mazes"], ["learned-bd"])
     assert set(served) == {"forest", "mazes"} and served["forest"]["learned-bd"] is served["mazes"]["learned-bd"]
+
+
+def test_cells_table_counts_the_cells_at_the_papers_ratio(tmp_path):
+    """``train.ship --cells``: each cell's ratio against the paper's, read here from the CSV itself."""
+    import csv
+    from importlib import resources
+
+    rows = list(csv.DictReader(resources.files("tkheur").joinpath("data/paper_tables.csv").read_text().splitlines()))
+    paper = {(r["env"], r["column"]): float(r["search_cost"]) for r in rows}
+    opt = paper[("forest", "optimal_greedy")]
+    bar_sparse, bar_bd = paper[("forest", "learned_sparse_greedy")] / opt, paper[("forest", "learned_bd_greedy")] / opt
+    root = tmp_path / "models"
+    root.mkdir()
+
+    def model(name, ratio):
+        (root / f"{name}.pt").write_bytes(b"")
+        (root / f"{name}.json").write_text(json.dumps({"eval": {"learned_search_cost": 200.0 * ratio, "optimal_search_cost": 200.0}}))
+
+    model("forest-sparse", bar_sparse * 0.99)  # under: sparse and learned-greedy (the best) both count
+    model("forest-bd", bar_bd * 1.01)  # over
+    model("alternating_gaps-sparse-td", 1.49)  # under the 1.5x bar; also alternating_gaps' best model
+    table, met, total = zoo.cells_table(root)
+    assert (met, total) == (4, 32)
+    forest = next(line for line in table.splitlines() if line.startswith("| forest |"))
+    assert f"**{bar_sparse * 0.99:.2f}x** ({bar_sparse:.2f}x)" in forest and f"| {bar_bd * 1.01:.2f}x ({bar_bd:.2f}x) |" in forest
+    assert table.count("missing") == 32 - 5

@@ -19,6 +19,8 @@ def main(argv=None) -> int:
     p.add_argument("--raw-bn", action="store_true", help="ship the EMA weights with the raw model's BatchNorm statistics "
                    "(measures --ema-bn copy against recompute on one run; use another --models-dir)")
     p.add_argument("--glance", action="store_true", help="only print the README's results table from the shipped models' figures")
+    p.add_argument("--cells", action="store_true", help="only print the 32 learned cells of Tables 1 and 2 (each env's "
+                   "learned-greedy and its bd, sparse and sparse-td models) against the paper's ratios")
     p.add_argument("--pick-backend", action="store_true", help="the given paths are shipped models (models/NAME.pt): measure "
                    "compile-bf16 against eager on their validation split and record the --cnn-backend auto choice "
                    "in each model, its figures and its card (shipping does this itself)")
@@ -27,6 +29,14 @@ def main(argv=None) -> int:
         from tkheur.zoo import glance_table
 
         print(glance_table(models_dir(args.models_dir)))
+        return 0
+    if args.cells:
+        from tkheur.zoo import cells_table
+
+        table, met, total = cells_table(models_dir(args.models_dir))
+        print(table)
+        print(f"\n{met} of {total} cells at or under the paper's ratio (search cost / optimal-greedy's; bold). "
+              "learned-greedy is held to the paper's Learned (Sparse) ratio, alternating_gaps to 1.5x.")
         return 0
     if not args.runs:
         raise UsageError("runs: give at least one run folder or checkpoint to ship (or --glance)")

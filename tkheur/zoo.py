@@ -14,7 +14,7 @@ import os
 import shlex
 from dataclasses import fields
 from pathlib import Path
-from typing import Dict, NamedTuple, Optional
+from typing import Dict, NamedTuple, Optional, Tuple
 
 import numpy as np
 
@@ -487,6 +487,44 @@ def glance_table(root) -> str:
                      f"| {e['learned_search_cost'] / e['optimal_search_cost']:.2f}x | {pr} "
                      f"| [{fig['name']}](models/{fig['name']}.md) ({fig['step']}) |")
     return "\n".join(lines)
+
+
+ALTERNATING_GAPS_BAR = 1.5
+"""The bar of alternating_gaps, which the paper's tables lack (issue 10)."""
+CELL_COLUMNS = (("learned-greedy", None, "learned_sparse_greedy"), ("learned-bd-greedy", "bd", "learned_bd_greedy"),
+                ("learned-sparse-greedy", "sparse", "learned_sparse_greedy"),
+                ("learned-sparse-td-greedy", "sparse-td", "learned_sparse_td_greedy"))
+"""The learned cells of Tables 1 and 2: (method, target (None: the env's best model), paper column)."""
+
+
+def cells_table(root) -> Tuple[str, int, int]:
+    """The 32 learned cells (8 envs x learned-greedy and the three targets) from the shipped models'
+    figures on the whole validation split: each cell's search cost / optimal-greedy's against the
+    paper's ratio for that cell. Returns (Markdown table, cells at or under their bar, cells)."""
+    from tkheur.tables import paper_tables
+
+    paper = paper_tables()
+    head = "| env | " + " | ".join(f"{m} (paper)" for m, _, _ in CELL_COLUMNS) + " |"
+    lines = [head, "|---|" + "---|" * len(CELL_COLUMNS)]
+    met = total = 0
+    for env in ENVS:
+        opt = paper.get((env, "optimal_greedy"), (math.nan,))[0]
+        row = [env]
+        for _, target, column in CELL_COLUMNS:
+            total += 1
+            bar = ALTERNATING_GAPS_BAR if env == "alternating_gaps" else paper.get((env, column), (math.nan,))[0] / opt
+            path = best_shipped(root, env) if target is None else shipped_path(root, env, target)
+            fig = path.with_suffix(".json") if path is not None else None
+            if fig is None or not fig.exists():
+                row.append(f"missing ({bar:.2f}x)")
+                continue
+            e = json.loads(fig.read_text())["eval"]
+            ratio = e["learned_search_cost"] / e["optimal_search_cost"]
+            ok = ratio <= bar
+            met += ok
+            row.append(f"{'**' if ok else ''}{ratio:.2f}x{'**' if ok else ''} ({bar:.2f}x)")
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines), met, total
 
 
 def load_shipped(root, envs, providers_needed, device="cpu", backend=None) -> Dict[str, Dict[str, object]]:
