@@ -267,6 +267,8 @@ def test_resume_continues_and_matches_uninterrupted(tmp_path, monkeypatch):
         (["--device", "tpu"], "--device: unknown device"),
         (["--resume"], "--resume: no checkpoint"),
         (["--out", "/proc/forbidden/run"], "--out: cannot create folder"),
+        (["--grad-loss", "-1"], "--grad-loss: must be a finite weight >= 0"),
+        (["--grad-loss", "nan"], "--grad-loss: must be a finite weight >= 0"),
     ],
 )
 def test_train_bad_input_one_line_error(tmp_path, args, needle):
@@ -561,3 +563,25 @@ def test_a_resume_with_a_larger_monitoring_set_is_in_the_card_command(tmp_path):
     cmd = train_command(ck["config"], ck["sessions"])
     first, second = cmd.split(" && ")
     assert "--val-maps 2" in first and "--val-maps 3" in second and "--resume" in second
+
+
+def test_neighbour_loss_against_a_loop(rng):
+    """--grad-loss's term: every 8-neighbour pair with both cells labelled, once, by a plain loop."""
+    from tkheur.training import neighbour_loss
+
+    B, H, W = 2, 7, 9
+    pred, tgt = rng.random((B, H, W)), rng.random((B, H, W))
+    mask = (rng.random((B, H, W)) > 0.3).astype(np.float32)
+    want = 0.0
+    for b in range(B):
+        for r in range(H):
+            for c in range(W):
+                for dr in (-1, 0, 1):
+                    for dc in (-1, 0, 1):
+                        rr, cc = r + dr, c + dc
+                        if (dr, dc) != (0, 0) and 0 <= rr < H and 0 <= cc < W and mask[b, r, c] and mask[b, rr, cc]:
+                            want += ((pred[b, rr, cc] - pred[b, r, c]) - (tgt[b, rr, cc] - tgt[b, r, c])) ** 2
+    got = neighbour_loss(torch.from_numpy(pred), torch.from_numpy(tgt), torch.from_numpy(mask))
+    assert float(got) == pytest.approx(want / 2)  # the loop sees each pair from both ends
+    shifted = neighbour_loss(torch.from_numpy(tgt + 3.0), torch.from_numpy(tgt), torch.from_numpy(mask))
+    assert float(shifted) == pytest.approx(0.0, abs=1e-9)  # a constant offset orders neighbours the same

@@ -56,6 +56,10 @@ class TrainConfig:
     sparse_labels: str = "path"
     """Cells a sparse A* search labels: path (its path, the paper) or closed (run backward from the
     goal, every vertex it closed: exact cost-to-go, still no whole-map search)."""
+    grad_loss: float = 0.0
+    """Weight of a loss term on neighbour differences (0 = off, the paper): the squared error of
+    pred(v) - pred(u) against target(v) - target(u) over the 8-neighbour pairs whose cells both carry
+    a target, normalised like eq. 4. Greedy search follows how h orders neighbours, not its level."""
     td_steps: int = 3
     """TD sweeps for sparse-td (the paper's 3)."""
     td_lambda: float = 0.001
@@ -134,6 +138,8 @@ def check_config(cfg: TrainConfig) -> None:
         raise ValueError(f"--sparse-labels: unknown value {cfg.sparse_labels!r}; choose from {', '.join(SPARSE_LABELS)}")
     if cfg.amp not in ("auto", "on", "off"):
         raise ValueError(f"--amp: expected auto, on or off, got {cfg.amp!r}")
+    if not (cfg.grad_loss >= 0 and math.isfinite(cfg.grad_loss)):
+        raise ValueError(f"--grad-loss: must be a finite weight >= 0, got {cfg.grad_loss}")
     if cfg.td_steps < 0 or cfg.td_lambda < 0:
         raise ValueError("--td-steps and --td-lambda must be >= 0")
     if cfg.compile not in ("auto", "on", "off"):

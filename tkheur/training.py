@@ -32,6 +32,25 @@ from tkheur.trainingdata import TrainingData
 from tkheur.validation import validate
 
 
+NEIGHBOURS = ((0, 1), (1, 0), (1, 1), (1, -1))
+"""Half of the 8-neighbourhood: every neighbour pair once."""
+
+
+def neighbour_loss(pred: torch.Tensor, tgt: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Sum over the 8-neighbour pairs (u, v) with both cells labelled of ((pred(v) - pred(u)) -
+    (tgt(v) - tgt(u)))^2; pred, tgt, mask (B, H, W). The caller normalises (``--grad-loss``)."""
+    H, W = pred.shape[-2:]
+    total = pred.new_zeros(())
+    for dr, dc in NEIGHBOURS:
+        c0, c1 = max(0, -dc), W - max(0, dc)  # columns of u whose v = u + (dr, dc) is inside
+        u = (slice(None), slice(0, H - dr), slice(c0, c1))
+        v = (slice(None), slice(dr, H), slice(c0 + dc, c1 + dc))
+        both = mask[u] * mask[v]
+        diff = torch.where(both > 0, (pred[v] - pred[u]) - (tgt[v] - tgt[u]), torch.zeros_like(pred[u]))
+        total = total + (diff ** 2 * both).sum()
+    return total
+
+
 class Trainer:
     """One training run: owns the model, optimiser, RNG, metrics and recording of ``cfg``.
 
@@ -214,6 +233,8 @@ class Trainer:
         mask = torch.from_numpy(batch.mask).to(self.device)
         n = mask.sum().clamp(min=1)
         main = ((pred - tgt) ** 2 * mask).sum() / n  # eq. 4, normalised by the number of target cells
+        if cfg.grad_loss > 0:
+            main = main + cfg.grad_loss * neighbour_loss(pred, tgt, mask) / n
         td = torch.zeros((), device=self.device)
         if cfg.target == "sparse-td" and cfg.td_lambda > 0:
             t0 = time.perf_counter()
