@@ -92,3 +92,18 @@ def test_scale_benchmark_runs_every_stage_and_its_figures_agree(tmp_path):
         assert cost == pytest.approx(want, abs=0.01), (name, cost, want)
     assert "True" not in lines["unreachable"].split("{", 1)[1]
     assert re.search(r"whole pipeline in one process: [0-9.]+ s, peak RSS", p.stdout)
+
+
+def test_bench_backends_cli_times_every_available_backend(tmp_path):
+    """``python -m eval.bench --backends`` on generated maps: a line per backend (or why it was
+    skipped), eager's own ratio 1.00x and +0.00%, the auto choice and the batched throughput."""
+    from tkheur.learned import BACKENDS
+
+    env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
+    p = subprocess.run([sys.executable, "-m", "eval.bench", "--backends", "--maps", "2", "--repeats", "1"], cwd=tmp_path, env=env,
+                       capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stderr
+    for b in BACKENDS:
+        assert f"cnn {b:13s}:" in p.stdout or f"{b}: skipped" in p.stdout, b
+    assert "1.00x eager" in p.stdout.split("cnn eager")[1].splitlines()[0] and "+0.00% against eager" in p.stdout
+    assert "--cnn-backend auto runs this model under" in p.stdout and "B=32" in p.stdout

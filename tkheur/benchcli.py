@@ -173,7 +173,12 @@ def backends(args) -> int:
     model = args.model or zoo.shipped_path(zoo.models_dir(), args.env, "sparse")
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, {torch.get_num_threads()} threads; "
           f"model {model}; {len(maps)} {'validation' if root else 'generated'} {args.env} maps")
-    hs = {b: LearnedHeuristic(model, backend=b) for b in BACKENDS}
+    hs = {}
+    for b in BACKENDS:
+        try:
+            hs[b] = LearnedHeuristic(model, backend=b)
+        except ValueError as e:  # an optional extra not installed (onnx): said, and left out
+            print(f"  {b}: skipped ({e})")
     queries = [default_query(args.env, m.shape) for m in maps]
     for b, h in hs.items():  # warm-up, outside every timing
         t0 = time.perf_counter()
@@ -191,6 +196,7 @@ def backends(args) -> int:
         ms, c = statistics.median(cnn[b]), float(np.mean(cost[b]))
         print(f"cnn {b:13s}: {ms:6.2f} ms median, {base_ms / ms:4.2f}x eager; learned-greedy search cost {c:8.1f} "
               f"({100 * (c / base_cost - 1):+.2f}% against eager)")
+    print(f"--cnn-backend auto runs this model under {LearnedHeuristic(model).backend} (its shipped record; docs/planning.md)")
     for b in ("eager", hs and max(hs, key=lambda k: base_ms / statistics.median(cnn[k]))):
         h = hs[b]
         for B in (1, 8, 32):
