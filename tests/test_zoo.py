@@ -291,3 +291,22 @@ def test_cells_table_counts_the_cells_at_the_papers_ratio(tmp_path):
     forest = next(line for line in table.splitlines() if line.startswith("| forest |"))
     assert f"**{bar_sparse * 0.99:.2f}x** ({bar_sparse:.2f}x)" in forest and f"| {bar_bd * 1.01:.2f}x ({bar_bd:.2f}x) |" in forest
     assert table.count("missing") == 32 - 5
+
+
+def test_compare_prints_curves_at_common_steps(tmp_path):
+    """``python -m train.compare``: the common steps only, each run's best and median over them."""
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir()
+    b.mkdir()
+    va = {100: 900.0, 200: 500.0, 300: 700.0}
+    vb = {100: 800.0, 200: 600.0, 300: 400.0, 400: 100.0}  # step 400 is b's alone
+    for d, v in ((a, va), (b, vb)):
+        (d / "metrics.csv").write_text("step,loss,val_search_cost\n" + "".join(f"{s},0.1,{x}\n" for s, x in v.items()))
+    p = subprocess.run([sys.executable, "-m", "train.compare", str(a), str(b)], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert "| 300 | 700.0 | 400.0 |" in p.stdout and "| 400 |" not in p.stdout
+    assert "a: best 500.0 at step 200; median 700.0 over the 3 common steps (100-300)" in p.stdout
+    assert "b: best 400.0 at step 300; median 600.0" in p.stdout
+    p = subprocess.run([sys.executable, "-m", "train.compare", str(a), str(b), "--column", "nope"], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=300)
+    assert p.returncode == 2 and "--column: " in p.stderr and "Traceback" not in p.stderr
