@@ -45,6 +45,8 @@ MUTANTS = (
     Mutant("TD term never applied", "tkheur/training.py", 'if cfg.target == "sparse-td" and cfg.td_lambda > 0:',
            'if cfg.target == "sparse_td" and cfg.td_lambda > 0:', LEARN),
     Mutant("failed searches dropped", "tkheur/evaluation.py", "failed = [r for r in rs if r.solvable and not r.found]", "failed = []", EVAL),
+    Mutant("EDT chunks skip a column", "kernels/distance.py", "c1 = ti.min(W, c0 + LINES)", "c1 = ti.min(W, c0 + LINES - 1)",
+           ("tests/test_kernels.py", "tests/test_learning.py")),
     Mutant("goal channel scaled by 50", "tkheur/features.py", "GOAL_SCALE = 100.0", "GOAL_SCALE = 50.0", LEARN),
     Mutant("mazes start and goal swapped", "tkheur/evaluation.py", "return (H - 1, 0), (0, W - 1)", "return (0, W - 1), (H - 1, 0)", EVAL),
     Mutant("focal search without its bound", "kernels/focal.py", "if closed[top] == 2:", "if closed[top] == 3:", SEARCH),
