@@ -165,7 +165,8 @@ def backends(args) -> int:
     import torch
 
     from tkheur import zoo
-    from tkheur.learned import BACKENDS, LearnedHeuristic
+    from tkheur.checkpoint import load_checkpoint
+    from tkheur.learned import AUTO, BACKENDS, LearnedHeuristic, resolve_backend
     from tkheur.planning import MODE_GREEDY
 
     root = data_dir(args.data_dir)
@@ -196,7 +197,8 @@ def backends(args) -> int:
         ms, c = statistics.median(cnn[b]), float(np.mean(cost[b]))
         print(f"cnn {b:13s}: {ms:6.2f} ms median, {base_ms / ms:4.2f}x eager; learned-greedy search cost {c:8.1f} "
               f"({100 * (c / base_cost - 1):+.2f}% against eager)")
-    print(f"--cnn-backend auto runs this model under {LearnedHeuristic(model).backend} (its shipped record; docs/planning.md)")
+    auto = resolve_backend(AUTO, load_checkpoint(model))  # the record alone: no second model built
+    print(f"--cnn-backend auto runs this model under {auto} (its shipped record; docs/planning.md)")
     for b in ("eager", hs and max(hs, key=lambda k: base_ms / statistics.median(cnn[k]))):
         h = hs[b]
         for B in (1, 8, 32):
