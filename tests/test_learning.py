@@ -13,7 +13,7 @@ from tkheur import reference as ref
 from tkheur.checkpoint import load_checkpoint
 from tkheur.features import DIST_SCALE, GOAL_SCALE, canvas_shape, center_offset, crop, features, random_offsets
 from tkheur.generators import generate_maps
-from tkheur.model import HeuristicNet, ModelConfig, count_parameters
+from tkheur.model import HeuristicNet, ModelConfig, TapSumHead, count_parameters, inference_form
 from tkheur.targets import bd_targets, path_cost_to_go, sparse_targets, td_targets
 from tkheur.training import TrainConfig, Trainer
 
@@ -421,6 +421,38 @@ def test_multi_environment_model_serves_each_of_its_envs(tmp_path):
 def test_bad_environment_lists(tmp_path, env, needle):
     p = run_module("train", ["--env", env, "--out", str(tmp_path / "x"), *TINY], tmp_path)
     assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr
+
+
+@pytest.mark.parametrize("dilation,cin", [(1, 16), (3, 16), (2, 5)])
+def test_tap_sum_head_is_the_convolution(dilation, cin):
+    torch.manual_seed(dilation)
+    conv = torch.nn.Conv2d(cin, 1, 3, padding=dilation, dilation=dilation)
+    x = torch.randn(2, cin, 24, 40)
+    want = torch.nn.functional.conv2d(x, conv.weight, conv.bias, padding=dilation, dilation=dilation)
+    torch.testing.assert_close(TapSumHead(conv)(x), want, rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="TapSumHead"):
+        TapSumHead(torch.nn.Conv2d(cin, 2, 3, padding=1))
+
+
+def test_inference_form_computes_the_eval_model():
+    """BatchNorm folded and the tap-sum head: the same function as the eval-mode network, with
+    BatchNorm statistics and affine parameters far from the identity."""
+    torch.manual_seed(0)
+    m = HeuristicNet(ModelConfig(goal_residual=1.0))
+    g = torch.Generator().manual_seed(1)
+    for bn in (mod for mod in m.modules() if isinstance(mod, torch.nn.BatchNorm2d)):
+        n = bn.num_features
+        bn.running_mean.copy_(torch.rand(n, generator=g) * 2 - 1)
+        bn.running_var.copy_(torch.rand(n, generator=g) * 2 + 0.2)
+        bn.weight.data.copy_(torch.rand(n, generator=g) + 0.5)
+        bn.bias.data.copy_(torch.rand(n, generator=g) - 0.5)
+    m.eval()
+    f = inference_form(m)
+    assert not any(isinstance(mod, torch.nn.BatchNorm2d) for mod in f.modules())
+    x = torch.rand(2, 3, 64, 96)
+    with torch.no_grad():
+        torch.testing.assert_close(f(x), m(x), rtol=1e-4, atol=1e-5)
+    assert m.training is False and any(isinstance(mod, torch.nn.BatchNorm2d) for mod in m.modules())  # untouched
 
 
 def test_cnn_backends_agree_with_eager(tmp_path, monkeypatch):

@@ -2,9 +2,13 @@
 
 The CNN runs on one of :data:`BACKENDS` (``--cnn-backend``): ``eager`` is plain float32 torch, the
 baseline; ``bf16`` runs it under bfloat16 autocast (AMX / AVX512-BF16 on this CPU, tensor cores on
-CUDA); ``compile`` and ``compile-bf16`` are the same through ``torch.compile`` (inductor). Inductor's
-``freezing`` (BatchNorm folded, weights as constants) is not used: on torch 2.13 it returned
-heuristics off by up to 108 cells for a shipped model, while plain compile matches eager to 1e-6.
+CUDA); ``compile`` and ``compile-bf16`` are the same through ``torch.compile`` (inductor), run on the model's
+:func:`~tkheur.model.inference_form`: BatchNorm folded into the convolutions in float32, and the
+single-channel output convolution as a matrix product plus shifted sums (it took about a quarter
+of compile-bf16's time as a oneDNN convolution). It matches eager to float32 rounding. Inductor's
+own ``freezing`` (which also folds BatchNorm) is not used: on torch 2.13, under bfloat16, it
+returned heuristics off by 57-108 cells for shipped models, where the fold done here in float32
+stays within bfloat16's rounding.
 ``onnx`` exports the model to ONNX (in memory, height and width dynamic) and runs it with ONNX
 Runtime's CPU provider, float32; it needs the optional ``onnx`` extra (``pip install -e .[onnx]``).
 ``onnx-int8`` is the same model after ONNX Runtime's static int8 quantization (QDQ, per-channel
@@ -23,6 +27,7 @@ import torch
 from tkheur.checkpoint import build_model, load_checkpoint
 from tkheur.features import canvas_shape, center_offset, features
 from tkheur.maps import parse_envs
+from tkheur.model import inference_form
 
 
 class Timing(NamedTuple):
@@ -67,8 +72,8 @@ def make_forward(model: torch.nn.Module, backend: str, device: torch.device, cal
         return _onnx_forward(model, device, calibration if backend == "onnx-int8" else None)
     bf16 = backend.endswith("bf16")
     net = model
-    if backend.startswith("compile"):
-        net = torch.compile(model)
+    if backend.startswith("compile"):  # the inference form (BatchNorm folded, the output conv as taps), compiled
+        net = torch.compile(inference_form(model).to(device).to(memory_format=torch.channels_last))
 
     def forward(x):
         with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=bf16):

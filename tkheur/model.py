@@ -15,7 +15,10 @@ training recipe uses it.
 from dataclasses import asdict, dataclass
 from typing import Tuple
 
+import copy
+
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 
@@ -126,6 +129,78 @@ class HeuristicNet(nn.Module):
         if self.cfg.goal_residual:
             y = y + self.cfg.goal_residual * x[:, 2].float()  # + distance from the goal, in target units
         return y
+
+
+# --- the inference form: the same function, cheaper to run -------------------------------------
+
+
+class TapSumHead(nn.Module):
+    """A ``C -> 1`` channel ``k x k`` convolution (stride 1, "same" padding, any dilation) computed
+    as one ``(C, k*k)`` matrix product per pixel followed by a sum of ``k*k`` shifted planes, in
+    float32. The same function as the convolution it is built from; on CPU it is about 2x faster
+    than oneDNN's single-output-channel convolution, the slowest layer of the network at 224x224
+    (python -m eval.bench --backends)."""
+
+    def __init__(self, conv: nn.Conv2d):
+        super().__init__()
+        (k, k2), (d, d2), (p, p2) = conv.kernel_size, conv.dilation, conv.padding
+        if conv.out_channels != 1 or k != k2 or d != d2 or p != p2 or p != d * (k // 2) or conv.stride != (1, 1) or conv.groups != 1:
+            raise ValueError(f"TapSumHead: needs a C -> 1 'same' convolution, got {conv}")
+        self.k, self.d = k, d
+        w = conv.weight.detach()[0].reshape(conv.in_channels, k * k)  # (C, k*k): tap t = i*k + j
+        self.register_buffer("w", w.float().clone())
+        b = conv.bias.detach() if conv.bias is not None else torch.zeros(1)
+        self.register_buffer("b", b.float().clone())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        B, C, H, W = x.shape  # (B, C, H, W)
+        k, d = self.k, self.d
+        z = x.permute(0, 2, 3, 1).float() @ self.w  # (B, H, W, k*k): every tap's contribution
+        p = d * (k // 2)
+        z = F.pad(z, (0, 0, p, p, p, p))  # (B, H+2p, W+2p, k*k), zeros like the conv's padding
+        y = self.b.view(1, 1, 1).expand(B, H, W)
+        for i in range(k):
+            for j in range(k):
+                y = y + z[:, i * d : i * d + H, j * d : j * d + W, i * k + j]
+        return y[:, None]  # (B, 1, H, W)
+
+
+def _fold(conv: nn.Module, bn: nn.BatchNorm2d) -> nn.Module:
+    """``conv`` followed by eval-mode ``bn`` as one convolution with a bias (float32)."""
+    s = bn.weight.detach().float() / torch.sqrt(bn.running_var.float() + bn.eps)  # (cout,)
+    if isinstance(conv, nn.ConvTranspose2d):  # weight (cin, cout, k, k)
+        out = nn.ConvTranspose2d(conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride, conv.padding,
+                                 output_padding=conv.output_padding, dilation=conv.dilation, bias=True)
+        w = conv.weight.detach().float() * s.view(1, -1, 1, 1)
+    else:  # weight (cout, cin, k, k)
+        out = nn.Conv2d(conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride, conv.padding,
+                        dilation=conv.dilation, bias=True)
+        w = conv.weight.detach().float() * s.view(-1, 1, 1, 1)
+    b0 = conv.bias.detach().float() if conv.bias is not None else torch.zeros_like(s)
+    with torch.no_grad():
+        out.weight.copy_(w)
+        out.bias.copy_(bn.bias.detach().float() + (b0 - bn.running_mean.float()) * s)
+    return out.to(conv.weight.device)
+
+
+def inference_form(model: HeuristicNet) -> HeuristicNet:
+    """An eval-mode copy of ``model`` computing the same function with fewer passes over memory:
+    every BatchNorm folded into the convolution before it (its running statistics, in float32), and
+    the output convolution as a :class:`TapSumHead`. Differences from ``model.eval()`` are float32
+    rounding (tests/test_learning.py). For inference only: it has no BatchNorm left to train."""
+    m = copy.deepcopy(model).eval()
+
+    def visit(mod: nn.Module):
+        for name, child in mod.named_children():
+            if isinstance(child, nn.Sequential) and len(child) == 3 and isinstance(child[1], nn.BatchNorm2d):
+                setattr(mod, name, nn.Sequential(_fold(child[0], child[1]), child[2]))
+            else:
+                visit(child)
+
+    visit(m)
+    last = m.decoder[-1]
+    last.head = TapSumHead(last.head)
+    return m
 
 
 def count_parameters(model: nn.Module) -> int:
