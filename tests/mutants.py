@@ -55,6 +55,8 @@ MUTANTS = (
     Mutant("cosine schedule without its floor", "tkheur/trainconfig.py", "(0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * t)))",
            "(0.5 * (1 + math.cos(math.pi * t)))", LEARN),
     Mutant("goal residual dropped", "tkheur/model.py", "y = y + self.cfg.goal_residual * x[:, 2].float()", "y = y + 0 * x[:, 2].float()", LEARN),
+    Mutant("BatchNorm fold leaves transposed convs unscaled", "tkheur/model.py", "w = conv.weight.detach().float() * s.view(1, -1, 1, 1)",
+           "w = conv.weight.detach().float()", LEARN),
     Mutant("search kernels cut corners always", "kernels/searchparts.py", "if ti.static(not corner_cutting and dr != 0 and dc != 0):",
            "if ti.static(False):", SEARCH),
 )
