@@ -44,11 +44,11 @@ DEFAULT_BACKEND = AUTO
 """``auto``: the backend recorded in a shipped model (``shipped.cnn_backend``, chosen when it
 shipped), else ``AUTO_FALLBACK``. Shipping picks the fastest backend whose learned-greedy search
 cost on the validation split stays within ``BACKEND_TOLERANCE`` of eager's: ``compile-bf16`` when
-it does, else ``compile`` (exact). The choice is per model: bfloat16 moved one 500-step model's
+it does, else ``compile`` (float32). The choice is per model: bfloat16 moved one 500-step model's
 search cost by +2.5% and a later one by -0.5% (docs/planning.md, "Inference backends")."""
 AUTO_FALLBACK = "compile"
-"""Where a checkpoint records no choice (a training run's model.pt): compile, which gives eager's
-search cost exactly."""
+"""Where a checkpoint records no choice (a training run's model.pt): compile, float32, which
+matches eager to float32 rounding (the same search cost on every shipped model so far)."""
 BACKEND_TOLERANCE = 0.01
 """A faster backend is chosen only while its mean search cost is at most this much above eager's."""
 
