@@ -48,7 +48,8 @@ it does, else ``compile`` (float32). The choice is per model: bfloat16 moved one
 search cost by +2.5% and a later one by -0.5% (docs/planning.md, "Inference backends")."""
 AUTO_FALLBACK = "compile"
 """Where a checkpoint records no choice (a training run's model.pt): compile, float32, which
-matches eager to float32 rounding (the same search cost on every shipped model so far)."""
+matches eager to float32 rounding (the same search cost for forest-sparse in
+``python -m eval.bench --backends``)."""
 BACKEND_TOLERANCE = 0.01
 """A faster backend is chosen only while its mean search cost is at most this much above eager's."""
 
