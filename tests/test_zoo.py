@@ -293,6 +293,35 @@ def test_cells_table_counts_the_cells_at_the_papers_ratio(tmp_path):
     assert table.count("missing") == 32 - 5
 
 
+def test_multi_env_table_puts_each_env_beside_its_own_models(tmp_path):
+    """The multi-environment section of RESULTS.md and ``--cells``: per env, the multi-environment
+    model's ratio from its ``eval_by_env``, the env's own model of the target and its best model."""
+    import csv
+    from importlib import resources
+
+    rows = list(csv.DictReader(resources.files("tkheur").joinpath("data/paper_tables.csv").read_text().splitlines()))
+    paper = {(r["env"], r["column"]): float(r["search_cost"]) for r in rows}
+    root = tmp_path / "models"
+    root.mkdir()
+    assert zoo.multi_env_table(root) is None
+
+    def fig(name, **extra):
+        (root / f"{name}.pt").write_bytes(b"")
+        (root / f"{name}.json").write_text(json.dumps(extra))
+
+    fig("forest+mazes-bd", step=700, envs=["forest", "mazes"],
+        eval_by_env={"forest": {"learned_search_cost": 300.0, "optimal_search_cost": 250.0},
+                     "mazes": {"learned_search_cost": 900.0, "optimal_search_cost": 300.0}})
+    fig("forest-bd", eval={"learned_search_cost": 275.0, "optimal_search_cost": 250.0})
+    fig("forest-sparse", eval={"learned_search_cost": 260.0, "optimal_search_cost": 250.0})
+    table = zoo.multi_env_table(root)
+    forest = next(line for line in table.splitlines() if "| forest |" in line)
+    bar = paper[("forest", "learned_bd_greedy")] / paper[("forest", "optimal_greedy")]
+    assert forest == f"| forest+mazes-bd | 700 | forest | {300 / 250:.2f}x | {275 / 250:.2f}x | {260 / 250:.2f}x | {bar:.2f}x |"
+    mazes = next(line for line in table.splitlines() if "| mazes |" in line)
+    assert f"| {900 / 300:.2f}x | - | - |" in mazes  # mazes has no model of its own here
+
+
 def test_compare_prints_curves_at_common_steps(tmp_path):
     """``python -m train.compare``: the common steps only, each run's best and median over them."""
     a, b = tmp_path / "a", tmp_path / "b"

@@ -216,8 +216,11 @@ def main(argv=None) -> int:
         from tkheur.report import write_report
 
         curves = [f"{h.env} {h.target}={c}" for hs in models.values() for h in hs for c in [metrics_csv_of(h.path)] if c]
+        from tkheur.zoo import models_dir, multi_env_table
+
+        multi = multi_env_table(models_dir(args.models_dir)) if not args.model else None
         path = write_report(args.report, results, learned, list(dict.fromkeys(curves)) + args.train_csv, sys.argv, extremes=extremes,
-                            notes=Path(args.notes).read_text() if args.notes else None)
+                            notes=Path(args.notes).read_text() if args.notes else None, multi_env=multi)
         print(f"report written to {path}")
     return 0
 

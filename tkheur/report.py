@@ -379,8 +379,12 @@ class ExtremeMaps:
                 for env in self.best}
 
 
-def write_report(target, results: dict, learned: dict, extra_csvs, argv, extremes: Optional[ExtremeMaps] = None, notes=None) -> Path:
+def write_report(target, results: dict, learned: dict, extra_csvs, argv, extremes: Optional[ExtremeMaps] = None, notes=None,
+                 multi_env: Optional[str] = None) -> Path:
     """Write the report (DIR/report.md, or FILE.md) and its PNGs; return the report's path.
+
+    ``multi_env``: the shipped multi-environment models beside the per-environment ones
+    (:func:`tkheur.zoo.multi_env_table`), shown as its own section when given.
 
     ``extremes`` holds the best and worst maps that evaluation produced (Fig. 4); nothing is searched here.
     """
@@ -425,6 +429,10 @@ def write_report(target, results: dict, learned: dict, extra_csvs, argv, extreme
         "",
         format_targets(rows),
         "",
+        *(["## One model for several environments", "",
+            "Each shipped multi-environment model's learned-greedy search cost / optimal-greedy's on each env's whole validation "
+            "split, from its figures in `models/` (`python -m train.ship`, the same protocol), beside the env's own models.", "",
+            multi_env, ""] if multi_env else []),
         "## Per-map spread: learned search cost / optimal-greedy's, map by map",
         "",
         "A mean is pulled up by a few maps where greedy search falls into a basin of the learned heuristic; "

@@ -31,12 +31,16 @@ def main(argv=None) -> int:
         print(glance_table(models_dir(args.models_dir)))
         return 0
     if args.cells:
-        from tkheur.zoo import cells_table
+        from tkheur.zoo import cells_table, multi_env_table
 
         table, met, total = cells_table(models_dir(args.models_dir))
         print(table)
         print(f"\n{met} of {total} cells at or under the paper's ratio (search cost / optimal-greedy's; bold). "
               "learned-greedy is held to the paper's Learned (Sparse) ratio, alternating_gaps to 1.5x.")
+        multi = multi_env_table(models_dir(args.models_dir))
+        if multi:
+            print("\nMulti-environment models, env by env (search cost / optimal-greedy's, whole validation split):\n")
+            print(multi)
         return 0
     if not args.runs:
         raise UsageError("runs: give at least one run folder or checkpoint to ship (or --glance)")

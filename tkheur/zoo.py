@@ -527,6 +527,49 @@ def cells_table(root) -> Tuple[str, int, int]:
     return "\n".join(lines), met, total
 
 
+def multi_env_table(root) -> Optional[str]:
+    """The shipped multi-environment models beside the per-environment ones, env by env: each one's
+    learned-greedy search cost / optimal-greedy's on that env's whole validation split (the model's
+    ``eval_by_env`` figures), against the env's own model of the same target, the env's
+    learned-greedy model and the paper's ratio for the target. None when none is shipped."""
+    from tkheur.tables import paper_tables
+
+    paper = paper_tables()
+    column = {t: c for _, t, c in CELL_COLUMNS if t}
+    lines = []
+    for target in ("bd", "sparse", "sparse-td"):
+        for path, envs in multi_env_models(root, target):
+            fig = path.with_suffix(".json")
+            if not fig.exists():
+                continue
+            f = json.loads(fig.read_text())
+            by_env = f.get("eval_by_env") or {}
+            if not lines:
+                lines = ["| model | steps | env | this model | the env's own model (same target) | the env's learned-greedy | paper |",
+                         "|---|---|---|---|---|---|---|"]
+            for env in envs:
+                if env not in by_env:
+                    continue
+                mine = _ratio_of(by_env[env])
+                own = shipped_path(root, env, target).with_suffix(".json")
+                best = best_shipped(root, env)
+                own_r = _ratio_of(json.loads(own.read_text())["eval"]) if own.exists() else None
+                best_r = _ratio_of(json.loads(best.with_suffix(".json").read_text())["eval"]) if best is not None else None
+                bar = ALTERNATING_GAPS_BAR if env == "alternating_gaps" else (
+                    paper.get((env, column[target]), (math.nan,))[0] / paper.get((env, "optimal_greedy"), (math.nan,))[0])
+                cell = lambda r: "-" if r is None else f"{r:.2f}x"  # noqa: E731
+                lines.append(f"| {path.stem} | {f.get('step', '-')} | {env} | {cell(mine)} | {cell(own_r)} | {cell(best_r)} | {bar:.2f}x |")
+    return "\n".join(lines) if lines else None
+
+
+def _ratio_of(e: dict) -> Optional[float]:
+    """learned-greedy search cost / optimal-greedy's of one ``eval`` figures block."""
+    try:
+        return float(e["learned_search_cost"]) / float(e["optimal_search_cost"])
+    except (KeyError, TypeError, ValueError, ZeroDivisionError):
+        return None
+
+
 def load_shipped(root, envs, providers_needed, device="cpu", backend=None) -> Dict[str, Dict[str, object]]:
     """{env: {provider name: LearnedHeuristic}} of the shipped models that exist, for the asked providers."""
     from tkheur.learned import LearnedHeuristic
@@ -546,6 +589,6 @@ def load_shipped(root, envs, providers_needed, device="cpu", backend=None) -> Di
     return out
 
 
-__all__ = ["models_dir", "shipped_path", "export", "ship", "model_card", "load_shipped", "train_command", "gate_threshold",
+__all__ = ["models_dir", "shipped_path", "multi_env_table", "cells_table", "export", "ship", "model_card", "load_shipped", "train_command", "gate_threshold",
            "update_gate", "GATE_MAPS", "GATE_MARGIN", "TARGET_OF_PROVIDER", "Shipped"]
 
