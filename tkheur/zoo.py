@@ -545,7 +545,7 @@ def multi_env_table(root) -> Optional[str]:
             f = json.loads(fig.read_text())
             by_env = f.get("eval_by_env") or {}
             if not lines:
-                lines = ["| model | steps | env | this model | the env's own model (same target) | the env's learned-greedy | paper |",
+                lines = ["| model | steps | env | this model | the env's own model (same target) | the env's learned-greedy | paper (alternating_gaps: the 1.5x bar) |",
                          "|---|---|---|---|---|---|---|"]
             for env in envs:
                 if env not in by_env:
