@@ -137,9 +137,9 @@ class HeuristicNet(nn.Module):
 class TapSumHead(nn.Module):
     """A ``C -> 1`` channel ``k x k`` convolution (stride 1, "same" padding, any dilation) computed
     as one ``(C, k*k)`` matrix product per pixel followed by a sum of ``k*k`` shifted planes, in
-    float32. The same function as the convolution it is built from; on CPU it is about 2x faster
-    than oneDNN's single-output-channel convolution, the slowest layer of the network at 224x224
-    (python -m eval.bench --backends)."""
+    float32. The same function as the convolution it is built from. On CPU, oneDNN's convolution with a
+    single output channel was the slowest layer of the network at 224x224; with this head the
+    compile backends got faster (docs/planning.md, python -m eval.bench --backends)."""
 
     def __init__(self, conv: nn.Conv2d):
         super().__init__()
