@@ -497,6 +497,14 @@ CELL_COLUMNS = (("learned-greedy", None, "learned_sparse_greedy"), ("learned-bd-
 """The learned cells of Tables 1 and 2: (method, target (None: the env's best model), paper column)."""
 
 
+def _cell_bar(paper: dict, env: str, column: str) -> float:
+    """The bar of one learned cell: the paper's ratio of ``column`` to its optimal-greedy for ``env``
+    (alternating_gaps, which the paper lacks: ``ALTERNATING_GAPS_BAR``)."""
+    if env == "alternating_gaps":
+        return ALTERNATING_GAPS_BAR
+    return paper.get((env, column), (math.nan,))[0] / paper.get((env, "optimal_greedy"), (math.nan,))[0]
+
+
 def cells_table(root) -> Tuple[str, int, int]:
     """The 32 learned cells (8 envs x learned-greedy and the three targets) from the shipped models'
     figures on the whole validation split: each cell's search cost / optimal-greedy's against the
@@ -508,11 +516,10 @@ def cells_table(root) -> Tuple[str, int, int]:
     lines = [head, "|---|" + "---|" * len(CELL_COLUMNS)]
     met = total = 0
     for env in ENVS:
-        opt = paper.get((env, "optimal_greedy"), (math.nan,))[0]
         row = [env]
         for _, target, column in CELL_COLUMNS:
             total += 1
-            bar = ALTERNATING_GAPS_BAR if env == "alternating_gaps" else paper.get((env, column), (math.nan,))[0] / opt
+            bar = _cell_bar(paper, env, column)
             path = best_shipped(root, env) if target is None else shipped_path(root, env, target)
             fig = path.with_suffix(".json") if path is not None else None
             if fig is None or not fig.exists():
@@ -555,8 +562,7 @@ def multi_env_table(root) -> Optional[str]:
                 best = best_shipped(root, env)
                 own_r = _ratio_of(json.loads(own.read_text())["eval"]) if own.exists() else None
                 best_r = _ratio_of(json.loads(best.with_suffix(".json").read_text())["eval"]) if best is not None else None
-                bar = ALTERNATING_GAPS_BAR if env == "alternating_gaps" else (
-                    paper.get((env, column[target]), (math.nan,))[0] / paper.get((env, "optimal_greedy"), (math.nan,))[0])
+                bar = _cell_bar(paper, env, column[target])
                 cell = lambda r: "-" if r is None else f"{r:.2f}x"  # noqa: E731
                 lines.append(f"| {path.stem} | {f.get('step', '-')} | {env} | {cell(mine)} | {cell(own_r)} | {cell(best_r)} | {bar:.2f}x |")
     return "\n".join(lines) if lines else None
