@@ -344,6 +344,33 @@ def test_resume_keeps_the_planned_schedule_and_extending_is_explicit(tmp_path, m
     assert describe_schedule(hold.schedule) == "cosine to 1% from 0.01 over steps 0-4; then constant 0.0001 over steps 4-8"
 
 
+def test_anneal_ends_a_long_schedule_early_from_the_current_lr(tmp_path, monkeypatch):
+    """--extend-schedule anneal: the rest of a schedule replaced by a cosine from the lr in force at
+    the resume step, down to 1% of it at --steps (here before the planned end)."""
+    import math
+
+    monkeypatch.delenv("TKHEUR_DATA", raising=False)
+    say = lambda *_: None  # noqa: E731
+    cfg = _tiny_cfg(tmp_path, steps=20, lr=0.01, lr_schedule="cosine")
+    t = Trainer(cfg, say=say)
+    for _ in range(3):
+        t.train_step()
+    t.save()
+    ck = load_checkpoint(tmp_path / "run" / "model.pt")
+    lr3 = 0.01 * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * 3 / 20)))  # the planned cosine at step 3
+    short = Trainer(TrainConfig(**{**cfg.__dict__, "steps": 7}), say=say)
+    short.restore(ck, extend="anneal")
+    want = [0.01 * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * s / 20))) for s in range(3)]
+    want += [lr3 * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * (s - 3) / 4))) for s in range(3, 7)]
+    assert _lrs(short, range(7)) == pytest.approx(want)
+    assert short.sessions[-1] == {"from": 3, "to": 7, "extend": "anneal"}
+    with pytest.raises(ValueError, match="--steps"):
+        Trainer(TrainConfig(**{**cfg.__dict__, "steps": 3}), say=say).restore(ck, extend="anneal")
+    from tkheur.zoo import train_command
+
+    assert "--resume --steps 7 --extend-schedule anneal" in train_command(short.cfg.__dict__, short.sessions)
+
+
 def test_resume_past_the_schedule_without_a_choice_is_a_one_line_error(tmp_path):
     out = tmp_path / "r"
     p = run_module("train", ["--out", str(out), "--env", "forest", *TINY], tmp_path)

@@ -31,7 +31,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "for --steps; resume later with --resume)")
     p.add_argument("--extend-schedule", choices=EXTEND, default=None,
                    help="with --resume and a --steps past the schedule's end: hold (keep its last lr) or restart "
-                        "(a new --lr-schedule segment from the peak lr, a warm restart)")
+                        "(a new --lr-schedule segment from the peak lr, a warm restart); anneal, with any "
+                        "--steps after the current step: a cosine from the current lr down to 1%% of it at "
+                        "--steps (a long run ended early, or run on)")
     cli.add_args(p)
     return p
 

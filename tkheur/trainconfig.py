@@ -105,7 +105,7 @@ class TrainConfig:
 
 EMA_BN = ("recompute", "copy")
 AUGMENTS = ("none", "d8")
-EXTEND = ("restart", "hold")
+EXTEND = ("restart", "hold", "anneal")
 
 PRESETS = {
     "default": {},
@@ -209,9 +209,14 @@ def lr_at(schedule: List[dict], step: int) -> float:
 def extend_schedule(schedule: List[dict], step: int, steps: int, extend: Optional[str], cfg: "TrainConfig") -> List[dict]:
     """The schedule of a run resumed at ``step`` towards ``steps``: unchanged when ``steps`` is within
     it; past its end, "hold" keeps its last lr and "restart" starts a new ``cfg.lr_schedule`` segment
-    from ``cfg.lr`` at ``step``. Anything else past the end is a ValueError (never a silent restart)."""
+    from ``cfg.lr`` at ``step``. "anneal" (before or past the end) replaces the rest of the schedule
+    with a cosine from the lr in force at ``step`` down to 1% of it at ``steps``: a long run ended early. Anything else past the end is a ValueError (never a silent restart)."""
     schedule = [dict(x) for x in schedule]
     end = schedule[-1]["to"]
+    if extend == "anneal":  # a cosine from the lr in force at ``step`` to ``steps``, before or past ``end``
+        if steps <= step:
+            raise ValueError(f"--steps: anneal needs a --steps after the run's step {step}, got {steps}")
+        return [seg for seg in schedule if seg["from"] < step] + [schedule_segment(step, steps, "cosine", lr_at(schedule, step))]
     if steps <= end:
         return schedule
     if extend is None:

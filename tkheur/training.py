@@ -171,7 +171,8 @@ class Trainer:
     def restore(self, ckpt: dict, extend: Optional[str] = None) -> None:
         """Continue ``ckpt``. Its learning-rate schedule continues as planned; a ``--steps`` past its
         end needs ``extend``: "hold" keeps the schedule's last lr for the extra steps, "restart" starts
-        a new ``lr_schedule`` segment from the peak lr at the current step (a warm restart)."""
+        a new ``lr_schedule`` segment from the peak lr at the current step (a warm restart). "anneal"
+        decays the current lr to ``--steps`` by a cosine, before or past the planned end."""
         self.model.load_state_dict(ckpt.get("model_train", ckpt["model"]))
         if self.ema is not None:
             self.ema.model.load_state_dict(ckpt["model"])
@@ -183,7 +184,7 @@ class Trainer:
         planned = ckpt.get("schedule") or [schedule_segment(0, old.steps, old.lr_schedule, old.lr)]
         self.schedule = extend_schedule(planned, self.step, self.cfg.steps, extend, self.cfg)
         session = self._session(self.step, self.cfg.steps)
-        if self.cfg.steps > planned[-1]["to"]:
+        if self.cfg.steps > planned[-1]["to"] or extend == "anneal":
             session["extend"] = extend
         if old.val_maps != self.cfg.val_maps:  # a new monitoring set from here on (the card's --val-maps)
             session["val_maps"], session["val_maps_before"] = self.cfg.val_maps, old.val_maps
