@@ -210,7 +210,8 @@ def extend_schedule(schedule: List[dict], step: int, steps: int, extend: Optiona
     """The schedule of a run resumed at ``step`` towards ``steps``: unchanged when ``steps`` is within
     it; past its end, "hold" keeps its last lr and "restart" starts a new ``cfg.lr_schedule`` segment
     from ``cfg.lr`` at ``step``. "anneal" (before or past the end) replaces the rest of the schedule
-    with a cosine from the lr in force at ``step`` down to 1% of it at ``steps``: a long run ended early. Anything else past the end is a ValueError (never a silent restart)."""
+    with a cosine from the lr in force at ``step`` down to 1% of it at ``steps``: a long run ended
+    early. Anything else past the end is a ValueError (never a silent restart)."""
     schedule = [dict(x) for x in schedule]
     end = schedule[-1]["to"]
     if extend == "anneal":  # a cosine from the lr in force at ``step`` to ``steps``, before or past ``end``

@@ -184,7 +184,7 @@ class Trainer:
         planned = ckpt.get("schedule") or [schedule_segment(0, old.steps, old.lr_schedule, old.lr)]
         self.schedule = extend_schedule(planned, self.step, self.cfg.steps, extend, self.cfg)
         session = self._session(self.step, self.cfg.steps)
-        if self.cfg.steps > planned[-1]["to"] or extend == "anneal":
+        if self.schedule != planned:  # the sitting changed the plan: its card command needs the choice
             session["extend"] = extend
         if old.val_maps != self.cfg.val_maps:  # a new monitoring set from here on (the card's --val-maps)
             session["val_maps"], session["val_maps_before"] = self.cfg.val_maps, old.val_maps
