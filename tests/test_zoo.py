@@ -339,3 +339,36 @@ def test_compare_prints_curves_at_common_steps(tmp_path):
     p = subprocess.run([sys.executable, "-m", "train.compare", str(a), str(b), "--column", "nope"], cwd=tmp_path, capture_output=True,
                        text=True, timeout=300)
     assert p.returncode == 2 and "--column: " in p.stderr and "Traceback" not in p.stderr
+
+
+def test_ship_refuses_to_replace_a_better_shipped_model(tmp_path, data_dir):
+    """A run whose search cost on the same validation maps is worse than the shipped model's leaves
+    every shipped file as it was (exit code 1 from the command); figures on other maps do not block;
+    --force replaces."""
+    run = tmp_path / "runs" / "forest-sparse"
+    run.mkdir(parents=True)
+    save_checkpoint(run / "model.pt", _training_ckpt("forest", "sparse", steps=7))
+    models = tmp_path / "models"
+    models.mkdir()
+    # a shipped model with figures on other maps (99): not comparable, so it is replaced
+    (models / "forest-sparse.json").write_text(json.dumps({"eval": {"learned_search_cost": 1.0, "n_maps": 99}}))
+    first = zoo.ship(run, models, str(data_dir), limit=2, say=lambda m: None)
+    cost = first.figures["eval"]["learned_search_cost"]
+    assert first.figures["eval"]["n_maps"] == 2 and cost > 2.0
+    # now pretend the shipped one is twice as good on the same 2 maps
+    fig = json.loads((models / "forest-sparse.json").read_text())
+    fig["eval"]["learned_search_cost"] = cost / 2
+    (models / "forest-sparse.json").write_text(json.dumps(fig))
+    before = {p.name: p.read_bytes() for p in models.iterdir()}
+    env = {k: v for k, v in os.environ.items() if k != "TKHEUR_MODELS"}
+    p = subprocess.run([sys.executable, "-m", "train.ship", str(run), "--models-dir", str(models), "--limit", "2",
+                        "--data-dir", str(data_dir)], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 1, p.stderr
+    assert "refused" in p.stderr and "worse than the shipped forest-sparse" in p.stderr and "Traceback" not in p.stderr
+    assert {q.name: q.read_bytes() for q in models.iterdir()} == before  # nothing replaced, no temporary left
+    with pytest.raises(zoo.WorseThanShipped):
+        zoo.ship(run, models, str(data_dir), limit=2, say=lambda m: None)
+    forced = zoo.ship(run, models, str(data_dir), limit=2, say=lambda m: None, force=True)
+    assert json.loads((models / "forest-sparse.json").read_text())["eval"]["learned_search_cost"] == pytest.approx(cost)
+    assert forced.figures["eval"]["learned_search_cost"] == pytest.approx(cost)
+    assert not [q for q in models.iterdir() if q.name.startswith(".")]

@@ -6,7 +6,7 @@ from pathlib import Path
 from tkheur import runtime
 from tkheur.cli import UsageError
 from tkheur.maps import data_dir
-from tkheur.zoo import MODELS_ENV, models_dir, ship
+from tkheur.zoo import MODELS_ENV, WorseThanShipped, models_dir, ship
 
 
 def main(argv=None) -> int:
@@ -18,6 +18,8 @@ def main(argv=None) -> int:
     p.add_argument("--limit", type=int, help="only the first N validation maps (the card says so)")
     p.add_argument("--raw-bn", action="store_true", help="ship the EMA weights with the raw model's BatchNorm statistics "
                    "(measures --ema-bn copy against recompute on one run; use another --models-dir)")
+    p.add_argument("--force", action="store_true", help="replace a shipped model even when the run's search cost on the same "
+                   "validation maps is worse (without it such a run is refused, and the shipped files stay as they were)")
     p.add_argument("--glance", action="store_true", help="only print the README's results table from the shipped models' figures")
     p.add_argument("--cells", action="store_true", help="only print the 32 learned cells of Tables 1 and 2 (each env's "
                    "learned-greedy and its bd, sparse and sparse-td models) against the paper's ratios")
@@ -57,13 +59,19 @@ def main(argv=None) -> int:
     root = models_dir(args.models_dir)
     runtime.init("cpu")
     say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
+    refused = 0
     for r in args.runs:
-        s = ship(Path(r), root, args.data_dir, args.limit, say, raw_bn=args.raw_bn)
+        try:
+            s = ship(Path(r), root, args.data_dir, args.limit, say, raw_bn=args.raw_bn, force=args.force)
+        except WorseThanShipped as e:  # the other runs still ship; the exit code says one did not
+            print(f"train.ship: refused: {e}", file=sys.stderr)
+            refused += 1
+            continue
         e = s.figures["eval"]
         print(f"{s.name}: search cost {e['learned_search_cost']:.1f} (optimal {e['optimal_search_cost']:.1f}, "
               f"euclid {e['euclid_search_cost']:.1f}), path {e['learned_path_quality']:.1f} "
               f"(optimal {e['optimal_path_quality']:.1f}), {s.figures['dtype']}")
-    return 0
+    return 1 if refused else 0
 
 
 def _pick_backends(args) -> int:

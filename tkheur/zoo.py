@@ -170,11 +170,16 @@ def pick_backend(model: Path, files: Dict[str, list], eager_cost: Optional[float
     return BackendChoice(choice, eager, bf16)
 
 
-def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int] = None, say=print, raw_bn: bool = False) -> Shipped:
+def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int] = None, say=print, raw_bn: bool = False,
+         force: bool = False) -> Shipped:
     """Export ``run``/model.pt into ``root``, evaluate it on the validation split, write its card.
 
-    ``raw_bn`` ships the EMA weights with the raw model's BatchNorm statistics (a measurement of
-    ``--ema-bn copy`` against ``recompute``; ship it into another ``root``)."""
+    Nothing under ``root`` changes until the new model is known to be no worse than the one it
+    would replace: when ``root`` already ships ``<name>`` with figures on the same maps and its
+    search cost is lower, :class:`WorseThanShipped` is raised and every file is left as it was
+    (``force`` replaces it anyway). ``raw_bn`` ships the EMA weights with the raw model's BatchNorm
+    statistics (a measurement of ``--ema-bn copy`` against ``recompute``; ship it into another
+    ``root``)."""
     from tkheur.learned import LearnedHeuristic
 
     run = Path(run)
@@ -220,13 +225,18 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
     summary = summarize([r._replace(env=name) for r in rows])  # over every map (of every env)
     c32, c16 = _mean(summary, "fp32", "search_cost_mean"), _mean(summary, "fp16", "search_cost_mean")
     fp16 = c16 <= c32 * (1 + FP16_TOLERANCE)
-    if fp16:
-        os.replace(tmp16, dst)
-    else:
-        tmp16.unlink(missing_ok=True)
-        save_checkpoint(dst, export(ckpt, fp16=False))
     shipped = "fp16" if fp16 else "fp32"
-    choice = pick_backend(dst, files, eager_cost=c16 if fp16 else c32, say=say)
+    staged = tmp16  # the weights to ship, under a temporary name until every check has passed
+    if not fp16:
+        tmp16.unlink(missing_ok=True)
+        staged = root / f".{name}.fp32.pt"
+        save_checkpoint(staged, export(ckpt, fp16=False))
+    try:
+        refuse_if_worse(root, name, n_maps, _mean(summary, shipped, "search_cost_mean"), src, int(ckpt["step"]), force)
+        choice = pick_backend(staged, files, eager_cost=c16 if fp16 else c32, say=say)
+    except BaseException:
+        staged.unlink(missing_ok=True)
+        raise
 
     def eval_figures(rs, sm=None) -> dict:
         """The ``eval`` figures of rows ``rs`` (one env's, or every env's; ``sm`` their summary if known)."""
@@ -260,7 +270,7 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
     figures = {
         "name": name, "run": str(run), "env": env, "target": target, "step": int(ckpt["step"]), "dtype": "float16" if fp16 else "float32",
         "selected": "best.pt: the lowest monitoring search cost so far" if ckpt.get("eval_only") else "model.pt: the run's latest step",
-        "weights_bytes": dst.stat().st_size, "shipped_on": machine_info(), "cnn_backend": choice._asdict(),
+        "weights_bytes": staged.stat().st_size, "shipped_on": machine_info(), "cnn_backend": choice._asdict(),
         "train": {
             "command": train_command(cfg, ckpt.get("sessions")), "sessions": ckpt.get("sessions"),
             "schedule": ckpt.get("schedule"), "data": "the real train split ($TKHEUR_DATA)" if cfg.get("data_dir") is None else cfg["data_dir"],
@@ -271,6 +281,7 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
         "eval": eval_figures(rows, summary),  # the summary over every map, already made for the fp16 choice
         **({"envs": envs, "eval_by_env": {e: eval_figures([r for r in rows if r.env == e]) for e in envs}} if len(envs) > 1 else {}),
     }
+    os.replace(staged, dst)
     atomic_write_json(root / f"{name}.json", figures)
     if mcsv.exists():  # the learning curve travels with the weights (the report draws it)
         atomic_write_text(root / f"{name}.csv", mcsv.read_text())
@@ -281,6 +292,28 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
     write_index(root)
     say(f"ship {name}: {figures['dtype']} weights {dst} ({figures['weights_bytes'] / 1024:.0f} KiB), card {card}")
     return Shipped(name, dst, card, figures)
+
+
+class WorseThanShipped(ValueError):
+    """A run would replace a shipped model that has the lower search cost on the same maps."""
+
+
+def refuse_if_worse(root: Path, name: str, n_maps: int, cost: float, src: Path, step: int, force: bool = False) -> None:
+    """Raise :class:`WorseThanShipped` when ``root`` ships ``name`` with figures on ``n_maps``
+    validation maps and a lower mean search cost than ``cost`` (the new model's on the same maps).
+    Figures on other maps (another ``--limit``) are not comparable and never block; nor does ``force``."""
+    path = Path(root) / f"{name}.json"
+    if force or not path.exists():
+        return
+    try:
+        old = json.loads(path.read_text())["eval"]
+        old_cost, old_maps = float(old["learned_search_cost"]), int(old["n_maps"])
+    except (ValueError, KeyError, TypeError):
+        return  # no readable figures: nothing to compare against
+    if old_maps == n_maps and cost > old_cost:
+        raise WorseThanShipped(
+            f"{src}: step {step} has search cost {cost:.1f} on the {n_maps} validation maps, worse than the shipped "
+            f"{name} ({old_cost:.1f}, {path}); nothing was replaced (--force ships it anyway)")
 
 
 def backend_line(c: dict) -> str:
