@@ -461,9 +461,8 @@ def test_tap_sum_head_is_the_convolution(dilation, cin):
         TapSumHead(torch.nn.Conv2d(cin, 2, 3, padding=1))
 
 
-def test_inference_form_computes_the_eval_model():
-    """BatchNorm folded and the tap-sum head: the same function as the eval-mode network, with
-    BatchNorm statistics and affine parameters far from the identity."""
+def _model_with_batchnorm_far_from_identity() -> HeuristicNet:
+    """An eval-mode network whose BatchNorm statistics and affine parameters are far from the identity."""
     torch.manual_seed(0)
     m = HeuristicNet(ModelConfig(goal_residual=1.0))
     g = torch.Generator().manual_seed(1)
@@ -473,13 +472,42 @@ def test_inference_form_computes_the_eval_model():
         bn.running_var.copy_(torch.rand(n, generator=g) * 2 + 0.2)
         bn.weight.data.copy_(torch.rand(n, generator=g) + 0.5)
         bn.bias.data.copy_(torch.rand(n, generator=g) - 0.5)
-    m.eval()
+    return m.eval()
+
+
+def test_inference_form_computes_the_eval_model():
+    """BatchNorm folded and the tap-sum head: the same function as the eval-mode network, with
+    BatchNorm statistics and affine parameters far from the identity."""
+    m = _model_with_batchnorm_far_from_identity()
     f = inference_form(m)
     assert not any(isinstance(mod, torch.nn.BatchNorm2d) for mod in f.modules())
     x = torch.rand(2, 3, 64, 96)
     with torch.no_grad():
         torch.testing.assert_close(f(x), m(x), rtol=1e-4, atol=1e-5)
     assert m.training is False and any(isinstance(mod, torch.nn.BatchNorm2d) for mod in m.modules())  # untouched
+
+
+@pytest.mark.parametrize("bf16", [False, True])
+def test_freezing_changes_no_bit_of_the_compiled_inference_form(bf16):
+    """The compile backends run with Inductor's freezing on. After the float32 fold there is no
+    BatchNorm left for it to fold, so the frozen graph (convolution + LeakyReLU as one prepacked
+    oneDNN call) must give the unfrozen graph's heuristic to float32 rounding, and under bfloat16 to
+    bfloat16's (the fused LeakyReLU runs before the bfloat16 rounding of the convolution's output, not
+    after), and both must be the eval-mode network to those roundings. Freezing that folds BatchNorm in
+    bfloat16 itself was off by 57-108 cells on shipped models: hundreds of times these bounds."""
+    from tkheur.learned import compiled_forward
+
+    m = _model_with_batchnorm_far_from_identity()
+    x = torch.rand(1, 3, 64, 64).contiguous(memory_format=torch.channels_last)
+    dev = torch.device("cpu")
+    with torch.inference_mode():
+        frozen = compiled_forward(inference_form(m).to(memory_format=torch.channels_last), dev, bf16, freezing=True)(x)
+        plain = compiled_forward(inference_form(m).to(memory_format=torch.channels_last), dev, bf16, freezing=False)(x)
+        want = m(x)
+    assert frozen.dtype == torch.float32 and frozen.shape == (1, 64, 64)
+    tol = dict(rtol=1e-2, atol=1e-2) if bf16 else dict(rtol=1e-5, atol=1e-6)  # heuristic units (target_scale cells)
+    torch.testing.assert_close(frozen, plain, **tol)
+    torch.testing.assert_close(frozen, want, **tol)
 
 
 def test_cnn_backends_agree_with_eager(tmp_path, monkeypatch):
@@ -644,3 +672,45 @@ def test_neighbour_loss_against_a_loop(rng):
     assert float(got) == pytest.approx(want / 2)  # the loop sees each pair from both ends
     shifted = neighbour_loss(torch.from_numpy(tgt + 3.0), torch.from_numpy(tgt), torch.from_numpy(mask))
     assert float(shifted) == pytest.approx(0.0, abs=1e-9)  # a constant offset orders neighbours the same
+
+
+def test_monitoring_counts_the_searches_it_stopped_at_the_cap(tmp_path, monkeypatch):
+    """val_capped counts the monitored searches that hit the expansion cap, checked against a plain
+    greedy search with the same heuristic and no cap: with a cap below every map's uncapped cost all
+    are counted, with one above none is."""
+    import tkheur.validation as validation
+    from tkheur.planning import MODE_GREEDY, run_search
+
+    monkeypatch.delenv("TKHEUR_DATA", raising=False)
+    t = Trainer(_tiny_cfg(tmp_path, val_maps=3), say=lambda *_: None)
+    (val,) = t.vals.values()
+    model = t.model.eval()
+    with torch.inference_mode():
+        y = model(torch.from_numpy(val.x).to(memory_format=torch.channels_last)).float().numpy() * t.cfg.target_scale
+    H, W = val.maps[0].shape
+    uncapped = []
+    for i, (m, (s, g), ok) in enumerate(zip(val.maps, val.queries, val.ok)):
+        r0, c0 = val.offsets[i]
+        if ok:
+            h = y[i, r0 : r0 + H, c0 : c0 + W].astype(np.float64)
+            uncapped.append(run_search(m, s, g, MODE_GREEDY, h, corner_cutting=t.cfg.corner_cutting).expanded)
+    assert uncapped and min(uncapped) > 1
+    monkeypatch.setattr(validation, "MONITOR_CAP", min(uncapped) - 1)
+    low = validation.validate_env(model, val, t.cfg, t.device)
+    assert low["val_capped"] == len(uncapped) and low["val_search_cost"] == min(uncapped) - 1
+    monkeypatch.setattr(validation, "MONITOR_CAP", max(uncapped) + 1)
+    high = validation.validate_env(model, val, t.cfg, t.device)
+    assert high["val_capped"] == 0 and high["val_search_cost"] == pytest.approx(np.mean(uncapped))
+
+
+def test_metrics_csv_keeps_columns_a_resumed_run_adds(tmp_path):
+    """A run resumed by newer code may log a column its first rows lack: the CSV carries every
+    column, older rows leave it empty, and reading back restores each row as it was."""
+    from tkheur.runstate import read_metrics, write_metrics
+
+    rows = [{"step": 100, "loss": 0.5}, {"step": 200, "loss": 0.25, "val_capped": 3.0}]
+    write_metrics(tmp_path / "metrics.csv", rows)
+    lines = (tmp_path / "metrics.csv").read_text().splitlines()
+    assert lines[0] == "step,loss,val_capped" and lines[1] == "100,0.5,"
+    assert read_metrics(tmp_path / "metrics.csv", 10_000) == rows
+    assert read_metrics(tmp_path / "metrics.csv", 150) == rows[:1]

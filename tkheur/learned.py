@@ -5,10 +5,12 @@ baseline; ``bf16`` runs it under bfloat16 autocast (AMX / AVX512-BF16 on this CP
 CUDA); ``compile`` and ``compile-bf16`` are the same through ``torch.compile`` (inductor), run on the model's
 :func:`~tkheur.model.inference_form`: BatchNorm folded into the convolutions in float32, and the
 single-channel output convolution as a matrix product plus shifted sums (it took about a quarter
-of compile-bf16's time as a oneDNN convolution). It matches eager to float32 rounding. Inductor's
-own ``freezing`` (which also folds BatchNorm) is not used: on torch 2.13, under bfloat16, it
-returned heuristics off by 57-108 cells for shipped models, where the fold done here in float32
-stays within bfloat16's rounding.
+of compile-bf16's time as a oneDNN convolution). It matches eager to float32 rounding. They compile
+with Inductor's ``freezing`` on (weights as constants: each convolution and its LeakyReLU become one
+prepacked oneDNN call), after the fold: with no BatchNorm left for freezing to fold, its heuristics are
+bit for bit those of the unfrozen graph (tests/test_learning.py). Letting freezing fold BatchNorm
+itself is what failed: on torch 2.13, under bfloat16, that returned heuristics off by 57-108 cells
+for shipped models, where the fold done here in float32 stays within bfloat16's rounding.
 ``onnx`` exports the model to ONNX (in memory, height and width dynamic) and runs it with ONNX
 Runtime's CPU provider, float32; it needs the optional ``onnx`` extra (``pip install -e .[onnx]``).
 ``onnx-int8`` is the same model after ONNX Runtime's static int8 quantization (QDQ, per-channel
@@ -72,13 +74,29 @@ def make_forward(model: torch.nn.Module, backend: str, device: torch.device, cal
     if backend.startswith("onnx"):
         return _onnx_forward(model, device, calibration if backend == "onnx-int8" else None)
     bf16 = backend.endswith("bf16")
-    net = model
     if backend.startswith("compile"):  # the inference form (BatchNorm folded, the output conv as taps), compiled
-        net = torch.compile(inference_form(model).to(device).to(memory_format=torch.channels_last))
+        return compiled_forward(inference_form(model).to(device).to(memory_format=torch.channels_last), device, bf16)
 
     def forward(x):
         with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=bf16):
-            return net(x).float()
+            return model(x).float()
+
+    return forward
+
+
+def compiled_forward(net: torch.nn.Module, device: torch.device, bf16: bool, freezing: bool = True):
+    """``f(x) -> net(x).float()`` through ``torch.compile`` (inductor), under bfloat16 autocast with
+    ``bf16``, and with Inductor's ``freezing`` with ``freezing``: it is set while each call runs, since
+    every new input shape compiles on its first call. Call it under ``torch.inference_mode()`` or
+    ``torch.no_grad()``, as freezing needs."""
+    import torch._inductor.config as inductor_config
+
+    compiled = torch.compile(net)
+
+    def forward(x):
+        with inductor_config.patch(freezing=freezing), \
+                torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=bf16):
+            return compiled(x).float()
 
     return forward
 

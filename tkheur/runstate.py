@@ -25,7 +25,7 @@ def read_metrics(path: Path, upto: int) -> List[dict]:
     if not path.exists():
         return []
     with open(path, newline="") as f:
-        rows = [{k: (int(v) if k == "step" else float(v)) for k, v in r.items()} for r in csv.DictReader(f)]
+        rows = [{k: (int(v) if k == "step" else float(v)) for k, v in r.items() if v != ""} for r in csv.DictReader(f)]
     return [r for r in rows if r["step"] <= upto]
 
 
@@ -34,7 +34,8 @@ def write_metrics(path: Path, metrics: List[dict]) -> None:
     if not metrics:
         return
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(metrics[0].keys()))
+    fields = list(dict.fromkeys(k for row in metrics for k in row))  # every row's keys, first seen first:
+    w = csv.DictWriter(buf, fieldnames=fields, restval="")  # a run resumed by newer code may log more
     w.writeheader()
     w.writerows(metrics)
     atomic_write_text(path, buf.getvalue())

@@ -29,7 +29,7 @@ from tkheur.targets import Batch, make_targets, td_targets
 from tkheur.trainconfig import (AUGMENTS, EMA_BN, EXTEND, PRESETS, TrainConfig, check_config, config_from_dict, cpu_has_bf16,  # noqa: F401
                                 extend_schedule, lr_at, make_adam, schedule_segment, torch_device, use_amp)
 from tkheur.trainingdata import TrainingData
-from tkheur.validation import validate
+from tkheur.validation import MONITOR_CAP, validate
 
 
 NEIGHBOURS = ((0, 1), (1, 0), (1, 1), (1, -1))
@@ -334,7 +334,9 @@ class Trainer:
                         k = "" if env is None else f"_{env}"
                         self.say(f"step {self.step}: {'' if env is None else env + ' '}validation MAE {m['val_mae' + k]:.2f} cells, "
                                  f"learned-greedy search cost {m['val_search_cost' + k]:.0f} (optimal {m['val_optimal_cost' + k]:.0f}, "
-                                 f"euclid {m['val_euclid_cost' + k]:.0f})")
+                                 f"euclid {m['val_euclid_cost' + k]:.0f})"
+                                 + (f"; {m['val_capped' + k]:.0f} searches stopped at {MONITOR_CAP:,} expansions, so it reads low"
+                                    if m.get("val_capped" + k) else ""))
                 if self.step % cfg.log_every == 0 or done:
                     sps = len(recent) / sum(recent)
                     eta = (cfg.steps - self.step) / sps

@@ -13,6 +13,11 @@ from tkheur.fields import cost_to_go_batch
 from tkheur.planning import MODE_GREEDY, run_search
 from tkheur.trainconfig import TrainConfig
 
+MONITOR_CAP = 200_000
+"""Expansions at which a monitoring search stops (its map counts this many): it bounds the time one
+validation takes when a young model leads greedy search around a trap. Shipping and eval search
+without a cap, so where maps hit it (``val_capped``) the monitoring mean reads low."""
+
 
 class ValSet:
     """Fixed validation maps with the protocol's query, their BD fields and the Euclid baseline."""
@@ -34,7 +39,7 @@ class ValSet:
         costs = []
         for m, (s, g), h, ok in zip(self.maps, self.queries, heuristics, self.ok):
             if ok:
-                costs.append(run_search(m, s, g, MODE_GREEDY, h, corner_cutting=cfg.corner_cutting, max_expansions=200_000).expanded)
+                costs.append(run_search(m, s, g, MODE_GREEDY, h, corner_cutting=cfg.corner_cutting, max_expansions=MONITOR_CAP).expanded)
         return float(np.mean(costs)) if costs else math.nan
 
 
@@ -43,6 +48,7 @@ def validate_env(model: torch.nn.Module, val: ValSet, cfg: TrainConfig, device: 
     """MAE against BD and learned-greedy search cost of ``model`` (in eval mode) on one env's maps."""
     H, W = val.maps[0].shape
     maes, costs, preds = [], [], []
+    capped = 0  # searches stopped at MONITOR_CAP (every monitored query is reachable)
     for i in range(0, len(val.maps), 8):
         xt = torch.from_numpy(val.x[i : i + 8]).to(device).to(memory_format=torch.channels_last)
         y = model(xt).float().cpu().numpy() * cfg.target_scale
@@ -54,26 +60,29 @@ def validate_env(model: torch.nn.Module, val: ValSet, cfg: TrainConfig, device: 
         if fin.any():
             maes.append(float(np.abs(h[fin] - ctg[fin]).mean()))
         if ok:
-            res = run_search(m, s, g, MODE_GREEDY, h, corner_cutting=cfg.corner_cutting, max_expansions=200_000)
+            res = run_search(m, s, g, MODE_GREEDY, h, corner_cutting=cfg.corner_cutting, max_expansions=MONITOR_CAP)
             costs.append(res.expanded)
+            capped += not res.found
     return {
         "val_mae": float(np.mean(maes)) if maes else math.nan,
         "val_search_cost": float(np.mean(costs)) if costs else math.nan,
         "val_optimal_cost": val.optimal_cost,
         "val_euclid_cost": val.euclid_cost,
+        "val_capped": capped,
     }
 
 
 def validate(model: torch.nn.Module, vals: Dict[str, ValSet], cfg: TrainConfig, device: torch.device) -> dict:
     """:func:`validate_env` for each env; one env gives its own keys, several give the means over
-    envs under the same keys and each env's figures as ``<key>_<env>``."""
+    envs under the same keys (``val_capped``: the sum) and each env's figures as ``<key>_<env>``."""
     per_env = {env: validate_env(model, val, cfg, device) for env, val in vals.items()}
     if len(per_env) == 1:
         return next(iter(per_env.values()))
     out = {k: float(np.nanmean([v[k] for v in per_env.values()])) for k in next(iter(per_env.values()))}
+    out["val_capped"] = sum(v["val_capped"] for v in per_env.values())  # a count: summed, not averaged
     for env, v in per_env.items():
         out.update({f"{k}_{env}": x for k, x in v.items()})
     return out
 
 
-__all__ = ["ValSet", "validate", "validate_env"]
+__all__ = ["MONITOR_CAP", "ValSet", "validate", "validate_env"]
