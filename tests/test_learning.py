@@ -267,6 +267,8 @@ def test_resume_continues_and_matches_uninterrupted(tmp_path, monkeypatch):
         (["--device", "tpu"], "--device: unknown device"),
         (["--resume"], "--resume: no checkpoint"),
         (["--out", "/proc/forbidden/run"], "--out: cannot create folder"),
+        (["--loss", "l2"], "--loss: unknown loss 'l2'"),
+        (["--huber-delta", "0"], "--huber-delta: must be a positive number of cells"),
         (["--grad-loss", "-1"], "--grad-loss: must be a finite weight >= 0"),
         (["--grad-loss", "nan"], "--grad-loss: must be a finite weight >= 0"),
     ],
@@ -714,3 +716,39 @@ def test_metrics_csv_keeps_columns_a_resumed_run_adds(tmp_path):
     assert lines[0] == "step,loss,val_capped" and lines[1] == "100,0.5,"
     assert read_metrics(tmp_path / "metrics.csv", 10_000) == rows
     assert read_metrics(tmp_path / "metrics.csv", 150) == rows[:1]
+
+
+def test_cell_losses_against_their_formulas(rng):
+    """mse, l1 and huber per cell against numpy written from the definitions, on errors either side
+    of the huber threshold; huber is continuous at it, and a training step runs with each."""
+    from tkheur.training import cell_loss
+
+    d = rng.normal(0, 0.05, size=(4, 9, 9))
+    delta = 0.03
+    a = np.abs(d)
+    want = {"mse": d ** 2, "l1": a, "huber": np.where(a <= delta, d ** 2 / 2, delta * a - delta ** 2 / 2)}
+    assert (a < delta).any() and (a > delta).any()
+    for kind, w in want.items():
+        np.testing.assert_allclose(cell_loss(torch.from_numpy(d), kind, delta).numpy(), w, rtol=1e-12, atol=1e-15)
+    edge = torch.tensor([delta - 1e-9, delta + 1e-9], dtype=torch.float64)
+    lo, hi = cell_loss(edge, "huber", delta).tolist()
+    assert abs(lo - hi) < 1e-9 and abs(lo - delta ** 2 / 2) < 1e-9
+
+
+@pytest.mark.parametrize("loss", ["l1", "huber"])
+def test_robust_losses_train(tmp_path, loss, monkeypatch):
+    """The loss falls on a fixed batch under l1 and huber too (the per-cell loss is wired into eq. 4)."""
+    monkeypatch.delenv("TKHEUR_DATA", raising=False)
+    t = Trainer(_tiny_cfg(tmp_path, loss=loss, huber_delta=1.0, lr=0.003), say=lambda *_: None)
+    batch, offsets, x = t.sample_batch()
+    losses = []
+    for _ in range(30):
+        main, _, pred = t.loss(batch, offsets, x)
+        t.opt.zero_grad()
+        main.backward()
+        t.opt.step()
+        losses.append(float(main))
+    d = (pred.detach().double().numpy() - batch.target / t.cfg.target_scale)[batch.mask > 0]
+    if loss == "l1":  # the value logged is the l1 loss of that prediction, computed by hand
+        assert losses[-1] == pytest.approx(float(np.abs(d).mean()), rel=1e-3)
+    assert losses[-1] < 0.5 * losses[0]

@@ -56,6 +56,12 @@ class TrainConfig:
     sparse_labels: str = "path"
     """Cells a sparse A* search labels: path (its path, the paper) or closed (run backward from the
     goal, every vertex it closed: exact cost-to-go, still no whole-map search)."""
+    loss: str = "mse"
+    """Per-cell loss on the targets: mse (the paper's eq. 4), l1, or huber (squared within
+    huber_delta cells of the target, linear beyond: a few large errors, e.g. behind a trap's wall,
+    weigh less against the many small ones)."""
+    huber_delta: float = 2.0
+    """Cells at which the huber loss turns from squared to linear."""
     grad_loss: float = 0.0
     """Weight of a loss term on neighbour differences (0 = off, the paper): the squared error of
     pred(v) - pred(u) against target(v) - target(u) over the 8-neighbour pairs whose cells both carry
@@ -105,6 +111,7 @@ class TrainConfig:
 
 EMA_BN = ("recompute", "copy")
 AUGMENTS = ("none", "d8")
+LOSSES = ("mse", "l1", "huber")
 EXTEND = ("restart", "hold", "anneal")
 
 PRESETS = {
@@ -138,6 +145,10 @@ def check_config(cfg: TrainConfig) -> None:
         raise ValueError(f"--sparse-labels: unknown value {cfg.sparse_labels!r}; choose from {', '.join(SPARSE_LABELS)}")
     if cfg.amp not in ("auto", "on", "off"):
         raise ValueError(f"--amp: expected auto, on or off, got {cfg.amp!r}")
+    if cfg.loss not in LOSSES:
+        raise ValueError(f"--loss: unknown loss {cfg.loss!r}; choose from {', '.join(LOSSES)}")
+    if not (cfg.huber_delta > 0 and math.isfinite(cfg.huber_delta)):
+        raise ValueError(f"--huber-delta: must be a positive number of cells, got {cfg.huber_delta}")
     if not (cfg.grad_loss >= 0 and math.isfinite(cfg.grad_loss)):
         raise ValueError(f"--grad-loss: must be a finite weight >= 0, got {cfg.grad_loss}")
     if cfg.td_steps < 0 or cfg.td_lambda < 0:

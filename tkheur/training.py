@@ -36,6 +36,19 @@ NEIGHBOURS = ((0, 1), (1, 0), (1, 1), (1, -1))
 """Half of the 8-neighbourhood: every neighbour pair once."""
 
 
+def cell_loss(d: torch.Tensor, kind: str, delta: float) -> torch.Tensor:
+    """The per-cell loss of errors ``d`` (prediction - target, in target units): ``mse`` d^2 (eq. 4),
+    ``l1`` |d|, or ``huber`` d^2 / 2 for |d| <= delta and delta (|d| - delta / 2) beyond."""
+    if kind == "mse":
+        return d * d
+    if kind == "l1":
+        return d.abs()
+    if kind == "huber":
+        a = d.abs()
+        return torch.where(a <= delta, 0.5 * d * d, delta * (a - 0.5 * delta))
+    raise ValueError(f"--loss: unknown loss {kind!r}")
+
+
 def neighbour_loss(pred: torch.Tensor, tgt: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Sum over the 8-neighbour pairs (u, v) with both cells labelled of ((pred(v) - pred(u)) -
     (tgt(v) - tgt(u)))^2; pred, tgt, mask (B, H, W). The caller normalises (``--grad-loss``)."""
@@ -233,7 +246,7 @@ class Trainer:
         tgt = torch.from_numpy(batch.target / cfg.target_scale).to(self.device)
         mask = torch.from_numpy(batch.mask).to(self.device)
         n = mask.sum().clamp(min=1)
-        main = ((pred - tgt) ** 2 * mask).sum() / n  # eq. 4, normalised by the number of target cells
+        main = (cell_loss(pred - tgt, cfg.loss, cfg.huber_delta / cfg.target_scale) * mask).sum() / n  # eq. 4 (mse), / target cells
         if cfg.grad_loss > 0:
             main = main + cfg.grad_loss * neighbour_loss(pred, tgt, mask) / n
         td = torch.zeros((), device=self.device)
