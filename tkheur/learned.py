@@ -8,7 +8,7 @@ single-channel output convolution as a matrix product plus shifted sums (it took
 of compile-bf16's time as a oneDNN convolution). It matches eager to float32 rounding. They compile
 with Inductor's ``freezing`` on (weights as constants: each convolution and its LeakyReLU become one
 prepacked oneDNN call), after the fold: with no BatchNorm left for freezing to fold, its heuristics are
-bit for bit those of the unfrozen graph (tests/test_learning.py). Letting freezing fold BatchNorm
+the unfrozen graph's to float32 rounding, and under bfloat16 to bfloat16's (tests/test_learning.py). Letting freezing fold BatchNorm
 itself is what failed: on torch 2.13, under bfloat16, that returned heuristics off by 57-108 cells
 for shipped models, where the fold done here in float32 stays within bfloat16's rounding.
 ``onnx`` exports the model to ONNX (in memory, height and width dynamic) and runs it with ONNX
