@@ -512,6 +512,29 @@ def test_freezing_changes_no_bit_of_the_compiled_inference_form(bf16):
     torch.testing.assert_close(frozen, want, **tol)
 
 
+@pytest.mark.parametrize("bf16", [False, True])
+def test_aot_forward_runs_the_compiled_graph_per_input_shape(bf16):
+    """aot_forward (AOTInductor) compiles the same inference form as compiled_forward ahead of time:
+    for every input shape it must give compiled_forward's heuristic and the eval-mode network's, to
+    float32 rounding, or under bfloat16 to bfloat16's; a second shape gets its own package, and an
+    input in the plain (not channels_last) layout gives the same values."""
+    from tkheur.learned import aot_forward, compiled_forward
+
+    m = _model_with_batchnorm_far_from_identity()
+    dev = torch.device("cpu")
+    tol = dict(rtol=1e-2, atol=1e-2) if bf16 else dict(rtol=1e-5, atol=1e-6)  # heuristic units (target_scale cells)
+    with torch.inference_mode():
+        aot = aot_forward(inference_form(m).to(memory_format=torch.channels_last), dev, bf16)
+        jit = compiled_forward(inference_form(m).to(memory_format=torch.channels_last), dev, bf16)
+        for shape in ((1, 3, 64, 64), (2, 3, 48, 80)):
+            x = torch.rand(shape)
+            got = aot(x.contiguous(memory_format=torch.channels_last))
+            assert got.dtype == torch.float32 and got.shape == (shape[0], *shape[2:])
+            torch.testing.assert_close(got, jit(x.contiguous(memory_format=torch.channels_last)), **tol)
+            torch.testing.assert_close(got, m(x), **tol)
+            torch.testing.assert_close(aot(x.contiguous()), got, rtol=0, atol=0)
+
+
 def test_cnn_backends_agree_with_eager(tmp_path, monkeypatch):
     """compile and onnx match eager to float32 rounding; bf16 backends to bfloat16's (8 bits of
     mantissa: about 0.4% of a value, and a heuristic here is at most a few hundred cells); onnx-int8

@@ -112,14 +112,15 @@ def test_ship_writes_weights_card_figures_and_gate(tmp_path, data_dir):
     g = gate["envs"]["forest"]
     assert g["threshold"] == zoo.gate_threshold(fig["eval"]["first_learned"], fig["eval"]["first_euclid"])
     assert (tmp_path / "models" / "forest-sparse.csv").exists()
-    # --cnn-backend auto: compile-bf16 only within 1% of eager's search cost, measured here again
+    # --cnn-backend auto: aot-bf16 only within 1% of eager's search cost, measured here again
     c = fig["cnn_backend"]
     assert c["eager_search_cost"] == pytest.approx(e["learned_search_cost"])
     from tkheur.evaluation import default_query
     from tkheur.maps import dataset_files, load_map
     from tkheur.planning import MODE_GREEDY, run_search
 
-    h = LearnedHeuristic(shipped.weights, backend="compile-bf16")
+    assert c["candidate"] == "aot-bf16"
+    h = LearnedHeuristic(shipped.weights, backend="aot-bf16")
     costs = []
     for f in dataset_files(data_dir, "forest", "validation")[:3]:
         m = load_map(f)
@@ -128,7 +129,7 @@ def test_ship_writes_weights_card_figures_and_gate(tmp_path, data_dir):
         if res.found:
             costs.append(res.expanded)
     assert c["bf16_search_cost"] == pytest.approx(float(np.mean(costs)))
-    assert c["backend"] == ("compile-bf16" if c["bf16_search_cost"] <= 1.01 * c["eager_search_cost"] else "compile")
+    assert c["backend"] == ("aot-bf16" if c["bf16_search_cost"] <= 1.01 * c["eager_search_cost"] else "compile")
     assert LearnedHeuristic(shipped.weights).backend == c["backend"] and "--cnn-backend auto" in card
 
 

@@ -46,7 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cnn-backend", default=None, metavar="NAME",
                    help="how the CNN runs: auto (default: each shipped model's recorded choice, the fastest within 1%% of "
                         "eager's search cost on validation, else compile), eager (float32 torch, the baseline), bf16, compile, "
-                        "compile-bf16, onnx or onnx-int8 (docs/planning.md)")
+                        "compile-bf16, aot, aot-bf16, onnx or onnx-int8 (docs/planning.md)")
     p.add_argument("--device", default="cpu", help="the CNN's device: auto, cpu or cuda (default cpu); Taichi runs on the CPU")
     p.add_argument("--out", default="results.json", help="where to write results (default results.json)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")

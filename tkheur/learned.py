@@ -11,6 +11,10 @@ prepacked oneDNN call), after the fold: with no BatchNorm left for freezing to f
 the unfrozen graph's to float32 rounding, and under bfloat16 to bfloat16's (tests/test_learning.py). Letting freezing fold BatchNorm
 itself is what failed: on torch 2.13, under bfloat16, that returned heuristics off by 57-108 cells
 for shipped models, where the fold done here in float32 stays within bfloat16's rounding.
+``aot`` and ``aot-bf16`` run the same inference form compiled ahead of time by AOTInductor (one
+C++ package per input shape, built in memory on its first call), which removes the Python wrapper
+and the guard checks that ``torch.compile`` pays on every call: at batch 1 that overhead was a
+large share of compile-bf16's time (docs/planning.md).
 ``onnx`` exports the model to ONNX (in memory, height and width dynamic) and runs it with ONNX
 Runtime's CPU provider, float32; it needs the optional ``onnx`` extra (``pip install -e .[onnx]``).
 ``onnx-int8`` is the same model after ONNX Runtime's static int8 quantization (QDQ, per-channel
@@ -39,15 +43,19 @@ class Timing(NamedTuple):
     cnn_ms: float
 
 
-BACKENDS = ("eager", "bf16", "compile", "compile-bf16", "onnx", "onnx-int8")
+BACKENDS = ("eager", "bf16", "compile", "compile-bf16", "aot", "aot-bf16", "onnx", "onnx-int8")
 INT8_CALIBRATION_MAPS = 16
 AUTO = "auto"
 DEFAULT_BACKEND = AUTO
 """``auto``: the backend recorded in a shipped model (``shipped.cnn_backend``, chosen when it
 shipped), else ``AUTO_FALLBACK``. Shipping picks the fastest backend whose learned-greedy search
-cost on the validation split stays within ``BACKEND_TOLERANCE`` of eager's: ``compile-bf16`` when
-it does, else ``compile`` (float32). The choice is per model: bfloat16 moved one 500-step model's
+cost on the validation split stays within ``BACKEND_TOLERANCE`` of eager's: ``BF16_CANDIDATE``
+(``aot-bf16``) when it does, else ``compile`` (float32). Models shipped before ``aot-bf16`` record
+``compile-bf16``, which still runs. The choice is per model: bfloat16 moved one 500-step model's
 search cost by +2.5% and a later one by -0.5% (docs/planning.md, "Inference backends")."""
+BF16_CANDIDATE = "aot-bf16"
+"""The bfloat16 backend shipping measures against eager for ``auto`` (the fastest in
+``python -m eval.bench --backends``)."""
 AUTO_FALLBACK = "compile"
 """Where a checkpoint records no choice (a training run's model.pt): compile, float32, which
 matches eager to float32 rounding (the same search cost for forest-sparse in
@@ -76,6 +84,8 @@ def make_forward(model: torch.nn.Module, backend: str, device: torch.device, cal
     bf16 = backend.endswith("bf16")
     if backend.startswith("compile"):  # the inference form (BatchNorm folded, the output conv as taps), compiled
         return compiled_forward(inference_form(model).to(device).to(memory_format=torch.channels_last), device, bf16)
+    if backend.startswith("aot"):  # the same inference form, compiled ahead of time per input shape
+        return aot_forward(inference_form(model).to(device).to(memory_format=torch.channels_last), device, bf16)
 
     def forward(x):
         with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=bf16):
@@ -97,6 +107,49 @@ def compiled_forward(net: torch.nn.Module, device: torch.device, bf16: bool, fre
         with inductor_config.patch(freezing=freezing), \
                 torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=bf16):
             return compiled(x).float()
+
+    return forward
+
+
+class _Autocast(torch.nn.Module):
+    """``net(x).float()`` under bfloat16 autocast with ``bf16``: the graph ``aot_forward`` exports."""
+
+    def __init__(self, net: torch.nn.Module, device_type: str, bf16: bool):
+        super().__init__()
+        self.net, self.device_type, self.bf16 = net, device_type, bf16
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        with torch.autocast(device_type=self.device_type, dtype=torch.bfloat16, enabled=self.bf16):
+            return self.net(x).float()
+
+
+def aot_forward(net: torch.nn.Module, device: torch.device, bf16: bool):
+    """``f(x) -> net(x).float()`` compiled ahead of time by AOTInductor: on the first call with a new
+    input shape, ``net`` (under bfloat16 autocast with ``bf16``) is exported with ``torch.export``
+    for that shape, compiled by Inductor with its weights frozen into a C++ package (in memory), and
+    loaded; later calls of that shape run the package, with no Python wrapper and no guard checks
+    between the kernels. The kernels are Inductor's, as in ``compiled_forward``, so the heuristics agree
+    with it to bfloat16 rounding (tests/test_learning.py); the saving is the per-call overhead, which
+    at batch 1 and 224x224 is a large share of compile-bf16's time (docs/planning.md). A new shape
+    takes seconds to build, which ``LearnedHeuristic.warm_up`` keeps out of every timing. Call it
+    under ``torch.inference_mode()`` or ``torch.no_grad()``."""
+    import io
+
+    wrapped = _Autocast(net.eval(), device.type, bf16)
+    packages = {}  # (shape, dtype) -> the loaded package
+
+    def forward(x):
+        x = x.contiguous(memory_format=torch.channels_last)  # the layout the package was built for
+        key = (tuple(x.shape), x.dtype)
+        run = packages.get(key)
+        if run is None:
+            with torch.no_grad():
+                exported = torch.export.export(wrapped, (x,))
+            buf = io.BytesIO()
+            torch._inductor.aoti_compile_and_package(exported, package_path=buf, inductor_configs={"freezing": True})
+            buf.seek(0)
+            run = packages[key] = torch._inductor.aoti_load_package(buf)
+        return run(x)
 
     return forward
 

@@ -24,7 +24,7 @@ def main(argv=None) -> int:
     p.add_argument("--cells", action="store_true", help="only print the 32 learned cells of Tables 1 and 2 (each env's "
                    "learned-greedy and its bd, sparse and sparse-td models) against the paper's ratios")
     p.add_argument("--pick-backend", action="store_true", help="the given paths are shipped models (models/NAME.pt): measure "
-                   "compile-bf16 against eager on their validation split and record the --cnn-backend auto choice "
+                   "aot-bf16 against eager on their validation split and record the --cnn-backend auto choice "
                    "in each model, its figures and its card (shipping does this itself)")
     args = p.parse_args(argv)
     if args.glance:
@@ -101,5 +101,5 @@ def _pick_backends(args) -> int:
         fig["cnn_backend"] = choice._asdict()
         atomic_write_json(m.with_suffix(".json"), fig)
         atomic_write_text(m.with_suffix(".md"), model_card(fig))
-        print(f"{m.stem}: {choice.backend} (compile-bf16 search cost {choice.bf16_search_cost:.1f}, eager {choice.eager_search_cost:.1f})")
+        print(f"{m.stem}: {choice.backend} ({choice.candidate} search cost {choice.bf16_search_cost:.1f}, eager {choice.eager_search_cost:.1f})")
     return 0

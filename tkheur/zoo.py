@@ -140,34 +140,37 @@ class BackendChoice(NamedTuple):
     backend: str
     eager_search_cost: float
     bf16_search_cost: float
+    candidate: str = "compile-bf16"
+    """The bfloat16 backend measured (``compile-bf16`` in records made before ``aot-bf16``)."""
 
 
 def pick_backend(model: Path, files: Dict[str, list], eager_cost: Optional[float] = None, say=print) -> BackendChoice:
-    """Measure the shipped ``model`` under ``compile-bf16`` on the validation maps ``files`` ({env:
-    [map files]}) against eager (``eager_cost``: its mean search cost there, if already known), and
-    record the fastest backend within ``BACKEND_TOLERANCE`` of eager in the model file
-    (``shipped.cnn_backend``): ``compile-bf16``, else ``compile``."""
-    from tkheur.learned import AUTO_FALLBACK, BACKEND_TOLERANCE, LearnedHeuristic
+    """Measure the shipped ``model`` under ``BF16_CANDIDATE`` (``aot-bf16``) on the validation maps
+    ``files`` ({env: [map files]}) against eager (``eager_cost``: its mean search cost there, if
+    already known), and record the fastest backend within ``BACKEND_TOLERANCE`` of eager in the
+    model file (``shipped.cnn_backend``): ``aot-bf16``, else ``compile``."""
+    from tkheur.learned import AUTO_FALLBACK, BACKEND_TOLERANCE, BF16_CANDIDATE, LearnedHeuristic
 
     model = Path(model)
-    providers = {"bf16": LearnedHeuristic(model, backend="compile-bf16")}
+    providers = {"bf16": LearnedHeuristic(model, backend=BF16_CANDIDATE)}
     methods = [Method("bf16", "greedy", "bf16")]
     if eager_cost is None:
         providers["eager"] = LearnedHeuristic(model, backend="eager")
         methods.append(Method("eager", "greedy", "eager"))
-    say(f"backend {model.name}: compile-bf16 against eager on {sum(len(f) for f in files.values())} validation maps")
+    say(f"backend {model.name}: {BF16_CANDIDATE} against eager on {sum(len(f) for f in files.values())} validation maps")
     rows = []
     for e, fs in files.items():
         rows += evaluate_maps(e, [load_map(f) for f in fs], [f.name for f in fs], methods, providers=providers, progress=False)
     sm = summarize([r._replace(env="all") for r in rows])
     bf16 = _mean(sm, "bf16", "search_cost_mean")
     eager = eager_cost if eager_cost is not None else _mean(sm, "eager", "search_cost_mean")
-    choice = "compile-bf16" if bf16 <= eager * (1 + BACKEND_TOLERANCE) else AUTO_FALLBACK
+    choice = BF16_CANDIDATE if bf16 <= eager * (1 + BACKEND_TOLERANCE) else AUTO_FALLBACK
     ckpt = load_checkpoint(model)
     ckpt["shipped"] = {**(ckpt.get("shipped") or {}), "cnn_backend": choice,
-                       "backend_evidence": {"eager_search_cost": eager, "bf16_search_cost": bf16, "tolerance": BACKEND_TOLERANCE}}
+                       "backend_evidence": {"eager_search_cost": eager, "bf16_search_cost": bf16, "tolerance": BACKEND_TOLERANCE,
+                                            "candidate": BF16_CANDIDATE}}
     save_checkpoint(model, ckpt)
-    return BackendChoice(choice, eager, bf16)
+    return BackendChoice(choice, eager, bf16, BF16_CANDIDATE)
 
 
 def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int] = None, say=print, raw_bn: bool = False,
@@ -321,7 +324,7 @@ def backend_line(c: dict) -> str:
     from tkheur.learned import BACKEND_TOLERANCE
 
     pct = 100 * (c["bf16_search_cost"] / c["eager_search_cost"] - 1) if c["eager_search_cost"] else math.nan
-    return (f"- CNN backend under `--cnn-backend auto`: **{c['backend']}**. compile-bf16's search cost is "
+    return (f"- CNN backend under `--cnn-backend auto`: **{c['backend']}**. {c.get('candidate', 'compile-bf16')}'s search cost is "
             f"{_f(c['bf16_search_cost'], 1)} against eager's {_f(c['eager_search_cost'], 1)} ({pct:+.2f}%); it is chosen "
             f"when within {100 * BACKEND_TOLERANCE:.0f}%, else compile (exact).")
 
