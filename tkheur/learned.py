@@ -12,9 +12,9 @@ the unfrozen graph's to float32 rounding, and under bfloat16 to bfloat16's (test
 itself is what failed: on torch 2.13, under bfloat16, that returned heuristics off by 57-108 cells
 for shipped models, where the fold done here in float32 stays within bfloat16's rounding.
 ``aot`` and ``aot-bf16`` run the same inference form compiled ahead of time by AOTInductor (one
-C++ package per input shape, built in memory on its first call), which removes the Python wrapper
-and the guard checks that ``torch.compile`` pays on every call: at batch 1 that overhead was a
-large share of compile-bf16's time (docs/planning.md).
+C++ package per input shape, built in memory on its first call), called with no Python wrapper
+and no guard checks; aot-bf16 is the fastest backend in ``python -m eval.bench --backends``
+(docs/planning.md).
 ``onnx`` exports the model to ONNX (in memory, height and width dynamic) and runs it with ONNX
 Runtime's CPU provider, float32; it needs the optional ``onnx`` extra (``pip install -e .[onnx]``).
 ``onnx-int8`` is the same model after ONNX Runtime's static int8 quantization (QDQ, per-channel
@@ -128,11 +128,10 @@ def aot_forward(net: torch.nn.Module, device: torch.device, bf16: bool):
     input shape, ``net`` (under bfloat16 autocast with ``bf16``) is exported with ``torch.export``
     for that shape, compiled by Inductor with its weights frozen into a C++ package (in memory), and
     loaded; later calls of that shape run the package, with no Python wrapper and no guard checks
-    between the kernels. The kernels are Inductor's, as in ``compiled_forward``, so the heuristics agree
-    with it to bfloat16 rounding (tests/test_learning.py); the saving is the per-call overhead, which
-    at batch 1 and 224x224 is a large share of compile-bf16's time (docs/planning.md). A new shape
-    takes seconds to build, which ``LearnedHeuristic.warm_up`` keeps out of every timing. Call it
-    under ``torch.inference_mode()`` or ``torch.no_grad()``."""
+    between the kernels. The kernels are Inductor's, as in ``compiled_forward``, and the heuristics
+    agree with it to float32 rounding, or under bfloat16 to bfloat16's (tests/test_learning.py). A new
+    shape takes seconds to build, which ``LearnedHeuristic.warm_up`` keeps out of every timing. Call
+    it under ``torch.inference_mode()`` or ``torch.no_grad()``."""
     import io
 
     wrapped = _Autocast(net.eval(), device.type, bf16)
