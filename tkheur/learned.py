@@ -82,16 +82,11 @@ def make_forward(model: torch.nn.Module, backend: str, device: torch.device, cal
     if backend.startswith("onnx"):
         return _onnx_forward(model, device, calibration if backend == "onnx-int8" else None)
     bf16 = backend.endswith("bf16")
-    if backend.startswith("compile"):  # the inference form (BatchNorm folded, the output conv as taps), compiled
-        return compiled_forward(inference_form(model).to(device).to(memory_format=torch.channels_last), device, bf16)
-    if backend.startswith("aot"):  # the same inference form, compiled ahead of time per input shape
-        return aot_forward(inference_form(model).to(device).to(memory_format=torch.channels_last), device, bf16)
-
-    def forward(x):
-        with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=bf16):
-            return model(x).float()
-
-    return forward
+    if backend.startswith(("compile", "aot")):  # the inference form (BatchNorm folded, the output conv as taps)
+        net = inference_form(model).to(device).to(memory_format=torch.channels_last)
+        # compiled just in time (torch.compile), or ahead of time per input shape (AOTInductor)
+        return (compiled_forward if backend.startswith("compile") else aot_forward)(net, device, bf16)
+    return _Autocast(model, device.type, bf16)
 
 
 def compiled_forward(net: torch.nn.Module, device: torch.device, bf16: bool, freezing: bool = True):
@@ -112,7 +107,8 @@ def compiled_forward(net: torch.nn.Module, device: torch.device, bf16: bool, fre
 
 
 class _Autocast(torch.nn.Module):
-    """``net(x).float()`` under bfloat16 autocast with ``bf16``: the graph ``aot_forward`` exports."""
+    """``net(x).float()`` under bfloat16 autocast with ``bf16``: the eager backends, and the graph
+    ``aot_forward`` exports."""
 
     def __init__(self, net: torch.nn.Module, device_type: str, bf16: bool):
         super().__init__()

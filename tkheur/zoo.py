@@ -324,7 +324,7 @@ def backend_line(c: dict) -> str:
     from tkheur.learned import BACKEND_TOLERANCE
 
     pct = 100 * (c["bf16_search_cost"] / c["eager_search_cost"] - 1) if c["eager_search_cost"] else math.nan
-    return (f"- CNN backend under `--cnn-backend auto`: **{c['backend']}**. {c.get('candidate', 'compile-bf16')}'s search cost is "
+    return (f"- CNN backend under `--cnn-backend auto`: **{c['backend']}**. {c.get('candidate', BackendChoice._field_defaults['candidate'])}'s search cost is "
             f"{_f(c['bf16_search_cost'], 1)} against eager's {_f(c['eager_search_cost'], 1)} ({pct:+.2f}%); it is chosen "
             f"when within {100 * BACKEND_TOLERANCE:.0f}%, else compile (exact).")
 
