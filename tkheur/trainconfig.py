@@ -99,6 +99,16 @@ class TrainConfig:
     paper's uniform goals over free cells)."""
     corner_box: int = 20
     """Side in cells of the square at each corner that corner_goals draws from."""
+    hard_maps: float = 0.0
+    """Share of each batch drawn from the train maps on which the eval model's greedy search is
+    worst (0 = off, the paper: every map uniformly). Every hard_every steps the eval model runs the
+    protocol's query on every train map, and the hard_top share with the highest ratio of
+    learned-greedy's search cost to optimal-greedy's becomes the pool these maps come from. One
+    environment, one process."""
+    hard_every: int = 200
+    """Steps between the scorings of the train maps for hard_maps (the first at this step)."""
+    hard_top: float = 0.25
+    """Share of the train maps, the highest search-cost ratios, that hard_maps draws from."""
     amp: str = "auto"
     """bfloat16 autocast for the CNN's forward/backward: on, off, or auto (on where the CPU has
     AVX512-BF16/AMX, or on CUDA). The heuristic output layer stays float32."""
@@ -163,6 +173,14 @@ def check_config(cfg: TrainConfig) -> None:
         raise ValueError(f"--augment: expected {' or '.join(AUGMENTS)}, got {cfg.augment!r}")
     if not (0.0 <= cfg.corner_goals <= 1.0):
         raise ValueError(f"--corner-goals: must be a share in [0, 1], got {cfg.corner_goals}")
+    if not (0.0 <= cfg.hard_maps <= 1.0):
+        raise ValueError(f"--hard-maps: must be a share in [0, 1], got {cfg.hard_maps}")
+    if not isinstance(cfg.hard_every, int) or cfg.hard_every < 1:
+        raise ValueError(f"--hard-every: must be a positive integer, got {cfg.hard_every!r}")
+    if not (0.0 < cfg.hard_top <= 1.0):
+        raise ValueError(f"--hard-top: must be a share in (0, 1], got {cfg.hard_top}")
+    if cfg.hard_maps > 0 and len(parse_envs(cfg.env)) > 1:
+        raise ValueError(f"--hard-maps: needs one environment, got --env {cfg.env}")
     if not isinstance(cfg.corner_box, int) or cfg.corner_box < 1:
         raise ValueError(f"--corner-box: must be a positive integer, got {cfg.corner_box!r}")
 

@@ -21,6 +21,7 @@ from tkheur.checkpoint import save_checkpoint
 from tkheur.distributed import World, any_rank, rank_seed, torch_device_for
 from tkheur.ema import EMA
 from tkheur.features import GOAL_SCALE, features, random_offsets
+from tkheur.hardmaps import HardMaps
 from tkheur.model import HeuristicNet, ModelConfig, count_parameters
 from tkheur.planning import MODE_GREEDY, run_search
 from tkheur.progress import format_seconds
@@ -112,7 +113,16 @@ class Trainer:
             remove_stale_temp_files(self.out)
         self.data = TrainingData(cfg, self.say, with_validation=world.is_writer)
         self.envs, self.pools, self.vals, self.shape, self.canvas = self.data.envs, self.data.pools, self.data.vals, self.data.shape, self.data.canvas
-        self.timing = {"targets": 0.0, "features": 0.0, "model": 0.0, "td": 0.0}
+        self.timing = {"targets": 0.0, "features": 0.0, "model": 0.0, "td": 0.0, "hard": 0.0}
+        self.hardmaps: Optional[HardMaps] = None  # --hard-maps: the train maps' scoring (tkheur.hardmaps)
+        self.hard_row: dict = {}  # the last scoring's figures, for the next metrics row
+        if cfg.hard_maps > 0:
+            if world.distributed:
+                raise ValueError("--hard-maps: runs in one process (the scoring of the train maps is not shared between ranks)")
+            t0 = time.perf_counter()
+            self.hardmaps = HardMaps(self.data.pool, self.envs[0], cfg)
+            self.say(f"hard maps: optimal-greedy on {len(self.data.pool)} train maps in {time.perf_counter() - t0:.1f} s; "
+                     f"{100 * cfg.hard_maps:.0f}% of each batch from the hardest {100 * cfg.hard_top:.0f}% every {cfg.hard_every} steps")
 
     # ---- the EMA (tkheur.ema)
     @property
@@ -156,6 +166,7 @@ class Trainer:
             "sessions": self.sessions,
             "schedule": self.schedule,
             "best": self.best,
+            "hard": None if self.data.hard is None else [int(i) for i in self.data.hard],
         }
 
     def save(self) -> Path:
@@ -209,6 +220,8 @@ class Trainer:
             self.rng.bit_generator.state = ckpt["rng"]["numpy"]  # as an unbroken one-process run draws
         torch.set_rng_state(ckpt["rng"]["torch"])
         self.metrics = read_metrics(self.out / "metrics.csv", self.step) or self.metrics
+        hard = ckpt.get("hard")  # the hard pool in force at the checkpoint's step (--hard-maps)
+        self.data.hard = np.asarray(hard, np.int64) if hard is not None and self.cfg.hard_maps > 0 else None
 
     # ---- one step
     def lr_at(self, step: int) -> float:
@@ -293,6 +306,24 @@ class Trainer:
         finally:
             self.model.train()
 
+    def rescore_hard_maps(self) -> dict:
+        """Score the train maps with the eval weights and install the new hard pool (--hard-maps)."""
+        t0 = time.perf_counter()
+        self.refresh_ema_bn()
+        model = self.eval_model
+        model.eval()
+        try:
+            pool = self.hardmaps.score(model, self.device)
+        finally:
+            self.model.train()
+        self.data.hard = pool.indices
+        self.timing["hard"] += time.perf_counter() - t0
+        fin = pool.scores[np.isfinite(pool.scores)]
+        row = {"hard_cut": pool.cut, "train_ratio_mean": float(fin.mean()) if len(fin) else float("nan")}
+        self.say(f"step {self.step}: hard maps: {len(pool.indices)} of {len(fin)} train maps at {pool.cut:.2f}x optimal-greedy "
+                 f"or more (mean over all {row['train_ratio_mean']:.2f}x), scored in {time.perf_counter() - t0:.1f} s")
+        return row
+
     def log_images(self) -> None:
         rr = self.rr
         if rr is None:
@@ -335,8 +366,10 @@ class Trainer:
                 recent.append(time.perf_counter() - t0)
                 recent = recent[-20:]
                 done = self.step == end
+                if self.hardmaps is not None and self.step % cfg.hard_every == 0 and self.step < cfg.steps:  # (none after the last step)
+                    self.hard_row = self.rescore_hard_maps()
                 if (self.step % cfg.eval_every == 0 or done) and self.world.is_writer:  # the other ranks go on and
-                    m = {"step": self.step, **out, **self.validate(), "elapsed_s": time.perf_counter() - t_start}
+                    m = {"step": self.step, **out, **self.validate(), **self.hard_row, "elapsed_s": time.perf_counter() - t_start}
                     self.metrics.append(m)
                     self.keep_if_best(m)
                     if self.rr is not None:
@@ -370,7 +403,7 @@ class Trainer:
             path = self.save()
             n = max(self.step - start_step, 1)
             self.say(f"train: done, {self.step} steps; checkpoint {path}; per step: "
-                     + ", ".join(f"{k} {1e3 * v / n:.0f} ms" for k, v in self.timing.items()))
+                     + ", ".join(f"{k} {1e3 * v / n:.0f} ms" for k, v in self.timing.items() if v or k != "hard"))
             return 0
         finally:
             for s, h in old.items():

@@ -1,12 +1,13 @@
 """A training run's maps: the train pools and validation sets of its environments, and the draw of
 each step's maps (with the ``--augment`` symmetries and the ``--corner-goals`` masks)."""
-from typing import Dict, List
+from typing import Dict, List, Optional
 
 import numpy as np
 import torch
 
 from tkheur.features import canvas_shape, features, random_offsets
 from tkheur.generators import generate_maps
+from tkheur.hardmaps import draw_indices
 from tkheur.maps import data_dir, load_dataset, parse_envs
 from tkheur.targets import _goal_cells, corner_mask, symmetry
 from tkheur.trainconfig import TrainConfig
@@ -15,8 +16,8 @@ from tkheur.validation import ValSet
 
 class TrainingData:
     """The maps of ``cfg.env`` (one env or several, one map size): ``pools`` {env: [maps]} of the
-    train split (or generated maps), ``vals`` {env: ValSet} (on the writer rank only), ``shape`` (H, W)
-    and the CNN's ``canvas``."""
+    train split (or generated maps), ``vals`` {env: ValSet} (on the writer rank only), ``shape`` (H, W),
+    the CNN's ``canvas``, and with ``--hard-maps`` the current ``hard`` pool (None before its first scoring)."""
 
     def __init__(self, cfg: TrainConfig, say=print, with_validation: bool = True):
         self.cfg = cfg
@@ -28,6 +29,7 @@ class TrainingData:
             raise ValueError(f"--augment: d8 needs square maps, the {cfg.env} maps are {self.shape[0]}x{self.shape[1]}")
         self.corners = corner_mask(self.shape, cfg.corner_box)
         self.canvas = canvas_shape(self.shape, cfg.canvas)
+        self.hard: Optional[np.ndarray] = None  # --hard-maps: indices into pool of the hard maps (tkheur.hardmaps)
 
     def _load(self, say, with_validation: bool):
         cfg = self.cfg
@@ -60,8 +62,8 @@ class TrainingData:
         """``batch_size`` training maps, bool (B, H, W), turned by ``augment``, and the goal masks
         of ``corner_goals`` (B, H, W) bool, or None with the paper's uniform goals."""
         cfg = self.cfg
-        if self.pool is not None:  # one environment (the stream of earlier runs, unchanged)
-            idx = rng.choice(len(self.pool), cfg.batch_size, replace=len(self.pool) < cfg.batch_size)
+        if self.pool is not None:  # one environment (without a hard pool: the stream of earlier runs, unchanged)
+            idx = draw_indices(rng, len(self.pool), cfg.batch_size, cfg.hard_maps, self.hard)
             free = np.stack([self.pool[i] for i in idx])
         else:  # several: each map draws its environment uniformly, then one of its maps uniformly
             envs = rng.integers(len(self.envs), size=cfg.batch_size)

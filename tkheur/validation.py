@@ -44,17 +44,26 @@ class ValSet:
 
 
 @torch.inference_mode()
+def predict(model: torch.nn.Module, x: np.ndarray, offsets: np.ndarray, shape, cfg: TrainConfig, device: torch.device) -> List[np.ndarray]:
+    """Heuristics of ``model`` (in eval mode) from feature images ``x`` (N, 3, S_r, S_c), cropped at
+    ``offsets`` (N, 2) to maps of ``shape``: N float64 (H, W) arrays in cells, 8 maps per call."""
+    H, W = shape
+    preds = []
+    for i in range(0, len(x), 8):
+        xt = torch.from_numpy(x[i : i + 8]).to(device).to(memory_format=torch.channels_last)
+        y = model(xt).float().cpu().numpy() * cfg.target_scale  # (b, S_r, S_c)
+        for j in range(y.shape[0]):
+            r0, c0 = offsets[i + j]
+            preds.append(y[j, r0 : r0 + H, c0 : c0 + W].astype(np.float64))
+    return preds
+
+
+@torch.inference_mode()
 def validate_env(model: torch.nn.Module, val: ValSet, cfg: TrainConfig, device: torch.device) -> dict:
     """MAE against BD and learned-greedy search cost of ``model`` (in eval mode) on one env's maps."""
-    H, W = val.maps[0].shape
-    maes, costs, preds = [], [], []
+    maes, costs = [], []
     capped = 0  # searches stopped at MONITOR_CAP (every monitored query is reachable)
-    for i in range(0, len(val.maps), 8):
-        xt = torch.from_numpy(val.x[i : i + 8]).to(device).to(memory_format=torch.channels_last)
-        y = model(xt).float().cpu().numpy() * cfg.target_scale
-        for j in range(y.shape[0]):
-            r0, c0 = val.offsets[i + j]
-            preds.append(y[j, r0 : r0 + H, c0 : c0 + W].astype(np.float64))
+    preds = predict(model, val.x, val.offsets, val.maps[0].shape, cfg, device)
     for m, (s, g), ctg, h, ok in zip(val.maps, val.queries, val.ctg, preds, val.ok):
         fin = np.isfinite(ctg)
         if fin.any():
@@ -85,4 +94,4 @@ def validate(model: torch.nn.Module, vals: Dict[str, ValSet], cfg: TrainConfig, 
     return out
 
 
-__all__ = ["MONITOR_CAP", "ValSet", "validate", "validate_env"]
+__all__ = ["MONITOR_CAP", "ValSet", "predict", "validate", "validate_env"]

@@ -1,0 +1,121 @@
+"""--hard-maps: the scoring of the train maps, the hard pool, the draw, and a run that resumes."""
+import numpy as np
+import pytest
+import torch
+
+from tkheur.checkpoint import load_checkpoint
+from tkheur.evaluation import default_query
+from tkheur.features import canvas_shape, center_offset
+from tkheur.hardmaps import HardMaps, draw_indices, hard_indices
+from tkheur.planning import MODE_GREEDY, run_search
+from tkheur.reference import cost_to_go as reference_cost_to_go
+from tkheur.trainconfig import TrainConfig, check_config
+from tkheur.training import Trainer
+
+from tests.test_learning import _tiny_cfg, run_module, TINY
+
+
+def test_hard_indices_are_the_top_share_by_score():
+    rng = np.random.default_rng(3)
+    scores = rng.random(41) * 10
+    scores[[2, 9]] = np.nan  # unreachable queries never count
+    got = hard_indices(scores, 0.25)
+    valid = [i for i in range(41) if np.isfinite(scores[i])]
+    k = -(-len(valid) * 25 // 100)  # ceil(0.25 * 39) = 10
+    # independent: a map is in the pool when fewer than k valid maps score higher
+    want = [i for i in valid if sum(scores[j] > scores[i] for j in valid) < k]
+    assert len(got) == k and sorted(got.tolist()) == sorted(want)
+    assert all(scores[got[i]] >= scores[got[i + 1]] for i in range(k - 1))  # hardest first
+    assert hard_indices(np.array([np.nan, 5.0]), 0.01).tolist() == [1]  # at least one
+    assert len(hard_indices(np.full(4, np.nan), 0.5)) == 0
+
+
+def test_draw_without_a_pool_is_the_uniform_stream_and_with_one_takes_its_share():
+    a, b = np.random.default_rng(7), np.random.default_rng(7)
+    assert draw_indices(a, 50, 16, 0.5, None).tolist() == b.choice(50, 16, replace=False).tolist()
+    hard = np.array([4, 11, 30])
+    for seed in range(20):
+        idx = draw_indices(np.random.default_rng(seed), 50, 16, 0.25, hard)
+        assert len(idx) == 16 and set(idx[:4].tolist()) <= set(hard.tolist())
+        assert all(0 <= i < 50 for i in idx)
+
+
+def test_scores_are_search_cost_ratios_to_optimal_greedy(tmp_path, monkeypatch):
+    """A model whose output is the exact BD field scores 1.0 on every map; a constant one scores what
+    greedy search with a flat heuristic expands over what it expands with the exact field."""
+    from tkheur.generators import generate_maps
+
+    cfg = _tiny_cfg(tmp_path, env="single_bugtrap", target_scale=1.0)
+    maps = generate_maps("single_bugtrap", 5, seed=4)
+    hm = HardMaps(maps, "single_bugtrap", cfg)
+    shape = maps[0].shape
+    canvas = canvas_shape(shape, cfg.canvas)
+    r0, c0 = center_offset(shape, canvas)
+    fields = []
+    for m in maps:
+        s, g = default_query("single_bugtrap", m.shape)
+        fields.append(reference_cost_to_go(m, g))  # plain-python Dijkstra, not the Taichi kernel
+
+    class Exact(torch.nn.Module):  # returns each map's BD field, in the order the maps are fed
+        def __init__(self, fs, value=None):
+            super().__init__()
+            self.fs, self.i, self.value = fs, 0, value
+
+        def forward(self, x):
+            out = torch.zeros(x.shape[0], *canvas)
+            for b in range(x.shape[0]):
+                f = np.where(np.isfinite(self.fs[self.i]), self.fs[self.i], 1e6) if self.value is None else np.full(shape, self.value)
+                out[b, r0 : r0 + shape[0], c0 : c0 + shape[1]] = torch.from_numpy(f.astype(np.float32))
+                self.i += 1
+            return out
+
+    pool = hm.score(Exact(fields), torch.device("cpu"))
+    np.testing.assert_allclose(pool.scores, 1.0)
+    flat = hm.score(Exact(fields, value=7.0), torch.device("cpu"))
+    for k, (m, f) in enumerate(zip(maps, fields)):
+        s, g = default_query("single_bugtrap", m.shape)
+        want = run_search(m, s, g, MODE_GREEDY, np.full(shape, 7.0), max_expansions=200_000).expanded / \
+            run_search(m, s, g, MODE_GREEDY, f).expanded
+        assert flat.scores[k] == pytest.approx(want)
+    assert flat.cut == pytest.approx(np.sort(flat.scores)[-2])  # top 25% of 5 maps: 2
+
+
+def test_hard_maps_run_scores_draws_and_resumes(tmp_path, monkeypatch):
+    monkeypatch.delenv("TKHEUR_DATA", raising=False)
+    say = lambda *_: None  # noqa: E731
+    t = Trainer(_tiny_cfg(tmp_path, env="single_bugtrap", batch_size=4, steps=4, hard_maps=0.5, hard_every=2,
+                          hard_top=0.34), say=say)
+    assert t.data.hard is None
+    assert t.run(stop_at=2) == 0
+    hard = t.data.hard
+    assert hard is not None and len(hard) == 3  # ceil(0.34 * 6)
+    free, _ = t.draw_maps(np.random.default_rng(0))
+    pool = {t.data.pool[i].tobytes() for i in hard}
+    assert all(f.tobytes() in pool for f in free[:2])  # half the batch from the hard pool (no --augment)
+    ck = load_checkpoint(tmp_path / "run" / "model.pt")
+    assert ck["hard"] == [int(i) for i in hard]
+    assert "hard_cut" in t.metrics[-1] and t.metrics[-1]["hard_cut"] >= 0
+    p = run_module("train", ["--out", str(tmp_path / "run"), "--resume"], tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert "hard maps: optimal-greedy on 6 train maps" in p.stderr  # the resumed run scores with the restored pool in force
+    r = Trainer(_tiny_cfg(tmp_path, env="single_bugtrap", batch_size=4, steps=4, hard_maps=0.5, hard_every=2, hard_top=0.34,
+                          out=str(tmp_path / "other")), say=say)
+    r.restore(ck)
+    assert r.data.hard.tolist() == hard.tolist()
+
+
+@pytest.mark.parametrize("kw,needle", [
+    (dict(hard_maps=1.5), "--hard-maps: must be a share in [0, 1]"),
+    (dict(hard_every=0), "--hard-every: must be a positive integer"),
+    (dict(hard_top=0.0), "--hard-top: must be a share in (0, 1]"),
+    (dict(hard_maps=0.5, env="forest,mazes"), "--hard-maps: needs one environment"),
+])
+def test_hard_maps_bad_config(kw, needle):
+    with pytest.raises(ValueError, match=None) as e:
+        check_config(TrainConfig(**kw))
+    assert needle in str(e.value)
+
+
+def test_hard_maps_bad_flag_one_line_error(tmp_path):
+    p = run_module("train", ["--out", str(tmp_path / "x"), "--hard-maps", "2", *TINY], tmp_path)
+    assert p.returncode == 2 and "--hard-maps: must be a share in [0, 1]" in p.stderr and "Traceback" not in p.stderr

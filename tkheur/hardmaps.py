@@ -1,0 +1,107 @@
+"""``--hard-maps``: a share of each batch drawn from the train maps the model still searches badly.
+
+The trap environments have heavy tails: a tenth of the validation maps holds most of the
+expansions, and uniform sampling shows the network those maps as rarely as the easy ones. With
+``--hard-maps F``, every ``--hard-every`` steps the eval model (the EMA's, when on) plans the
+protocol's query on every train map, greedy search with its heuristic; each map's score is that
+search cost over optimal-greedy's on the same map (computed once, from the BD field). The
+``--hard-top`` share of maps with the highest scores becomes the hard pool, and F of every batch
+is drawn uniformly from it (the rest uniformly from all maps, as without the option). Only train
+maps are scored: validation stays what selects checkpoints.
+
+train map + protocol query -> features -> model -> heuristic -> greedy search -> score -> hard pool
+"""
+import math
+from typing import List, NamedTuple, Optional
+
+import numpy as np
+import torch
+
+from tkheur.evaluation import default_query
+from tkheur.features import canvas_shape, center_offset, features
+from tkheur.fields import cost_to_go_batch
+from tkheur.planning import MODE_GREEDY, run_search
+from tkheur.trainconfig import TrainConfig
+from tkheur.validation import MONITOR_CAP, predict
+
+CHUNK = 32
+"""Train maps per feature / BD batch while scoring (bounds the memory: 32 feature images at a time)."""
+
+
+class HardPool(NamedTuple):
+    """One scoring of the train maps."""
+
+    indices: np.ndarray
+    """Indices into the train pool of the hard maps, hardest first."""
+    scores: np.ndarray
+    """Every train map's learned-greedy / optimal-greedy search-cost ratio (nan: unreachable query)."""
+    cut: float
+    """The lowest score in the hard pool."""
+
+
+def hard_indices(scores: np.ndarray, top: float) -> np.ndarray:
+    """The ``top`` share (at least one) of the maps with finite ``scores``, highest first; ties keep
+    the lower index first."""
+    scores = np.asarray(scores, np.float64)
+    valid = np.flatnonzero(np.isfinite(scores))
+    if len(valid) == 0:
+        return valid
+    k = max(1, int(math.ceil(top * len(valid))))
+    order = valid[np.argsort(-scores[valid], kind="stable")]
+    return order[:k]
+
+
+class HardMaps:
+    """The train maps of one environment with the protocol's query and optimal-greedy's search cost
+    on each, scored against a model by :meth:`score`."""
+
+    def __init__(self, maps: List[np.ndarray], env: str, cfg: TrainConfig):
+        self.maps, self.cfg = maps, cfg
+        self.queries = [default_query(env, m.shape) for m in maps]
+        self.shape = maps[0].shape
+        self.canvas = canvas_shape(self.shape, cfg.canvas)
+        self.offset = center_offset(self.shape, self.canvas)
+        self.optimal = np.full(len(maps), np.nan)  # optimal-greedy's search cost; nan: unreachable query
+        for i in range(0, len(maps), CHUNK):
+            part = np.stack(maps[i : i + CHUNK])
+            goals = np.array([q[1] for q in self.queries[i : i + CHUNK]])
+            ctg = cost_to_go_batch(part, goals, cfg.corner_cutting)
+            for j, (m, (s, g), c) in enumerate(zip(part, self.queries[i : i + CHUNK], ctg)):
+                if m[s] and np.isfinite(c[s]):
+                    res = run_search(m, s, g, MODE_GREEDY, c.astype(np.float64), corner_cutting=cfg.corner_cutting)
+                    self.optimal[i + j] = max(res.expanded, 1)
+
+    def score(self, model: torch.nn.Module, device: torch.device) -> HardPool:
+        """Every map's learned-greedy search cost under ``model`` (in eval mode; searches stop at
+        ``MONITOR_CAP`` expansions) over optimal-greedy's, and the hard pool of ``cfg.hard_top``."""
+        cfg = self.cfg
+        scores = np.full(len(self.maps), np.nan)
+        for i in range(0, len(self.maps), CHUNK):
+            part = np.stack(self.maps[i : i + CHUNK])
+            goals = np.array([q[1] for q in self.queries[i : i + CHUNK]])
+            offsets = np.array([self.offset] * len(part))
+            x = features(part, goals, offsets, self.canvas)  # (b, 3, S_r, S_c)
+            for j, h in enumerate(predict(model, x, offsets, self.shape, cfg, device)):
+                k = i + j
+                if np.isfinite(self.optimal[k]):
+                    s, g = self.queries[k]
+                    res = run_search(self.maps[k], s, g, MODE_GREEDY, h, corner_cutting=cfg.corner_cutting, max_expansions=MONITOR_CAP)
+                    scores[k] = res.expanded / self.optimal[k]
+        idx = hard_indices(scores, cfg.hard_top)
+        return HardPool(idx, scores, float(scores[idx[-1]]) if len(idx) else math.nan)
+
+
+def draw_indices(rng: np.random.Generator, n_pool: int, batch_size: int, share: float, hard: Optional[np.ndarray]) -> np.ndarray:
+    """``batch_size`` map indices: without a hard pool (or with ``share`` 0), uniform over ``n_pool``
+    maps, the draw of a run without ``--hard-maps``; with one, the first ``round(share *
+    batch_size)`` uniformly from ``hard`` and the rest uniformly from all maps."""
+    if hard is None or share <= 0 or len(hard) == 0:
+        return rng.choice(n_pool, batch_size, replace=n_pool < batch_size)
+    n_hard = int(round(share * batch_size))
+    rest = batch_size - n_hard
+    picked = rng.choice(hard, n_hard, replace=True) if n_hard else np.empty(0, np.int64)
+    others = rng.choice(n_pool, rest, replace=n_pool < rest) if rest else np.empty(0, np.int64)
+    return np.concatenate([picked, others]).astype(np.int64)
+
+
+__all__ = ["CHUNK", "HardMaps", "HardPool", "draw_indices", "hard_indices"]
