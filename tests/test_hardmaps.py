@@ -119,3 +119,26 @@ def test_hard_maps_bad_config(kw, needle):
 def test_hard_maps_bad_flag_one_line_error(tmp_path):
     p = run_module("train", ["--out", str(tmp_path / "x"), "--hard-maps", "2", *TINY], tmp_path)
     assert p.returncode == 2 and "--hard-maps: must be a share in [0, 1]" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_hard_maps_resume_matches_an_unbroken_run(tmp_path, monkeypatch):
+    """Stopped at the step of a scoring and resumed, a --hard-maps run ends with the weights of one
+    that never stopped: the pool in force travels in the checkpoint."""
+    monkeypatch.delenv("TKHEUR_DATA", raising=False)
+    say = lambda *_: None  # noqa: E731
+    kw = dict(env="single_bugtrap", batch_size=4, steps=4, hard_maps=0.5, hard_every=2, hard_top=0.34)
+    full = Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "full"), **kw), say=say)
+    assert full.run() == 0
+    part = Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "part"), **kw), say=say)
+    assert part.run(stop_at=2) == 0
+    again = Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "part"), **kw), say=say)
+    again.restore(load_checkpoint(tmp_path / "part" / "model.pt"))
+    assert again.data.hard is not None
+    assert again.run() == 0
+    a, b = full.model.state_dict(), again.model.state_dict()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-5)
+    # and the pool matters: the same run drawing uniformly after step 2 ends elsewhere
+    plain = Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "plain"), **{**kw, "hard_maps": 0.0}), say=say)
+    assert plain.run() == 0
+    assert any(not torch.allclose(a[k], plain.model.state_dict()[k], rtol=1e-4, atol=1e-5) for k in a if a[k].is_floating_point())
