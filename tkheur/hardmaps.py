@@ -22,7 +22,7 @@ from tkheur.features import canvas_shape, center_offset, features
 from tkheur.fields import cost_to_go_batch
 from tkheur.planning import MODE_GREEDY, run_search
 from tkheur.trainconfig import TrainConfig
-from tkheur.validation import MONITOR_CAP, predict
+from tkheur.validation import monitor_search, predict
 
 CHUNK = 32
 """Train maps per feature / BD batch while scoring (bounds the memory: 32 feature images at a time)."""
@@ -35,8 +35,11 @@ class HardPool(NamedTuple):
     """Indices into the train pool of the hard maps, hardest first."""
     scores: np.ndarray
     """Every train map's learned-greedy / optimal-greedy search-cost ratio (nan: unreachable query)."""
-    cut: float
-    """The lowest score in the hard pool."""
+
+    @property
+    def cut(self) -> float:
+        """The lowest score in the hard pool."""
+        return float(self.scores[self.indices[-1]]) if len(self.indices) else math.nan
 
 
 def hard_indices(scores: np.ndarray, top: float) -> np.ndarray:
@@ -73,7 +76,7 @@ class HardMaps:
 
     def score(self, model: torch.nn.Module, device: torch.device) -> HardPool:
         """Every map's learned-greedy search cost under ``model`` (in eval mode; searches stop at
-        ``MONITOR_CAP`` expansions) over optimal-greedy's, and the hard pool of ``cfg.hard_top``."""
+        ``tkheur.validation.MONITOR_CAP`` expansions) over optimal-greedy's, and the hard pool of ``cfg.hard_top``."""
         cfg = self.cfg
         scores = np.full(len(self.maps), np.nan)
         for i in range(0, len(self.maps), CHUNK):
@@ -84,11 +87,8 @@ class HardMaps:
             for j, h in enumerate(predict(model, x, offsets, self.shape, cfg, device)):
                 k = i + j
                 if np.isfinite(self.optimal[k]):
-                    s, g = self.queries[k]
-                    res = run_search(self.maps[k], s, g, MODE_GREEDY, h, corner_cutting=cfg.corner_cutting, max_expansions=MONITOR_CAP)
-                    scores[k] = res.expanded / self.optimal[k]
-        idx = hard_indices(scores, cfg.hard_top)
-        return HardPool(idx, scores, float(scores[idx[-1]]) if len(idx) else math.nan)
+                    scores[k] = monitor_search(self.maps[k], self.queries[k], h, cfg).expanded / self.optimal[k]
+        return HardPool(hard_indices(scores, cfg.hard_top), scores)
 
 
 def draw_indices(rng: np.random.Generator, n_pool: int, batch_size: int, share: float, hard: Optional[np.ndarray]) -> np.ndarray:

@@ -7,6 +7,7 @@ search cost there. Checkpoints are written atomically every ``ckpt_every`` steps
 SIGINT/SIGTERM. ``best.pt`` beside ``model.pt`` holds the eval weights of the validation with the
 lowest learned-greedy search cost so far (no optimizer; ``python -m train.ship RUN/best.pt`` ships it).
 """
+import contextlib
 import signal
 import time
 from dataclasses import asdict
@@ -113,10 +114,11 @@ class Trainer:
             remove_stale_temp_files(self.out)
         self.data = TrainingData(cfg, self.say, with_validation=world.is_writer)
         self.envs, self.pools, self.vals, self.shape, self.canvas = self.data.envs, self.data.pools, self.data.vals, self.data.shape, self.data.canvas
-        self.timing = {"targets": 0.0, "features": 0.0, "model": 0.0, "td": 0.0, "hard": 0.0}
+        self.timing = {"targets": 0.0, "features": 0.0, "model": 0.0, "td": 0.0}
         self.hardmaps: Optional[HardMaps] = None  # --hard-maps: the train maps' scoring (tkheur.hardmaps)
         self.hard_row: dict = {}  # the last scoring's figures, for the next metrics row
         if cfg.hard_maps > 0:
+            self.timing["hard"] = 0.0
             if world.distributed:
                 raise ValueError("--hard-maps: runs in one process (the scoring of the train maps is not shared between ranks)")
             t0 = time.perf_counter()
@@ -296,26 +298,28 @@ class Trainer:
         return out
 
     # ---- validation (Fig. 3 of the paper) and learned-greedy search cost
-    def validate(self) -> dict:
-        """Validation of the eval weights (the EMA's, with their own BatchNorm statistics, when on)."""
+    @contextlib.contextmanager
+    def eval_weights(self):
+        """The eval weights (the EMA's, with their own BatchNorm statistics, when on) in eval mode;
+        the raw model is back in train mode afterwards."""
         self.refresh_ema_bn()
         model = self.eval_model
         model.eval()
         try:
-            return validate(model, self.vals, self.cfg, self.device)
+            yield model
         finally:
             self.model.train()
+
+    def validate(self) -> dict:
+        """Validation of the eval weights."""
+        with self.eval_weights() as model:
+            return validate(model, self.vals, self.cfg, self.device)
 
     def rescore_hard_maps(self) -> dict:
         """Score the train maps with the eval weights and install the new hard pool (--hard-maps)."""
         t0 = time.perf_counter()
-        self.refresh_ema_bn()
-        model = self.eval_model
-        model.eval()
-        try:
+        with self.eval_weights() as model:
             pool = self.hardmaps.score(model, self.device)
-        finally:
-            self.model.train()
         self.data.hard = pool.indices
         self.timing["hard"] += time.perf_counter() - t0
         fin = pool.scores[np.isfinite(pool.scores)]
@@ -403,7 +407,7 @@ class Trainer:
             path = self.save()
             n = max(self.step - start_step, 1)
             self.say(f"train: done, {self.step} steps; checkpoint {path}; per step: "
-                     + ", ".join(f"{k} {1e3 * v / n:.0f} ms" for k, v in self.timing.items() if v or k != "hard"))
+                     + ", ".join(f"{k} {1e3 * v / n:.0f} ms" for k, v in self.timing.items()))
             return 0
         finally:
             for s, h in old.items():

@@ -19,6 +19,13 @@ validation takes when a young model leads greedy search around a trap. Shipping 
 without a cap, so where maps hit it (``val_capped``) the monitoring mean reads low."""
 
 
+def monitor_search(m: np.ndarray, query, h, cfg: TrainConfig):
+    """Greedy search (Algorithm 1) on ``m`` from ``query`` = (start, goal) with heuristic ``h``,
+    stopped at ``MONITOR_CAP`` expansions: the search of every monitoring figure."""
+    s, g = query
+    return run_search(m, s, g, MODE_GREEDY, h, corner_cutting=cfg.corner_cutting, max_expansions=MONITOR_CAP)
+
+
 class ValSet:
     """Fixed validation maps with the protocol's query, their BD fields and the Euclid baseline."""
 
@@ -37,9 +44,9 @@ class ValSet:
 
     def _mean_cost(self, heuristics, cfg) -> float:
         costs = []
-        for m, (s, g), h, ok in zip(self.maps, self.queries, heuristics, self.ok):
+        for m, q, h, ok in zip(self.maps, self.queries, heuristics, self.ok):
             if ok:
-                costs.append(run_search(m, s, g, MODE_GREEDY, h, corner_cutting=cfg.corner_cutting, max_expansions=MONITOR_CAP).expanded)
+                costs.append(monitor_search(m, q, h, cfg).expanded)
         return float(np.mean(costs)) if costs else math.nan
 
 
@@ -64,12 +71,12 @@ def validate_env(model: torch.nn.Module, val: ValSet, cfg: TrainConfig, device: 
     maes, costs = [], []
     capped = 0  # searches stopped at MONITOR_CAP (every monitored query is reachable)
     preds = predict(model, val.x, val.offsets, val.maps[0].shape, cfg, device)
-    for m, (s, g), ctg, h, ok in zip(val.maps, val.queries, val.ctg, preds, val.ok):
+    for m, q, ctg, h, ok in zip(val.maps, val.queries, val.ctg, preds, val.ok):
         fin = np.isfinite(ctg)
         if fin.any():
             maes.append(float(np.abs(h[fin] - ctg[fin]).mean()))
         if ok:
-            res = run_search(m, s, g, MODE_GREEDY, h, corner_cutting=cfg.corner_cutting, max_expansions=MONITOR_CAP)
+            res = monitor_search(m, q, h, cfg)
             costs.append(res.expanded)
             capped += not res.found
     return {
@@ -94,4 +101,4 @@ def validate(model: torch.nn.Module, vals: Dict[str, ValSet], cfg: TrainConfig, 
     return out
 
 
-__all__ = ["MONITOR_CAP", "ValSet", "predict", "validate", "validate_env"]
+__all__ = ["MONITOR_CAP", "ValSet", "monitor_search", "predict", "validate", "validate_env"]
