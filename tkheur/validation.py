@@ -39,15 +39,17 @@ class ValSet:
         self.canvas = canvas_shape(shape, cfg.canvas)
         self.offsets = np.array([center_offset(shape, self.canvas)] * len(self.maps))
         self.x = features(np.stack(self.maps), goals, self.offsets, self.canvas)
-        self.optimal_cost = self._mean_cost([c.astype(np.float64) for c in self.ctg], cfg)
-        self.euclid_cost = self._mean_cost(["euclid"] * len(self.maps), cfg)
+        self.optimal_cost = mean_cost(self.searches([c.astype(np.float64) for c in self.ctg], cfg))
+        self.euclid_cost = mean_cost(self.searches(["euclid"] * len(self.maps), cfg))
 
-    def _mean_cost(self, heuristics, cfg) -> float:
-        costs = []
-        for m, q, h, ok in zip(self.maps, self.queries, heuristics, self.ok):
-            if ok:
-                costs.append(monitor_search(m, q, h, cfg).expanded)
-        return float(np.mean(costs)) if costs else math.nan
+    def searches(self, heuristics, cfg: TrainConfig) -> list:
+        """:func:`monitor_search` of every reachable query (``ok``), one heuristic per map."""
+        return [monitor_search(m, q, h, cfg) for m, q, h, ok in zip(self.maps, self.queries, heuristics, self.ok) if ok]
+
+
+def mean_cost(results) -> float:
+    """Mean expansions of search results (nan for none)."""
+    return float(np.mean([r.expanded for r in results])) if results else math.nan
 
 
 @torch.inference_mode()
@@ -68,23 +70,15 @@ def predict(model: torch.nn.Module, x: np.ndarray, offsets: np.ndarray, shape, c
 @torch.inference_mode()
 def validate_env(model: torch.nn.Module, val: ValSet, cfg: TrainConfig, device: torch.device) -> dict:
     """MAE against BD and learned-greedy search cost of ``model`` (in eval mode) on one env's maps."""
-    maes, costs = [], []
-    capped = 0  # searches stopped at MONITOR_CAP (every monitored query is reachable)
     preds = predict(model, val.x, val.offsets, val.maps[0].shape, cfg, device)
-    for m, q, ctg, h, ok in zip(val.maps, val.queries, val.ctg, preds, val.ok):
-        fin = np.isfinite(ctg)
-        if fin.any():
-            maes.append(float(np.abs(h[fin] - ctg[fin]).mean()))
-        if ok:
-            res = monitor_search(m, q, h, cfg)
-            costs.append(res.expanded)
-            capped += not res.found
+    maes = [float(np.abs(h[fin] - ctg[fin]).mean()) for h, ctg in zip(preds, val.ctg) if (fin := np.isfinite(ctg)).any()]
+    results = val.searches(preds, cfg)
     return {
         "val_mae": float(np.mean(maes)) if maes else math.nan,
-        "val_search_cost": float(np.mean(costs)) if costs else math.nan,
+        "val_search_cost": mean_cost(results),
         "val_optimal_cost": val.optimal_cost,
         "val_euclid_cost": val.euclid_cost,
-        "val_capped": capped,
+        "val_capped": sum(not r.found for r in results),  # searches stopped at MONITOR_CAP (every monitored query is reachable)
     }
 
 
