@@ -385,7 +385,7 @@ class Trainer:
                         self.say(f"step {self.step}: {'' if env is None else env + ' '}validation MAE {m['val_mae' + k]:.2f} cells, "
                                  f"learned-greedy search cost {m['val_search_cost' + k]:.0f} (optimal {m['val_optimal_cost' + k]:.0f}, "
                                  f"euclid {m['val_euclid_cost' + k]:.0f})"
-                                 + (f"; {m['val_capped' + k]:.0f} searches stopped at {MONITOR_CAP:,} expansions, so it reads low"
+                                 + (f"; {m['val_capped' + k]:.0f} search{'' if m.get('val_capped' + k) == 1 else 'es'} stopped at {MONITOR_CAP:,} expansions, so it reads low"
                                     if m.get("val_capped" + k) else ""))
                 if self.step % cfg.log_every == 0 or done:
                     sps = len(recent) / sum(recent)
