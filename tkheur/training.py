@@ -382,11 +382,12 @@ class Trainer:
                         self.log_images()
                     for env in (self.envs if len(self.envs) > 1 else [None]):
                         k = "" if env is None else f"_{env}"
+                        capped = int(m.get("val_capped" + k, 0))
                         self.say(f"step {self.step}: {'' if env is None else env + ' '}validation MAE {m['val_mae' + k]:.2f} cells, "
                                  f"learned-greedy search cost {m['val_search_cost' + k]:.0f} (optimal {m['val_optimal_cost' + k]:.0f}, "
                                  f"euclid {m['val_euclid_cost' + k]:.0f})"
-                                 + (f"; {m['val_capped' + k]:.0f} search{'' if m.get('val_capped' + k) == 1 else 'es'} stopped at {MONITOR_CAP:,} expansions, so it reads low"
-                                    if m.get("val_capped" + k) else ""))
+                                 + (f"; {capped} search{'' if capped == 1 else 'es'} stopped at {MONITOR_CAP:,} expansions, so it reads low"
+                                    if capped else ""))
                 if self.step % cfg.log_every == 0 or done:
                     sps = len(recent) / sum(recent)
                     eta = (cfg.steps - self.step) / sps
