@@ -101,7 +101,7 @@ def test_ship_writes_weights_card_figures_and_gate(tmp_path, data_dir):
     shipped = zoo.ship(run, tmp_path / "models", str(data_dir), limit=3, say=lambda m: None)
     fig = json.loads((tmp_path / "models" / "forest-sparse.json").read_text())
     assert fig["eval"]["n_maps"] == 3 and fig["train"]["val_mae"] == 3.5 and fig["train"]["wall_s"] == 12.5
-    e = fig["eval"]  # the 1% rule: float16 ships only within 1% of float32's search cost
+    e = fig["eval"]  # the 1% rule: float16 ships only at most 1% above float32's search cost
     assert fig["dtype"] == ("float16" if e["fp16_search_cost"] <= 1.01 * e["fp32_search_cost"] else "float32")
     assert shipped.weights.exists()
     dtypes = {v.dtype for k, v in load_checkpoint(shipped.weights)["model"].items() if v.is_floating_point()}
@@ -112,7 +112,7 @@ def test_ship_writes_weights_card_figures_and_gate(tmp_path, data_dir):
     g = gate["envs"]["forest"]
     assert g["threshold"] == zoo.gate_threshold(fig["eval"]["first_learned"], fig["eval"]["first_euclid"])
     assert (tmp_path / "models" / "forest-sparse.csv").exists()
-    # --cnn-backend auto: aot-bf16 only within 1% of eager's search cost, measured here again
+    # --cnn-backend auto: aot-bf16 only at most 1% above eager's search cost, measured here again
     c = fig["cnn_backend"]
     assert c["eager_search_cost"] == pytest.approx(e["learned_search_cost"])
     from tkheur.evaluation import default_query

@@ -44,7 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "config (or every env when it is the only one given)")
     p.add_argument("--models-dir", help="shipped models used when no --model is given (default: $TKHEUR_MODELS or models/)")
     p.add_argument("--cnn-backend", default=None, metavar="NAME",
-                   help="how the CNN runs: auto (default: each shipped model's recorded choice, the fastest within 1%% of "
+                   help="how the CNN runs: auto (default: each shipped model's recorded choice, the fastest at most 1%% above "
                         "eager's search cost on validation, else compile), eager (float32 torch, the baseline), bf16, compile, "
                         "compile-bf16, aot, aot-bf16, onnx or onnx-int8 (docs/planning.md)")
     p.add_argument("--device", default="cpu", help="the CNN's device: auto, cpu or cuda (default cpu); Taichi runs on the CPU")

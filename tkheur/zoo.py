@@ -326,7 +326,7 @@ def backend_line(c: dict) -> str:
     pct = 100 * (c["bf16_search_cost"] / c["eager_search_cost"] - 1) if c["eager_search_cost"] else math.nan
     return (f"- CNN backend under `--cnn-backend auto`: **{c['backend']}**. {c.get('candidate', BackendChoice._field_defaults['candidate'])}'s search cost is "
             f"{_f(c['bf16_search_cost'], 1)} against eager's {_f(c['eager_search_cost'], 1)} ({pct:+.2f}%); it is chosen "
-            f"when within {100 * BACKEND_TOLERANCE:.0f}%, else compile (exact).")
+            f"when at most {100 * BACKEND_TOLERANCE:.0f}% above eager's, else compile (exact).")
 
 
 def _read_metrics(path: Path):
@@ -433,7 +433,7 @@ def model_card(fig: dict) -> str:
         "",
         f"- float32 weights: search cost {_f(e['fp32_search_cost'], 1)}, path {_f(e['fp32_path_quality'], 1)}; "
         f"float16: {_f(e['fp16_search_cost'], 1)}, path {_f(e['fp16_path_quality'], 1)}. "
-        + (f"float16 ships (it ships when within {100 * FP16_TOLERANCE:.0f}% of float32's search cost)." if fig["dtype"] == "float16"
+        + (f"float16 ships (it ships when at most {100 * FP16_TOLERANCE:.0f}% above float32's search cost)." if fig["dtype"] == "float16"
            else f"float32 ships: float16 raised the search cost by more than {100 * FP16_TOLERANCE:.0f}%."),
         *([backend_line(fig["cnn_backend"])] if fig.get("cnn_backend") else []),
         f"- Path quality is the path length in cells; this model's paths are "
