@@ -373,3 +373,15 @@ def test_ship_refuses_to_replace_a_better_shipped_model(tmp_path, data_dir):
     assert json.loads((models / "forest-sparse.json").read_text())["eval"]["learned_search_cost"] == pytest.approx(cost)
     assert forced.figures["eval"]["learned_search_cost"] == pytest.approx(cost)
     assert not [q for q in models.iterdir() if q.name.startswith(".")]
+
+
+def test_shipped_cards_are_their_figures_rendered():
+    """Each shipped card is ``model_card`` of the figures beside it (``NAME.json``), so a change of
+    the card's wording or of the figures shows up here until the cards are written again."""
+    from pathlib import Path
+
+    root = Path(zoo.__file__).resolve().parents[1] / "models"
+    figures = [p for p in sorted(root.glob("*.json")) if "name" in json.loads(p.read_text())]
+    assert len(figures) >= 24  # 8 envs x 3 targets, plus the multi-environment models
+    stale = [p.stem for p in figures if p.with_suffix(".md").read_text() != zoo.model_card(json.loads(p.read_text()))]
+    assert not stale, f"cards that differ from their figures: {stale}"
