@@ -677,6 +677,28 @@ def test_a_resume_with_a_larger_monitoring_set_is_in_the_card_command(tmp_path):
     assert "--val-maps 2" in first and "--val-maps 3" in second and "--resume" in second
 
 
+def test_a_resume_that_lifts_the_monitoring_cap_is_in_the_card_command(tmp_path):
+    """--monitor-cap on --resume: a new monitor, so best.pt restarts on it, and the command chain
+    gives the first sitting the default cap (no flag) and the resume its --monitor-cap."""
+    from tkheur.zoo import train_command
+
+    out = tmp_path / "r"
+    p = run_module("train", ["--out", str(out), "--env", "forest", *TINY, "--steps", "4", "--stop-at", "2"], tmp_path)
+    assert p.returncode == 0, p.stderr
+    before = load_checkpoint(out / "model.pt")
+    assert before["config"]["monitor_cap"] == 200_000 and before["best"]["step"] <= 2
+    p = run_module("train", ["--out", str(out), "--resume", "--monitor-cap", "0"], tmp_path)
+    assert p.returncode == 0, p.stderr
+    ck = load_checkpoint(out / "model.pt")
+    assert ck["config"]["monitor_cap"] == 0 and ck["sessions"][1]["monitor_cap_before"] == 200_000
+    assert ck["best"]["step"] > 2  # the best of the new monitor only
+    first, second = train_command(ck["config"], ck["sessions"]).split(" && ")
+    assert "--monitor-cap" not in first and "--resume --monitor-cap 0" in second
+    p = run_module("train", ["--out", str(out), "--resume", "--steps", "6", "--extend-schedule", "hold", "--monitor-cap", "-1"], tmp_path)
+    assert p.returncode == 2 and "--monitor-cap: must be an integer >= 0 (0 = no cap), got -1" in p.stderr
+    assert "Traceback" not in p.stderr and load_checkpoint(out / "model.pt")["step"] == 4  # refused before any work
+
+
 def test_neighbour_loss_against_a_loop(rng):
     """--grad-loss's term: every 8-neighbour pair with both cells labelled, once, by a plain loop."""
     from tkheur.training import neighbour_loss
@@ -700,9 +722,11 @@ def test_neighbour_loss_against_a_loop(rng):
 
 
 def test_monitoring_counts_the_searches_it_stopped_at_the_cap(tmp_path, monkeypatch):
-    """val_capped counts the monitored searches that hit the expansion cap, checked against a plain
-    greedy search with the same heuristic and no cap: with a cap below every map's uncapped cost all
-    are counted, with one above none is."""
+    """val_capped counts the monitored searches that hit the expansion cap (--monitor-cap), checked
+    against a plain greedy search with the same heuristic and no cap: with a cap below every map's
+    uncapped cost all are counted, with one above none is, and with 0 (no cap) none is either."""
+    from dataclasses import replace
+
     import tkheur.validation as validation
     from tkheur.planning import MODE_GREEDY, run_search
 
@@ -720,12 +744,12 @@ def test_monitoring_counts_the_searches_it_stopped_at_the_cap(tmp_path, monkeypa
             h = y[i, r0 : r0 + H, c0 : c0 + W].astype(np.float64)
             uncapped.append(run_search(m, s, g, MODE_GREEDY, h, corner_cutting=t.cfg.corner_cutting).expanded)
     assert uncapped and min(uncapped) > 1
-    monkeypatch.setattr(validation, "MONITOR_CAP", min(uncapped) - 1)
-    low = validation.validate_env(model, val, t.cfg, t.device)
+    low = validation.validate_env(model, val, replace(t.cfg, monitor_cap=min(uncapped) - 1), t.device)
     assert low["val_capped"] == len(uncapped) and low["val_search_cost"] == min(uncapped) - 1
-    monkeypatch.setattr(validation, "MONITOR_CAP", max(uncapped) + 1)
-    high = validation.validate_env(model, val, t.cfg, t.device)
+    high = validation.validate_env(model, val, replace(t.cfg, monitor_cap=max(uncapped) + 1), t.device)
     assert high["val_capped"] == 0 and high["val_search_cost"] == pytest.approx(np.mean(uncapped))
+    none = validation.validate_env(model, val, replace(t.cfg, monitor_cap=0), t.device)
+    assert none["val_capped"] == 0 and none["val_search_cost"] == pytest.approx(np.mean(uncapped))
 
 
 def test_metrics_csv_keeps_columns_a_resumed_run_adds(tmp_path):

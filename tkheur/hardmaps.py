@@ -76,7 +76,7 @@ class HardMaps:
 
     def score(self, model: torch.nn.Module, device: torch.device) -> HardPool:
         """Every map's learned-greedy search cost under ``model`` (in eval mode; searches stop at
-        ``tkheur.validation.MONITOR_CAP`` expansions) over optimal-greedy's, and the hard pool of ``cfg.hard_top``."""
+        ``cfg.monitor_cap`` expansions) over optimal-greedy's, and the hard pool of ``cfg.hard_top``."""
         cfg = self.cfg
         scores = np.full(len(self.maps), np.nan)
         for i in range(0, len(self.maps), CHUNK):

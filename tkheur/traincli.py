@@ -8,7 +8,7 @@ from tkheur import cli, distributed, recording, runtime
 from tkheur.checkpoint import load_checkpoint
 from tkheur.cli import UsageError, absolute
 from tkheur.io import check_writable
-from tkheur.training import EXTEND, PRESETS, TrainConfig, Trainer, check_config, config_from_dict
+from tkheur.training import EXTEND, MONITOR_FIELDS, PRESETS, TrainConfig, Trainer, check_config, config_from_dict
 
 
 
@@ -92,8 +92,9 @@ def main(argv=None) -> int:
         saved = config_from_dict(ckpt["config"])
         if args.steps is not None:
             saved.steps = args.steps
-        if args.val_maps is not None:  # a larger monitoring set from here on (best.pt restarts on it)
-            saved.val_maps = args.val_maps
+        for name in MONITOR_FIELDS:  # a new monitor from here on, e.g. a larger set (best.pt restarts on it)
+            if getattr(args, name) is not None:
+                setattr(saved, name, getattr(args, name))
         saved.out = cfg.out
         cfg = saved
         check_config(cfg)

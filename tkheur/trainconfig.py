@@ -78,6 +78,10 @@ class TrainConfig:
     """Progress line every this many steps."""
     val_maps: int = 20
     """Fixed validation maps (the first ones of the validation split, or generated)."""
+    monitor_cap: int = 200_000
+    """Expansions at which a monitoring search (validation, and the scoring of --hard-maps) stops and
+    counts this many; 0 = no cap. A capped map reads low, so where maps hit it (val_capped) best.pt
+    cannot tell them apart: the trap envs' heavy tails want 0. It may change on --resume."""
     corner_cutting: bool = True
     """Edge rule of the grid (see the protocol)."""
     threads: int = 0
@@ -123,6 +127,9 @@ EMA_BN = ("recompute", "copy")
 AUGMENTS = ("none", "d8")
 LOSSES = ("mse", "l1", "huber")
 EXTEND = ("restart", "hold", "anneal")
+MONITOR_FIELDS = ("val_maps", "monitor_cap")
+"""The fields of the monitor (what validation measures, not how the model trains): ``--resume`` may
+change them, and ``best.pt`` then restarts on the new monitor."""
 
 PRESETS = {
     "default": {},
@@ -181,6 +188,8 @@ def check_config(cfg: TrainConfig) -> None:
         raise ValueError(f"--hard-top: must be a share in (0, 1], got {cfg.hard_top}")
     if cfg.hard_maps > 0 and len(parse_envs(cfg.env)) > 1:
         raise ValueError(f"--hard-maps: needs one environment, got --env {cfg.env}")
+    if not isinstance(cfg.monitor_cap, int) or cfg.monitor_cap < 0:
+        raise ValueError(f"--monitor-cap: must be an integer >= 0 (0 = no cap), got {cfg.monitor_cap!r}")
     if not isinstance(cfg.corner_box, int) or cfg.corner_box < 1:
         raise ValueError(f"--corner-box: must be a positive integer, got {cfg.corner_box!r}")
 

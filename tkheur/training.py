@@ -28,10 +28,10 @@ from tkheur.planning import MODE_GREEDY, run_search
 from tkheur.progress import format_seconds
 from tkheur.runstate import read_metrics, remove_stale_temp_files, write_best, write_metrics
 from tkheur.targets import Batch, make_targets, td_targets
-from tkheur.trainconfig import (AUGMENTS, EMA_BN, EXTEND, PRESETS, TrainConfig, check_config, config_from_dict, cpu_has_bf16,  # noqa: F401
+from tkheur.trainconfig import (AUGMENTS, EMA_BN, EXTEND, MONITOR_FIELDS, PRESETS, TrainConfig, check_config, config_from_dict, cpu_has_bf16,  # noqa: F401
                                 extend_schedule, lr_at, make_adam, schedule_segment, torch_device, use_amp)
 from tkheur.trainingdata import TrainingData
-from tkheur.validation import MONITOR_CAP, validate
+from tkheur.validation import validate
 
 
 NEIGHBOURS = ((0, 1), (1, 0), (1, 1), (1, -1))
@@ -206,14 +206,15 @@ class Trainer:
         self.opt.load_state_dict(ckpt["optimizer"])
         self.step = int(ckpt["step"])
         old = config_from_dict(ckpt["config"])
-        self.best = ckpt.get("best") if old.val_maps == self.cfg.val_maps else None  # figures on another set do not compare
+        changed = [k for k in MONITOR_FIELDS if getattr(old, k) != getattr(self.cfg, k)]
+        self.best = None if changed else ckpt.get("best")  # figures of another monitor do not compare
         planned = ckpt.get("schedule") or [schedule_segment(0, old.steps, old.lr_schedule, old.lr)]
         self.schedule = extend_schedule(planned, self.step, self.cfg.steps, extend, self.cfg)
         session = self._session(self.step, self.cfg.steps)
         if self.schedule != planned:  # the sitting changed the plan: its card command needs the choice
             session["extend"] = extend
-        if old.val_maps != self.cfg.val_maps:  # a new monitoring set from here on (the card's --val-maps)
-            session["val_maps"], session["val_maps_before"] = self.cfg.val_maps, old.val_maps
+        for k in changed:  # a new monitor from here on (the card's --val-maps, --monitor-cap)
+            session[k], session[k + "_before"] = getattr(self.cfg, k), getattr(old, k)
         before = ckpt.get("sessions") or [{"from": 0, "to": int(ckpt["config"]["steps"])}]
         self.sessions = [dict(x) for x in before] + [session]
         if self.world.distributed:  # fresh per-rank streams from (seed, rank, step), whatever the old world size
@@ -386,7 +387,7 @@ class Trainer:
                         self.say(f"step {self.step}: {'' if env is None else env + ' '}validation MAE {m['val_mae' + k]:.2f} cells, "
                                  f"learned-greedy search cost {m['val_search_cost' + k]:.0f} (optimal {m['val_optimal_cost' + k]:.0f}, "
                                  f"euclid {m['val_euclid_cost' + k]:.0f})"
-                                 + (f"; {capped} search{'' if capped == 1 else 'es'} stopped at {MONITOR_CAP:,} expansions, so it reads low"
+                                 + (f"; {capped} search{'' if capped == 1 else 'es'} stopped at {cfg.monitor_cap:,} expansions, so it reads low"
                                     if capped else ""))
                 if self.step % cfg.log_every == 0 or done:
                     sps = len(recent) / sum(recent)

@@ -13,17 +13,16 @@ from tkheur.fields import cost_to_go_batch
 from tkheur.planning import MODE_GREEDY, run_search
 from tkheur.trainconfig import TrainConfig
 
-MONITOR_CAP = 200_000
-"""Expansions at which a monitoring search stops (its map counts this many): it bounds the time one
-validation takes when a young model leads greedy search around a trap. Shipping and eval search
-without a cap, so where maps hit it (``val_capped``) the monitoring mean reads low."""
-
-
 def monitor_search(m: np.ndarray, query, h, cfg: TrainConfig):
     """Greedy search (Algorithm 1) on ``m`` from ``query`` = (start, goal) with heuristic ``h``,
-    stopped at ``MONITOR_CAP`` expansions: the search of every monitoring figure."""
+    stopped at ``cfg.monitor_cap`` expansions (0: none): the search of every monitoring figure.
+
+    The cap bounds the time one validation takes when a young model leads greedy search around a
+    trap; the stopped map counts the cap. Shipping and eval search without a cap, so where maps hit
+    it (``val_capped``) the monitoring mean reads low."""
     s, g = query
-    return run_search(m, s, g, MODE_GREEDY, h, corner_cutting=cfg.corner_cutting, max_expansions=MONITOR_CAP)
+    cap = cfg.monitor_cap or None
+    return run_search(m, s, g, MODE_GREEDY, h, corner_cutting=cfg.corner_cutting, max_expansions=cap)
 
 
 class ValSet:
@@ -78,7 +77,7 @@ def validate_env(model: torch.nn.Module, val: ValSet, cfg: TrainConfig, device: 
         "val_search_cost": mean_cost(results),
         "val_optimal_cost": val.optimal_cost,
         "val_euclid_cost": val.euclid_cost,
-        "val_capped": sum(not r.found for r in results),  # searches stopped at MONITOR_CAP (every monitored query is reachable)
+        "val_capped": sum(not r.found for r in results),  # searches stopped at cfg.monitor_cap (every monitored query is reachable)
     }
 
 
@@ -95,4 +94,4 @@ def validate(model: torch.nn.Module, vals: Dict[str, ValSet], cfg: TrainConfig, 
     return out
 
 
-__all__ = ["MONITOR_CAP", "ValSet", "monitor_search", "predict", "validate", "validate_env"]
+__all__ = ["ValSet", "monitor_search", "predict", "validate", "validate_env"]

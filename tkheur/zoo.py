@@ -65,18 +65,19 @@ def train_command(config: dict, sessions=None) -> str:
 
     With ``sessions`` (a checkpoint's list of ``{"from", "to"}`` steps, one per invocation), a run
     that was resumed reads as its first command followed by its ``--resume`` commands. A resume that
-    changed the monitoring set records ``val_maps`` (and the earlier ``val_maps_before``): the first
-    command gets the value it ran with, and that resume its ``--val-maps``.
+    changed the monitor records the field (``val_maps``, ``monitor_cap``) and its earlier value
+    (``val_maps_before``, ...): the first command gets the value it ran with, and that resume its flag.
     """
-    from tkheur.training import TrainConfig
+    from tkheur.training import MONITOR_FIELDS, TrainConfig
 
     defaults = TrainConfig()
     first = dict(config)
     if sessions and len(sessions) > 1:
         first["steps"] = sessions[0]["to"]
-        changed = [x for x in sessions[1:] if "val_maps_before" in x]
-        if changed:
-            first["val_maps"] = changed[0]["val_maps_before"]
+        for k in MONITOR_FIELDS:
+            changed = [x for x in sessions[1:] if k + "_before" in x]
+            if changed:
+                first[k] = changed[0][k + "_before"]
     first_stop = f" --stop-at {sessions[0]['stopped']}" if sessions and sessions[0].get("stopped") is not None else ""
     args = ["python", "-m", "train"]
     for f in fields(TrainConfig):
@@ -91,7 +92,8 @@ def train_command(config: dict, sessions=None) -> str:
     for prev, s in zip(sessions or [], (sessions or [])[1:]):
         more = f" --steps {s['to']}" if s["to"] != prev["to"] else ""
         more += f" --extend-schedule {s['extend']}" if s.get("extend") else ""
-        more += f" --val-maps {s['val_maps']}" if "val_maps_before" in s else ""
+        for k in MONITOR_FIELDS:
+            more += f" --{k.replace('_', '-')} {s[k]}" if k + "_before" in s else ""
         more += f" --stop-at {s['stopped']}" if s.get("stopped") is not None else ""
         cmds.append(f"python -m train --resume{more} --out {shlex.quote(str(config.get('out')))}")
     return " && ".join(cmds)
