@@ -81,7 +81,7 @@ class TrainConfig:
     monitor_cap: int = 200_000
     """Expansions at which a monitoring search (validation, and the scoring of --hard-maps) stops and
     counts this many; 0 = no cap. A capped map reads low, so where maps hit it (val_capped) best.pt
-    cannot tell them apart: the trap envs' heavy tails want 0. It may change on --resume."""
+    cannot tell them apart; 0 lets it see a trap env's heavy tail. It may change on --resume."""
     corner_cutting: bool = True
     """Edge rule of the grid (see the protocol)."""
     threads: int = 0

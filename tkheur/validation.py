@@ -13,6 +13,7 @@ from tkheur.fields import cost_to_go_batch
 from tkheur.planning import MODE_GREEDY, run_search
 from tkheur.trainconfig import TrainConfig
 
+
 def monitor_search(m: np.ndarray, query, h, cfg: TrainConfig):
     """Greedy search (Algorithm 1) on ``m`` from ``query`` = (start, goal) with heuristic ``h``,
     stopped at ``cfg.monitor_cap`` expansions (0: none): the search of every monitoring figure.
