@@ -659,17 +659,24 @@ def test_best_checkpoint_holds_the_lowest_validation_search_cost(tmp_path, monke
     assert load_checkpoint(tmp_path / "run" / "model.pt")["best"]["val_search_cost"] <= min(costs)
 
 
+def _resume_with_a_new_monitor(tmp_path, *flags):
+    """A tiny 4-step run stopped at step 2, then resumed with ``flags`` (a new monitor): (its OUT,
+    the checkpoint before the resume, the checkpoint after it)."""
+    out = tmp_path / "r"
+    p = run_module("train", ["--out", str(out), "--env", "forest", *TINY, "--steps", "4", "--stop-at", "2"], tmp_path)
+    assert p.returncode == 0, p.stderr
+    before = load_checkpoint(out / "model.pt")
+    p = run_module("train", ["--out", str(out), "--resume", *flags], tmp_path)
+    assert p.returncode == 0, p.stderr
+    return out, before, load_checkpoint(out / "model.pt")
+
+
 def test_a_resume_with_a_larger_monitoring_set_is_in_the_card_command(tmp_path):
     """--val-maps on --resume: the new set validates from there on, best.pt restarts on it, and the
     command chain gives each sitting the set it ran with."""
     from tkheur.zoo import train_command
 
-    out = tmp_path / "r"
-    p = run_module("train", ["--out", str(out), "--env", "forest", *TINY, "--steps", "4", "--stop-at", "2"], tmp_path)
-    assert p.returncode == 0, p.stderr
-    p = run_module("train", ["--out", str(out), "--resume", "--val-maps", "3"], tmp_path)
-    assert p.returncode == 0, p.stderr
-    ck = load_checkpoint(out / "model.pt")
+    _, _, ck = _resume_with_a_new_monitor(tmp_path, "--val-maps", "3")
     assert ck["config"]["val_maps"] == 3 and ck["sessions"][1]["val_maps"] == 3 and ck["sessions"][1]["val_maps_before"] == 2
     assert ck["best"]["step"] > 2  # the best of the new set only
     cmd = train_command(ck["config"], ck["sessions"])
@@ -682,14 +689,8 @@ def test_a_resume_that_lifts_the_monitoring_cap_is_in_the_card_command(tmp_path)
     gives the first sitting the default cap (no flag) and the resume its --monitor-cap."""
     from tkheur.zoo import train_command
 
-    out = tmp_path / "r"
-    p = run_module("train", ["--out", str(out), "--env", "forest", *TINY, "--steps", "4", "--stop-at", "2"], tmp_path)
-    assert p.returncode == 0, p.stderr
-    before = load_checkpoint(out / "model.pt")
+    out, before, ck = _resume_with_a_new_monitor(tmp_path, "--monitor-cap", "0")
     assert before["config"]["monitor_cap"] == 200_000 and before["best"]["step"] <= 2
-    p = run_module("train", ["--out", str(out), "--resume", "--monitor-cap", "0"], tmp_path)
-    assert p.returncode == 0, p.stderr
-    ck = load_checkpoint(out / "model.pt")
     assert ck["config"]["monitor_cap"] == 0 and ck["sessions"][1]["monitor_cap_before"] == 200_000
     assert ck["best"]["step"] > 2  # the best of the new monitor only
     first, second = train_command(ck["config"], ck["sessions"]).split(" && ")

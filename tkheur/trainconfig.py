@@ -128,8 +128,9 @@ AUGMENTS = ("none", "d8")
 LOSSES = ("mse", "l1", "huber")
 EXTEND = ("restart", "hold", "anneal")
 MONITOR_FIELDS = ("val_maps", "monitor_cap")
-"""The fields of the monitor (what validation measures, not how the model trains): ``--resume`` may
-change them, and ``best.pt`` then restarts on the new monitor."""
+"""The fields of the monitor (what validation measures; monitor_cap also bounds the --hard-maps
+scoring, and so which maps the pool holds): ``--resume`` may change them, and ``best.pt`` then
+restarts on the new monitor."""
 
 PRESETS = {
     "default": {},
