@@ -1,10 +1,13 @@
 """A torchrun worker for tests/test_distributed.py (not a test module itself).
 
-    python -m torch.distributed.run --nproc-per-node 2 tests/ddp_worker.py OUT STEPS [die]
+    python -m torch.distributed.run --nproc-per-node 2 tests/ddp_worker.py OUT STEPS [die|nogc]
 
 Each rank trains a tiny run with the real Trainer and writes its weights after every step to
-OUT/rank<r>_step<k>.pt. With ``die``, rank 1 exits abruptly after its first step.
+OUT/rank<r>_step<k>.pt. With ``die``, rank 1 exits abruptly after its first step. With ``nogc``
+the automatic garbage collector is off, and after ``distributed.shutdown`` each rank writes to
+OUT/rank<r>_ddp_alive.txt how many DistributedDataParallel wrappers are still alive.
 """
+import gc
 import os
 import sys
 
@@ -17,7 +20,10 @@ from tkheur.training import TrainConfig, Trainer
 
 def main():
     out, steps = sys.argv[1], int(sys.argv[2])
-    die = len(sys.argv) > 3 and sys.argv[3] == "die"
+    mode = sys.argv[3] if len(sys.argv) > 3 else ""
+    die = mode == "die"
+    if mode == "nogc":
+        gc.disable()
     tkheur.init("cpu")
     world = distributed.world_from_env()
     world = distributed.init(world, torch.device("cpu"), timeout_s=60)
@@ -29,8 +35,14 @@ def main():
         torch.save({n: p.detach().clone() for n, p in t.model.named_parameters()}, os.path.join(out, f"rank{world.rank}_step{k}.pt"))
         if die and world.rank == 1:
             os._exit(1)
-    distributed.barrier(world)
+    del t  # the Trainer (and its DDP wrapper) is in a reference cycle: only the collector frees it
     distributed.shutdown(world)
+    if mode == "nogc":
+        from torch.nn.parallel import DistributedDataParallel
+
+        alive = sum(isinstance(o, DistributedDataParallel) for o in gc.get_objects())
+        with open(os.path.join(out, f"rank{world.rank}_ddp_alive.txt"), "w") as f:
+            f.write(str(alive))
 
 
 if __name__ == "__main__":

@@ -76,6 +76,14 @@ def test_torchrun_trains_writes_once_and_resumes_on_one_process(tmp_path):
     assert ck["step"] == 5 and ck["config"]["world_size"] == 1
 
 
+def test_shutdown_frees_the_ddp_wrapper_and_its_process_group_before_exit(tmp_path):
+    # with the collector off, a Trainer dropped by its last name stays alive in its reference cycle,
+    # and its DDP wrapper keeps the gloo process group to the interpreter's finalization
+    p = torchrun([str(HERE / "ddp_worker.py"), str(tmp_path), "1", "nogc"], tmp_path)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert [(tmp_path / f"rank{r}_ddp_alive.txt").read_text() for r in (0, 1)] == ["0", "0"]
+
+
 def test_a_dead_rank_ends_the_run_with_an_error(tmp_path):
     t0 = time.perf_counter()
     p = torchrun([str(HERE / "ddp_worker.py"), str(tmp_path), "4", "die"], tmp_path, timeout=300)

@@ -6,7 +6,9 @@ Under ``torchrun --nproc-per-node N -m train ...`` each process reads RANK, LOCA
 WORLD_SIZE from its environment; gloo runs on the CPU and nccl on CUDA.
 """
 import datetime
+import gc
 import os
+import sys
 from typing import NamedTuple
 
 import torch
@@ -78,10 +80,36 @@ def init(world: World, device: torch.device, timeout_s: int = DEFAULT_TIMEOUT_S)
     return world._replace(backend=backend)
 
 
-def shutdown(world: World) -> None:
-    """Leave the process group (a no-op for one process)."""
-    if world.distributed and dist.is_initialized():
-        dist.destroy_process_group()
+def shutdown(world: World, clean: bool = True) -> None:
+    """Leave the process group (a no-op for one process).
+
+    On a ``clean`` exit every rank first waits for the others (rank 0 may still be writing its last
+    checkpoint), then the cyclic garbage collector runs: a DDP wrapper held in a reference cycle
+    (the Trainer is in one) keeps the C++ process group, and its gloo threads, alive until the
+    interpreter's finalization otherwise, where freeing it can abort the process. After an error
+    (``clean=False``) no rank waits on another.
+    """
+    if not (world.distributed and dist.is_initialized()):
+        return
+    if clean:
+        dist.barrier()
+    gc.collect()
+    dist.destroy_process_group()
+
+
+def exit_process(code: int) -> None:
+    """Leave a rank process of a distributed run with ``code``, skipping the interpreter's finalization
+    (its exit-time destructors of library threads are where a rank could abort after its work was
+    done); for one process, an ordinary ``sys.exit``. Call it last, after :func:`shutdown`."""
+    try:
+        distributed = world_from_env().distributed
+    except ValueError:  # torchrun's variables were bad; main has said so
+        distributed = False
+    if not distributed:
+        sys.exit(code)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def any_rank(world: World, flag: bool) -> bool:
@@ -110,5 +138,5 @@ def rank_seed(seed: int, world: World, step: int = 0):
     return [int(seed), int(world.rank), int(step)]
 
 
-__all__ = ["World", "world_from_env", "torch_device_for", "init", "shutdown", "any_rank", "barrier", "rank_seed",
+__all__ = ["World", "world_from_env", "torch_device_for", "init", "shutdown", "exit_process", "any_rank", "barrier", "rank_seed",
            "DEFAULT_TIMEOUT_S"]

@@ -106,7 +106,8 @@ def main(argv=None) -> int:
         check_writable(Path(cfg.out) / "model.pt", "--out")
     runtime.init("cpu")  # BD sweeps and A* are serial per map; the CPU runs them best. --device is torch's.
     world = distributed.init(world, device)
-    rec = None
+    rec = trainer = None
+    clean = False  # every rank got to the end (no error): shutdown waits for the others
     try:
         if world.is_writer:
             print("config:", file=sys.stderr)
@@ -128,7 +129,10 @@ def main(argv=None) -> int:
             say(f"train: resumed from step {trainer.step}")
         if args.stop_at is not None and args.stop_at <= trainer.step:
             raise UsageError(f"--stop-at: {args.stop_at} is not after the run's step {trainer.step}")
-        return trainer.run(stop_at=args.stop_at)
+        code = trainer.run(stop_at=args.stop_at)
+        clean = True
+        return code
     finally:
         cli.teardown(rec)
-        distributed.shutdown(world)
+        trainer = None  # its DDP wrapper holds the process group: shutdown frees both
+        distributed.shutdown(world, clean=clean)
