@@ -38,20 +38,28 @@ class EMA:
         with ``bn="recompute"``; a no-op otherwise."""
         if self.bn != "recompute" or self.bn_step == step:
             return
-        bns = [m for m in self.model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
-        momenta = [m.momentum for m in bns]
-        for m in bns:
-            m.reset_running_stats()
-            m.momentum = None  # cumulative moving average
-        self.model.train()
-        for x in inputs():
-            xt = x.to(device).to(memory_format=torch.channels_last)
-            with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=amp):
-                self.model(xt)
-        for m, mom in zip(bns, momenta):
-            m.momentum = mom
-        self.model.eval()
+        recompute_bn(self.model, inputs(), device, amp)
         self.bn_step = step
 
 
-__all__ = ["EMA"]
+@torch.no_grad()
+def recompute_bn(model: torch.nn.Module, inputs: Iterable[torch.Tensor], device: torch.device, amp: bool) -> None:
+    """Replace ``model``'s BatchNorm statistics by their cumulative average over the (B, 3, S, S)
+    batches ``inputs`` (as ``torch.optim.swa_utils.update_bn``, under bfloat16 autocast when ``amp``);
+    ``model`` is left in eval mode."""
+    bns = [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    momenta = [m.momentum for m in bns]
+    for m in bns:
+        m.reset_running_stats()
+        m.momentum = None  # cumulative moving average
+    model.train()
+    for x in inputs:
+        xt = x.to(device).to(memory_format=torch.channels_last)
+        with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=amp):
+            model(xt)
+    for m, mom in zip(bns, momenta):
+        m.momentum = mom
+    model.eval()
+
+
+__all__ = ["EMA", "recompute_bn"]

@@ -1,0 +1,60 @@
+"""``python -m train.bnspread`` and the BatchNorm re-estimate it shares with the EMA."""
+import csv
+import re
+import statistics
+
+import torch
+
+from tests.test_learning import TINY, run_module
+from tkheur.ema import recompute_bn
+from tkheur.model import HeuristicNet, ModelConfig
+
+
+def test_recompute_bn_matches_torch_update_bn():
+    """recompute_bn (float32) gives the statistics of torch.optim.swa_utils.update_bn on the same
+    batches, and leaves the weights alone."""
+    torch.manual_seed(0)
+    a = HeuristicNet(ModelConfig())
+    b = HeuristicNet(ModelConfig())
+    b.load_state_dict(a.state_dict())
+    batches = [torch.rand(2, 3, 32, 32) * 3 for _ in range(3)]  # (B, 3, S, S)
+    weights = {k: v.clone() for k, v in a.named_parameters()}
+    recompute_bn(a, batches, torch.device("cpu"), amp=False)
+    torch.optim.swa_utils.update_bn([x.to(memory_format=torch.channels_last) for x in batches], b)
+    sa, sb = a.state_dict(), b.state_dict()
+    stats = [k for k in sa if k.endswith(("running_mean", "running_var"))]
+    assert stats
+    for k in stats:
+        torch.testing.assert_close(sa[k], sb[k], rtol=1e-5, atol=1e-6)
+    assert any(not torch.allclose(sa[k], torch.zeros_like(sa[k])) for k in stats if k.endswith("running_mean"))
+    for k, v in a.named_parameters():
+        assert torch.equal(v, weights[k]), k
+    assert not a.training
+
+
+def test_bnspread_reproduces_the_runs_validation_and_prints_its_draws(tmp_path):
+    out = tmp_path / "m"
+    p = run_module("train", ["--env", "forest", "--target", "bd", "--ema", "0.9", "--ema-bn-batches", "1", "--out", str(out),
+                             "--steps", "2", *TINY[2:]], tmp_path)
+    assert p.returncode == 0, p.stderr
+    with open(out / "metrics.csv", newline="") as f:
+        logged = float(list(csv.DictReader(f))[-1]["val_search_cost"])  # the run's own validation at step 2
+    p = run_module("train.bnspread", [str(out / "model.pt"), "--draws", "3", "--threads", "1"], tmp_path)
+    assert p.returncode == 0, p.stderr
+    stored = float(re.search(r"stored statistics: search cost ([\d.]+)", p.stdout).group(1))
+    assert abs(stored - logged) <= 0.05 + 1e-9  # printed to one decimal
+    draws = [float(x) for x in re.findall(r"draw \d \(1 batches of 2\): search cost ([\d.]+)", p.stdout)]
+    assert len(draws) == 3
+    m = re.search(r"3 draws: median ([\d.]+), range ([\d.]+)-([\d.]+); (\d) of 3 below", p.stdout)
+    assert m, p.stdout
+    assert float(m.group(1)) == statistics.median(draws) and float(m.group(2)) == min(draws) and float(m.group(3)) == max(draws)
+    assert int(m.group(4)) == sum(d < stored for d in draws)
+    q = run_module("train.bnspread", [str(out / "model.pt"), "--draws", "3", "--threads", "1"], tmp_path)
+    assert q.stdout == p.stdout  # each draw comes from its own seeded RNG
+
+
+def test_bnspread_bad_input_is_one_line(tmp_path):
+    p = run_module("train.bnspread", [str(tmp_path / "nope.pt")], tmp_path)
+    assert p.returncode == 2 and "no such checkpoint" in p.stderr and "Traceback" not in p.stderr
+    p = run_module("train.bnspread", [str(tmp_path / "nope.pt"), "--draws", "0"], tmp_path)
+    assert p.returncode == 2 and "--draws: expected a positive integer" in p.stderr and "Traceback" not in p.stderr

@@ -1,0 +1,79 @@
+"""The ``python -m train.bnspread`` command: how much of a checkpoint's validation search cost comes
+from the draw of its BatchNorm statistics rather than from its weights.
+
+    python -m train.bnspread checkpoints/shifting_gaps-bd-hard-s1/best.pt [--draws 5] [--batches 4]
+
+With ``--ema`` a run re-estimates the EMA model's BatchNorm statistics on a few training-like
+batches before each validation (``--ema-bn recompute``), from an RNG of its step. Picking the step
+with the lowest validation search cost (``best.pt``) picks among those draws as well as among
+weights. This command validates the checkpoint's weights as the run did (its monitoring maps, its
+search cap) with the statistics it holds, then with ``--draws`` fresh draws of ``--batches``
+batches each (draw k from the RNG (seed, 0xB5, k)), and prints every figure, their median and range.
+"""
+import argparse
+import statistics
+import sys
+from dataclasses import replace
+
+import numpy as np
+import torch
+
+from tkheur import runtime
+from tkheur.checkpoint import build_model, load_checkpoint
+from tkheur.ema import recompute_bn
+from tkheur.trainconfig import config_from_dict, use_amp
+from tkheur.trainingdata import TrainingData
+from tkheur.validation import validate
+
+
+def draw_rng(seed: int, k: int) -> np.random.Generator:
+    """The RNG of draw ``k``: apart from the run's own (seed, step, 0xB17) draws."""
+    return np.random.default_rng([seed, 0xB5, k])
+
+
+def positive(name):
+    def parse(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: expected a positive integer, got {text!r}") from None
+        if v < 1:
+            raise argparse.ArgumentTypeError(f"{name}: expected a positive integer, got {text!r}")
+        return v
+    return parse
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m train.bnspread", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("checkpoint", help="a checkpoint file: OUT/model.pt or OUT/best.pt of python -m train, or a shipped models/NAME.pt")
+    p.add_argument("--draws", type=positive("--draws"), default=5, help="fresh BatchNorm draws to validate (default 5)")
+    p.add_argument("--batches", type=positive("--batches"), default=None,
+                   help="batches per draw (default: the run's --ema-bn-batches)")
+    p.add_argument("--data-dir", help="dataset folder (default: the run's, else $TKHEUR_DATA)")
+    p.add_argument("--threads", type=int, default=0, help="torch CPU threads; 0 means all cores (default 0)")
+    args = p.parse_args(argv)
+    ckpt = load_checkpoint(args.checkpoint)
+    cfg = config_from_dict(ckpt["config"])
+    if args.data_dir:
+        cfg = replace(cfg, data_dir=args.data_dir)
+    batches = args.batches or cfg.ema_bn_batches
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    runtime.init("cpu")
+    device = torch.device("cpu")
+    amp = use_amp(cfg, device)
+    say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
+    data = TrainingData(cfg, say=say, with_validation=True)
+    model = build_model(ckpt, args.checkpoint)
+    stored = validate(model, data.vals, cfg, device)["val_search_cost"]
+    print(f"{args.checkpoint} (step {ckpt['step']}, {cfg.env}, {sum(len(v.maps) for v in data.vals.values())} monitoring maps)")
+    print(f"stored statistics: search cost {stored:.1f}")
+    costs = []
+    for k in range(args.draws):
+        recompute_bn(model, data.bn_batches(draw_rng(cfg.seed, k), batches), device, amp)
+        costs.append(validate(model, data.vals, cfg, device)["val_search_cost"])
+        print(f"draw {k} ({batches} batches of {cfg.batch_size}): search cost {costs[-1]:.1f}", flush=True)
+    below = sum(c < stored for c in costs)
+    print(f"{args.draws} draws: median {statistics.median(costs):.1f}, range {min(costs):.1f}-{max(costs):.1f}; "
+          f"{below} of {args.draws} below the stored statistics' {stored:.1f}")
+    return 0
