@@ -57,4 +57,6 @@ def test_bnspread_bad_input_is_one_line(tmp_path):
     p = run_module("train.bnspread", [str(tmp_path / "nope.pt")], tmp_path)
     assert p.returncode == 2 and "no such checkpoint" in p.stderr and "Traceback" not in p.stderr
     p = run_module("train.bnspread", [str(tmp_path / "nope.pt"), "--draws", "0"], tmp_path)
-    assert p.returncode == 2 and "--draws: expected a positive integer" in p.stderr and "Traceback" not in p.stderr
+    assert p.returncode == 2 and "--draws: expected an integer of at least 1, got '0'" in p.stderr and "Traceback" not in p.stderr
+    p = run_module("train.bnspread", [str(tmp_path / "nope.pt"), "--threads", "-1"], tmp_path)
+    assert p.returncode == 2 and "--threads: expected an integer of at least 0" in p.stderr and "Traceback" not in p.stderr

@@ -31,14 +31,15 @@ def draw_rng(seed: int, k: int) -> np.random.Generator:
     return np.random.default_rng([seed, 0xB5, k])
 
 
-def positive(name):
+def count(least: int):
+    """An argparse type: an integer of at least ``least``."""
     def parse(text):
         try:
             v = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: expected a positive integer, got {text!r}") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{name}: expected a positive integer, got {text!r}")
+            v = None
+        if v is None or v < least:
+            raise argparse.ArgumentTypeError(f"expected an integer of at least {least}, got {text!r}")
         return v
     return parse
 
@@ -46,11 +47,11 @@ def positive(name):
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m train.bnspread", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("checkpoint", help="a checkpoint file: OUT/model.pt or OUT/best.pt of python -m train, or a shipped models/NAME.pt")
-    p.add_argument("--draws", type=positive("--draws"), default=5, help="fresh BatchNorm draws to validate (default 5)")
-    p.add_argument("--batches", type=positive("--batches"), default=None,
+    p.add_argument("--draws", type=count(1), default=5, help="fresh BatchNorm draws to validate (default 5)")
+    p.add_argument("--batches", type=count(1), default=None,
                    help="batches per draw (default: the run's --ema-bn-batches)")
     p.add_argument("--data-dir", help="dataset folder (default: the run's, else $TKHEUR_DATA)")
-    p.add_argument("--threads", type=int, default=0, help="torch CPU threads; 0 means all cores (default 0)")
+    p.add_argument("--threads", type=count(0), default=0, help="torch CPU threads; 0 means all cores (default 0)")
     args = p.parse_args(argv)
     ckpt = load_checkpoint(args.checkpoint)
     cfg = config_from_dict(ckpt["config"])
