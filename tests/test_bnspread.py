@@ -35,7 +35,7 @@ def test_recompute_bn_matches_torch_update_bn():
 def test_bnspread_reproduces_the_runs_validation_and_prints_its_draws(tmp_path):
     out = tmp_path / "m"
     p = run_module("train", ["--env", "forest", "--target", "bd", "--ema", "0.9", "--ema-bn-batches", "1", "--out", str(out),
-                             "--steps", "2", *TINY[2:]], tmp_path)
+                             *TINY, "--steps", "2"], tmp_path)  # the later --steps wins
     assert p.returncode == 0, p.stderr
     with open(out / "metrics.csv", newline="") as f:
         logged = float(list(csv.DictReader(f))[-1]["val_search_cost"])  # the run's own validation at step 2
