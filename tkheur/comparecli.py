@@ -5,6 +5,13 @@
 Prints, at every step that all runs validated, each run's ``--column`` from its ``metrics.csv`` (the
 runs must share their monitoring maps for the figures to compare), then per run: the best value
 and its step, and the median over the common steps. Runs are compared at equal steps only.
+
+    python -m train.compare checkpoints/shifting_gaps-bd-hard-s1 --pick-by train_ratio_mean
+
+``--pick-by COLUMN`` adds, per run, the step a checkpoint pick on COLUMN (its lowest value) would
+choose and ``--column`` at that step: with ``train_ratio_mean`` (the ``--hard-maps`` scoring of the
+train maps), what a pick that never sees the monitoring maps would read on them. With it, one run
+is enough.
 """
 import argparse
 import csv
@@ -14,15 +21,16 @@ from pathlib import Path
 from tkheur.cli import UsageError
 
 
-def read_curve(run: Path, column: str) -> dict:
-    """{step: value} of ``column`` in ``run``/metrics.csv (rows without a value are left out)."""
+def read_curve(run: Path, column: str, flag: str = "--column") -> dict:
+    """{step: value} of ``column`` in ``run``/metrics.csv (rows without a value are left out);
+    ``flag`` names the option that gave ``column`` in the error for a missing one."""
     path = run / "metrics.csv" if run.is_dir() else run
     if not path.is_file():
         raise UsageError(f"{run}: no metrics.csv")
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
     if rows and column not in rows[0]:
-        raise UsageError(f"--column: {path} has no column {column!r}; it has {', '.join(rows[0])}")
+        raise UsageError(f"{flag}: {path} has no column {column!r}; it has {', '.join(rows[0])}")
     out = {}
     for r in rows:
         try:
@@ -37,10 +45,13 @@ def main(argv=None) -> int:
     p.add_argument("runs", nargs="+", help="run folders (with metrics.csv) or metrics.csv files")
     p.add_argument("--column", default="val_search_cost", help="metrics.csv column to compare (default val_search_cost)")
     p.add_argument("--up-to", type=int, default=None, metavar="STEP", help="only steps up to this one")
+    p.add_argument("--pick-by", default=None, metavar="COLUMN",
+                   help="also print, per run, --column at the step with the lowest COLUMN (e.g. train_ratio_mean)")
     args = p.parse_args(argv)
-    if len(args.runs) < 2:
-        raise UsageError("runs: give at least two runs to compare")
+    if len(args.runs) < (1 if args.pick_by else 2):
+        raise UsageError("runs: give at least two runs to compare (or one with --pick-by)")
     curves = [read_curve(Path(r), args.column) for r in args.runs]
+    picks = [read_curve(Path(r), args.pick_by, "--pick-by") for r in args.runs] if args.pick_by else None
     steps = sorted(set.intersection(*(set(c) for c in curves)))
     if args.up_to is not None:
         steps = [s for s in steps if s <= args.up_to]
@@ -52,9 +63,18 @@ def main(argv=None) -> int:
     for s in steps:
         print(f"| {s} | " + " | ".join(f"{c[s]:,.1f}" for c in curves) + " |")
     print()
-    for n, c in zip(names, curves):
+    for i, (n, c) in enumerate(zip(names, curves)):
         vals = [c[s] for s in steps]
         best = min(steps, key=lambda s: c[s])
-        print(f"{n}: best {c[best]:,.1f} at step {best}; median {statistics.median(vals):,.1f} over the {len(steps)} common steps "
-              f"({steps[0]}-{steps[-1]})")
+        line = (f"{n}: best {c[best]:,.1f} at step {best}; median {statistics.median(vals):,.1f} over the {len(steps)} common steps "
+                f"({steps[0]}-{steps[-1]})")
+        if picks is not None:
+            pickable = [s for s in steps if s in picks[i]]
+            if pickable:
+                chosen = min(pickable, key=lambda s: (picks[i][s], s))  # the earliest of equal values
+                line += (f"; picked by lowest {args.pick_by} ({picks[i][chosen]:,.3g}, {len(pickable)} steps): "
+                         f"{c[chosen]:,.1f} at step {chosen}")
+            else:
+                line += f"; no common step has {args.pick_by}"
+        print(line)
     return 0
