@@ -9,6 +9,10 @@ with the lowest validation search cost (``best.pt``) picks among those draws as 
 weights. This command validates the checkpoint's weights as the run did (its monitoring maps, its
 search cap) with the statistics it holds, then with ``--draws`` fresh draws of ``--batches``
 batches each (draw k from the RNG (seed, 0xB5, k)), and prints every figure, their median and range.
+
+``--inputs protocol`` draws the batches as evaluation presents a map instead: train maps with the
+protocol's goal in its corner and the centred placement (``TrainingData.protocol_batches``), where
+training draws random goals and placements. Both use train maps only.
 """
 import argparse
 import statistics
@@ -50,6 +54,9 @@ def main(argv=None) -> int:
     p.add_argument("--draws", type=count(1), default=5, help="fresh BatchNorm draws to validate (default 5)")
     p.add_argument("--batches", type=count(1), default=None,
                    help="batches per draw (default: the run's --ema-bn-batches)")
+    p.add_argument("--inputs", choices=("training", "protocol"), default="training",
+                   help="what the fresh draws are made of: training-like batches (random goals and placements, as the run "
+                        "draws them) or protocol batches (train maps with the protocol's goal, centred); default training")
     p.add_argument("--data-dir", help="dataset folder (default: the run's, else $TKHEUR_DATA)")
     p.add_argument("--threads", type=count(0), default=0, help="torch CPU threads; 0 means all cores (default 0)")
     args = p.parse_args(argv)
@@ -69,11 +76,12 @@ def main(argv=None) -> int:
     stored = validate(model, data.vals, cfg, device)["val_search_cost"]
     print(f"{args.checkpoint} (step {ckpt['step']}, {cfg.env}, {sum(len(v.maps) for v in data.vals.values())} monitoring maps)")
     print(f"stored statistics: search cost {stored:.1f}")
+    draw = data.bn_batches if args.inputs == "training" else data.protocol_batches
     costs = []
     for k in range(args.draws):
-        recompute_bn(model, data.bn_batches(draw_rng(cfg.seed, k), batches), device, amp)
+        recompute_bn(model, draw(draw_rng(cfg.seed, k), batches), device, amp)
         costs.append(validate(model, data.vals, cfg, device)["val_search_cost"])
-        print(f"draw {k} ({batches} batches of {cfg.batch_size}): search cost {costs[-1]:.1f}", flush=True)
+        print(f"draw {k} ({batches} {args.inputs} batches of {cfg.batch_size}): search cost {costs[-1]:.1f}", flush=True)
     below = sum(c < stored for c in costs)
     print(f"{args.draws} draws: median {statistics.median(costs):.1f}, range {min(costs):.1f}-{max(costs):.1f}; "
           f"{below} of {args.draws} below the stored statistics' {stored:.1f}")

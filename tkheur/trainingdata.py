@@ -5,7 +5,8 @@ from typing import Dict, List, Optional
 import numpy as np
 import torch
 
-from tkheur.features import canvas_shape, features, random_offsets
+from tkheur.evaluation import default_query
+from tkheur.features import canvas_shape, center_offset, features, random_offsets
 from tkheur.generators import generate_maps
 from tkheur.hardmaps import draw_indices
 from tkheur.maps import data_dir, load_dataset, parse_envs
@@ -88,6 +89,23 @@ class TrainingData:
                 cells = np.argwhere(free[b]) if cells is None else cells
                 goals[b] = cells[rng.integers(len(cells))]
             offsets = random_offsets(rng, len(free), self.shape, self.canvas)
+            out.append(torch.from_numpy(features(free, goals, offsets, self.canvas)))  # (B, 3, S, S)
+        return out
+
+    def protocol_batches(self, rng: np.random.Generator, n: int) -> List[torch.Tensor]:
+        """``n`` feature batches (B, 3, S, S) of train maps as evaluation presents a map: the
+        protocol's goal (:func:`tkheur.evaluation.default_query`), the centred placement, no turn.
+        The maps are drawn from ``rng`` uniformly over every env's train maps, without repeats
+        while there are enough of them. Train maps only: the validation maps stay unseen."""
+        pairs = [(env, i) for env in self.envs for i in range(len(self.pools[env]))]
+        B = self.cfg.batch_size
+        pick = rng.choice(len(pairs), size=n * B, replace=n * B > len(pairs))
+        offsets = np.array([center_offset(self.shape, self.canvas)] * B)  # (B, 2)
+        out = []
+        for k in range(n):
+            sel = [pairs[j] for j in pick[k * B : (k + 1) * B]]
+            free = np.stack([self.pools[env][i] for env, i in sel])  # (B, H, W)
+            goals = np.array([default_query(env, self.shape)[1] for env, _ in sel])  # (B, 2)
             out.append(torch.from_numpy(features(free, goals, offsets, self.canvas)))  # (B, 3, S, S)
         return out
 
