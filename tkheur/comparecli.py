@@ -10,8 +10,10 @@ and its step, and the median over the common steps. Runs are compared at equal s
 
 ``--pick-by COLUMN`` adds, per run, the step a checkpoint pick on COLUMN (its lowest value) would
 choose and ``--column`` at that step: with ``train_ratio_mean`` (the ``--hard-maps`` scoring of the
-train maps), what a pick that never sees the monitoring maps would read on them. With it, one run
-is enough.
+train maps), what a pick that never sees the monitoring maps would read on them. A row between two scorings
+repeats the last one's figure, so of equal values the earliest step (the scored one) is picked,
+and a schedule's last step, which is not scored, is never picked for its own figure. With it, one
+run is enough.
 """
 import argparse
 import csv
