@@ -23,22 +23,26 @@ from pathlib import Path
 from tkheur.cli import UsageError
 
 
-def read_curve(run: Path, column: str, flag: str = "--column") -> dict:
-    """{step: value} of ``column`` in ``run``/metrics.csv (rows without a value are left out);
-    ``flag`` names the option that gave ``column`` in the error for a missing one."""
+def read_curves(run: Path, columns: dict) -> dict:
+    """{flag: {step: value}} of each column in ``columns`` ({flag: column}, the flag naming the
+    option that gave it in the error for a missing one) from ``run``/metrics.csv, read once (rows
+    without a value are left out)."""
     path = run / "metrics.csv" if run.is_dir() else run
     if not path.is_file():
         raise UsageError(f"{run}: no metrics.csv")
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
-    if rows and column not in rows[0]:
-        raise UsageError(f"{flag}: {path} has no column {column!r}; it has {', '.join(rows[0])}")
     out = {}
-    for r in rows:
-        try:
-            out[int(r["step"])] = float(r[column])
-        except (TypeError, ValueError):
-            continue
+    for flag, column in columns.items():
+        if rows and column not in rows[0]:
+            raise UsageError(f"{flag}: {path} has no column {column!r}; it has {', '.join(rows[0])}")
+        curve = {}
+        for r in rows:
+            try:
+                curve[int(r["step"])] = float(r[column])
+            except (TypeError, ValueError):
+                continue
+        out[flag] = curve
     return out
 
 
@@ -52,8 +56,10 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if len(args.runs) < (1 if args.pick_by else 2):
         raise UsageError("runs: give at least two runs to compare (or one with --pick-by)")
-    curves = [read_curve(Path(r), args.column) for r in args.runs]
-    picks = [read_curve(Path(r), args.pick_by, "--pick-by") for r in args.runs] if args.pick_by else None
+    wanted = {"--column": args.column, **({"--pick-by": args.pick_by} if args.pick_by else {})}
+    read = [read_curves(Path(r), wanted) for r in args.runs]
+    curves = [c["--column"] for c in read]
+    picks = [c["--pick-by"] for c in read] if args.pick_by else None
     steps = sorted(set.intersection(*(set(c) for c in curves)))
     if args.up_to is not None:
         steps = [s for s in steps if s <= args.up_to]
