@@ -11,7 +11,7 @@ import torch
 import tkheur
 from tkheur import reference as ref
 from tkheur.checkpoint import load_checkpoint
-from tkheur.features import DIST_SCALE, GOAL_SCALE, canvas_shape, center_offset, crop, features, random_offsets
+from tkheur.features import DIST_SCALE, GOAL_SCALE, canvas_shape, center_offset, centred_features, crop, features, random_offsets
 from tkheur.generators import generate_maps
 from tkheur.model import HeuristicNet, ModelConfig, TapSumHead, count_parameters, inference_form
 from tkheur.targets import bd_targets, path_cost_to_go, sparse_targets, td_targets
@@ -84,6 +84,19 @@ def test_features_channels(rng):
     np.testing.assert_array_equal(crop(x[:, 0], off, free.shape)[0], (~free).astype(np.float32))
     assert center_offset((201, 201), canvas) == (11, 11)
     assert canvas_shape((2048, 300)) == (2048, 304)
+
+
+def test_centred_features_place_maps_as_evaluation_does(rng):
+    """Eval's placement: every map of a non-square batch centred on its canvas ((224 - 150) // 2 = 37
+    rows and (224 - 201) // 2 = 11 columns of padding above and left), its goal moved with it."""
+    free = rng.random((2, 150, 201)) > 0.2
+    goals = np.array([[0, 0], [149, 200]])
+    canvas = canvas_shape(free.shape[1:])
+    x, off = centred_features(free, goals, canvas)
+    np.testing.assert_array_equal(off, [[37, 11], [37, 11]])
+    np.testing.assert_array_equal(x, features(free, goals, np.array([[37, 11]] * 2), canvas))
+    np.testing.assert_array_equal(x[:, 0, 37:187, 11:212], (~free).astype(np.float32))
+    assert x[0, 2, 37, 11] == 0.0 and x[1, 2, 186, 211] == 0.0  # distance from the goal is 0 at the goal
 
 
 def test_bd_targets_match_reference(rng):

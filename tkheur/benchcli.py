@@ -36,7 +36,7 @@ import numpy as np
 import tkheur
 from tkheur import reference as ref
 from tkheur.evaluation import default_query
-from tkheur.features import canvas_shape, center_offset, features
+from tkheur.features import canvas_shape, centred_features
 from tkheur.fields import cost_to_go_batch
 from tkheur.generators import generate_maps
 from tkheur.maps import data_dir, load_dataset
@@ -127,8 +127,7 @@ def main(argv=None) -> int:
     print(f"obstacle distance (EDT) : ours {statistics.median(ours):7.2f} ms  scipy {statistics.median(theirs):7.2f} ms  ratio {statistics.median(ratios):5.2f}x  (target >= 1x)")
     # the CNN's whole input (3 channels on the centred canvas, as eval's features_ms) against scipy's EDT alone
     canvas = canvas_shape(maps[0].shape)
-    off = np.array([center_offset(maps[0].shape, canvas)])
-    feats = [_time(lambda m=m, q=q: features(m[None], np.array([q[1]]), off, canvas), args.repeats) for m, q in zip(maps, queries)]
+    feats = [_time(lambda m=m, q=q: centred_features(m[None], [q[1]], canvas), args.repeats) for m, q in zip(maps, queries)]
     ratios = [t / o for o, t in zip(feats, theirs)]
     print(f"features (3 channels)   : ours {statistics.median(feats):7.2f} ms  scipy EDT alone {statistics.median(theirs):7.2f} ms  ratio {statistics.median(ratios):5.2f}x  (target >= 1x)")
 

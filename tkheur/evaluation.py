@@ -103,13 +103,13 @@ class MapRow(NamedTuple):
 def warm_up_kernels(corner_cutting: bool = True) -> None:
     """Run every kernel an evaluation times once, on a tiny map, so that Taichi's compilation (or its
     offline cache's load) and first-launch set-up never count in a map's timings."""
-    from tkheur.features import canvas_shape, center_offset, features
+    from tkheur.features import canvas_shape, centred_features
 
     free = np.ones((8, 8), bool)
     s, g = (0, 0), (7, 7)
     ctg = cost_to_go_batch(free[None], np.array([g]), corner_cutting)[0].astype(np.float64)
     canvas = canvas_shape(free.shape)
-    features(free[None], np.array([g]), np.array([center_offset(free.shape, canvas)]), canvas)
+    centred_features(free[None], [g], canvas)
     for mode in ("greedy", "focal"):
         run_search(free, s, g, PLANNERS[mode], ctg, corner_cutting=corner_cutting)
     for kind in ("jacobi", "gauss-seidel"):

@@ -58,6 +58,16 @@ def features(free_batch: np.ndarray, goals: np.ndarray, offsets: np.ndarray, can
     return feature_channels(placed, np.asarray(goals) + np.asarray(offsets), DIST_SCALE, GOAL_SCALE)
 
 
+def centred_features(free_batch: np.ndarray, goals, canvas):
+    """Feature images of B maps of one size placed as evaluation places a map, centred on
+    ``canvas``: (float32 (B, 3, S_r, S_c), int (B, 2) offsets to crop a prediction back at).
+
+    free_batch: bool (B, H, W); goals: (B, 2) in map cells; canvas: (S_r, S_c)."""
+    B, H, W = free_batch.shape
+    offsets = np.array([center_offset((H, W), canvas)] * B)  # (B, 2)
+    return features(free_batch, np.asarray(goals, np.int64).reshape(B, 2), offsets, canvas), offsets
+
+
 def crop(canvas_images: np.ndarray, offsets: np.ndarray, shape) -> np.ndarray:
     """Cut (B, H, W) maps out of (B, S_r, S_c) canvas images at ``offsets``."""
     H, W = shape

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from tkheur.evaluation import default_query
-from tkheur.features import canvas_shape, center_offset, features
+from tkheur.features import canvas_shape, centred_features
 from tkheur.fields import cost_to_go_batch
 from tkheur.planning import MODE_GREEDY, run_search
 from tkheur.trainconfig import TrainConfig
@@ -63,7 +63,6 @@ class HardMaps:
         self.queries = [default_query(env, m.shape) for m in maps]
         self.shape = maps[0].shape
         self.canvas = canvas_shape(self.shape, cfg.canvas)
-        self.offset = center_offset(self.shape, self.canvas)
         self.optimal = np.full(len(maps), np.nan)  # optimal-greedy's search cost; nan: unreachable query
         for i in range(0, len(maps), CHUNK):
             part = np.stack(maps[i : i + CHUNK])
@@ -82,8 +81,7 @@ class HardMaps:
         for i in range(0, len(self.maps), CHUNK):
             part = np.stack(self.maps[i : i + CHUNK])
             goals = np.array([q[1] for q in self.queries[i : i + CHUNK]])
-            offsets = np.array([self.offset] * len(part))
-            x = features(part, goals, offsets, self.canvas)  # (b, 3, S_r, S_c)
+            x, offsets = centred_features(part, goals, self.canvas)  # (b, 3, S_r, S_c), (b, 2)
             for j, h in enumerate(predict(model, x, offsets, self.shape, cfg, device)):
                 k = i + j
                 if np.isfinite(self.optimal[k]):

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 from tkheur.checkpoint import build_model, load_checkpoint
-from tkheur.features import canvas_shape, center_offset, features
+from tkheur.features import canvas_shape, centred_features
 from tkheur.maps import parse_envs
 from tkheur.model import inference_form
 
@@ -248,7 +248,7 @@ class LearnedHeuristic:
         out = []
         for m in generate_maps(env, INT8_CALIBRATION_MAPS, seed=1):
             canvas = canvas_shape(m.shape, self.canvas_min)
-            out.append(features(m[None], np.array([default_query(env, m.shape)[1]]), np.array([center_offset(m.shape, canvas)]), canvas))
+            out.append(centred_features(m[None], [default_query(env, m.shape)[1]], canvas)[0])
         return out
 
     def warm_up(self, shape) -> None:
@@ -280,8 +280,7 @@ class LearnedHeuristic:
         canvas = canvas_shape((H, W), self.canvas_min)
         self.warm_up((B, 3, *canvas))
         t0 = time.perf_counter()
-        off = np.array([center_offset((H, W), canvas)] * B)
-        x = features(free, np.asarray(goals, np.int64).reshape(B, 2), off, canvas)  # (B, 3, S_r, S_c)
+        x, off = centred_features(free, goals, canvas)  # (B, 3, S_r, S_c), (B, 2)
         t1 = time.perf_counter()
         xt = torch.from_numpy(x).to(self.device).to(memory_format=torch.channels_last)
         y = self._forward(xt)  # (B, S_r, S_c) float32

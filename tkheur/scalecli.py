@@ -28,7 +28,7 @@ def peak_mib() -> float:
 
 def run_stages(stages, size, env, model, seed):
     import tkheur
-    from tkheur.features import canvas_shape, center_offset, features
+    from tkheur.features import canvas_shape, centred_features
     from tkheur.generators import generate_map
     from tkheur.model import HeuristicNet
 
@@ -54,7 +54,7 @@ def run_stages(stages, size, env, model, seed):
         info = {}
         if stage == "features":
             canvas = canvas_shape(free.shape)
-            x = features(free[None], np.array([g]), np.array([center_offset(free.shape, canvas)]), canvas)
+            x = centred_features(free[None], [g], canvas)[0]
             info["shape"] = list(x.shape)
         elif stage == "cost_to_go":
             c = tkheur.cost_to_go(free, g)

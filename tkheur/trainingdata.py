@@ -6,7 +6,7 @@ import numpy as np
 import torch
 
 from tkheur.evaluation import default_query
-from tkheur.features import canvas_shape, center_offset, features, random_offsets
+from tkheur.features import canvas_shape, centred_features, features, random_offsets
 from tkheur.generators import generate_maps
 from tkheur.hardmaps import draw_indices
 from tkheur.maps import data_dir, load_dataset, parse_envs
@@ -100,13 +100,12 @@ class TrainingData:
         pairs = [(env, i) for env in self.envs for i in range(len(self.pools[env]))]
         B = self.cfg.batch_size
         pick = rng.choice(len(pairs), size=n * B, replace=n * B > len(pairs))
-        offsets = np.array([center_offset(self.shape, self.canvas)] * B)  # (B, 2)
         out = []
         for k in range(n):
             sel = [pairs[j] for j in pick[k * B : (k + 1) * B]]
             free = np.stack([self.pools[env][i] for env, i in sel])  # (B, H, W)
             goals = np.array([default_query(env, self.shape)[1] for env, _ in sel])  # (B, 2)
-            out.append(torch.from_numpy(features(free, goals, offsets, self.canvas)))  # (B, 3, S, S)
+            out.append(torch.from_numpy(centred_features(free, goals, self.canvas)[0]))  # (B, 3, S, S)
         return out
 
 

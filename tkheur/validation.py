@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from tkheur.evaluation import default_query
-from tkheur.features import canvas_shape, center_offset, features
+from tkheur.features import canvas_shape, centred_features
 from tkheur.fields import cost_to_go_batch
 from tkheur.planning import MODE_GREEDY, run_search
 from tkheur.trainconfig import TrainConfig
@@ -37,8 +37,7 @@ class ValSet:
         self.ok = [bool(m[q[0]] and np.isfinite(c[q[0]])) for m, q, c in zip(self.maps, self.queries, self.ctg)]
         shape = self.maps[0].shape
         self.canvas = canvas_shape(shape, cfg.canvas)
-        self.offsets = np.array([center_offset(shape, self.canvas)] * len(self.maps))
-        self.x = features(np.stack(self.maps), goals, self.offsets, self.canvas)
+        self.x, self.offsets = centred_features(np.stack(self.maps), goals, self.canvas)  # (N, 3, S_r, S_c), (N, 2)
         self.optimal_cost = mean_cost(self.searches([c.astype(np.float64) for c in self.ctg], cfg))
         self.euclid_cost = mean_cost(self.searches(["euclid"] * len(self.maps), cfg))
 
