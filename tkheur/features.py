@@ -5,7 +5,7 @@ map (bool (H, W)) + goal -> placed on a canvas -> (3, S, S) float32 features.
 - **Canvas.** A map is placed on an S x S canvas (S = 224 for the 201x201 maps, as in the paper;
   for larger maps the next multiple of 8 at or above the map's size). The padding holds obstacles:
   the outside of a map is blocked, so the padding reads as wall in every channel. Training places
-  the map at a random offset (the paper's random translation); eval centres it. The output is
+  the map at a random offset (the paper's random translation); eval centres it (``centred_features``). The output is
   cropped back to the map.
 - **Channel 0, obstacle map**: 1 on obstacles (and padding), 0 on free cells.
 - **Channel 1, distance from obstacles**: the exact Euclidean distance to the nearest obstacle or
