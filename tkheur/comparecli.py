@@ -16,33 +16,31 @@ and a schedule's last step, which is not scored, is never picked for its own fig
 run is enough.
 """
 import argparse
-import csv
+import math
 import statistics
 from pathlib import Path
 
 from tkheur.cli import UsageError
+from tkheur.runstate import read_metrics
 
 
 def read_curves(run: Path, columns: dict) -> dict:
     """{flag: {step: value}} of each column in ``columns`` ({flag: column}, the flag naming the
-    option that gave it in the error for a missing one) from ``run``/metrics.csv, read once (rows
-    without a value are left out)."""
+    option that gave it in the error for a missing one) from ``run``/metrics.csv, read once with
+    :func:`tkheur.runstate.read_metrics` (rows without a value are left out)."""
     path = run / "metrics.csv" if run.is_dir() else run
     if not path.is_file():
         raise UsageError(f"{run}: no metrics.csv")
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
+    try:
+        rows = read_metrics(path, upto=math.inf)
+    except (KeyError, ValueError) as e:
+        raise UsageError(f"{path}: not a training metrics.csv ({e})") from None
+    have = list(dict.fromkeys(k for r in rows for k in r))
     out = {}
     for flag, column in columns.items():
-        if rows and column not in rows[0]:
-            raise UsageError(f"{flag}: {path} has no column {column!r}; it has {', '.join(rows[0])}")
-        curve = {}
-        for r in rows:
-            try:
-                curve[int(r["step"])] = float(r[column])
-            except (TypeError, ValueError):
-                continue
-        out[flag] = curve
+        if rows and column not in have:
+            raise UsageError(f"{flag}: {path} has no column {column!r}; it has {', '.join(have)}")
+        out[flag] = {r["step"]: r[column] for r in rows if column in r}
     return out
 
 
