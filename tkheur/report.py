@@ -4,7 +4,6 @@ results.json -> tables in the paper's layout (ours, the paper's, ratios to optim
 figures (the paper's Fig. 4 best/worst maps, learning curves, search cost per map) -> report.md.
 Every file is written atomically. Needs matplotlib (``pip install -e .[report]``).
 """
-import csv
 import io
 import math
 import platform
@@ -19,6 +18,7 @@ from tkheur.evaluation import METHODS
 from tkheur.tables import fmt_grouped, format_timing, paper_tables
 from tkheur.io import atomic_write_bytes, atomic_write_text
 from tkheur.runtime import describe_machine, machine_info
+from tkheur.runstate import read_metrics
 
 ENV_TITLES = {
     "shifting_gaps": "Shifting gap", "bugtrap_forest": "Bugtrap and Forest", "forest": "Forest",
@@ -214,11 +214,10 @@ def fig_learning_curves(csvs: dict, out: Path):
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 3.6))
     for label, path in csvs.items():
-        with open(path, newline="") as f:
-            rows = list(csv.DictReader(f))
-        steps = [int(r["step"]) for r in rows]
-        a.plot(steps, [float(r["val_mae"]) for r in rows], label=label)
-        b.plot(steps, [float(r["val_search_cost"]) for r in rows], label=label)
+        rows = read_metrics(Path(path), upto=math.inf)
+        steps = [r["step"] for r in rows]
+        a.plot(steps, [r.get("val_mae", math.nan) for r in rows], label=label)
+        b.plot(steps, [r.get("val_search_cost", math.nan) for r in rows], label=label)
     a.set_title("validation MAE vs BD cost-to-go (cells)")
     b.set_title("learned-greedy search cost (monitoring maps)")
     b.set_yscale("log")

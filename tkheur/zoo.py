@@ -7,7 +7,6 @@ writes ``<env>-<target>.json`` (the figures) and ``<env>-<target>.md`` (the mode
 models also get their entry in ``gate.json``: the search-cost ceiling that ``tests/test_gate.py``
 holds the shipped model to on the first validation maps.
 """
-import csv
 import json
 import math
 import os
@@ -25,6 +24,7 @@ from tkheur.io import atomic_write_json, atomic_write_text
 from tkheur.maps import ENVS, data_dir, dataset_files, load_map, parse_envs
 from tkheur.tables import fmt_grouped as _f  # the report's number format
 from tkheur.runtime import machine_info
+from tkheur.runstate import read_metrics
 
 MODELS_ENV = "TKHEUR_MODELS"
 TARGET_OF_PROVIDER = {"learned": "sparse", "learned-sparse": "sparse", "learned-bd": "bd", "learned-sparse-td": "sparse-td"}
@@ -269,7 +269,7 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
         }
 
     mcsv = (run if run.is_dir() else run.parent) / "metrics.csv"  # beside model.pt
-    metrics = _read_metrics(mcsv)
+    metrics = read_metrics(mcsv, upto=math.inf)
     at_step = [r for r in metrics if int(r["step"]) == int(ckpt["step"])]  # best.pt: its own row, not the run's last
     last = at_step[-1] if at_step else metrics[-1] if metrics else dict(ckpt.get("metrics") or {})
     figures = {
@@ -329,13 +329,6 @@ def backend_line(c: dict) -> str:
     return (f"- CNN backend under `--cnn-backend auto`: **{c['backend']}**. {c.get('candidate', BackendChoice._field_defaults['candidate'])}'s search cost is "
             f"{_f(c['bf16_search_cost'], 1)} against eager's {_f(c['eager_search_cost'], 1)} ({pct:+.2f}%); it is chosen "
             f"when at most {100 * BACKEND_TOLERANCE:.0f}% above eager's, else compile (exact).")
-
-
-def _read_metrics(path: Path):
-    if not path.exists():
-        return []
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
 
 
 def gate_threshold(first_learned: float, first_euclid: float) -> float:
