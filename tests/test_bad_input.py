@@ -138,7 +138,7 @@ def test_other_sizes_work_everywhere(tmp_path, ckpt_path):
             assert not per[m]["found"] or per[m]["path_quality"] >= best - 1e-9, m
 
 
-@pytest.mark.parametrize("module", ["train", "eval", "train.ship", "train.bench", "train.compare", "train.bnspread", "eval.bench", "eval.scale", "eval.viewer_check"])
+@pytest.mark.parametrize("module", ["train", "eval", "train.ship", "train.bench", "train.compare", "train.bnspread", "eval.bench", "eval.scale", "eval.viewer_check", "eval.reexpansions"])
 def test_every_command_prints_its_help(module, tmp_path):
     """``--help`` of every entry point exits 0 with its usage (a stray % in a help text, e.g. "1% of
     lr", once made argparse's formatter raise)."""
