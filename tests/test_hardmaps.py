@@ -9,6 +9,7 @@ from tkheur.features import canvas_shape, center_offset
 from tkheur.hardmaps import HardMaps, draw_indices, hard_indices
 from tkheur.planning import MODE_GREEDY, run_search
 from tkheur.reference import cost_to_go as reference_cost_to_go
+from tkheur.targets import make_targets
 from tkheur.trainconfig import TrainConfig, check_config
 from tkheur.training import Trainer
 
@@ -89,7 +90,7 @@ def test_hard_maps_run_scores_draws_and_resumes(tmp_path, monkeypatch):
     assert t.run(stop_at=2) == 0
     hard = t.data.hard
     assert hard is not None and len(hard) == 3  # ceil(0.34 * 6)
-    free, _ = t.draw_maps(np.random.default_rng(0))
+    free = t.draw_maps(np.random.default_rng(0)).free
     pool = {t.data.pool[i].tobytes() for i in hard}
     assert all(f.tobytes() in pool for f in free[:2])  # half the batch from the hard pool (no --augment)
     ck = load_checkpoint(tmp_path / "run" / "model.pt")
@@ -109,6 +110,8 @@ def test_hard_maps_run_scores_draws_and_resumes(tmp_path, monkeypatch):
     (dict(hard_every=0), "--hard-every: must be a positive integer"),
     (dict(hard_top=0.0), "--hard-top: must be a share in (0, 1]"),
     (dict(hard_maps=0.5, env="forest,mazes"), "--hard-maps: needs one environment"),
+    (dict(hard_starts=True, target="sparse"), "--hard-starts: needs --hard-maps"),
+    (dict(hard_starts=True, hard_maps=0.5, target="bd"), "--hard-starts: labels the A* paths of sparse targets"),
 ])
 def test_hard_maps_bad_config(kw, needle):
     with pytest.raises(ValueError, match=None) as e:
@@ -142,3 +145,78 @@ def test_hard_maps_resume_matches_an_unbroken_run(tmp_path, monkeypatch):
     plain = Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "plain"), **{**kw, "hard_maps": 0.0}), say=say)
     assert plain.run() == 0
     assert any(not torch.allclose(a[k], plain.model.state_dict()[k], rtol=1e-4, atol=1e-5) for k in a if a[k].is_floating_point())
+
+
+def test_visited_cells_are_the_cells_an_independent_search_closes():
+    """--hard-starts keeps the cells each hard map's search closed: against the greedy search written
+    out in tests/test_reexpansions.py, on trap maps where the Euclidean heuristic re-expands."""
+    from tkheur.generators import generate_maps
+    from tkheur.hardmaps import visited_cells
+    from tkheur.planning import euclid_heuristic
+
+    from tests.test_reexpansions import greedy_closings
+
+    cfg = TrainConfig(monitor_cap=0)
+    for m in generate_maps("single_bugtrap", 3, seed=4):
+        s, g = default_query("single_bugtrap", m.shape)
+        h = euclid_heuristic(m.shape, g)
+        got, expanded = visited_cells(m, (s, g), h, cfg)
+        closings, ever = greedy_closings(m, s, g, h)
+        assert expanded == closings
+        assert {tuple(int(v) for v in c) for c in np.argwhere(got)} == ever
+
+
+def test_hard_starts_draw_the_protocol_goal_and_visited_starts(tmp_path, monkeypatch):
+    """The hard maps of a batch get the protocol's goal and the visited cells as starts, turned with
+    their map under d8; the sparse paths start there; the other maps draw as before; the masks
+    travel in the checkpoint."""
+    monkeypatch.delenv("TKHEUR_DATA", raising=False)
+    kw = dict(env="single_bugtrap", target="sparse", batch_size=4, steps=4, hard_maps=0.5, hard_every=2, hard_top=0.34,
+              hard_starts=True, augment="d8", sparse_paths=3)
+    t = Trainer(_tiny_cfg(tmp_path, **kw), say=lambda *_: None)
+    assert t.run(stop_at=2) == 0
+    hard, visited = t.data.hard, t.data.visited
+    assert visited is not None and visited.shape == (len(hard), *t.shape)
+    for j, k in enumerate(hard):  # what a search closes is free
+        assert visited[j].any() and not (visited[j] & ~t.data.pool[k]).any()
+    H, W = t.shape
+    goal = default_query("single_bugtrap", t.shape)[1]
+    corner = {(goal[0], goal[1]), (goal[0], W - 1 - goal[1]), (H - 1 - goal[0], goal[1]), (H - 1 - goal[0], W - 1 - goal[1])}
+    for seed in range(3):
+        d = t.draw_maps(np.random.default_rng(seed))
+        sizes = sorted(int(v.sum()) for v in visited)
+        for b in range(2):  # hard_maps 0.5 of 4: the first two
+            cells = [tuple(int(x) for x in c) for c in np.argwhere(d.goal_masks[b])]
+            assert len(cells) == 1 and cells[0] in corner  # the protocol's goal, turned: a corner of the square map
+            assert int(d.start_masks[b].sum()) in sizes and not (d.start_masks[b] & ~d.free[b]).any()
+        assert d.start_masks[2:].all() and d.goal_masks[2:].all()
+        batch = make_targets("sparse", d.free, np.random.default_rng(seed), True, 3, "path", d.goal_masks, d.start_masks)
+        for b in range(2):
+            s = tuple(int(x) for x in batch.starts[b])
+            assert d.start_masks[b][s] and d.goal_masks[b][tuple(int(x) for x in batch.goals[b])]
+            # every label is the exact cost-to-go to the one goal (plain-python Dijkstra)
+            ctg = reference_cost_to_go(d.free[b], tuple(int(x) for x in batch.goals[b]))
+            np.testing.assert_allclose(batch.target[b][batch.mask[b]], ctg[batch.mask[b]], rtol=1e-5)
+    ck = load_checkpoint(tmp_path / "run" / "model.pt")
+    r = Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "other"), **kw), say=lambda *_: None)
+    r.restore(ck)
+    assert np.array_equal(r.data.visited, visited) and r.data.hard.tolist() == hard.tolist()
+
+
+def test_sparse_paths_start_in_the_start_mask():
+    """One start cell allowed: every one of the paths starts there, so the labels are that one
+    path, and the label at the start is its exact cost-to-go."""
+    from tkheur.generators import generate_maps
+    from tkheur.targets import sparse_targets
+
+    m = generate_maps("forest", 1, seed=2)[0]
+    free = np.argwhere(m)
+    s0, g0 = tuple(free[len(free) // 3]), tuple(free[-1])
+    sm, gm = np.zeros((1, *m.shape), bool), np.zeros((1, *m.shape), bool)
+    sm[0][s0], gm[0][g0] = True, True
+    b = sparse_targets(m[None], np.random.default_rng(0), True, 4, "path", gm, sm)
+    assert tuple(b.starts[0]) == s0 and tuple(b.goals[0]) == g0
+    assert int(b.mask[0].sum()) == len(b.paths[0])
+    assert b.target[0][s0] == pytest.approx(reference_cost_to_go(m, g0)[s0], rel=1e-5)
+    with pytest.raises(ValueError, match="start_masks"):
+        sparse_targets(m[None], np.random.default_rng(0), True, 1, "closed", None, sm)

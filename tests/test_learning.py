@@ -436,7 +436,7 @@ def test_multi_environment_training_mixes_envs_and_validates_each(tmp_path, monk
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
     t = Trainer(_tiny_cfg(tmp_path, env="forest,mazes", batch_size=16, val_maps=1), say=lambda *_: None)
     assert t.envs == ["forest", "mazes"] and set(t.vals) == {"forest", "mazes"}
-    free, _ = t.draw_maps(np.random.default_rng(0))
+    free = t.draw_maps(np.random.default_rng(0)).free
     pools = {e: {m.tobytes() for m in t.pools[e]} for e in t.envs}
     kinds = [next(e for e in t.envs if f.tobytes() in pools[e]) for f in free]
     assert set(kinds) == {"forest", "mazes"}  # both in one batch (16 draws: a miss has probability 2^-15)

@@ -7,7 +7,9 @@ protocol's query on every train map, greedy search with its heuristic; each map'
 search cost over optimal-greedy's on the same map (computed once, from the BD field). The
 ``--hard-top`` share of maps with the highest scores becomes the hard pool, and F of every batch
 is drawn uniformly from it (the rest uniformly from all maps, as without the option). Only train
-maps are scored: validation stays what selects checkpoints.
+maps are scored: validation stays what selects checkpoints. With ``--hard-starts`` the scoring also
+keeps the cells each hard map's search closed (``HardPool.visited``), and the hard maps of a batch
+take the protocol's goal with their A* paths started from those cells (``tkheur.trainingdata``).
 
 train map + protocol query -> features -> model -> heuristic -> greedy search -> score -> hard pool
 """
@@ -20,7 +22,7 @@ import torch
 from tkheur.evaluation import default_query
 from tkheur.features import canvas_shape, centred_features
 from tkheur.fields import cost_to_go_batch
-from tkheur.planning import MODE_GREEDY, run_search
+from tkheur.planning import MODE_GREEDY, run_search, trace_search
 from tkheur.trainconfig import TrainConfig
 from tkheur.validation import monitor_search, predict
 
@@ -35,6 +37,9 @@ class HardPool(NamedTuple):
     """Indices into the train pool of the hard maps, hardest first."""
     scores: np.ndarray
     """Every train map's learned-greedy / optimal-greedy search-cost ratio (nan: unreachable query)."""
+    visited: Optional[np.ndarray] = None
+    """With ``hard_starts``: bool (len(indices), H, W), the cells the search closed on each hard map
+    (in the order of ``indices``); else None."""
 
     @property
     def cut(self) -> float:
@@ -78,15 +83,39 @@ class HardMaps:
         ``cfg.monitor_cap`` expansions) over optimal-greedy's, and the hard pool of ``cfg.hard_top``."""
         cfg = self.cfg
         scores = np.full(len(self.maps), np.nan)
+        seen = {}  # --hard-starts: map index -> the cells its search closed
         for i in range(0, len(self.maps), CHUNK):
             part = np.stack(self.maps[i : i + CHUNK])
             goals = np.array([q[1] for q in self.queries[i : i + CHUNK]])
             x, offsets = centred_features(part, goals, self.canvas)  # (b, 3, S_r, S_c), (b, 2)
             for j, h in enumerate(predict(model, x, offsets, self.shape, cfg, device)):
                 k = i + j
-                if np.isfinite(self.optimal[k]):
-                    scores[k] = monitor_search(self.maps[k], self.queries[k], h, cfg).expanded / self.optimal[k]
-        return HardPool(hard_indices(scores, cfg.hard_top), scores)
+                if not np.isfinite(self.optimal[k]):
+                    continue
+                if cfg.hard_starts:
+                    seen[k], expanded = visited_cells(self.maps[k], self.queries[k], h, cfg)
+                else:
+                    expanded = monitor_search(self.maps[k], self.queries[k], h, cfg).expanded
+                scores[k] = expanded / self.optimal[k]
+        indices = hard_indices(scores, cfg.hard_top)
+        visited = np.stack([seen[k] for k in indices]) if cfg.hard_starts and len(indices) else None
+        return HardPool(indices, scores, visited)
+
+
+def visited_cells(m: np.ndarray, query, h, cfg: TrainConfig):
+    """The monitoring search of :func:`tkheur.validation.monitor_search` with its expansion order:
+    (bool (H, W) of the cells it closed, its search cost)."""
+    s, g = query
+    cap = cfg.monitor_cap or None
+    limit = cap or 2 * m.size  # uncapped: the buffer grows below if the search re-expands more
+    while True:
+        res, order = trace_search(m, s, g, MODE_GREEDY, h, corner_cutting=cfg.corner_cutting, max_expansions=cap, limit=limit)
+        if len(order) >= res.expanded:
+            break
+        limit = res.expanded
+    out = np.zeros(m.shape, bool)
+    out[order[:, 0], order[:, 1]] = True
+    return out, res.expanded
 
 
 def draw_indices(rng: np.random.Generator, n_pool: int, batch_size: int, share: float, hard: Optional[np.ndarray]) -> np.ndarray:
@@ -95,11 +124,16 @@ def draw_indices(rng: np.random.Generator, n_pool: int, batch_size: int, share: 
     batch_size)`` uniformly from ``hard`` and the rest uniformly from all maps."""
     if hard is None or share <= 0 or len(hard) == 0:
         return rng.choice(n_pool, batch_size, replace=n_pool < batch_size)
-    n_hard = int(round(share * batch_size))
+    n_hard = hard_count(share, batch_size)
     rest = batch_size - n_hard
     picked = rng.choice(hard, n_hard, replace=True) if n_hard else np.empty(0, np.int64)
     others = rng.choice(n_pool, rest, replace=n_pool < rest) if rest else np.empty(0, np.int64)
     return np.concatenate([picked, others]).astype(np.int64)
 
 
-__all__ = ["CHUNK", "HardMaps", "HardPool", "draw_indices", "hard_indices"]
+def hard_count(share: float, batch_size: int) -> int:
+    """How many of a batch's maps :func:`draw_indices` draws from the hard pool (the first ones)."""
+    return int(round(share * batch_size))
+
+
+__all__ = ["CHUNK", "HardMaps", "HardPool", "draw_indices", "hard_count", "hard_indices", "visited_cells"]

@@ -52,8 +52,15 @@ def path_cost_to_go(path: np.ndarray) -> np.ndarray:
     return np.concatenate([np.cumsum(step[::-1])[::-1], [0.0]])
 
 
-def _draw_pair(cells: np.ndarray, goal_cells, rng: np.random.Generator):
-    """A random (start, goal) of distinct free cells; the goal from ``goal_cells`` (K, 2) when given."""
+def _draw_pair(cells: np.ndarray, goal_cells, rng: np.random.Generator, start_cells=None):
+    """A random (start, goal) of distinct free cells; the goal from ``goal_cells`` (K, 2) when given,
+    the start from ``start_cells`` (K, 2) when given (then the goal first)."""
+    if start_cells is not None:
+        gc = cells if goal_cells is None else goal_cells
+        g = tuple(int(x) for x in gc[rng.integers(len(gc))])
+        others = start_cells[(start_cells[:, 0] != g[0]) | (start_cells[:, 1] != g[1])]
+        pool = others if len(others) else cells[(cells[:, 0] != g[0]) | (cells[:, 1] != g[1])]
+        return tuple(int(x) for x in pool[rng.integers(len(pool))]), g
     if goal_cells is None:
         i, j = rng.choice(len(cells), size=2, replace=False)
         return tuple(int(x) for x in cells[i]), tuple(int(x) for x in cells[j])
@@ -72,15 +79,18 @@ def _goal_cells(free: np.ndarray, goal_mask):
     return cells if len(cells) else None
 
 
-def sample_path(free: np.ndarray, rng: np.random.Generator, corner_cutting=True, tries: int = 100, goal_mask=None):
+def sample_path(free: np.ndarray, rng: np.random.Generator, corner_cutting=True, tries: int = 100, goal_mask=None,
+                start_mask=None):
     """Random (start, goal, path) with start != goal, resampled until A* (octile) finds a path.
 
-    ``goal_mask`` (H, W) bool, optional, restricts the goal to its free cells (the start stays uniform).
+    ``goal_mask`` (H, W) bool, optional, restricts the goal to its free cells (the start stays
+    uniform); ``start_mask`` likewise the start.
     """
     cells = _free_cells(free)
     gc = _goal_cells(free, goal_mask)
+    sc = _goal_cells(free, start_mask)
     for _ in range(tries):
-        s, g = _draw_pair(cells, gc, rng)
+        s, g = _draw_pair(cells, gc, rng, sc)
         res = run_search(free, s, g, MODE_ASTAR, "octile", corner_cutting=corner_cutting)
         if res.found:
             return s, g, res.path
@@ -108,14 +118,18 @@ def bd_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=True, 
 
 
 def sparse_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=True, paths: int = 1, labels: str = "path",
-                   goal_masks=None) -> Batch:
+                   goal_masks=None, start_masks=None) -> Batch:
     """Sparse targets from A* searches; the mask is the labelled cells.
 
     The first search of each map joins a random start and goal (the paper's one path per map);
     ``paths - 1`` more join further random starts to the same goal. ``labels`` "path" labels the
     A* paths (the paper); "closed" runs each A* backward from the goal and labels its whole closed
-    set. Overlapping labels agree: each is the exact cost-to-go. ``goal_masks`` as in :func:`bd_targets`.
+    set. Overlapping labels agree: each is the exact cost-to-go. ``goal_masks`` as in :func:`bd_targets`;
+    ``start_masks`` (B, H, W) bool, optional, restricts every search's start to its free cells
+    (``--hard-starts``; path labels only).
     """
+    if start_masks is not None and labels != "path":
+        raise ValueError(f"start_masks: restrict the starts of path labels, not of {labels!r} labels")
     if paths < 1:
         raise ValueError(f"paths: must be >= 1, got {paths}")
     if labels not in SPARSE_LABELS:
@@ -126,8 +140,9 @@ def sparse_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=Tr
     starts, goals, out_paths = np.empty((B, 2), np.int64), np.empty((B, 2), np.int64), []
     for b in range(B):
         gm = None if goal_masks is None else goal_masks[b]
+        sm = None if start_masks is None else start_masks[b]
         if labels == "path":
-            s, g, path = sample_path(free[b], rng, corner_cutting, goal_mask=gm)
+            s, g, path = sample_path(free[b], rng, corner_cutting, goal_mask=gm, start_mask=sm)
         else:
             s, g, path, ctg, closed = _sample_closed(free[b], rng, corner_cutting, goal_mask=gm)
             target[b][closed], mask[b] = ctg[closed], closed
@@ -135,6 +150,9 @@ def sparse_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=Tr
         found = [path]
         if paths > 1:
             cells = _free_cells(free[b])
+            if sm is not None:  # the further starts from the start mask too
+                sc = _goal_cells(free[b], sm)
+                cells = cells if sc is None else sc
             for i in rng.choice(len(cells), size=paths - 1):
                 s2 = tuple(int(x) for x in cells[i])
                 if s2 == g or mask[b, s2[0], s2[1]]:
@@ -188,13 +206,15 @@ def corner_mask(shape, box: int) -> np.ndarray:
 
 
 def make_targets(kind: str, free: np.ndarray, rng: np.random.Generator, corner_cutting=True, paths: int = 1,
-                 labels: str = "path", goal_masks=None) -> Batch:
-    """Targets of ``kind`` ("bd", "sparse" or "sparse-td") for B maps; ``paths``, ``labels`` and
-    ``goal_masks`` as in :func:`sparse_targets`."""
+                 labels: str = "path", goal_masks=None, start_masks=None) -> Batch:
+    """Targets of ``kind`` ("bd", "sparse" or "sparse-td") for B maps; ``paths``, ``labels``,
+    ``goal_masks`` and ``start_masks`` as in :func:`sparse_targets` (BD has no starts to restrict)."""
     if kind == "bd":
+        if start_masks is not None:
+            raise ValueError("start_masks: BD targets have no path starts to restrict")
         return bd_targets(free, rng, corner_cutting, goal_masks)
     if kind in ("sparse", "sparse-td"):
-        return sparse_targets(free, rng, corner_cutting, paths, labels, goal_masks)
+        return sparse_targets(free, rng, corner_cutting, paths, labels, goal_masks, start_masks)
     raise ValueError(f"target: unknown target {kind!r}; choose from {', '.join(TARGETS)}")
 
 

@@ -169,6 +169,7 @@ class Trainer:
             "schedule": self.schedule,
             "best": self.best,
             "hard": None if self.data.hard is None else [int(i) for i in self.data.hard],
+            **({"hard_visited": torch.from_numpy(np.packbits(self.data.visited, axis=-1))} if self.data.visited is not None else {}),
         }
 
     def save(self) -> Path:
@@ -225,6 +226,9 @@ class Trainer:
         self.metrics = read_metrics(self.out / "metrics.csv", self.step) or self.metrics
         hard = ckpt.get("hard")  # the hard pool in force at the checkpoint's step (--hard-maps)
         self.data.hard = np.asarray(hard, np.int64) if hard is not None and self.cfg.hard_maps > 0 else None
+        visited = ckpt.get("hard_visited")  # --hard-starts: the cells each hard map's search closed, bit-packed by row
+        if visited is not None and self.data.hard is not None and self.cfg.hard_starts:
+            self.data.visited = np.unpackbits(visited.numpy(), axis=-1, count=self.shape[1]).astype(bool)
 
     # ---- one step
     def lr_at(self, step: int) -> float:
@@ -232,15 +236,16 @@ class Trainer:
         return lr_at(self.schedule, step)
 
     def draw_maps(self, rng: np.random.Generator):
-        """One step's maps and goal masks (:meth:`tkheur.trainingdata.TrainingData.draw_maps`)."""
+        """One step's maps, goal masks and start masks (:meth:`tkheur.trainingdata.TrainingData.draw_maps`)."""
         return self.data.draw_maps(rng)
 
     def sample_batch(self):
         """Maps, targets and features of one step (numpy; no gradient anywhere here)."""
         cfg = self.cfg
         t0 = time.perf_counter()
-        free, goal_masks = self.draw_maps(self.rng)
-        batch = make_targets(cfg.target, free, self.rng, cfg.corner_cutting, cfg.sparse_paths, cfg.sparse_labels, goal_masks)
+        free, goal_masks, start_masks = self.draw_maps(self.rng)
+        batch = make_targets(cfg.target, free, self.rng, cfg.corner_cutting, cfg.sparse_paths, cfg.sparse_labels, goal_masks,
+                             start_masks)
         t1 = time.perf_counter()
         offsets = random_offsets(self.rng, cfg.batch_size, self.shape, self.canvas)
         x = features(free, batch.goals, offsets, self.canvas)
@@ -321,7 +326,7 @@ class Trainer:
         t0 = time.perf_counter()
         with self.eval_weights() as model:
             pool = self.hardmaps.score(model, self.device)
-        self.data.hard = pool.indices
+        self.data.hard, self.data.visited = pool.indices, pool.visited
         self.timing["hard"] += time.perf_counter() - t0
         fin = pool.scores[np.isfinite(pool.scores)]
         row = {"hard_cut": pool.cut, "train_ratio_mean": float(fin.mean()) if len(fin) else float("nan")}

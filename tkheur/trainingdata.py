@@ -1,6 +1,7 @@
 """A training run's maps: the train pools and validation sets of its environments, and the draw of
-each step's maps (with the ``--augment`` symmetries and the ``--corner-goals`` masks)."""
-from typing import Dict, List, Optional
+each step's maps (with the ``--augment`` symmetries, the ``--corner-goals`` masks and the
+``--hard-starts`` queries)."""
+from typing import Dict, List, NamedTuple, Optional
 
 import numpy as np
 import torch
@@ -8,11 +9,20 @@ import torch
 from tkheur.evaluation import default_query
 from tkheur.features import canvas_shape, centred_features, features, random_offsets
 from tkheur.generators import generate_maps
-from tkheur.hardmaps import draw_indices
+from tkheur.hardmaps import draw_indices, hard_count
 from tkheur.maps import data_dir, load_dataset, parse_envs
 from tkheur.targets import _goal_cells, corner_mask, symmetry
 from tkheur.trainconfig import TrainConfig
 from tkheur.validation import ValSet
+
+
+class Draw(NamedTuple):
+    """One step's maps, bool (B, H, W), and where each map's goal and path starts may lie: bool
+    (B, H, W) masks, or None for uniform over the free cells."""
+
+    free: np.ndarray
+    goal_masks: Optional[np.ndarray]
+    start_masks: Optional[np.ndarray]
 
 
 class TrainingData:
@@ -31,6 +41,7 @@ class TrainingData:
         self.corners = corner_mask(self.shape, cfg.corner_box)
         self.canvas = canvas_shape(self.shape, cfg.canvas)
         self.hard: Optional[np.ndarray] = None  # --hard-maps: indices into pool of the hard maps (tkheur.hardmaps)
+        self.visited: Optional[np.ndarray] = None  # --hard-starts: bool (len(hard), H, W), what each one's search closed
 
     def _load(self, say, with_validation: bool):
         cfg = self.cfg
@@ -59,30 +70,45 @@ class TrainingData:
             return pools, {}
         return pools, {env: ValSet(val_maps[env], env, cfg) for env in self.envs}
 
-    def draw_maps(self, rng: np.random.Generator):
-        """``batch_size`` training maps, bool (B, H, W), turned by ``augment``, and the goal masks
-        of ``corner_goals`` (B, H, W) bool, or None with the paper's uniform goals."""
+    def draw_maps(self, rng: np.random.Generator) -> Draw:
+        """``batch_size`` training maps turned by ``augment``, with the goal masks of
+        ``corner_goals`` (None with the paper's uniform goals) and, with ``hard_starts``, the hard
+        maps' queries: the protocol's goal and the cells their last scored search closed as starts
+        (masks turned with their map)."""
         cfg = self.cfg
+        idx = None
         if self.pool is not None:  # one environment (without a hard pool: the stream of earlier runs, unchanged)
             idx = draw_indices(rng, len(self.pool), cfg.batch_size, cfg.hard_maps, self.hard)
             free = np.stack([self.pool[i] for i in idx])
         else:  # several: each map draws its environment uniformly, then one of its maps uniformly
             envs = rng.integers(len(self.envs), size=cfg.batch_size)
             free = np.stack([self.pools[self.envs[e]][rng.integers(len(self.pools[self.envs[e]]))] for e in envs])
-        if cfg.augment == "d8":
-            free = np.stack([symmetry(f, int(k)) for f, k in zip(free, rng.integers(8, size=len(free)))])
-        goal_masks = None
-        if cfg.corner_goals > 0:
+        ks = rng.integers(8, size=len(free)) if cfg.augment == "d8" else None
+        goal_masks = start_masks = None
+        if cfg.corner_goals > 0:  # the corner squares are the same under every turn
             near = rng.random(len(free)) < cfg.corner_goals
             goal_masks = np.where(near[:, None, None], self.corners[None], True)
-        return free, goal_masks
+        if cfg.hard_starts and self.hard is not None and self.visited is not None and len(self.hard):
+            n_hard = hard_count(cfg.hard_maps, cfg.batch_size)  # draw_indices put the hard maps first
+            row = {int(m): j for j, m in enumerate(self.hard)}
+            goal_masks = np.ones(free.shape, bool) if goal_masks is None else goal_masks.copy()
+            start_masks = np.ones(free.shape, bool)
+            goal = default_query(self.envs[0], self.shape)[1]
+            for b in range(n_hard):
+                goal_masks[b] = False
+                goal_masks[b][goal] = True
+                start_masks[b] = self.visited[row[int(idx[b])]]
+        if ks is not None:
+            turn = lambda a: None if a is None else np.stack([symmetry(x, int(k)) for x, k in zip(a, ks)])  # noqa: E731
+            free, goal_masks, start_masks = turn(free), turn(goal_masks), turn(start_masks)
+        return Draw(free, goal_masks, start_masks)
 
     def bn_batches(self, rng: np.random.Generator, n: int) -> List[torch.Tensor]:
         """``n`` feature batches (B, 3, S, S) drawn as training draws them (maps, goals among
         training's own goal candidates, placements) from ``rng``: the EMA's BatchNorm inputs."""
         out = []
         for _ in range(n):
-            free, goal_masks = self.draw_maps(rng)
+            free, goal_masks, _ = self.draw_maps(rng)
             goals = np.empty((len(free), 2), np.int64)
             for b in range(len(free)):  # the goal candidates of training's own sampling
                 cells = _goal_cells(free[b], None if goal_masks is None else goal_masks[b])
@@ -109,4 +135,4 @@ class TrainingData:
         return out
 
 
-__all__ = ["TrainingData"]
+__all__ = ["Draw", "TrainingData"]
