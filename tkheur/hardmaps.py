@@ -22,7 +22,7 @@ import torch
 from tkheur.evaluation import default_query
 from tkheur.features import canvas_shape, centred_features
 from tkheur.fields import cost_to_go_batch
-from tkheur.planning import MODE_GREEDY, run_search, trace_search
+from tkheur.planning import MODE_GREEDY, run_search
 from tkheur.trainconfig import TrainConfig
 from tkheur.validation import monitor_search, predict
 
@@ -105,17 +105,16 @@ class HardMaps:
 def visited_cells(m: np.ndarray, query, h, cfg: TrainConfig):
     """The monitoring search of :func:`tkheur.validation.monitor_search` with its expansion order:
     (bool (H, W) of the cells it closed, its search cost)."""
-    s, g = query
-    cap = cfg.monitor_cap or None
-    limit = cap or 2 * m.size  # uncapped: the buffer grows below if the search re-expands more
+    limit = cfg.monitor_cap or 2 * m.size  # uncapped: the buffer grows below if the search re-expands more
     while True:
-        res, order = trace_search(m, s, g, MODE_GREEDY, h, corner_cutting=cfg.corner_cutting, max_expansions=cap, limit=limit)
-        if len(order) >= res.expanded:
+        trace = np.empty(limit, np.int32)
+        res = monitor_search(m, query, h, cfg, trace=trace)
+        if res.expanded <= limit:
             break
         limit = res.expanded
-    out = np.zeros(m.shape, bool)
-    out[order[:, 0], order[:, 1]] = True
-    return out, res.expanded
+    out = np.zeros(m.size, bool)
+    out[trace[: res.expanded]] = True
+    return out.reshape(m.shape), res.expanded
 
 
 def draw_indices(rng: np.random.Generator, n_pool: int, batch_size: int, share: float, hard: Optional[np.ndarray]) -> np.ndarray:

@@ -42,10 +42,7 @@ class Reexpansions(NamedTuple):
 
 def distinct_vertices(order: np.ndarray) -> int:
     """The number of distinct cells in an expansion order (K, 2)."""
-    order = np.asarray(order)
-    if len(order) == 0:
-        return 0
-    return int(len(np.unique(order[:, 0].astype(np.int64) * (int(order[:, 1].max()) + 1) + order[:, 1])))
+    return int(len(np.unique(np.asarray(order).reshape(-1, 2), axis=0)))
 
 
 def count_reexpansions(env: str, maps: Sequence[np.ndarray], names: Sequence[str], method, providers=None,
@@ -142,19 +139,14 @@ def main(argv=None) -> int:
         maps, names = maps[: args.limit], names[: args.limit]
     runtime.init("cpu")
     providers, label = {}, method.name
-    if method.heuristic.startswith("learned"):
-        from tkheur.learned import LearnedHeuristic
+    if method.heuristic.startswith("learned"):  # the models python -m eval would use, found as it finds them
+        from tkheur.evalcli import resolve_models
 
-        if model:
-            h = LearnedHeuristic(model, backend=args.cnn_backend)
-        else:
-            from tkheur import zoo
-
-            h = zoo.load_shipped(zoo.models_dir(absolute(args.models_dir)), [args.env], [method.heuristic],
-                                 backend=args.cnn_backend).get(args.env, {}).get(method.heuristic)
-            if h is None:
-                raise UsageError(f"--model: no shipped model for {method.name} on {args.env}; pass --model PATH")
-        providers, label = {method.heuristic: h}, f"{method.name} ({h.path})"
+        found = argparse.Namespace(model=[model] if model else [], models_dir=absolute(args.models_dir))
+        providers = resolve_models(found, [args.env], [method], "cpu", args.cnn_backend, lambda *a: None)[1].get(args.env, {})
+        if method.heuristic not in providers:
+            raise UsageError(f"--model: no model for {method.name} on {args.env}; pass --model PATH")
+        label = f"{method.name} ({providers[method.heuristic].path})"
     rows = count_reexpansions(args.env, maps, names, method, providers, args.max_expansions, progress=not args.quiet)
     print(f"{args.env}, {label}, {'generated maps' if root is None else args.split}:")
     print(format_report(rows, args.top))

@@ -14,16 +14,17 @@ from tkheur.planning import MODE_GREEDY, run_search
 from tkheur.trainconfig import TrainConfig
 
 
-def monitor_search(m: np.ndarray, query, h, cfg: TrainConfig):
+def monitor_search(m: np.ndarray, query, h, cfg: TrainConfig, trace=None):
     """Greedy search (Algorithm 1) on ``m`` from ``query`` = (start, goal) with heuristic ``h``,
     stopped at ``cfg.monitor_cap`` expansions (0: none): the search of every monitoring figure.
 
     The cap bounds the time one validation takes when a young model leads greedy search around a
     trap; the stopped map counts the cap. Shipping and eval search without a cap, so where maps hit
-    it (``val_capped``) the monitoring mean reads low."""
+    it (``val_capped``) the monitoring mean reads low. ``trace``: an int32 array that receives the
+    first ``len(trace)`` expanded cells as flat indices (:func:`tkheur.planning.run_search`)."""
     s, g = query
     cap = cfg.monitor_cap or None
-    return run_search(m, s, g, MODE_GREEDY, h, corner_cutting=cfg.corner_cutting, max_expansions=cap)
+    return run_search(m, s, g, MODE_GREEDY, h, corner_cutting=cfg.corner_cutting, max_expansions=cap, trace=trace)
 
 
 class ValSet:
