@@ -111,7 +111,6 @@ def test_hard_maps_run_scores_draws_and_resumes(tmp_path, monkeypatch):
     (dict(hard_top=0.0), "--hard-top: must be a share in (0, 1]"),
     (dict(hard_maps=0.5, env="forest,mazes"), "--hard-maps: needs one environment"),
     (dict(hard_starts=True, target="sparse"), "--hard-starts: needs --hard-maps"),
-    (dict(hard_starts=True, hard_maps=0.5, target="bd"), "--hard-starts: labels the A* paths of sparse targets"),
 ])
 def test_hard_maps_bad_config(kw, needle):
     with pytest.raises(ValueError, match=None) as e:
@@ -201,6 +200,38 @@ def test_hard_starts_draw_the_protocol_goal_and_visited_starts(tmp_path, monkeyp
     r = Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "other"), **kw), say=lambda *_: None)
     r.restore(ck)
     assert np.array_equal(r.data.visited, visited) and r.data.hard.tolist() == hard.tolist()
+
+
+def test_bd_hard_starts_take_the_protocol_goal(tmp_path, monkeypatch):
+    """With bd targets the hard maps of a batch take the protocol's goal (turned with their map)
+    and their dense labels are the exact cost-to-go to it; no starts are kept or restricted."""
+    monkeypatch.delenv("TKHEUR_DATA", raising=False)
+    kw = dict(env="single_bugtrap", target="bd", batch_size=4, steps=4, hard_maps=0.5, hard_every=2, hard_top=0.34,
+              hard_starts=True, augment="d8")
+    t = Trainer(_tiny_cfg(tmp_path, **kw), say=lambda *_: None)
+    assert t.run(stop_at=2) == 0
+    assert t.data.hard is not None and len(t.data.hard) and t.data.visited is None
+    H, W = t.shape
+    goal = default_query("single_bugtrap", t.shape)[1]
+    corner = {(goal[0], goal[1]), (goal[0], W - 1 - goal[1]), (H - 1 - goal[0], goal[1]), (H - 1 - goal[0], W - 1 - goal[1])}
+    for seed in range(3):
+        d = t.draw_maps(np.random.default_rng(seed))
+        assert d.start_masks is None
+        for b in range(2):
+            cells = [tuple(int(x) for x in c) for c in np.argwhere(d.goal_masks[b])]
+            assert len(cells) == 1 and cells[0] in corner
+        assert d.goal_masks[2:].all()
+        batch = make_targets("bd", d.free, np.random.default_rng(seed), True, 1, "path", d.goal_masks, d.start_masks)
+        for b in range(2):
+            g = tuple(int(x) for x in batch.goals[b])
+            assert d.goal_masks[b][g]
+            ctg = reference_cost_to_go(d.free[b], g)  # plain-python Dijkstra
+            assert np.array_equal(batch.mask[b], np.isfinite(ctg))
+            np.testing.assert_allclose(batch.target[b][batch.mask[b]], ctg[batch.mask[b]], rtol=1e-5)
+    # without --hard-starts the same run's hard maps draw their goals uniformly
+    u = Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "uniform"), **{**kw, "hard_starts": False}), say=lambda *_: None)
+    assert u.run(stop_at=2) == 0
+    assert u.draw_maps(np.random.default_rng(0)).goal_masks is None
 
 
 def test_sparse_paths_start_in_the_start_mask():

@@ -38,8 +38,8 @@ class HardPool(NamedTuple):
     scores: np.ndarray
     """Every train map's learned-greedy / optimal-greedy search-cost ratio (nan: unreachable query)."""
     visited: Optional[np.ndarray] = None
-    """With ``hard_starts``: bool (len(indices), H, W), the cells the search closed on each hard map
-    (in the order of ``indices``); else None."""
+    """With ``hard_starts`` and sparse targets: bool (len(indices), H, W), the cells the search closed
+    on each hard map (in the order of ``indices``); else None."""
 
     @property
     def cut(self) -> float:
@@ -92,13 +92,13 @@ class HardMaps:
                 k = i + j
                 if not np.isfinite(self.optimal[k]):
                     continue
-                if cfg.hard_starts:
+                if cfg.hard_starts and cfg.target != "bd":  # BD: the goal alone, no starts to keep
                     seen[k], expanded = visited_cells(self.maps[k], self.queries[k], h, cfg)
                 else:
                     expanded = monitor_search(self.maps[k], self.queries[k], h, cfg).expanded
                 scores[k] = expanded / self.optimal[k]
         indices = hard_indices(scores, cfg.hard_top)
-        visited = np.stack([seen[k] for k in indices]) if cfg.hard_starts and len(indices) else None
+        visited = np.stack([seen[k] for k in indices]) if seen and len(indices) else None
         return HardPool(indices, scores, visited)
 
 

@@ -114,9 +114,10 @@ class TrainConfig:
     hard_top: float = 0.25
     """Share of the train maps, the highest search-cost ratios, that hard_maps draws from."""
     hard_starts: bool = False
-    """With hard_maps and sparse targets: each hard map of a batch takes the protocol's goal, and its
-    A* paths start from cells that the eval model's greedy search closed on it at the last scoring,
-    the states the learned search visits (as SaIL trains on them); the other maps draw as before."""
+    """With hard_maps: each hard map of a batch takes the protocol's goal. With sparse targets its
+    A* paths also start from cells that the eval model's greedy search closed on it at the last
+    scoring, the states the learned search visits (as SaIL trains on them); with bd targets its
+    dense labels are the cost-to-go to that goal. The other maps draw as before."""
     amp: str = "auto"
     """bfloat16 autocast for the CNN's forward/backward: on, off, or auto (on where the CPU has
     AVX512-BF16/AMX, or on CUDA). The heuristic output layer stays float32."""
@@ -193,8 +194,6 @@ def check_config(cfg: TrainConfig) -> None:
         raise ValueError(f"--hard-top: must be a share in (0, 1], got {cfg.hard_top}")
     if cfg.hard_starts and cfg.hard_maps <= 0:
         raise ValueError("--hard-starts: needs --hard-maps (the hard maps are where its starts come from)")
-    if cfg.hard_starts and cfg.target not in ("sparse", "sparse-td"):
-        raise ValueError(f"--hard-starts: labels the A* paths of sparse targets; --target is {cfg.target}")
     if cfg.hard_maps > 0 and len(parse_envs(cfg.env)) > 1:
         raise ValueError(f"--hard-maps: needs one environment, got --env {cfg.env}")
     if not isinstance(cfg.monitor_cap, int) or cfg.monitor_cap < 0:

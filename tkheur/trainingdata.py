@@ -73,8 +73,8 @@ class TrainingData:
     def draw_maps(self, rng: np.random.Generator) -> Draw:
         """``batch_size`` training maps turned by ``augment``, with the goal masks of
         ``corner_goals`` (None with the paper's uniform goals) and, with ``hard_starts``, the hard
-        maps' queries: the protocol's goal and the cells their last scored search closed as starts
-        (masks turned with their map)."""
+        maps' queries: the protocol's goal and, for sparse targets, the cells their last scored
+        search closed as starts (masks turned with their map; BD targets take the goal alone)."""
         cfg = self.cfg
         idx = None
         if self.pool is not None:  # one environment (without a hard pool: the stream of earlier runs, unchanged)
@@ -88,16 +88,19 @@ class TrainingData:
         if cfg.corner_goals > 0:  # the corner squares are the same under every turn
             near = rng.random(len(free)) < cfg.corner_goals
             goal_masks = np.where(near[:, None, None], self.corners[None], True)
-        if cfg.hard_starts and self.hard is not None and self.visited is not None and len(self.hard):
+        dense = cfg.target == "bd"  # BD labels every cell from the goal: no starts to restrict
+        if cfg.hard_starts and self.hard is not None and len(self.hard) and (dense or self.visited is not None):
             n_hard = hard_count(cfg.hard_maps, cfg.batch_size)  # draw_indices put the hard maps first
-            row = {int(m): j for j, m in enumerate(self.hard)}
             goal_masks = np.ones(free.shape, bool) if goal_masks is None else goal_masks.copy()
-            start_masks = np.ones(free.shape, bool)
             goal = default_query(self.envs[0], self.shape)[1]
             for b in range(n_hard):
                 goal_masks[b] = False
                 goal_masks[b][goal] = True
-                start_masks[b] = self.visited[row[int(idx[b])]]
+            if not dense:
+                row = {int(m): j for j, m in enumerate(self.hard)}
+                start_masks = np.ones(free.shape, bool)
+                for b in range(n_hard):
+                    start_masks[b] = self.visited[row[int(idx[b])]]
         if ks is not None:
             turn = lambda a: None if a is None else np.stack([symmetry(x, int(k)) for x, k in zip(a, ks)])  # noqa: E731
             free, goal_masks, start_masks = turn(free), turn(goal_masks), turn(start_masks)
