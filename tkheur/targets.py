@@ -52,13 +52,24 @@ def path_cost_to_go(path: np.ndarray) -> np.ndarray:
     return np.concatenate([np.cumsum(step[::-1])[::-1], [0.0]])
 
 
-def _draw_pair(cells: np.ndarray, goal_cells, rng: np.random.Generator, start_cells=None):
+def _within(cells: np.ndarray, g, reach) -> np.ndarray:
+    """The rows of ``cells`` (K, 2) within straight-line distance ``reach`` of ``g``; all of them when
+    ``reach`` is None or none is that near."""
+    if reach is None:
+        return cells
+    near = cells[((cells - np.asarray(g)) ** 2).sum(1) <= reach * reach]
+    return near if len(near) else cells
+
+
+def _draw_pair(cells: np.ndarray, goal_cells, rng: np.random.Generator, start_cells=None, reach=None):
     """A random (start, goal) of distinct free cells; the goal from ``goal_cells`` (K, 2) when given,
-    the start from ``start_cells`` (K, 2) when given (then the goal first)."""
-    if start_cells is not None:
+    the start from ``start_cells`` (K, 2) when given and within straight-line distance ``reach`` of
+    the goal when given (with either, the goal is drawn first)."""
+    if start_cells is not None or reach is not None:
         gc = cells if goal_cells is None else goal_cells
         g = tuple(int(x) for x in gc[rng.integers(len(gc))])
-        others = start_cells[(start_cells[:, 0] != g[0]) | (start_cells[:, 1] != g[1])]
+        sc = cells if start_cells is None else start_cells
+        others = _within(sc[(sc[:, 0] != g[0]) | (sc[:, 1] != g[1])], g, reach)
         pool = others if len(others) else cells[(cells[:, 0] != g[0]) | (cells[:, 1] != g[1])]
         return tuple(int(x) for x in pool[rng.integers(len(pool))]), g
     if goal_cells is None:
@@ -80,27 +91,30 @@ def _goal_cells(free: np.ndarray, goal_mask):
 
 
 def sample_path(free: np.ndarray, rng: np.random.Generator, corner_cutting=True, tries: int = 100, goal_mask=None,
-                start_mask=None):
+                start_mask=None, reach=None):
     """Random (start, goal, path) with start != goal, resampled until A* (octile) finds a path.
 
     ``goal_mask`` (H, W) bool, optional, restricts the goal to its free cells (the start stays
-    uniform); ``start_mask`` likewise the start.
+    uniform); ``start_mask`` likewise the start; ``reach`` (cells), optional, draws the start within
+    that straight-line distance of the goal (``--curriculum``).
     """
     cells = _free_cells(free)
     gc = _goal_cells(free, goal_mask)
     sc = _goal_cells(free, start_mask)
     for _ in range(tries):
-        s, g = _draw_pair(cells, gc, rng, sc)
+        s, g = _draw_pair(cells, gc, rng, sc, reach)
         res = run_search(free, s, g, MODE_ASTAR, "octile", corner_cutting=corner_cutting)
         if res.found:
             return s, g, res.path
     raise ValueError(f"map: no connected start/goal pair found in {tries} tries")
 
 
-def bd_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=True, goal_masks=None) -> Batch:
+def bd_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=True, goal_masks=None, reach=None) -> Batch:
     """Dense targets: BD cost-to-go of B maps (bool (B, H, W)) from random goals, batched.
 
-    ``goal_masks`` (B, H, W) bool, optional, restricts each map's goal to its free cells there.
+    ``goal_masks`` (B, H, W) bool, optional, restricts each map's goal to its free cells there;
+    ``reach`` (cells), optional, keeps only the labels within that straight-line distance of the
+    goal (``--curriculum``).
     """
     B = free.shape[0]
     goals = np.empty((B, 2), np.int64)
@@ -110,6 +124,11 @@ def bd_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=True, 
         goals[b] = cells[rng.integers(len(cells))]
     ctg = cost_to_go_batch(free, goals, corner_cutting)  # (B, H, W)
     mask = np.isfinite(ctg)
+    if reach is not None:  # the labels near the goal (the goal itself always)
+        H, W = free.shape[1:]
+        r = np.arange(H)[None, :, None] - goals[:, 0, None, None]
+        c = np.arange(W)[None, None, :] - goals[:, 1, None, None]
+        mask &= r * r + c * c <= reach * reach  # (B, H, W)
     starts = np.empty_like(goals)
     for b in range(B):
         reach = np.argwhere(mask[b])
@@ -118,7 +137,7 @@ def bd_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=True, 
 
 
 def sparse_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=True, paths: int = 1, labels: str = "path",
-                   goal_masks=None, start_masks=None) -> Batch:
+                   goal_masks=None, start_masks=None, reach=None) -> Batch:
     """Sparse targets from A* searches; the mask is the labelled cells.
 
     The first search of each map joins a random start and goal (the paper's one path per map);
@@ -126,10 +145,13 @@ def sparse_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=Tr
     A* paths (the paper); "closed" runs each A* backward from the goal and labels its whole closed
     set. Overlapping labels agree: each is the exact cost-to-go. ``goal_masks`` as in :func:`bd_targets`;
     ``start_masks`` (B, H, W) bool, optional, restricts every search's start to its free cells
-    (``--hard-starts``; path labels only).
+    (``--hard-starts``; path labels only); ``reach`` (cells), optional, draws every start within
+    that straight-line distance of the goal (``--curriculum``; path labels only).
     """
     if start_masks is not None and labels != "path":
         raise ValueError(f"start_masks: restrict the starts of path labels, not of {labels!r} labels")
+    if reach is not None and labels != "path":
+        raise ValueError(f"reach: restricts the starts of path labels, not of {labels!r} labels")
     if paths < 1:
         raise ValueError(f"paths: must be >= 1, got {paths}")
     if labels not in SPARSE_LABELS:
@@ -142,7 +164,7 @@ def sparse_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=Tr
         gm = None if goal_masks is None else goal_masks[b]
         sm = None if start_masks is None else start_masks[b]
         if labels == "path":
-            s, g, path = sample_path(free[b], rng, corner_cutting, goal_mask=gm, start_mask=sm)
+            s, g, path = sample_path(free[b], rng, corner_cutting, goal_mask=gm, start_mask=sm, reach=reach)
         else:
             s, g, path, ctg, closed = _sample_closed(free[b], rng, corner_cutting, goal_mask=gm)
             target[b][closed], mask[b] = ctg[closed], closed
@@ -153,6 +175,7 @@ def sparse_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=Tr
             if sm is not None:  # the further starts from the start mask too
                 sc = _goal_cells(free[b], sm)
                 cells = cells if sc is None else sc
+            cells = _within(cells, g, reach)  # the further starts within reach too
             for i in rng.choice(len(cells), size=paths - 1):
                 s2 = tuple(int(x) for x in cells[i])
                 if s2 == g or mask[b, s2[0], s2[1]]:
@@ -206,15 +229,16 @@ def corner_mask(shape, box: int) -> np.ndarray:
 
 
 def make_targets(kind: str, free: np.ndarray, rng: np.random.Generator, corner_cutting=True, paths: int = 1,
-                 labels: str = "path", goal_masks=None, start_masks=None) -> Batch:
+                 labels: str = "path", goal_masks=None, start_masks=None, reach=None) -> Batch:
     """Targets of ``kind`` ("bd", "sparse" or "sparse-td") for B maps; ``paths``, ``labels``,
-    ``goal_masks`` and ``start_masks`` as in :func:`sparse_targets` (BD has no starts to restrict)."""
+    ``goal_masks``, ``start_masks`` and ``reach`` as in :func:`sparse_targets` (BD has no starts to
+    restrict; its ``reach`` keeps the labels near the goal, as in :func:`bd_targets`)."""
     if kind == "bd":
         if start_masks is not None:
             raise ValueError("start_masks: BD targets have no path starts to restrict")
-        return bd_targets(free, rng, corner_cutting, goal_masks)
+        return bd_targets(free, rng, corner_cutting, goal_masks, reach)
     if kind in ("sparse", "sparse-td"):
-        return sparse_targets(free, rng, corner_cutting, paths, labels, goal_masks, start_masks)
+        return sparse_targets(free, rng, corner_cutting, paths, labels, goal_masks, start_masks, reach)
     raise ValueError(f"target: unknown target {kind!r}; choose from {', '.join(TARGETS)}")
 
 

@@ -118,6 +118,13 @@ class TrainConfig:
     A* paths also start from cells that the eval model's greedy search closed on it at the last
     scoring, the states the learned search visits (as SaIL trains on them); with bd targets its
     dense labels are the cost-to-go to that goal. The other maps draw as before."""
+    curriculum: int = 0
+    """Steps of a distance curriculum (0 = off, the paper): at step t below it, the labels reach
+    r(t) = D * (curriculum_start + (1 - curriculum_start) * t / curriculum) cells from the goal in
+    straight-line distance, D the map's diagonal. Sparse targets draw every A* start within r(t)
+    of the goal; BD targets keep only the labels within r(t)."""
+    curriculum_start: float = 0.1
+    """Share of the map's diagonal that curriculum's reach starts from."""
     amp: str = "auto"
     """bfloat16 autocast for the CNN's forward/backward: on, off, or auto (on where the CPU has
     AVX512-BF16/AMX, or on CUDA). The heuristic output layer stays float32."""
@@ -196,6 +203,12 @@ def check_config(cfg: TrainConfig) -> None:
         raise ValueError("--hard-starts: needs --hard-maps (the hard maps are where its starts come from)")
     if cfg.hard_maps > 0 and len(parse_envs(cfg.env)) > 1:
         raise ValueError(f"--hard-maps: needs one environment, got --env {cfg.env}")
+    if not isinstance(cfg.curriculum, int) or cfg.curriculum < 0:
+        raise ValueError(f"--curriculum: must be an integer >= 0 (0 = off), got {cfg.curriculum!r}")
+    if not (0.0 < cfg.curriculum_start <= 1.0):
+        raise ValueError(f"--curriculum-start: must be a share in (0, 1], got {cfg.curriculum_start}")
+    if cfg.curriculum > 0 and cfg.sparse_labels != "path" and cfg.target != "bd":
+        raise ValueError(f"--curriculum: draws the starts of path labels; --sparse-labels is {cfg.sparse_labels}")
     if not isinstance(cfg.monitor_cap, int) or cfg.monitor_cap < 0:
         raise ValueError(f"--monitor-cap: must be an integer >= 0 (0 = no cap), got {cfg.monitor_cap!r}")
     if not isinstance(cfg.corner_box, int) or cfg.corner_box < 1:

@@ -8,6 +8,7 @@ SIGINT/SIGTERM. ``best.pt`` beside ``model.pt`` holds the eval weights of the va
 lowest learned-greedy search cost so far (no optimizer; ``python -m train.ship RUN/best.pt`` ships it).
 """
 import contextlib
+import math
 import signal
 import time
 from dataclasses import asdict
@@ -235,6 +236,13 @@ class Trainer:
         """The learning rate of ``step`` under this run's schedule."""
         return lr_at(self.schedule, step)
 
+    def reach_at(self, step: int):
+        """The curriculum's reach in cells at ``step`` (None: off, or past its end)."""
+        cfg = self.cfg
+        if cfg.curriculum <= 0 or step >= cfg.curriculum:
+            return None
+        return math.hypot(*self.shape) * (cfg.curriculum_start + (1.0 - cfg.curriculum_start) * step / cfg.curriculum)
+
     def draw_maps(self, rng: np.random.Generator):
         """One step's maps, goal masks and start masks (:meth:`tkheur.trainingdata.TrainingData.draw_maps`)."""
         return self.data.draw_maps(rng)
@@ -245,7 +253,7 @@ class Trainer:
         t0 = time.perf_counter()
         free, goal_masks, start_masks = self.draw_maps(self.rng)
         batch = make_targets(cfg.target, free, self.rng, cfg.corner_cutting, cfg.sparse_paths, cfg.sparse_labels, goal_masks,
-                             start_masks)
+                             start_masks, self.reach_at(self.step))
         t1 = time.perf_counter()
         offsets = random_offsets(self.rng, cfg.batch_size, self.shape, self.canvas)
         x = features(free, batch.goals, offsets, self.canvas)
