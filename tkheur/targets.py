@@ -131,8 +131,8 @@ def bd_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=True, 
         mask &= r * r + c * c <= reach * reach  # (B, H, W)
     starts = np.empty_like(goals)
     for b in range(B):
-        reach = np.argwhere(mask[b])
-        starts[b] = reach[rng.integers(len(reach))]
+        labelled = np.argwhere(mask[b])
+        starts[b] = labelled[rng.integers(len(labelled))]
     return Batch(free, starts, goals, np.where(mask, ctg, 0.0).astype(np.float32), mask, [])
 
 
