@@ -19,7 +19,7 @@ import numpy as np
 from scipy import ndimage
 
 from tkheur.fields import cost_to_go_batch, td_sweep
-from tkheur.planning import MODE_ASTAR, closed_cost_to_go, run_search
+from tkheur.planning import MODE_ASTAR, closed_cost_to_go, euclid_heuristic, run_search
 
 TARGETS = ("bd", "sparse", "sparse-td")
 SPARSE_LABELS = ("path", "closed")
@@ -125,10 +125,8 @@ def bd_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=True, 
     ctg = cost_to_go_batch(free, goals, corner_cutting)  # (B, H, W)
     mask = np.isfinite(ctg)
     if reach is not None:  # the labels near the goal (the goal itself always)
-        H, W = free.shape[1:]
-        r = np.arange(H)[None, :, None] - goals[:, 0, None, None]
-        c = np.arange(W)[None, None, :] - goals[:, 1, None, None]
-        mask &= r * r + c * c <= reach * reach  # (B, H, W)
+        for b in range(B):
+            mask[b] &= euclid_heuristic(free.shape[1:], goals[b]) <= reach
     starts = np.empty_like(goals)
     for b in range(B):
         labelled = np.argwhere(mask[b])

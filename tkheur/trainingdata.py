@@ -88,15 +88,14 @@ class TrainingData:
         if cfg.corner_goals > 0:  # the corner squares are the same under every turn
             near = rng.random(len(free)) < cfg.corner_goals
             goal_masks = np.where(near[:, None, None], self.corners[None], True)
-        dense = cfg.target == "bd"  # BD labels every cell from the goal: no starts to restrict
-        if cfg.hard_starts and self.hard is not None and len(self.hard) and (dense or self.visited is not None):
+        if cfg.hard_starts and self.hard is not None and len(self.hard):
             n_hard = hard_count(cfg.hard_maps, cfg.batch_size)  # draw_indices put the hard maps first
             goal_masks = np.ones(free.shape, bool) if goal_masks is None else goal_masks.copy()
             goal = default_query(self.envs[0], self.shape)[1]
             for b in range(n_hard):
                 goal_masks[b] = False
                 goal_masks[b][goal] = True
-            if not dense:
+            if self.visited is not None:  # sparse targets: the scoring kept the cells each search closed (BD keeps none)
                 row = {int(m): j for j, m in enumerate(self.hard)}
                 start_masks = np.ones(free.shape, bool)
                 for b in range(n_hard):
