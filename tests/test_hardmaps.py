@@ -111,6 +111,9 @@ def test_hard_maps_run_scores_draws_and_resumes(tmp_path, monkeypatch):
     (dict(hard_top=0.0), "--hard-top: must be a share in (0, 1]"),
     (dict(hard_maps=0.5, env="forest,mazes"), "--hard-maps: needs one environment"),
     (dict(hard_starts=True, target="sparse"), "--hard-starts: needs --hard-maps"),
+    (dict(visit_weight=2.0, hard_maps=0.5), "--visit-weight: needs --hard-starts true"),
+    (dict(visit_weight=-1.0, hard_maps=0.5, hard_starts=True), "--visit-weight: must be a finite weight >= 0"),
+    (dict(visit_weight=float("nan"), hard_maps=0.5, hard_starts=True), "--visit-weight: must be a finite weight >= 0"),
 ])
 def test_hard_maps_bad_config(kw, needle):
     with pytest.raises(ValueError, match=None) as e:
@@ -232,6 +235,45 @@ def test_bd_hard_starts_take_the_protocol_goal(tmp_path, monkeypatch):
     u = Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "uniform"), **{**kw, "hard_starts": False}), say=lambda *_: None)
     assert u.run(stop_at=2) == 0
     assert u.draw_maps(np.random.default_rng(0)).goal_masks is None
+
+
+def test_bd_visit_weight_weighs_the_cells_the_learned_search_closed(tmp_path, monkeypatch):
+    """BD with --visit-weight: the scoring keeps the cells each hard map's search closed, the draw
+    gives them (turned with their map) as visit masks on the hard maps only, each of those labelled
+    cells counts 1 + w times in the loss's sum over the labelled-cell count, and the masks travel in
+    the checkpoint."""
+    monkeypatch.delenv("TKHEUR_DATA", raising=False)
+    w = 5.0
+    kw = dict(env="single_bugtrap", target="bd", batch_size=4, steps=4, hard_maps=0.5, hard_every=2, hard_top=0.34,
+              hard_starts=True, augment="d8", visit_weight=w)
+    t = Trainer(_tiny_cfg(tmp_path, **kw), say=lambda *_: None)
+    assert t.run(stop_at=2) == 0
+    hard, visited = t.data.hard, t.data.visited
+    assert visited is not None and visited.shape == (len(hard), *t.shape)
+    sizes = sorted(int(v.sum()) for v in visited)
+    for seed in range(3):
+        d = t.draw_maps(np.random.default_rng(seed))
+        assert d.start_masks is None  # BD: no path starts to restrict
+        for b in range(2):  # hard_maps 0.5 of 4: the first two
+            assert int(d.visit_masks[b].sum()) in sizes and not (d.visit_masks[b] & ~d.free[b]).any()
+        assert not d.visit_masks[2:].any()
+    batch, offsets, x = t.sample_batch()
+    assert batch.weight is not None
+    assert set(np.unique(batch.weight).tolist()) <= {1.0, 1.0 + w} and (batch.weight[:2] > 1).any()
+    assert (batch.weight[2:] == 1.0).all()
+    t.net.eval()
+    with torch.no_grad():
+        main, _, pred = t.loss(batch, offsets, x)
+    # the weighted squared error, computed here from the prediction in numpy
+    err = (pred.float().numpy() - batch.target / t.cfg.target_scale) ** 2
+    m = batch.mask
+    expect = float((err * m * batch.weight).sum() / m.sum())
+    plain = float((err * m).sum() / m.sum())
+    assert abs(float(main) - expect) <= 1e-5 * expect and abs(expect - plain) > 1e-3 * plain
+    ck = load_checkpoint(tmp_path / "run" / "model.pt")
+    r = Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "other"), **kw), say=lambda *_: None)
+    r.restore(ck)
+    assert np.array_equal(r.data.visited, visited)
 
 
 def test_sparse_paths_start_in_the_start_mask():

@@ -38,8 +38,8 @@ class HardPool(NamedTuple):
     scores: np.ndarray
     """Every train map's learned-greedy / optimal-greedy search-cost ratio (nan: unreachable query)."""
     visited: Optional[np.ndarray] = None
-    """With ``hard_starts`` and sparse targets: bool (len(indices), H, W), the cells the search closed
-    on each hard map (in the order of ``indices``); else None."""
+    """Where :func:`keep_visited`: bool (len(indices), H, W), the cells the search closed on each
+    hard map (in the order of ``indices``); else None."""
 
     @property
     def cut(self) -> float:
@@ -92,7 +92,7 @@ class HardMaps:
                 k = i + j
                 if not np.isfinite(self.optimal[k]):
                     continue
-                if cfg.hard_starts and cfg.target != "bd":  # BD: the goal alone, no starts to keep
+                if keep_visited(cfg):
                     seen[k], expanded = visited_cells(self.maps[k], self.queries[k], h, cfg)
                 else:
                     expanded = monitor_search(self.maps[k], self.queries[k], h, cfg).expanded
@@ -100,6 +100,12 @@ class HardMaps:
         indices = hard_indices(scores, cfg.hard_top)
         visited = np.stack([seen[k] for k in indices]) if seen and len(indices) else None
         return HardPool(indices, scores, visited)
+
+
+def keep_visited(cfg: TrainConfig) -> bool:
+    """Whether a scoring keeps the cells each search closed: with ``hard_starts``, for sparse
+    targets (their starts) or a ``visit_weight`` (its weighted cells); BD alone takes the goal."""
+    return cfg.hard_starts and (cfg.target != "bd" or cfg.visit_weight > 0)
 
 
 def visited_cells(m: np.ndarray, query, h, cfg: TrainConfig):
@@ -135,4 +141,4 @@ def hard_count(share: float, batch_size: int) -> int:
     return int(round(share * batch_size))
 
 
-__all__ = ["CHUNK", "HardMaps", "HardPool", "draw_indices", "hard_count", "hard_indices", "visited_cells"]
+__all__ = ["CHUNK", "HardMaps", "HardPool", "draw_indices", "hard_count", "hard_indices", "keep_visited", "visited_cells"]

@@ -13,7 +13,7 @@
 All values are in cells; the trainer divides them by ``target_scale``.
 """
 import math
-from typing import List, NamedTuple
+from typing import List, NamedTuple, Optional
 
 import numpy as np
 from scipy import ndimage
@@ -34,6 +34,7 @@ class Batch(NamedTuple):
     target: np.ndarray  # float32, cells; 0 where the mask is 0
     mask: np.ndarray  # bool
     paths: List[np.ndarray]  # (K_i, 2) per map for sparse targets; empty for bd (no path is searched)
+    weight: Optional[np.ndarray] = None  # float32, each cell's weight in the loss's sum (--visit-weight); None: 1
 
 
 def _free_cells(free: np.ndarray) -> np.ndarray:

@@ -118,6 +118,12 @@ class TrainConfig:
     A* paths also start from cells that the eval model's greedy search closed on it at the last
     scoring, the states the learned search visits (as SaIL trains on them); with bd targets its
     dense labels are the cost-to-go to that goal. The other maps draw as before."""
+    visit_weight: float = 0.0
+    """With hard_starts: extra loss weight on the cells that the eval model's greedy search closed
+    on each hard map at the last scoring (0 = off, the paper's plain mean): each such labelled cell
+    counts 1 + visit_weight times in eq. 4's sum (the normaliser stays the labelled-cell count).
+    The states the learned search visits, the pockets it floods, weigh more (as SaIL trains on
+    them); with bd targets they are all labelled."""
     curriculum: int = 0
     """Steps of a distance curriculum (0 = off, the paper): at step t below it, the labels reach
     r(t) = D * (curriculum_start + (1 - curriculum_start) * t / curriculum) cells from the goal in
@@ -201,6 +207,10 @@ def check_config(cfg: TrainConfig) -> None:
         raise ValueError(f"--hard-top: must be a share in (0, 1], got {cfg.hard_top}")
     if cfg.hard_starts and cfg.hard_maps <= 0:
         raise ValueError("--hard-starts: needs --hard-maps (the hard maps are where its starts come from)")
+    if not (math.isfinite(cfg.visit_weight) and cfg.visit_weight >= 0):
+        raise ValueError(f"--visit-weight: must be a finite weight >= 0 (0 = off), got {cfg.visit_weight}")
+    if cfg.visit_weight > 0 and not cfg.hard_starts:
+        raise ValueError("--visit-weight: needs --hard-starts true (the hard maps' searches are the visited cells)")
     if cfg.hard_maps > 0 and len(parse_envs(cfg.env)) > 1:
         raise ValueError(f"--hard-maps: needs one environment, got --env {cfg.env}")
     if not isinstance(cfg.curriculum, int) or cfg.curriculum < 0:

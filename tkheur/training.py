@@ -251,9 +251,11 @@ class Trainer:
         """Maps, targets and features of one step (numpy; no gradient anywhere here)."""
         cfg = self.cfg
         t0 = time.perf_counter()
-        free, goal_masks, start_masks = self.draw_maps(self.rng)
+        free, goal_masks, start_masks, visit_masks = self.draw_maps(self.rng)
         batch = make_targets(cfg.target, free, self.rng, cfg.corner_cutting, cfg.sparse_paths, cfg.sparse_labels, goal_masks,
                              start_masks, self.reach_at(self.step))
+        if visit_masks is not None:  # --visit-weight: the cells the learned search closed weigh more
+            batch = batch._replace(weight=(1.0 + cfg.visit_weight * visit_masks).astype(np.float32))
         t1 = time.perf_counter()
         offsets = random_offsets(self.rng, cfg.batch_size, self.shape, self.canvas)
         x = features(free, batch.goals, offsets, self.canvas)
@@ -275,7 +277,8 @@ class Trainer:
         tgt = torch.from_numpy(batch.target / cfg.target_scale).to(self.device)
         mask = torch.from_numpy(batch.mask).to(self.device)
         n = mask.sum().clamp(min=1)
-        main = (cell_loss(pred - tgt, cfg.loss, cfg.huber_delta / cfg.target_scale) * mask).sum() / n  # eq. 4 (mse), / target cells
+        weight = mask if batch.weight is None else mask * torch.from_numpy(batch.weight).to(self.device)  # (B, H, W)
+        main = (cell_loss(pred - tgt, cfg.loss, cfg.huber_delta / cfg.target_scale) * weight).sum() / n  # eq. 4 (mse), / target cells
         if cfg.grad_loss > 0:
             main = main + cfg.grad_loss * neighbour_loss(pred, tgt, mask) / n
         td = torch.zeros((), device=self.device)

@@ -23,6 +23,9 @@ class Draw(NamedTuple):
     free: np.ndarray
     goal_masks: Optional[np.ndarray]
     start_masks: Optional[np.ndarray]
+    visit_masks: Optional[np.ndarray] = None
+    """With ``visit_weight``: bool (B, H, W), the cells the eval model's search closed on each hard
+    map at the last scoring (none on the other maps), the cells whose labels weigh more."""
 
 
 class TrainingData:
@@ -74,7 +77,8 @@ class TrainingData:
         """``batch_size`` training maps turned by ``augment``, with the goal masks of
         ``corner_goals`` (None with the paper's uniform goals) and, with ``hard_starts``, the hard
         maps' queries: the protocol's goal and, for sparse targets, the cells their last scored
-        search closed as starts (masks turned with their map; BD targets take the goal alone)."""
+        search closed as starts (masks turned with their map; BD targets take the goal alone), and with
+        ``visit_weight`` those cells as ``visit_masks``."""
         cfg = self.cfg
         idx = None
         if self.pool is not None:  # one environment (without a hard pool: the stream of earlier runs, unchanged)
@@ -84,7 +88,7 @@ class TrainingData:
             envs = rng.integers(len(self.envs), size=cfg.batch_size)
             free = np.stack([self.pools[self.envs[e]][rng.integers(len(self.pools[self.envs[e]]))] for e in envs])
         ks = rng.integers(8, size=len(free)) if cfg.augment == "d8" else None
-        goal_masks = start_masks = None
+        goal_masks = start_masks = visit_masks = None
         if cfg.corner_goals > 0:  # the corner squares are the same under every turn
             near = rng.random(len(free)) < cfg.corner_goals
             goal_masks = np.where(near[:, None, None], self.corners[None], True)
@@ -95,22 +99,28 @@ class TrainingData:
             for b in range(n_hard):
                 goal_masks[b] = False
                 goal_masks[b][goal] = True
-            if self.visited is not None:  # sparse targets: the scoring kept the cells each search closed (BD keeps none)
+            if self.visited is not None:  # the scoring kept the cells each search closed (tkheur.hardmaps.keep_visited)
                 row = {int(m): j for j, m in enumerate(self.hard)}
-                start_masks = np.ones(free.shape, bool)
+                seen = np.zeros(free.shape, bool)
                 for b in range(n_hard):
-                    start_masks[b] = self.visited[row[int(idx[b])]]
+                    seen[b] = self.visited[row[int(idx[b])]]
+                if cfg.target != "bd":  # sparse: the hard maps' paths start there, the other maps' anywhere
+                    start_masks = seen.copy()
+                    start_masks[n_hard:] = True
+                if cfg.visit_weight > 0:
+                    visit_masks = seen
         if ks is not None:
             turn = lambda a: None if a is None else np.stack([symmetry(x, int(k)) for x, k in zip(a, ks)])  # noqa: E731
-            free, goal_masks, start_masks = turn(free), turn(goal_masks), turn(start_masks)
-        return Draw(free, goal_masks, start_masks)
+            free, goal_masks, start_masks, visit_masks = turn(free), turn(goal_masks), turn(start_masks), turn(visit_masks)
+        return Draw(free, goal_masks, start_masks, visit_masks)
 
     def bn_batches(self, rng: np.random.Generator, n: int) -> List[torch.Tensor]:
         """``n`` feature batches (B, 3, S, S) drawn as training draws them (maps, goals among
         training's own goal candidates, placements) from ``rng``: the EMA's BatchNorm inputs."""
         out = []
         for _ in range(n):
-            free, goal_masks, _ = self.draw_maps(rng)
+            d = self.draw_maps(rng)
+            free, goal_masks = d.free, d.goal_masks
             goals = np.empty((len(free), 2), np.int64)
             for b in range(len(free)):  # the goal candidates of training's own sampling
                 cells = _goal_cells(free[b], None if goal_masks is None else goal_masks[b])
