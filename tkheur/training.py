@@ -244,7 +244,7 @@ class Trainer:
         return math.hypot(*self.shape) * (cfg.curriculum_start + (1.0 - cfg.curriculum_start) * step / cfg.curriculum)
 
     def draw_maps(self, rng: np.random.Generator):
-        """One step's maps, goal masks and start masks (:meth:`tkheur.trainingdata.TrainingData.draw_maps`)."""
+        """One step's maps, goal, start and visit masks (:meth:`tkheur.trainingdata.TrainingData.draw_maps`)."""
         return self.data.draw_maps(rng)
 
     def sample_batch(self):
