@@ -19,7 +19,7 @@ def build_parser() -> argparse.ArgumentParser:
         flag = "--" + f.name.replace("_", "-")
         if f.type in (bool, "bool"):
             p.add_argument(flag, dest=f.name, type=_parse_bool, default=None, metavar="true|false", help=docs.get(f.name, ""))
-        elif f.name == "data_dir":
+        elif f.name in ("data_dir", "init"):
             p.add_argument(flag, dest=f.name, default=None, help=docs.get(f.name, ""))
         else:
             typ = {"int": int, "float": float, "str": str}.get(f.type if isinstance(f.type, str) else f.type.__name__, str)
@@ -86,6 +86,8 @@ def main(argv=None) -> int:
         path = Path(cfg.out) / "model.pt"
         if not path.exists():
             raise UsageError(f"--resume: no checkpoint at {path}")
+        if args.init is not None:
+            raise UsageError("--init: not with --resume (a resume continues the run's own weights)")
         ckpt = load_checkpoint(path)
         if ckpt.get("shipped") or ckpt.get("eval_only"):
             raise UsageError(f"--resume: {path} is a shipped model (weights only, no optimizer state); it cannot resume")
@@ -117,7 +119,7 @@ def main(argv=None) -> int:
                 print(f"  world_size = {world.world_size} ({world.backend}; global batch {world.world_size * cfg.batch_size})",
                       file=sys.stderr)
         say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
-        trainer = Trainer(cfg, say=say, world=world)
+        trainer = Trainer(cfg, say=say, world=world, load_init=ckpt is None)  # a resume's weights are its own
         if world.is_writer:  # after the data: the views frame on the map size
             rec = cli.setup(args, "tkheur_train", default_save=Path(cfg.out) / "train.rrd",
                                   blueprint=recording.train_blueprint(trainer.shape))

@@ -124,6 +124,12 @@ class TrainConfig:
     counts 1 + visit_weight times in eq. 4's sum (the normaliser stays the labelled-cell count).
     The states the learned search visits, the pockets it floods, weigh more (as SaIL trains on
     them); with bd targets they are all labelled."""
+    init: str = ""
+    """Checkpoint whose eval weights start the run ('' = random weights, the paper): a warm start,
+    fine-tuning a run's model.pt or best.pt, or a shipped model, e.g. a Sparse model under the
+    Sparse+TD loss. Its architecture must match this run's (--residual, --target-scale); the
+    optimiser, the schedule and the step count start fresh. With hard_maps the train maps are
+    scored once before the first step, as the weights are already trained."""
     curriculum: int = 0
     """Steps of a distance curriculum (0 = off, the paper): at step t below it, the labels reach
     r(t) = D * (curriculum_start + (1 - curriculum_start) * t / curriculum) cells from the goal in

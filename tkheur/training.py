@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from tkheur import recording, runtime
-from tkheur.checkpoint import save_checkpoint
+from tkheur.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from tkheur.distributed import World, any_rank, rank_seed, torch_device_for
 from tkheur.ema import EMA
 from tkheur.features import GOAL_SCALE, features, random_offsets
@@ -67,6 +67,30 @@ def neighbour_loss(pred: torch.Tensor, tgt: torch.Tensor, mask: torch.Tensor) ->
     return total
 
 
+def warm_start(model: HeuristicNet, path) -> dict:
+    """Load the eval weights of the checkpoint at ``path`` (a run's model.pt or best.pt, or a shipped
+    model) into ``model`` (``--init``); return where they came from: path, sha256, step, env, target
+    and the command that trained them (the model card's chain).
+    CheckpointError (one line) for a missing or unreadable file or another architecture."""
+    import hashlib
+
+    try:
+        ckpt = load_checkpoint(path)
+    except CheckpointError as e:
+        raise CheckpointError(f"--init: {e}") from None
+    theirs = ckpt["model_config"]
+    if theirs != model.cfg.to_dict():
+        diff = sorted(k for k in set(theirs) | set(model.cfg.to_dict()) if theirs.get(k) != model.cfg.to_dict().get(k))
+        raise CheckpointError(f"--init: {path} has another architecture than this run builds (differs in {', '.join(diff)}; "
+                              f"match its --residual and --target-scale)")
+    model.load_state_dict(ckpt["model"])  # copies (and casts float16) into the model's own tensors
+    from tkheur.zoo import train_command
+
+    cfg = ckpt["config"]
+    return {"path": str(path), "sha256": hashlib.sha256(Path(path).read_bytes()).hexdigest(), "step": int(ckpt["step"]),
+            "env": cfg.get("env"), "target": cfg.get("target"), "command": train_command(cfg, ckpt.get("sessions"))}
+
+
 class Trainer:
     """One training run: owns the model, optimiser, RNG, metrics and recording of ``cfg``.
 
@@ -76,7 +100,8 @@ class Trainer:
     modules; what stays here is the step, the loss, the checkpoint's state and its restore, and the loop.
     """
 
-    def __init__(self, cfg: TrainConfig, rr=None, say=print, world: World = World()):
+    def __init__(self, cfg: TrainConfig, rr=None, say=print, world: World = World(), load_init: bool = True):
+        """``load_init=False`` skips ``cfg.init`` (a resume, whose weights come from :meth:`restore`)."""
         check_config(cfg)
         self.world = world  # rank 0 of 1 without torchrun; see tkheur.distributed
         self.cfg, self.rr = cfg, rr if world.is_writer else None
@@ -93,6 +118,11 @@ class Trainer:
         self.rng = np.random.default_rng(rank_seed(cfg.seed, world))  # each rank draws its own maps and targets
         mcfg = ModelConfig(goal_residual=GOAL_SCALE / cfg.target_scale if cfg.residual else 0.0)
         self.model = HeuristicNet(mcfg).to(self.device).to(memory_format=torch.channels_last)
+        self.init: Optional[dict] = None  # --init: where the starting weights came from (saved, for the card)
+        if cfg.init and load_init:
+            self.init = warm_start(self.model, cfg.init)
+            self.say(f"init: weights of {cfg.init} (step {self.init['step']}, {self.init['env']} {self.init['target']}, "
+                     f"sha256 {self.init['sha256'][:12]})")
         if world.distributed and self.device.type == "cuda":  # BatchNorm statistics over the global batch
             self.model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(self.model)
         self.ema = EMA(self.model, cfg.ema, cfg.ema_bn) if cfg.ema > 0 else None
@@ -169,6 +199,7 @@ class Trainer:
             "sessions": self.sessions,
             "schedule": self.schedule,
             "best": self.best,
+            "init": self.init,
             "hard": None if self.data.hard is None else [int(i) for i in self.data.hard],
             **({"hard_visited": torch.from_numpy(np.packbits(self.data.visited, axis=-1))} if self.data.visited is not None else {}),
         }
@@ -225,6 +256,7 @@ class Trainer:
             self.rng.bit_generator.state = ckpt["rng"]["numpy"]  # as an unbroken one-process run draws
         torch.set_rng_state(ckpt["rng"]["torch"])
         self.metrics = read_metrics(self.out / "metrics.csv", self.step) or self.metrics
+        self.init = ckpt.get("init")
         hard = ckpt.get("hard")  # the hard pool in force at the checkpoint's step (--hard-maps)
         self.data.hard = np.asarray(hard, np.int64) if hard is not None and self.cfg.hard_maps > 0 else None
         visited = ckpt.get("hard_visited")  # --hard-starts: the cells each hard map's search closed, bit-packed by row
@@ -379,6 +411,8 @@ class Trainer:
             self.say(f"model: HeuristicNet, {count_parameters(self.model):,} parameters, device {self.device}, "
                      f"{'bfloat16 autocast' if self.amp else 'float32'}{', torch.compile (the first step compiles)' if self.compiled else ''}")
             start_step = self.step
+            if self.step == 0 and self.init is not None and self.hardmaps is not None:  # trained weights: hard maps from the start
+                self.hard_row = self.rescore_hard_maps()
             t_start = time.perf_counter() - (self.metrics[-1]["elapsed_s"] if self.metrics else 0.0)  # cumulative over resumes
             recent = []
             while self.step < end:

@@ -281,7 +281,7 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
             "schedule": ckpt.get("schedule"), "data": "the real train split ($TKHEUR_DATA)" if cfg.get("data_dir") is None else cfg["data_dir"],
             "wall_s": float(last.get("elapsed_s", math.nan)), "val_mae": float(last.get("val_mae", math.nan)),
             "val_search_cost_monitor": float(last.get("val_search_cost", math.nan)), "val_maps_monitor": int(cfg.get("val_maps", 0)),
-            "machine": ckpt.get("machine"),
+            "machine": ckpt.get("machine"), "init": ckpt.get("init"),
         },
         "eval": eval_figures(rows, summary),  # the summary over every map, already made for the fp16 choice
         **({"envs": envs, "eval_by_env": {e: eval_figures([r for r in rows if r.env == e]) for e in envs}} if len(envs) > 1 else {}),
@@ -385,6 +385,12 @@ def write_index(root: Path) -> Path:
     return path
 
 
+def init_line(init: dict) -> str:
+    """The card's line for a run started from another checkpoint's weights (``--init``)."""
+    return (f"- Started from the weights of `{init['path']}` (sha256 {init['sha256'][:12]}, step {init['step']} of a "
+            f"{init['env']} {init['target']} run), trained by: `{init['command']}`")
+
+
 def model_card(fig: dict) -> str:
     """The Markdown model card of one shipped model, from its figures."""
     from tkheur.tables import paper_tables
@@ -409,6 +415,7 @@ def model_card(fig: dict) -> str:
         "## Training",
         "",
         f"- Command (with `TKHEUR_DATA` set to the dataset): `{t['command']}`",
+        *([init_line(t["init"])] if t.get("init") else []),
         f"- Data: {t['data']}",
         f"- Steps: {fig['step']}; wall time {format_seconds(t['wall_s']) if t['wall_s'] == t['wall_s'] else '-'}",
         f"- Learning-rate schedule: {describe_schedule(t.get('schedule'))}",
