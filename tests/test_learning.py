@@ -713,6 +713,28 @@ def test_a_resume_that_lifts_the_monitoring_cap_is_in_the_card_command(tmp_path)
     assert "Traceback" not in p.stderr and load_checkpoint(out / "model.pt")["step"] == 4  # refused before any work
 
 
+def test_a_resume_with_a_denser_validation_keeps_the_stream_and_the_best(tmp_path):
+    """--eval-every on --resume: a cadence, not a monitor. The weights end as an unbroken run's,
+    validation follows the new cadence, best.pt keeps its figures, and the command chain has it."""
+    import csv
+
+    from tkheur.zoo import train_command
+
+    out, before, ck = _resume_with_a_new_monitor(tmp_path, "--eval-every", "1")
+    full = tmp_path / "full"
+    p = run_module("train", ["--out", str(full), "--env", "forest", *TINY, "--steps", "4"], tmp_path)
+    assert p.returncode == 0, p.stderr
+    a = load_checkpoint(full / "model.pt")
+    for k in a["model"]:
+        torch.testing.assert_close(a["model"][k], ck["model"][k], rtol=1e-4, atol=1e-5)
+    steps = [int(r["step"]) for r in csv.DictReader(open(out / "metrics.csv"))]
+    assert steps == [2, 3, 4]  # every 2 to the stop, every step after it
+    assert ck["sessions"][1]["eval_every"] == 1 and ck["sessions"][1]["eval_every_before"] == 2
+    assert ck["best"]["val_search_cost"] <= before["best"]["val_search_cost"]  # the earlier best still counts
+    first, second = train_command(ck["config"], ck["sessions"]).split(" && ")
+    assert "--eval-every 2" in first and "--resume --eval-every 1" in second
+
+
 def test_neighbour_loss_against_a_loop(rng):
     """--grad-loss's term: every 8-neighbour pair with both cells labelled, once, by a plain loop."""
     from tkheur.training import neighbour_loss

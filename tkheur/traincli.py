@@ -8,7 +8,7 @@ from tkheur import cli, distributed, recording, runtime
 from tkheur.checkpoint import load_checkpoint
 from tkheur.cli import UsageError, absolute
 from tkheur.io import check_writable
-from tkheur.training import EXTEND, MONITOR_FIELDS, PRESETS, TrainConfig, Trainer, check_config, config_from_dict
+from tkheur.training import EXTEND, PRESETS, RESUMABLE_FIELDS, TrainConfig, Trainer, check_config, config_from_dict
 
 
 
@@ -94,7 +94,7 @@ def main(argv=None) -> int:
         saved = config_from_dict(ckpt["config"])
         if args.steps is not None:
             saved.steps = args.steps
-        for name in MONITOR_FIELDS:  # a new monitor from here on, e.g. a larger set (best.pt restarts on it)
+        for name in RESUMABLE_FIELDS:  # a new monitor (best.pt restarts on it) or cadence from here on
             if getattr(args, name) is not None:
                 setattr(saved, name, getattr(args, name))
         saved.out = cfg.out

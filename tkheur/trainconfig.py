@@ -156,6 +156,14 @@ MONITOR_FIELDS = ("val_maps", "monitor_cap")
 scoring, and so which maps the pool holds): ``--resume`` may change them, and ``best.pt`` then
 restarts on the new monitor."""
 
+CADENCE_FIELDS = ("eval_every", "ckpt_every", "log_every")
+"""How often a run validates, checkpoints and reports: ``--resume`` may change them too (say, denser
+validation late in a long run, where the learning rate is low). They leave the training stream
+alone (validation draws from its own RNG), so ``best.pt`` keeps its figures."""
+
+RESUMABLE_FIELDS = MONITOR_FIELDS + CADENCE_FIELDS
+"""The config fields a ``--resume`` may set; the sitting's ``sessions`` entry records each change."""
+
 PRESETS = {
     "default": {},
     "paper": {"steps": 10000, "batch_size": 32, "lr": 0.01, "lr_schedule": "constant", "residual": False, "amp": "off"},

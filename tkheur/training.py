@@ -29,7 +29,7 @@ from tkheur.planning import MODE_GREEDY, run_search
 from tkheur.progress import format_seconds
 from tkheur.runstate import read_metrics, remove_stale_temp_files, write_best, write_metrics
 from tkheur.targets import Batch, make_targets, td_targets
-from tkheur.trainconfig import (AUGMENTS, EMA_BN, EXTEND, MONITOR_FIELDS, PRESETS, TrainConfig, check_config, config_from_dict, cpu_has_bf16,  # noqa: F401
+from tkheur.trainconfig import (AUGMENTS, EMA_BN, EXTEND, MONITOR_FIELDS, PRESETS, RESUMABLE_FIELDS, TrainConfig, check_config, config_from_dict, cpu_has_bf16,  # noqa: F401
                                 extend_schedule, lr_at, make_adam, schedule_segment, torch_device, use_amp)
 from tkheur.trainingdata import TrainingData
 from tkheur.validation import validate
@@ -239,14 +239,15 @@ class Trainer:
         self.opt.load_state_dict(ckpt["optimizer"])
         self.step = int(ckpt["step"])
         old = config_from_dict(ckpt["config"])
-        changed = [k for k in MONITOR_FIELDS if getattr(old, k) != getattr(self.cfg, k)]
-        self.best = None if changed else ckpt.get("best")  # figures of another monitor do not compare
+        changed = [k for k in RESUMABLE_FIELDS if getattr(old, k) != getattr(self.cfg, k)]
+        monitor = [k for k in changed if k in MONITOR_FIELDS]
+        self.best = None if monitor else ckpt.get("best")  # figures of another monitor do not compare
         planned = ckpt.get("schedule") or [schedule_segment(0, old.steps, old.lr_schedule, old.lr)]
         self.schedule = extend_schedule(planned, self.step, self.cfg.steps, extend, self.cfg)
         session = self._session(self.step, self.cfg.steps)
         if self.schedule != planned:  # the sitting changed the plan: its card command needs the choice
             session["extend"] = extend
-        for k in changed:  # a new monitor from here on (the card's --val-maps, --monitor-cap)
+        for k in changed:  # a new monitor or cadence from here on (the card's --val-maps, --eval-every, ...)
             session[k], session[k + "_before"] = getattr(self.cfg, k), getattr(old, k)
         before = ckpt.get("sessions") or [{"from": 0, "to": int(ckpt["config"]["steps"])}]
         self.sessions = [dict(x) for x in before] + [session]

@@ -68,13 +68,13 @@ def train_command(config: dict, sessions=None) -> str:
     changed the monitor records the field (``val_maps``, ``monitor_cap``) and its earlier value
     (``val_maps_before``, ...): the first command gets the value it ran with, and that resume its flag.
     """
-    from tkheur.training import MONITOR_FIELDS, TrainConfig
+    from tkheur.training import RESUMABLE_FIELDS, TrainConfig
 
     defaults = TrainConfig()
     first = dict(config)
     if sessions and len(sessions) > 1:
         first["steps"] = sessions[0]["to"]
-        for k in MONITOR_FIELDS:
+        for k in RESUMABLE_FIELDS:
             changed = [x for x in sessions[1:] if k + "_before" in x]
             if changed:
                 first[k] = changed[0][k + "_before"]
@@ -92,7 +92,7 @@ def train_command(config: dict, sessions=None) -> str:
     for prev, s in zip(sessions or [], (sessions or [])[1:]):
         more = f" --steps {s['to']}" if s["to"] != prev["to"] else ""
         more += f" --extend-schedule {s['extend']}" if s.get("extend") else ""
-        for k in MONITOR_FIELDS:
+        for k in RESUMABLE_FIELDS:
             more += f" --{k.replace('_', '-')} {s[k]}" if k + "_before" in s else ""
         more += f" --stop-at {s['stopped']}" if s.get("stopped") is not None else ""
         cmds.append(f"python -m train --resume{more} --out {shlex.quote(str(config.get('out')))}")
