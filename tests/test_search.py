@@ -262,3 +262,13 @@ def test_gauss_seidel_refinement_equals_reference_and_reaches_the_cost_to_go(rng
     assert np.abs(jac[reach] - exact[reach]).max() > 1.0  # 12 Jacobi sweeps carry values 12 cells only
     with pytest.raises(ValueError, match="kind"):
         refine_heuristic(h0, free, g, 1, kind="red-black")
+
+
+@pytest.mark.parametrize("mode", ["greedy", 7, True, 2.0])
+def test_run_search_names_a_bad_mode(mode):
+    """run_search takes the MODE_* numbers; a name or another value is a one-line error, not a kernel failure."""
+    from tkheur.planning import run_search
+
+    with pytest.raises(ValueError) as e:
+        run_search(np.ones((4, 4), bool), (0, 0), (3, 3), mode, "octile")
+    assert str(e.value).startswith("mode: expected one of 0 (dijkstra)") and repr(mode) in str(e.value)

@@ -180,6 +180,9 @@ def run_search(free, start, goal, mode, h, *, reopen: bool = True, corner_cuttin
 
 def _search(free, start, goal, mode, h, reopen, corner_cutting, max_expansions, trace, w=1.1):
     """The kernel call behind :func:`run_search`: (SearchResult, g float64 (n,), closed uint8 (n,))."""
+    if isinstance(mode, bool) or not isinstance(mode, (int, np.integer)) or int(mode) not in PLANNERS.values():
+        raise ValueError(f"mode: expected one of {', '.join(f'{v} ({k})' for k, v in PLANNERS.items())}, "
+                         f"got {mode!r} (plan() takes the names)")
     runtime.ensure_init()
     H, W = free.shape
     n = H * W
