@@ -39,6 +39,7 @@ def test_init_starts_the_model_and_the_ema_from_the_checkpoint_eval_weights(tmp_
     assert t.run() == 0
     ck = load_checkpoint(tmp_path / "warm" / "model.pt")
     assert ck["init"]["sha256"] == t.init["sha256"]
+    assert load_checkpoint(tmp_path / "warm" / "best.pt")["init"] == ck["init"]  # best.pt ships: its card needs the chain
     assert f"--init {path}" in train_command(ck["config"], ck["sessions"])
     line = init_line(ck["init"])  # the card's chain: the donor's own command
     assert f"`{path}`" in line and "--steps 2" in line and "--ema 0.9" in line and t.init["sha256"][:12] in line

@@ -9,7 +9,7 @@ from tkheur.checkpoint import save_checkpoint
 from tkheur.io import atomic_write_text
 
 TEMP_PREFIXES = (".model.pt.", ".metrics.csv.", ".best.pt.")
-BEST_KEYS = ("model", "model_config", "step", "config", "metrics", "machine", "sessions", "schedule", "best")
+BEST_KEYS = ("model", "model_config", "step", "config", "metrics", "machine", "sessions", "schedule", "best", "init")
 
 
 def remove_stale_temp_files(out: Path) -> None:
