@@ -65,8 +65,9 @@ def train_command(config: dict, sessions=None) -> str:
 
     With ``sessions`` (a checkpoint's list of ``{"from", "to"}`` steps, one per invocation), a run
     that was resumed reads as its first command followed by its ``--resume`` commands. A resume that
-    changed the monitor records the field (``val_maps``, ``monitor_cap``) and its earlier value
-    (``val_maps_before``, ...): the first command gets the value it ran with, and that resume its flag.
+    changed the monitor or a cadence records the field (``val_maps``, ``monitor_cap``, ``eval_every``,
+    ...) and its earlier value (``val_maps_before``, ...): the first command gets the value it ran
+    with, and that resume its flag.
     """
     from tkheur.training import RESUMABLE_FIELDS, TrainConfig
 
