@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from tkheur import recording, runtime
-from tkheur.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from tkheur.checkpoint import CheckpointError, build_model, load_checkpoint, save_checkpoint
 from tkheur.distributed import World, any_rank, rank_seed, torch_device_for
 from tkheur.ema import EMA
 from tkheur.features import GOAL_SCALE, features, random_offsets
@@ -76,14 +76,15 @@ def warm_start(model: HeuristicNet, path) -> dict:
 
     try:
         ckpt = load_checkpoint(path)
+        donor = build_model(ckpt, path)  # its weights against its own architecture (float16 cast to float32)
     except CheckpointError as e:
         raise CheckpointError(f"--init: {e}") from None
-    theirs = ckpt["model_config"]
-    if theirs != model.cfg.to_dict():
-        diff = sorted(k for k in set(theirs) | set(model.cfg.to_dict()) if theirs.get(k) != model.cfg.to_dict().get(k))
+    theirs, ours = donor.cfg.to_dict(), model.cfg.to_dict()
+    if theirs != ours:
+        diff = sorted(k for k in ours if theirs[k] != ours[k])
         raise CheckpointError(f"--init: {path} has another architecture than this run builds (differs in {', '.join(diff)}; "
                               f"match its --residual and --target-scale)")
-    model.load_state_dict(ckpt["model"])  # copies (and casts float16) into the model's own tensors
+    model.load_state_dict(donor.state_dict())  # copies into the model's own tensors (its channels_last layout stays)
     from tkheur.zoo import train_command
 
     cfg = ckpt["config"]
