@@ -98,6 +98,28 @@ def test_cosine_and_constant_schedules(tmp_path, monkeypatch):
     assert {c.lr_at(s) for s in range(11)} == {0.01}
 
 
+def test_warmup_ramps_the_first_steps_and_the_step_uses_it(tmp_path, monkeypatch):
+    """--warmup N: step t < N trains at (t + 1) / N of the schedule's lr, the cosine unchanged beneath
+    it; the optimiser's lr on the first step is the ramped one; the card describes it; a warmup as
+    long as the run is a one-line --warmup error."""
+    import math
+    from tkheur.trainconfig import check_config
+    from tkheur.zoo import describe_schedule
+    t = _trainer(tmp_path, monkeypatch, lr=0.01, lr_schedule="cosine", steps=10, warmup=4)
+    cos = [0.01 * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * s / 10))) for s in range(11)]
+    expect = [cos[s] * min((s + 1) / 4, 1.0) for s in range(11)]
+    assert [t.lr_at(s) for s in range(11)] == pytest.approx(expect)
+    assert t.lr_at(0) == pytest.approx(0.0025) and t.lr_at(3) == pytest.approx(cos[3])
+    c = _trainer(tmp_path, monkeypatch, lr=0.01, lr_schedule="constant", steps=10, warmup=5)
+    assert [c.lr_at(s) for s in range(7)] == pytest.approx([0.002, 0.004, 0.006, 0.008, 0.01, 0.01, 0.01])
+    c.train_step()
+    assert [g["lr"] for g in c.opt.param_groups] == pytest.approx([0.002] * len(c.opt.param_groups))
+    assert "linear warmup over its first 5 steps" in describe_schedule(c.schedule)
+    assert "warmup" not in _trainer(tmp_path, monkeypatch, steps=10).schedule[0]  # off: the old schedule record
+    with pytest.raises(ValueError, match="^--warmup: must be an integer in"):
+        check_config(TrainConfig(steps=10, warmup=10))
+
+
 def _row(method, solvable, found, expanded, path=100.0):
     return MapRow("forest", f"m{expanded}", method, solvable, found, expanded, expanded, path, 1.0, 0.0, 90.0)
 

@@ -35,6 +35,12 @@ class TrainConfig:
     """Adam beta2."""
     lr_schedule: str = "cosine"
     """constant (the paper) or cosine (decay to 1% of lr over the run)."""
+    warmup: int = 0
+    """Steps of a linear learning-rate warmup at the start of the run (0 = off, the paper): step t
+    below it trains at (t + 1) / warmup of the schedule's lr. Adam's fresh moments move every weight
+    by about lr on the first steps, so a fine-tune (--init) starts at full lr from trained weights
+    only with a kick; the warmup eases it in. The schedule itself is unchanged (the cosine spans the
+    whole run)."""
     seed: int = 0
     """Seed of the map sampling, the targets, the placements and the weights."""
     device: str = "auto"
@@ -181,6 +187,8 @@ def check_config(cfg: TrainConfig) -> None:
             raise ValueError(f"--{name.replace('_', '-')}: must be a positive integer, got {v!r}")
     if not (cfg.lr > 0 and math.isfinite(cfg.lr)):
         raise ValueError(f"--lr: must be a positive number, got {cfg.lr}")
+    if not isinstance(cfg.warmup, int) or not (0 <= cfg.warmup < cfg.steps):
+        raise ValueError(f"--warmup: must be an integer in [0, --steps) (0 = off), got {cfg.warmup!r}")
     if cfg.lr_schedule not in ("constant", "cosine"):
         raise ValueError(f"--lr-schedule: unknown schedule {cfg.lr_schedule!r}; choose constant or cosine")
     if cfg.device not in runtime.DEVICES:
@@ -274,19 +282,22 @@ def torch_device(device: str) -> torch.device:
     return torch.device(device)
 
 
-def schedule_segment(start: int, end: int, kind: str, lr: float) -> dict:
-    """One segment of a run's learning-rate schedule: steps [start, end), constant or cosine from ``lr``."""
-    return {"from": int(start), "to": int(end), "kind": kind, "lr": float(lr)}
+def schedule_segment(start: int, end: int, kind: str, lr: float, warmup: int = 0) -> dict:
+    """One segment of a run's learning-rate schedule: steps [start, end), constant or cosine from
+    ``lr``, its first ``warmup`` steps scaled linearly up to it (the key only when there is one)."""
+    seg = {"from": int(start), "to": int(end), "kind": kind, "lr": float(lr)}
+    return {**seg, "warmup": int(warmup)} if warmup > 0 else seg
 
 
 def lr_at(schedule: List[dict], step: int) -> float:
     """The learning rate of ``step``: from the last segment of ``schedule`` that starts at or before it
     (constant, or a cosine from the segment's lr down to 1% of it over the segment)."""
     seg = next((g for g in reversed(schedule) if g["from"] <= step), schedule[0])
+    ramp = min((max(step - seg["from"], 0) + 1) / seg["warmup"], 1.0) if seg.get("warmup") else 1.0
     if seg["kind"] == "constant":
-        return seg["lr"]
+        return seg["lr"] * ramp
     t = min(max(step - seg["from"], 0) / max(seg["to"] - seg["from"], 1), 1.0)
-    return seg["lr"] * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * t)))
+    return seg["lr"] * ramp * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * t)))
 
 
 def extend_schedule(schedule: List[dict], step: int, steps: int, extend: Optional[str], cfg: "TrainConfig") -> List[dict]:

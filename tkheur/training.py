@@ -111,7 +111,7 @@ class Trainer:
         self.device = torch_device_for(world, cfg.device) if world.distributed else torch_device(cfg.device)
         self.machine = {**runtime.machine_info(), "torch_device": str(self.device)}
         self.sessions = [self._session(0, cfg.steps)]  # one entry per invocation; --resume appends one
-        self.schedule = [schedule_segment(0, cfg.steps, cfg.lr_schedule, cfg.lr)]  # lr segments; see lr_at
+        self.schedule = [schedule_segment(0, cfg.steps, cfg.lr_schedule, cfg.lr, cfg.warmup)]  # lr segments; see lr_at
         self.best: Optional[dict] = None  # {"step", "val_search_cost"} of best.pt
         if cfg.threads:
             torch.set_num_threads(cfg.threads)

@@ -107,7 +107,8 @@ def describe_schedule(schedule) -> str:
     parts = []
     for g in schedule:
         kind = "constant" if g["kind"] == "constant" else "cosine to 1% from"
-        parts.append(f"{kind} {g['lr']:.3g} over steps {g['from']}-{g['to']}")
+        ramp = f" after a linear warmup over its first {g['warmup']} steps" if g.get("warmup") else ""
+        parts.append(f"{kind} {g['lr']:.3g} over steps {g['from']}-{g['to']}{ramp}")
     return "; then ".join(parts)
 
 
