@@ -54,6 +54,8 @@ MUTANTS = (
     Mutant("EMA weights swapped", "tkheur/ema.py", "e.mul_(d).add_(p.detach(), alpha=1 - d)", "e.mul_(1 - d).add_(p.detach(), alpha=d)", LEARN),
     Mutant("cosine schedule without its floor", "tkheur/trainconfig.py", "(0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * t)))",
            "(0.5 * (1 + math.cos(math.pi * t)))", LEARN),
+    Mutant("warmup ramp off by a step", "tkheur/trainconfig.py", '(max(step - seg["from"], 0) + 1) / seg["warmup"]',
+           'max(step - seg["from"], 0) / seg["warmup"]', LEARN),
     Mutant("goal residual dropped", "tkheur/model.py", "y = y + self.cfg.goal_residual * x[:, 2].float()", "y = y + 0 * x[:, 2].float()", LEARN),
     Mutant("BatchNorm fold leaves transposed convs unscaled", "tkheur/model.py", "w = conv.weight.detach().float() * s.view(1, -1, 1, 1)",
            "w = conv.weight.detach().float()", LEARN),
