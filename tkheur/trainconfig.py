@@ -37,10 +37,9 @@ class TrainConfig:
     """constant (the paper) or cosine (decay to 1% of lr over the run)."""
     warmup: int = 0
     """Steps of a linear learning-rate warmup at the start of the run (0 = off, the paper): step t
-    below it trains at (t + 1) / warmup of the schedule's lr. Adam's fresh moments move every weight
-    by about lr on the first steps, so a fine-tune (--init) starts at full lr from trained weights
-    only with a kick; the warmup eases it in. The schedule itself is unchanged (the cosine spans the
-    whole run)."""
+    below it trains at (t + 1) / warmup of the schedule's lr, which spares a fine-tune (--init) the
+    full-size first updates of Adam's fresh moments. The schedule itself is unchanged (the cosine
+    spans the whole run)."""
     seed: int = 0
     """Seed of the map sampling, the targets, the placements and the weights."""
     device: str = "auto"
