@@ -10,6 +10,7 @@ casts them into the float32 model. An *eval-only* checkpoint (a run's ``best.pt`
 ``eval_only`` set and no optimizer or rng state either; it ships (``python -m train.ship``) and
 evaluates, but does not resume.
 """
+import hashlib
 import io
 import warnings
 from pathlib import Path
@@ -38,7 +39,20 @@ def save_checkpoint(path, ckpt: dict) -> None:
 
 def load_checkpoint(path) -> dict:
     """Load and check a checkpoint; raise CheckpointError with a one-line reason otherwise."""
-    p = Path(path)
+    return _load(Path(path), None)
+
+
+def load_checkpoint_digest(path):
+    """:func:`load_checkpoint`, plus the sha256 hex digest of the very bytes it loaded (the file is
+    read once, so a checkpoint replaced meanwhile cannot pair one version's weights with another's
+    digest): ``(ckpt, sha256)``."""
+    digest = []
+    return _load(Path(path), digest), digest[0]
+
+
+def _load(p: Path, digest) -> dict:
+    """The checks and the load of :func:`load_checkpoint`; with a ``digest`` list, the file's bytes
+    are read once and their sha256 is appended to it."""
     if not p.exists():
         raise CheckpointError(f"{p}: no such checkpoint")
     if p.is_dir():
@@ -48,7 +62,12 @@ def load_checkpoint(path) -> dict:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # torch warns about foreign pickle protocols; we report our own error
-            ckpt = torch.load(p, map_location="cpu", weights_only=True)
+            source = p
+            if digest is not None:
+                data = p.read_bytes()
+                digest.append(hashlib.sha256(data).hexdigest())
+                source = io.BytesIO(data)
+            ckpt = torch.load(source, map_location="cpu", weights_only=True)
     except Exception as e:  # torch raises many types for torn or foreign files
         msg = str(e).splitlines()[0][:160] if str(e) else type(e).__name__
         raise CheckpointError(f"{p}: not a readable checkpoint ({msg})") from None

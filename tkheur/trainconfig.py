@@ -292,10 +292,11 @@ def lr_at(schedule: List[dict], step: int) -> float:
     """The learning rate of ``step``: from the last segment of ``schedule`` that starts at or before it
     (constant, or a cosine from the segment's lr down to 1% of it over the segment)."""
     seg = next((g for g in reversed(schedule) if g["from"] <= step), schedule[0])
-    ramp = min((max(step - seg["from"], 0) + 1) / seg["warmup"], 1.0) if seg.get("warmup") else 1.0
+    k = max(step - seg["from"], 0)  # steps into the segment
+    ramp = min((k + 1) / seg["warmup"], 1.0) if seg.get("warmup") else 1.0
     if seg["kind"] == "constant":
         return seg["lr"] * ramp
-    t = min(max(step - seg["from"], 0) / max(seg["to"] - seg["from"], 1), 1.0)
+    t = min(k / max(seg["to"] - seg["from"], 1), 1.0)
     return seg["lr"] * ramp * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * t)))
 
 

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from tkheur import recording, runtime
-from tkheur.checkpoint import CheckpointError, build_model, load_checkpoint, save_checkpoint
+from tkheur.checkpoint import CheckpointError, build_model, load_checkpoint_digest, save_checkpoint
 from tkheur.distributed import World, any_rank, rank_seed, torch_device_for
 from tkheur.ema import EMA
 from tkheur.features import GOAL_SCALE, features, random_offsets
@@ -72,10 +72,8 @@ def warm_start(model: HeuristicNet, path) -> dict:
     model) into ``model`` (``--init``); return where they came from: path, sha256, step, env, target
     and the command that trained them (the model card's chain).
     CheckpointError (one line) for a missing or unreadable file or another architecture."""
-    import hashlib
-
     try:
-        ckpt = load_checkpoint(path)
+        ckpt, sha256 = load_checkpoint_digest(path)
         donor = build_model(ckpt, path)  # its weights against its own architecture (float16 cast to float32)
     except CheckpointError as e:
         raise CheckpointError(f"--init: {e}") from None
@@ -88,7 +86,7 @@ def warm_start(model: HeuristicNet, path) -> dict:
     from tkheur.zoo import train_command
 
     cfg = ckpt["config"]
-    return {"path": str(path), "sha256": hashlib.sha256(Path(path).read_bytes()).hexdigest(), "step": int(ckpt["step"]),
+    return {"path": str(path), "sha256": sha256, "step": int(ckpt["step"]),
             "env": cfg.get("env"), "target": cfg.get("target"), "command": train_command(cfg, ckpt.get("sessions"))}
 
 
