@@ -5,8 +5,8 @@
 """
 import sys
 
-from tkheur.cli import run_cli
-from tkheur.evalcli import main
+from eval.cli import run_cli
+from eval.main import main
 
 if __name__ == "__main__":
     sys.exit(run_cli(main, "eval"))

@@ -13,7 +13,7 @@ of columns row by row, so every access is contiguous.
 
 ``features_kernels`` fuses the CNN's three input channels into the row pass: one launch writes the
 obstacle map, the scaled and clipped obstacle distance and the scaled goal distance
-(``tkheur.features`` documents the channels).
+(``tkheur.learning.features`` documents the channels).
 """
 import functools
 

@@ -14,8 +14,8 @@ import sys
 import torch
 
 import tkheur
-from tkheur import distributed
-from tkheur.training import TrainConfig, Trainer
+from tkheur.learning import distributed
+from tkheur.learning.training import TrainConfig, Trainer
 
 
 def main():

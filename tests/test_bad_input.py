@@ -10,10 +10,10 @@ import torch
 from PIL import Image
 
 import tkheur
-from tkheur.checkpoint import CheckpointError, FORMAT_VERSION, load_checkpoint, save_checkpoint
-from tkheur.learned import LearnedHeuristic
-from tkheur.maps import MapError
-from tkheur.training import TrainConfig, Trainer
+from tkheur.learning.checkpoint import CheckpointError, FORMAT_VERSION, load_checkpoint, save_checkpoint
+from tkheur.learning.heuristic import LearnedHeuristic
+from tkheur.grid.maps import MapError
+from tkheur.learning.training import TrainConfig, Trainer
 
 
 @pytest.fixture(scope="module")
@@ -121,8 +121,8 @@ def test_other_sizes_work_everywhere(tmp_path, ckpt_path):
     rows = {r["method"]: r for r in res["results"]}
     assert rows["dijkstra"]["n_maps"] == 2
     assert rows["learned-greedy"]["cnn_ms_median"] > 0
-    from tkheur import reference as ref
-    from tkheur.maps import load_map
+    from tkheur.grid import reference as ref
+    from tkheur.grid.maps import load_map
 
     for i in range(2):  # A* and Dijkstra are optimal on each non-square map; every method's path is a path
         free = load_map(root / "forest" / "validation" / f"{i}.png")

@@ -7,7 +7,7 @@ import sys
 import pytest
 import torch
 
-from tkheur.model import HeuristicNet
+from tkheur.learning.model import HeuristicNet
 
 
 def _untrained():
@@ -17,8 +17,8 @@ def _untrained():
 
 
 def test_crossover_rows_time_every_planner_and_the_exact_ones_are_optimal():
-    from tkheur import crossover as xo
-    from tkheur.learned import LearnedHeuristic
+    from tkheur.evaluation.protocol import crossover as xo
+    from tkheur.learning.heuristic import LearnedHeuristic
 
     h = LearnedHeuristic(_untrained(), backend="eager")
     rows = xo.measure([24, 40], "forest", h, maps=2, td_sweeps=200, say=lambda *_: None)
@@ -37,7 +37,7 @@ def test_crossover_rows_time_every_planner_and_the_exact_ones_are_optimal():
 
 
 def test_crossing_is_the_first_size_where_one_planner_is_faster():
-    from tkheur.crossover import CrossoverRow, crossing
+    from tkheur.evaluation.crossover import CrossoverRow, crossing
 
     rows = [CrossoverRow(n, p, 1, t, {}, math.nan, 1.0) for n, p, t in
             ((100, "a", 5.0), (100, "b", 1.0), (200, "a", 3.0), (200, "b", 3.0), (400, "a", 2.0), (400, "b", 9.0))]
@@ -48,7 +48,7 @@ def test_crossing_is_the_first_size_where_one_planner_is_faster():
 
 def test_bench_sizes_cli_writes_the_table_and_the_plot(tmp_path):
     ck = tmp_path / "m.pt"
-    from tkheur.checkpoint import save_checkpoint
+    from tkheur.learning.checkpoint import save_checkpoint
 
     save_checkpoint(ck, {**_untrained(), "optimizer": {}, "rng": {}})
     env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
@@ -74,8 +74,8 @@ def test_scale_benchmark_runs_every_stage_and_its_figures_agree(tmp_path):
 
     import numpy as np
 
-    from tkheur import reference as ref
-    from tkheur.generators import generate_map
+    from tkheur.grid import reference as ref
+    from tkheur.grid.generators import generate_map
 
     env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
     p = subprocess.run([sys.executable, "-m", "eval.scale", "--size", "48"], cwd=tmp_path, env=env, capture_output=True,
@@ -97,7 +97,7 @@ def test_scale_benchmark_runs_every_stage_and_its_figures_agree(tmp_path):
 def test_bench_backends_cli_times_every_available_backend(tmp_path):
     """``python -m eval.bench --backends`` on generated maps: a line per backend (or why it was
     skipped), eager's own ratio 1.00x and +0.00%, the auto choice and the batched throughput."""
-    from tkheur.learned import BACKENDS
+    from tkheur.learning.heuristic import BACKENDS
 
     env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
     p = subprocess.run([sys.executable, "-m", "eval.bench", "--backends", "--maps", "2", "--repeats", "1"], cwd=tmp_path, env=env,

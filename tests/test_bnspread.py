@@ -7,10 +7,10 @@ import numpy as np
 import torch
 
 from tests.test_learning import TINY, _tiny_cfg, run_module
-from tkheur.ema import recompute_bn
-from tkheur.model import HeuristicNet, ModelConfig
-from tkheur.trainingdata import TrainingData
-from tkheur.validation import ValSet
+from tkheur.learning.ema import recompute_bn
+from tkheur.learning.model import HeuristicNet, ModelConfig
+from tkheur.learning.data import TrainingData
+from tkheur.learning.monitor import ValSet
 
 
 def test_recompute_bn_matches_torch_update_bn():

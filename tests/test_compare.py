@@ -4,8 +4,8 @@ import statistics
 
 import pytest
 
-from tkheur.cli import UsageError
-from tkheur.comparecli import main
+from eval.cli import UsageError
+from train.compare import main
 
 
 def write_run(folder, rows):

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from tkheur.checkpoint import load_checkpoint
+from tkheur.learning.checkpoint import load_checkpoint
 
 ARGS = ["--env", "forest", "--batch-size", "2", "--val-maps", "2", "--eval-every", "50", "--generated-maps", "6",
         "--device", "cpu", "--threads", "1", "--log-every", "1"]

@@ -18,9 +18,9 @@ pytestmark = [pytest.mark.cuda, pytest.mark.skipif(not torch.cuda.is_available()
 
 def test_cnn_on_cuda_equals_the_cpu():
     """The learned heuristic on the GPU, float32 eager, within float32 rounding of the CPU's."""
-    from tkheur.generators import generate_maps
-    from tkheur.learned import LearnedHeuristic
-    from tkheur.model import HeuristicNet
+    from tkheur.grid.generators import generate_maps
+    from tkheur.learning.heuristic import LearnedHeuristic
+    from tkheur.learning.model import HeuristicNet
 
     torch.manual_seed(0)
     net = HeuristicNet()
@@ -36,8 +36,8 @@ CHILD = r"""
 import json, sys
 import numpy as np
 import tkheur
-from tkheur import reference as ref
-from tkheur.generators import generate_maps
+from tkheur.grid import reference as ref
+from tkheur.grid.generators import generate_maps
 assert tkheur.init("cuda") == "cuda"
 free = generate_maps("forest", 1, seed=1, size=96)[0]
 g = (95, 95)

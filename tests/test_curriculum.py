@@ -4,11 +4,11 @@ import math
 import numpy as np
 import pytest
 
-from tkheur.generators import generate_maps
-from tkheur.reference import cost_to_go as reference_cost_to_go
-from tkheur.targets import make_targets
-from tkheur.trainconfig import TrainConfig, check_config
-from tkheur.training import Trainer
+from tkheur.grid.generators import generate_maps
+from tkheur.grid.reference import cost_to_go as reference_cost_to_go
+from tkheur.learning.targets import make_targets
+from tkheur.learning.config import TrainConfig, check_config
+from tkheur.learning.training import Trainer
 
 from tests.test_learning import _tiny_cfg, run_module, TINY
 

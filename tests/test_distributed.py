@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from tkheur.checkpoint import load_checkpoint
-from tkheur.distributed import World, rank_seed
-from tkheur.training import TrainConfig, Trainer
+from tkheur.learning.checkpoint import load_checkpoint
+from tkheur.learning.distributed import World, rank_seed
+from tkheur.learning.training import TrainConfig, Trainer
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from tkheur.evaluation import METHODS
+from tkheur.evaluation.protocol import METHODS
 
 CLASSICAL = [m for m in METHODS if not METHODS[m].heuristic.startswith("learned")]
 
@@ -52,9 +52,9 @@ def test_eval_real_validation(tmp_path, data_dir):
         "alternating_gaps", "bugtrap_forest", "forest", "gaps_and_forest", "mazes", "multiple_bugtraps", "shifting_gaps", "single_bugtrap"
     }
     assert res["maps"][0]["map"] == "800.png"
-    from tkheur import reference as ref
-    from tkheur.evaluation import default_query
-    from tkheur.maps import load_map
+    from tkheur.grid import reference as ref
+    from tkheur.evaluation.protocol import default_query
+    from tkheur.grid.maps import load_map
 
     for r in res["maps"]:  # every figure against the BD optimum of the real map (the mazes query mirrored)
         if r["method"] != "euclid-astar":
@@ -114,7 +114,7 @@ def _tiny_dataset(root, env="forest", n=3):
     """A dataset folder of ``n`` generated maps in the dataset's layout (<env>/<split>/<i>.png)."""
     from PIL import Image
 
-    from tkheur.generators import generate_maps
+    from tkheur.grid.generators import generate_maps
 
     for split in ("train", "validation"):
         d = root / env / split
@@ -189,10 +189,10 @@ def test_euclid_td_greedy_with_enough_sweeps_is_optimal_greedy(tmp_path):
 def test_eval_figures_equal_the_plain_python_references(tmp_path, corner_cutting):
     """End to end: eval's optimal-greedy path quality is the BD optimum, and every search cost equals
     the plain-Python planner's (heapq Algorithm 1) on the same generated maps, under either edge rule."""
-    from tkheur import reference as ref
-    from tkheur.evaluation import default_query
-    from tkheur.generators import generate_maps
-    from tkheur.planning import euclid_heuristic, octile_heuristic
+    from tkheur.grid import reference as ref
+    from tkheur.evaluation.protocol import default_query
+    from tkheur.grid.generators import generate_maps
+    from tkheur.grid.planning import euclid_heuristic, octile_heuristic
 
     out = tmp_path / "r.json"
     args = ["--envs", "forest,mazes", "--limit", "2", "--methods", "optimal-greedy,euclid-greedy,octile-astar", "--out", str(out)]

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from tkheur.evaluation import MapRow, summarize
-from tkheur.targets import Batch
-from tkheur.training import TrainConfig, Trainer
+from tkheur.evaluation.protocol import MapRow, summarize
+from tkheur.learning.targets import Batch
+from tkheur.learning.training import TrainConfig, Trainer
 
 
 def _trainer(tmp_path, monkeypatch, **kw):
@@ -103,8 +103,8 @@ def test_warmup_ramps_the_first_steps_and_the_step_uses_it(tmp_path, monkeypatch
     it; the optimiser's lr on the first step is the ramped one; the card describes it; a warmup as
     long as the run is a one-line --warmup error."""
     import math
-    from tkheur.trainconfig import check_config
-    from tkheur.zoo import describe_schedule
+    from tkheur.learning.config import check_config
+    from tkheur.zoo.registry import describe_schedule
     t = _trainer(tmp_path, monkeypatch, lr=0.01, lr_schedule="cosine", steps=10, warmup=4)
     cos = [0.01 * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * s / 10))) for s in range(11)]
     expect = [cos[s] * min((s + 1) / 4, 1.0) for s in range(11)]
@@ -135,7 +135,7 @@ def test_summarize_counts_failures_and_leaves_them_out_of_the_means():
 def test_feature_channels_on_a_hand_made_map():
     """Each channel's scale as the README's feature table states it: obstacles 1, obstacle distance in
     cells / 32 clipped at 1, goal distance in cells / 100, on a map whose distances are known by hand."""
-    from tkheur.features import features
+    from tkheur.learning.features import features
 
     free = np.ones((1, 40, 40), bool)
     free[0, :, 0] = False  # a wall along column 0
@@ -150,8 +150,8 @@ def test_feature_channels_on_a_hand_made_map():
 
 def test_the_query_of_each_environment():
     """The protocol's start and goal: (0, 0) -> (H-1, W-1); mazes use (H-1, 0) -> (0, W-1)."""
-    from tkheur.evaluation import default_query
-    from tkheur.maps import ENVS
+    from tkheur.evaluation.protocol import default_query
+    from tkheur.grid.maps import ENVS
 
     for env in ENVS:
         want = ((200, 0), (0, 200)) if env == "mazes" else ((0, 0), (200, 200))

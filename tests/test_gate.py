@@ -14,10 +14,10 @@ import json
 import numpy as np
 import pytest
 
-from tkheur import zoo
-from tkheur.evaluation import METHODS, evaluate_maps, summarize
-from tkheur.learned import LearnedHeuristic
-from tkheur.maps import ENVS, dataset_files, load_map
+from tkheur.zoo import registry as zoo
+from tkheur.evaluation.protocol import METHODS, evaluate_maps, summarize
+from tkheur.learning.heuristic import LearnedHeuristic
+from tkheur.grid.maps import ENVS, dataset_files, load_map
 
 ROOT = zoo.models_dir()
 
@@ -85,7 +85,7 @@ ALTERNATING_GAPS_BAR = 1.5  # not in the paper; the bar issue 10 set for it
 
 def paper_ratio(env: str) -> float:
     """The paper's Table 2 ratio of Learned (Sparse) search cost to optimal-greedy's for ``env``."""
-    from tkheur.tables import paper_tables
+    from tkheur.evaluation.tables import paper_tables
 
     t = paper_tables()
     if (env, "learned_sparse_greedy") not in t:

@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from tkheur.generators import corner_connected, generate_maps
-from tkheur.maps import ENVS, load_dataset
+from tkheur.grid.generators import corner_connected, generate_maps
+from tkheur.grid.maps import ENVS, load_dataset
 
 
 @pytest.mark.parametrize("env", ENVS)

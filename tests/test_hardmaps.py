@@ -3,15 +3,15 @@ import numpy as np
 import pytest
 import torch
 
-from tkheur.checkpoint import load_checkpoint
-from tkheur.evaluation import default_query
-from tkheur.features import canvas_shape, center_offset
-from tkheur.hardmaps import HardMaps, draw_indices, hard_indices
-from tkheur.planning import MODE_GREEDY, run_search
-from tkheur.reference import cost_to_go as reference_cost_to_go
-from tkheur.targets import make_targets
-from tkheur.trainconfig import TrainConfig, check_config
-from tkheur.training import Trainer
+from tkheur.learning.checkpoint import load_checkpoint
+from tkheur.evaluation.protocol import default_query
+from tkheur.learning.features import canvas_shape, center_offset
+from tkheur.learning.hardmaps import HardMaps, draw_indices, hard_indices
+from tkheur.grid.planning import MODE_GREEDY, run_search
+from tkheur.grid.reference import cost_to_go as reference_cost_to_go
+from tkheur.learning.targets import make_targets
+from tkheur.learning.config import TrainConfig, check_config
+from tkheur.learning.training import Trainer
 
 from tests.test_learning import _tiny_cfg, run_module, TINY
 
@@ -44,7 +44,7 @@ def test_draw_without_a_pool_is_the_uniform_stream_and_with_one_takes_its_share(
 def test_scores_are_search_cost_ratios_to_optimal_greedy(tmp_path, monkeypatch):
     """A model whose output is the exact BD field scores 1.0 on every map; a constant one scores what
     greedy search with a flat heuristic expands over what it expands with the exact field."""
-    from tkheur.generators import generate_maps
+    from tkheur.grid.generators import generate_maps
 
     cfg = _tiny_cfg(tmp_path, env="single_bugtrap", target_scale=1.0)
     maps = generate_maps("single_bugtrap", 5, seed=4)
@@ -152,9 +152,9 @@ def test_hard_maps_resume_matches_an_unbroken_run(tmp_path, monkeypatch):
 def test_visited_cells_are_the_cells_an_independent_search_closes():
     """--hard-starts keeps the cells each hard map's search closed: against the greedy search written
     out in tests/test_reexpansions.py, on trap maps where the Euclidean heuristic re-expands."""
-    from tkheur.generators import generate_maps
-    from tkheur.hardmaps import visited_cells
-    from tkheur.planning import euclid_heuristic
+    from tkheur.grid.generators import generate_maps
+    from tkheur.learning.hardmaps import visited_cells
+    from tkheur.grid.planning import euclid_heuristic
 
     from tests.test_reexpansions import greedy_closings
 
@@ -279,8 +279,8 @@ def test_bd_visit_weight_weighs_the_cells_the_learned_search_closed(tmp_path, mo
 def test_sparse_paths_start_in_the_start_mask():
     """One start cell allowed: every one of the paths starts there, so the labels are that one
     path, and the label at the start is its exact cost-to-go."""
-    from tkheur.generators import generate_maps
-    from tkheur.targets import sparse_targets
+    from tkheur.grid.generators import generate_maps
+    from tkheur.learning.targets import sparse_targets
 
     m = generate_maps("forest", 1, seed=2)[0]
     free = np.argwhere(m)

@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 
 import tkheur
-from tkheur import reference as ref
-from tkheur.fields import cost_to_go_batch, cost_to_go_jacobi
-from tkheur.generators import generate_maps
+from tkheur.grid import reference as ref
+from tkheur.grid.fields import cost_to_go_batch, cost_to_go_jacobi
+from tkheur.grid.generators import generate_maps
 from tests.conftest import random_map
 
 

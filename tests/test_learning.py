@@ -9,13 +9,13 @@ import pytest
 import torch
 
 import tkheur
-from tkheur import reference as ref
-from tkheur.checkpoint import load_checkpoint
-from tkheur.features import DIST_SCALE, GOAL_SCALE, canvas_shape, center_offset, centred_features, crop, features, random_offsets
-from tkheur.generators import generate_maps
-from tkheur.model import HeuristicNet, ModelConfig, TapSumHead, count_parameters, inference_form
-from tkheur.targets import bd_targets, path_cost_to_go, sparse_targets, td_targets
-from tkheur.training import TrainConfig, Trainer
+from tkheur.grid import reference as ref
+from tkheur.learning.checkpoint import load_checkpoint
+from tkheur.learning.features import DIST_SCALE, GOAL_SCALE, canvas_shape, center_offset, centred_features, crop, features, random_offsets
+from tkheur.grid.generators import generate_maps
+from tkheur.learning.model import HeuristicNet, ModelConfig, TapSumHead, count_parameters, inference_form
+from tkheur.learning.targets import bd_targets, path_cost_to_go, sparse_targets, td_targets
+from tkheur.learning.training import TrainConfig, Trainer
 
 
 def test_model_output_shape_and_parameter_count():
@@ -142,7 +142,7 @@ def test_denser_sparse_targets_are_exact_cost_to_go(rng, labels, paths):
 
 
 def test_closed_cost_to_go_is_exact_on_the_closed_set(rng):
-    from tkheur.planning import closed_cost_to_go
+    from tkheur.grid.planning import closed_cost_to_go
 
     for density in (0.1, 0.3):
         free = rng.random((60, 70)) >= density
@@ -262,7 +262,7 @@ def test_resume_continues_and_matches_uninterrupted(tmp_path, monkeypatch):
     b = load_checkpoint(tmp_path / "part" / "model.pt")
     assert b["step"] == 4
     assert b["sessions"] == [{"from": 0, "to": 4}, {"from": 2, "to": 4}]  # the model card reads the resume from it
-    from tkheur.zoo import train_command
+    from tkheur.zoo.registry import train_command
 
     assert train_command(b["config"], b["sessions"]).endswith(f"&& python -m train --resume --out {tmp_path / 'part'}")
     for k in a["model"]:
@@ -353,7 +353,7 @@ def test_resume_keeps_the_planned_schedule_and_extending_is_explicit(tmp_path, m
     restart = Trainer(longer, say=say)
     restart.restore(ck, extend="restart")
     assert _lrs(restart, range(8)) == pytest.approx([cosine(s, 0, 4, 0.01) for s in range(2)] + [cosine(s, 2, 8, 0.01) for s in range(2, 8)])
-    from tkheur.zoo import describe_schedule, train_command
+    from tkheur.zoo.registry import describe_schedule, train_command
 
     assert "--resume --steps 8 --extend-schedule hold" in train_command(hold.cfg.__dict__, hold.sessions)
     assert describe_schedule(hold.schedule) == "cosine to 1% from 0.01 over steps 0-4; then constant 0.0001 over steps 4-8"
@@ -381,7 +381,7 @@ def test_anneal_ends_a_long_schedule_early_from_the_current_lr(tmp_path, monkeyp
     assert short.sessions[-1] == {"from": 3, "to": 7, "extend": "anneal"}
     with pytest.raises(ValueError, match="--steps"):
         Trainer(TrainConfig(**{**cfg.__dict__, "steps": 3}), say=say).restore(ck, extend="anneal")
-    from tkheur.zoo import train_command
+    from tkheur.zoo.registry import train_command
 
     assert "--resume --steps 7 --extend-schedule anneal" in train_command(short.cfg.__dict__, short.sessions)
 
@@ -399,7 +399,7 @@ def test_resume_past_the_schedule_without_a_choice_is_a_one_line_error(tmp_path)
 
 def test_symmetries_carry_cost_to_go_with_the_map(rng):
     """Each of the 8 grid symmetries maps the cost-to-go of a map to that of the turned map."""
-    from tkheur.targets import symmetry
+    from tkheur.learning.targets import symmetry
 
     free = rng.random((23, 23)) > 0.3
     free[3, 4] = True
@@ -510,7 +510,7 @@ def test_freezing_changes_no_bit_of_the_compiled_inference_form(bf16):
     bfloat16's (the fused LeakyReLU runs before the bfloat16 rounding of the convolution's output, not
     after), and both must be the eval-mode network to those roundings. Freezing that folds BatchNorm in
     bfloat16 itself was off by 57-108 cells on shipped models: hundreds of times these bounds."""
-    from tkheur.learned import compiled_forward
+    from tkheur.learning.heuristic import compiled_forward
 
     m = _model_with_batchnorm_far_from_identity()
     x = torch.rand(1, 3, 64, 64).contiguous(memory_format=torch.channels_last)
@@ -531,7 +531,7 @@ def test_aot_forward_runs_the_compiled_graph_per_input_shape(bf16):
     for every input shape it must give compiled_forward's heuristic and the eval-mode network's, to
     float32 rounding, or under bfloat16 to bfloat16's; a second shape gets its own package, and an
     input in the plain (not channels_last) layout gives the same values."""
-    from tkheur.learned import aot_forward, compiled_forward
+    from tkheur.learning.heuristic import aot_forward, compiled_forward
 
     m = _model_with_batchnorm_far_from_identity()
     dev = torch.device("cpu")
@@ -552,7 +552,7 @@ def test_cnn_backends_agree_with_eager(tmp_path, monkeypatch):
     """compile and onnx match eager to float32 rounding; bf16 backends to bfloat16's (8 bits of
     mantissa: about 0.4% of a value, and a heuristic here is at most a few hundred cells); onnx-int8
     to a few percent of the heuristic's range on average (256 levels per activation)."""
-    from tkheur.learned import BACKENDS, LearnedHeuristic
+    from tkheur.learning.heuristic import BACKENDS, LearnedHeuristic
 
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
     t = Trainer(_tiny_cfg(tmp_path, steps=2), say=lambda *_: None)
@@ -605,7 +605,7 @@ def test_compiled_training_step_matches_eager(tmp_path, monkeypatch):
 
 
 def test_warm_up_runs_once_per_input_shape_before_any_timing(tmp_path, monkeypatch):
-    from tkheur.learned import LearnedHeuristic
+    from tkheur.learning.heuristic import LearnedHeuristic
 
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
     t = Trainer(_tiny_cfg(tmp_path, steps=2), say=lambda *_: None)
@@ -623,7 +623,7 @@ def test_warm_up_runs_once_per_input_shape_before_any_timing(tmp_path, monkeypat
 
 
 def test_stop_at_ends_a_sitting_and_the_resumed_run_equals_an_unbroken_one(tmp_path):
-    from tkheur.zoo import train_command
+    from tkheur.zoo.registry import train_command
 
     a, b = tmp_path / "a", tmp_path / "b"
     args = ["--env", "forest", *TINY[:1], "5", *TINY[2:], "--ckpt-every", "1"]
@@ -648,8 +648,8 @@ def test_best_checkpoint_holds_the_lowest_validation_search_cost(tmp_path, monke
     weights give that figure again (validated independently here); it ships but does not resume."""
     import csv
 
-    from tkheur.learned import LearnedHeuristic
-    from tkheur.planning import MODE_GREEDY, run_search
+    from tkheur.learning.heuristic import LearnedHeuristic
+    from tkheur.grid.planning import MODE_GREEDY, run_search
 
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
     cfg = _tiny_cfg(tmp_path, steps=6, eval_every=1, ckpt_every=3, lr=0.01, val_maps=3)
@@ -687,7 +687,7 @@ def _resume_with_a_new_monitor(tmp_path, *flags):
 def test_a_resume_with_a_larger_monitoring_set_is_in_the_card_command(tmp_path):
     """--val-maps on --resume: the new set validates from there on, best.pt restarts on it, and the
     command chain gives each sitting the set it ran with."""
-    from tkheur.zoo import train_command
+    from tkheur.zoo.registry import train_command
 
     _, _, ck = _resume_with_a_new_monitor(tmp_path, "--val-maps", "3")
     assert ck["config"]["val_maps"] == 3 and ck["sessions"][1]["val_maps"] == 3 and ck["sessions"][1]["val_maps_before"] == 2
@@ -700,7 +700,7 @@ def test_a_resume_with_a_larger_monitoring_set_is_in_the_card_command(tmp_path):
 def test_a_resume_that_lifts_the_monitoring_cap_is_in_the_card_command(tmp_path):
     """--monitor-cap on --resume: a new monitor, so best.pt restarts on it, and the command chain
     gives the first sitting the default cap (no flag) and the resume its --monitor-cap."""
-    from tkheur.zoo import train_command
+    from tkheur.zoo.registry import train_command
 
     out, before, ck = _resume_with_a_new_monitor(tmp_path, "--monitor-cap", "0")
     assert before["config"]["monitor_cap"] == 200_000 and before["best"]["step"] <= 2
@@ -718,7 +718,7 @@ def test_a_resume_with_a_denser_validation_keeps_the_stream_and_the_best(tmp_pat
     validation follows the new cadence, best.pt keeps its figures, and the command chain has it."""
     import csv
 
-    from tkheur.zoo import train_command
+    from tkheur.zoo.registry import train_command
 
     out, before, ck = _resume_with_a_new_monitor(tmp_path, "--eval-every", "1")
     full = tmp_path / "full"
@@ -737,7 +737,7 @@ def test_a_resume_with_a_denser_validation_keeps_the_stream_and_the_best(tmp_pat
 
 def test_neighbour_loss_against_a_loop(rng):
     """--grad-loss's term: every 8-neighbour pair with both cells labelled, once, by a plain loop."""
-    from tkheur.training import neighbour_loss
+    from tkheur.learning.training import neighbour_loss
 
     B, H, W = 2, 7, 9
     pred, tgt = rng.random((B, H, W)), rng.random((B, H, W))
@@ -763,8 +763,8 @@ def test_monitoring_counts_the_searches_it_stopped_at_the_cap(tmp_path, monkeypa
     uncapped cost all are counted, with one above none is, and with 0 (no cap) none is either."""
     from dataclasses import replace
 
-    import tkheur.validation as validation
-    from tkheur.planning import MODE_GREEDY, run_search
+    import tkheur.learning.monitor as validation
+    from tkheur.grid.planning import MODE_GREEDY, run_search
 
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
     t = Trainer(_tiny_cfg(tmp_path, val_maps=3), say=lambda *_: None)
@@ -791,7 +791,7 @@ def test_monitoring_counts_the_searches_it_stopped_at_the_cap(tmp_path, monkeypa
 def test_metrics_csv_keeps_columns_a_resumed_run_adds(tmp_path):
     """A run resumed by newer code may log a column its first rows lack: the CSV carries every
     column, older rows leave it empty, and reading back restores each row as it was."""
-    from tkheur.runstate import read_metrics, write_metrics
+    from tkheur.learning.runstate import read_metrics, write_metrics
 
     rows = [{"step": 100, "loss": 0.5}, {"step": 200, "loss": 0.25, "val_capped": 3.0}]
     write_metrics(tmp_path / "metrics.csv", rows)
@@ -804,7 +804,7 @@ def test_metrics_csv_keeps_columns_a_resumed_run_adds(tmp_path):
 def test_cell_losses_against_their_formulas(rng):
     """mse, l1 and huber per cell against numpy written from the definitions, on errors either side
     of the huber threshold; huber is continuous at it, and a training step runs with each."""
-    from tkheur.training import cell_loss
+    from tkheur.learning.training import cell_loss
 
     d = rng.normal(0, 0.05, size=(4, 9, 9))
     delta = 0.03

@@ -4,7 +4,7 @@ import pytest
 from PIL import Image
 
 import tkheur
-from tkheur.maps import MapError, dataset_files, read_movingai_map, read_movingai_scen
+from tkheur.grid.maps import MapError, dataset_files, read_movingai_map, read_movingai_scen
 
 
 def _save(path, arr, mode):

@@ -9,9 +9,9 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 import tkheur
-from tkheur import reference as ref
-from tkheur.planning import PLANNERS as PLANNERS_BY_NAME
-from tkheur.planning import heuristic_map, run_search
+from tkheur.grid import reference as ref
+from tkheur.grid.planning import PLANNERS as PLANNERS_BY_NAME
+from tkheur.grid.planning import heuristic_map, run_search
 
 PLANNERS = [("astar", "euclid"), ("astar", "octile"), ("dijkstra", "zero"), ("greedy", "euclid"), ("greedy", "optimal"), ("greedy", "octile")]
 

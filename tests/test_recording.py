@@ -145,8 +145,8 @@ def test_eval_models_per_target(tmp_path, tiny_model):
 def test_every_method_has_its_own_colour():
     """One colour per method everywhere (paths, expanded cells, animation, curves); learned-greedy and
     learned-sparse-greedy are one model and share one."""
-    from tkheur.evaluation import METHODS
-    from tkheur.recording import method_color
+    from tkheur.evaluation.protocol import METHODS
+    from tkheur.core.recording import method_color
 
     colours = {m: method_color(m) for m in METHODS if m != "learned-sparse-greedy"}
     assert len(set(colours.values())) == len(colours), colours
@@ -158,8 +158,8 @@ def test_fig4_draws_the_maps_evaluation_ran():
     """The report's best and worst maps are the outcomes eval produced, ratio learned / euclid."""
     from types import SimpleNamespace as NS
 
-    from tkheur.evaluation import MapOutcome
-    from tkheur.report import ExtremeMaps
+    from tkheur.evaluation.protocol import MapOutcome
+    from tkheur.evaluation.report import ExtremeMaps
 
     ex = ExtremeMaps()
     free = np.ones((4, 4), bool)
@@ -175,7 +175,7 @@ def test_viewer_check_takes_a_screenshot(tmp_path, tiny_model):
     """The repeatable viewer check, where Chromium and the websocket client are installed."""
     import shutil
 
-    from tkheur.viewercli import BROWSERS
+    from eval.viewer_check import BROWSERS
 
     pytest.importorskip("websocket")
     if not any(shutil.which(b) for b in BROWSERS):
@@ -194,7 +194,7 @@ def test_viewer_check_bad_input(tmp_path):
 def test_recording_setup_leaves_the_parsed_arguments_alone(tmp_path, monkeypatch):
     import argparse
 
-    from tkheur import cli
+    from eval import cli
 
     monkeypatch.delenv("RERUN", raising=False)
     parser = argparse.ArgumentParser()
@@ -211,7 +211,7 @@ def test_recording_setup_leaves_the_parsed_arguments_alone(tmp_path, monkeypatch
 def test_pareto_points_are_means_of_per_map_ratios():
     """Hand-made rows: the figure's points are the mean over maps of (search cost / optimal-greedy's
     on the same map) and of (path / optimal); unsolvable maps and failed searches are left out."""
-    from tkheur.report import pareto_points
+    from tkheur.evaluation.report import pareto_points
 
     def row(m, method, expanded, path, opt, solvable=True, found=True):
         return dict(env="forest", map=m, method=method, expanded=expanded, path_quality=path, optimal_cost=opt,
@@ -228,7 +228,7 @@ def test_pareto_points_are_means_of_per_map_ratios():
 
 def test_map_axis_spans_every_recorded_map_and_at_least_twenty():
     """The per-map curves' x range: [0, n - 1] maps, never shorter than 20, so ticks are whole maps."""
-    from tkheur.recording import eval_blueprint, map_axis
+    from tkheur.core.recording import eval_blueprint, map_axis
 
     for n, end in ((3, 20), (20, 20), (57, 56)):
         ax = map_axis(n)
@@ -240,7 +240,7 @@ def test_map_axis_spans_every_recorded_map_and_at_least_twenty():
 def test_robust_table_ratios_from_hand_made_rows():
     """The repaired-heuristics table: mean cost over mean optimal cost, the worst map's ratio, and
     the mean path ratio, from hand-made rows (a failed search left out)."""
-    from tkheur.report import format_robust
+    from tkheur.evaluation.report import format_robust
 
     def row(m, method, expanded, path, opt, found=True):
         return dict(env="forest", map=m, method=method, expanded=expanded, path_quality=path, optimal_cost=opt, solvable=True, found=found)
@@ -259,7 +259,7 @@ def test_robust_table_ratios_from_hand_made_rows():
 def test_settings_label_only_the_repaired_methods():
     """The figure's and table's labels name TD sweeps for the refinement methods only, never for the
     sparse-td training target."""
-    from tkheur.report import _setting
+    from tkheur.evaluation.report import _setting
 
     proto = {"td_sweeps": 100, "td_kind": "gauss-seidel", "focal_w": 1.1, "weight": 2.0}
     assert _setting("learned-sparse-td-greedy", proto) == "" and _setting("learned-greedy", proto) == ""

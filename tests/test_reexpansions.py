@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from kernels.common import COSTS, OFFSETS
-from tkheur.evaluation import METHODS, default_query
-from tkheur.generators import generate_maps
-from tkheur.learned import Timing
-from tkheur.planning import euclid_heuristic
-from tkheur.reexpansioncli import count_reexpansions, distinct_vertices, format_report, Reexpansions
+from tkheur.evaluation.protocol import METHODS, default_query
+from tkheur.grid.generators import generate_maps
+from tkheur.learning.heuristic import Timing
+from tkheur.grid.planning import euclid_heuristic
+from eval.reexpansions import count_reexpansions, distinct_vertices, format_report, Reexpansions
 
 
 

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 import tkheur
-from tkheur import reference as ref
-from tkheur.generators import generate_maps
-from tkheur.planning import PLANNERS, heuristic_map, is_valid_path, run_search
+from tkheur.grid import reference as ref
+from tkheur.grid.generators import generate_maps
+from tkheur.grid.planning import PLANNERS, heuristic_map, is_valid_path, run_search
 from tests.conftest import random_map
 
 CASES = [
@@ -167,8 +167,8 @@ def test_in_kernel_heuristics_equal_arrays(rng, hname, planner):
 
 
 def test_refine_heuristic_is_k_sweeps_of_eq5_and_converges_to_the_cost_to_go(rng):
-    from tkheur import reference as ref
-    from tkheur.planning import refine_heuristic
+    from tkheur.grid import reference as ref
+    from tkheur.grid.planning import refine_heuristic
 
     free = rng.random((30, 30)) > 0.25
     free[0, 0] = free[29, 29] = True
@@ -241,7 +241,7 @@ def test_focal_bound_is_checked(w):
 def test_gauss_seidel_refinement_equals_reference_and_reaches_the_cost_to_go(rng, corner_cutting):
     """In-place TD sweeps in the four raster orders, against the loop reference; from an
     overestimate they reach scipy's exact cost-to-go in a few passes, far fewer than Jacobi needs."""
-    from tkheur.planning import refine_heuristic
+    from tkheur.grid.planning import refine_heuristic
 
     free = rng.random((23, 31)) > 0.3
     g = (20, 5)
@@ -267,7 +267,7 @@ def test_gauss_seidel_refinement_equals_reference_and_reaches_the_cost_to_go(rng
 @pytest.mark.parametrize("mode", ["greedy", 7, True, 2.0])
 def test_run_search_names_a_bad_mode(mode):
     """run_search takes the MODE_* numbers; a name or another value is a one-line error, not a kernel failure."""
-    from tkheur.planning import run_search
+    from tkheur.grid.planning import run_search
 
     with pytest.raises(ValueError) as e:
         run_search(np.ones((4, 4), bool), (0, 0), (3, 3), mode, "octile")

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-from tkheur.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from tkheur.training import Trainer
-from tkheur.zoo import export, init_line, train_command
+from tkheur.learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from tkheur.learning.training import Trainer
+from tkheur.zoo.registry import export, init_line, train_command
 
 from tests.test_learning import TINY, _tiny_cfg, run_module
 

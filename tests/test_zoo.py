@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 import torch
 
-from tkheur import zoo
-from tkheur.checkpoint import load_checkpoint, save_checkpoint
-from tkheur.generators import generate_maps
-from tkheur.learned import LearnedHeuristic
-from tkheur.model import HeuristicNet, ModelConfig
-from tkheur.training import TrainConfig
+from tkheur.zoo import registry as zoo
+from tkheur.learning.checkpoint import load_checkpoint, save_checkpoint
+from tkheur.grid.generators import generate_maps
+from tkheur.learning.heuristic import LearnedHeuristic
+from tkheur.learning.model import HeuristicNet, ModelConfig
+from tkheur.learning.training import TrainConfig
 
 
 def _training_ckpt(env="forest", target="sparse", **cfg):
@@ -56,7 +56,7 @@ def test_shipped_model_cannot_resume(tmp_path):
 
 
 def test_train_command_round_trips_through_the_parser():
-    from tkheur.traincli import build_parser, make_config
+    from train.main import build_parser, make_config
 
     cfg = asdict(TrainConfig(env="mazes", target="sparse-td", steps=500, ema=0.99, sparse_paths=8, residual=False, out="runs/x"))
     cmd = zoo.train_command(cfg)
@@ -115,9 +115,9 @@ def test_ship_writes_weights_card_figures_and_gate(tmp_path, data_dir):
     # --cnn-backend auto: aot-bf16 only at most 1% above eager's search cost, measured here again
     c = fig["cnn_backend"]
     assert c["eager_search_cost"] == pytest.approx(e["learned_search_cost"])
-    from tkheur.evaluation import default_query
-    from tkheur.maps import dataset_files, load_map
-    from tkheur.planning import MODE_GREEDY, run_search
+    from tkheur.evaluation.protocol import default_query
+    from tkheur.grid.maps import dataset_files, load_map
+    from tkheur.grid.planning import MODE_GREEDY, run_search
 
     assert c["candidate"] == "aot-bf16"
     h = LearnedHeuristic(shipped.weights, backend="aot-bf16")
@@ -172,9 +172,9 @@ def test_ship_bad_input_one_line_error(tmp_path, args, needle):
 
 
 def test_shipped_lookup_finds_a_multi_environment_model(tmp_path, monkeypatch):
-    from tkheur.checkpoint import save_checkpoint
-    from tkheur.training import TrainConfig, Trainer
-    from tkheur.zoo import export, load_shipped
+    from tkheur.learning.checkpoint import save_checkpoint
+    from tkheur.learning.training import TrainConfig, Trainer
+    from tkheur.zoo.registry import export, load_shipped
 
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
     t = Trainer(TrainConfig(env="forest,mazes", target="sparse", steps=1, batch_size=2, val_maps=1, generated_maps=4,
@@ -188,7 +188,7 @@ def test_shipped_lookup_finds_a_multi_environment_model(tmp_path, monkeypatch):
 
 
 def test_learned_greedy_takes_the_best_shipped_model_of_its_env(tmp_path):
-    from tkheur.zoo import best_shipped, load_shipped
+    from tkheur.zoo.registry import best_shipped, load_shipped
 
     root = tmp_path / "models"
     root.mkdir()
@@ -208,7 +208,7 @@ def test_glance_table_takes_each_envs_best_shipped_model(tmp_path):
     computed from those figures and the paper's Table 2 ratio beside it."""
     import json
 
-    from tkheur.zoo import glance_table
+    from tkheur.zoo.registry import glance_table
 
     def ship_fake(name, step, learned, optimal=250.0, euclid=9000.0):
         (tmp_path / f"{name}.pt").write_bytes(b"")
@@ -236,8 +236,8 @@ def test_ship_a_multi_environment_model_per_environment(tmp_path, data_dir):
     import numpy as np
 
     import tkheur
-    from tkheur.evaluation import default_query
-    from tkheur.maps import dataset_files, load_map
+    from tkheur.evaluation.protocol import default_query
+    from tkheur.grid.maps import dataset_files, load_map
 
     env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
     env["RERUN"] = "off"
@@ -262,7 +262,7 @@ def test_ship_a_multi_environment_model_per_environment(tmp_path, data_dir):
     card = (out / "forest+mazes-bd.md").read_text()
     assert "| forest | 2 |" in card and "| mazes | 2 |" in card
     assert not (out / "gate.json").exists()  # the gate holds per-env models only
-    from tkheur import zoo
+    from tkheur.zoo import registry as zoo
 
     served = zoo.load_shipped(out, ["forest", "mazes"], ["learned-bd"])
     assert set(served) == {"forest", "mazes"} and served["forest"]["learned-bd"] is served["mazes"]["learned-bd"]
@@ -380,7 +380,7 @@ def test_shipped_cards_are_their_figures_rendered():
     the card's wording or of the figures shows up here until the cards are written again."""
     from pathlib import Path
 
-    root = Path(zoo.__file__).resolve().parents[1] / "models"
+    root = Path(zoo.__file__).resolve().parents[2] / "models"
     figures = [p for p in sorted(root.glob("*.json")) if "name" in json.loads(p.read_text())]
     assert len(figures) >= 24  # 8 envs x 3 targets, plus the multi-environment models
     stale = [p.stem for p in figures if p.with_suffix(".md").read_text() != zoo.model_card(json.loads(p.read_text()))]

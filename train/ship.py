@@ -1,8 +1,110 @@
-"""Ship trained runs: ``python -m train.ship runs/forest-sparse [...]`` (fp16 weights + model card under models/)."""
+"""The ``python -m train.ship`` command (``train/ship.py`` is a thin wrapper over this)."""
+import argparse
 import sys
+from pathlib import Path
 
-from tkheur.cli import run_cli
-from tkheur.shipcli import main
+from eval.cli import run_cli
+from tkheur.core import runtime
+from eval.cli import UsageError
+from tkheur.grid.maps import data_dir
+from tkheur.zoo.registry import MODELS_ENV, WorseThanShipped, models_dir, ship
+
+
+def main(argv=None) -> int:
+    """``python -m train.ship RUN [RUN ...]``: ship training runs into the models folder."""
+    p = argparse.ArgumentParser(prog="python -m train.ship", description="Export trained runs as shipped models with cards.")
+    p.add_argument("runs", nargs="*", help="run folders of python -m train (with model.pt), or checkpoint files")
+    p.add_argument("--models-dir", help=f"destination (default: ${MODELS_ENV} or models/ of this checkout)")
+    p.add_argument("--data-dir", help="dataset folder (default: $TKHEUR_DATA); its validation split is evaluated")
+    p.add_argument("--limit", type=int, help="only the first N validation maps (the card says so)")
+    p.add_argument("--raw-bn", action="store_true", help="ship the EMA weights with the raw model's BatchNorm statistics "
+                   "(measures --ema-bn copy against recompute on one run; use another --models-dir)")
+    p.add_argument("--force", action="store_true", help="replace a shipped model even when the run's search cost on the same "
+                   "validation maps is worse (without it such a run is refused, and the shipped files stay as they were)")
+    p.add_argument("--glance", action="store_true", help="only print the README's results table from the shipped models' figures")
+    p.add_argument("--cells", action="store_true", help="only print the 32 learned cells of Tables 1 and 2 (each env's "
+                   "learned-greedy and its bd, sparse and sparse-td models) against the paper's ratios")
+    p.add_argument("--pick-backend", action="store_true", help="the given paths are shipped models (models/NAME.pt): measure "
+                   "aot-bf16 against eager on their validation split and record the --cnn-backend auto choice "
+                   "in each model, its figures and its card (shipping does this itself)")
+    args = p.parse_args(argv)
+    if args.glance:
+        from tkheur.zoo.registry import glance_table
+
+        print(glance_table(models_dir(args.models_dir)))
+        return 0
+    if args.cells:
+        from tkheur.zoo.registry import cells_table, multi_env_table
+
+        table, met, total = cells_table(models_dir(args.models_dir))
+        print(table)
+        print(f"\n{met} of {total} cells at or under the paper's ratio (search cost / optimal-greedy's; bold). "
+              "learned-greedy is held to the paper's Learned (Sparse) ratio, alternating_gaps to 1.5x.")
+        multi = multi_env_table(models_dir(args.models_dir))
+        if multi:
+            print("\nMulti-environment models, env by env (search cost / optimal-greedy's, whole validation split):\n")
+            print(multi)
+        return 0
+    if not args.runs:
+        raise UsageError("runs: give at least one run folder or checkpoint to ship (or --glance)")
+    if args.limit is not None and args.limit < 1:
+        raise UsageError(f"--limit: must be >= 1, got {args.limit}")
+    if args.pick_backend:
+        return _pick_backends(args)
+    for r in args.runs:
+        src = Path(r) / "model.pt" if Path(r).is_dir() else Path(r)
+        if not src.exists():
+            raise UsageError(f"{r}: no checkpoint (expected {src})")
+    if data_dir(args.data_dir) is None:
+        raise UsageError("--data-dir: shipping evaluates on the real validation split; pass --data-dir or set $TKHEUR_DATA")
+    root = models_dir(args.models_dir)
+    runtime.init("cpu")
+    say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
+    refused = 0
+    for r in args.runs:
+        try:
+            s = ship(Path(r), root, args.data_dir, args.limit, say, raw_bn=args.raw_bn, force=args.force)
+        except WorseThanShipped as e:  # the other runs still ship; the exit code says one did not
+            print(f"train.ship: refused: {e}", file=sys.stderr)
+            refused += 1
+            continue
+        e = s.figures["eval"]
+        print(f"{s.name}: search cost {e['learned_search_cost']:.1f} (optimal {e['optimal_search_cost']:.1f}, "
+              f"euclid {e['euclid_search_cost']:.1f}), path {e['learned_path_quality']:.1f} "
+              f"(optimal {e['optimal_path_quality']:.1f}), {s.figures['dtype']}")
+    return 1 if refused else 0
+
+
+def _pick_backends(args) -> int:
+    """``--pick-backend MODEL ...``: record the auto backend of shipped models (``zoo.pick_backend``)."""
+    import json
+
+    from tkheur.learning.checkpoint import load_checkpoint
+    from tkheur.core.files import atomic_write_json, atomic_write_text
+    from tkheur.grid.maps import dataset_files, parse_envs
+    from tkheur.zoo.registry import model_card, pick_backend
+
+    models = [Path(r) for r in args.runs]
+    for m in models:
+        if not m.is_file() or not m.with_suffix(".json").is_file():
+            raise UsageError(f"{m}: not a shipped model (expected the file and its {m.with_suffix('.json').name} beside it)")
+        if not load_checkpoint(m).get("shipped"):
+            raise UsageError(f"{m}: is a training checkpoint; --pick-backend takes shipped models (models/NAME.pt)")
+    dataset = data_dir(args.data_dir)
+    if dataset is None:
+        raise UsageError("--data-dir: --pick-backend evaluates on the real validation split; pass --data-dir or set $TKHEUR_DATA")
+    runtime.init("cpu")
+    say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
+    for m in models:
+        fig = json.loads(m.with_suffix(".json").read_text())
+        files = {e: dataset_files(dataset, e, "validation")[: args.limit] for e in parse_envs(fig["env"])}
+        choice = pick_backend(m, files, say=say)
+        fig["cnn_backend"] = choice._asdict()
+        atomic_write_json(m.with_suffix(".json"), fig)
+        atomic_write_text(m.with_suffix(".md"), model_card(fig))
+        print(f"{m.stem}: {choice.backend} ({choice.candidate} search cost {choice.bf16_search_cost:.1f}, eager {choice.eager_search_cost:.1f})")
+    return 0
+
 
 if __name__ == "__main__":
     sys.exit(run_cli(main, "train.ship"))

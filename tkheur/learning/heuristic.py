@@ -3,7 +3,7 @@
 The CNN runs on one of :data:`BACKENDS` (``--cnn-backend``): ``eager`` is plain float32 torch, the
 baseline; ``bf16`` runs it under bfloat16 autocast (AMX / AVX512-BF16 on this CPU, tensor cores on
 CUDA); ``compile`` and ``compile-bf16`` are the same through ``torch.compile`` (inductor), run on the model's
-:func:`~tkheur.model.inference_form`: BatchNorm folded into the convolutions in float32, and the
+:func:`~tkheur.learning.model.inference_form`: BatchNorm folded into the convolutions in float32, and the
 single-channel output convolution as a matrix product plus shifted sums (it took about a quarter
 of compile-bf16's time as a oneDNN convolution). It matches eager to float32 rounding. They compile
 with Inductor's ``freezing`` on (weights as constants: each convolution and its LeakyReLU become one
@@ -30,10 +30,10 @@ from typing import List, NamedTuple, Sequence
 import numpy as np
 import torch
 
-from tkheur.checkpoint import build_model, load_checkpoint
-from tkheur.features import canvas_shape, centred_features
-from tkheur.maps import parse_envs
-from tkheur.model import inference_form
+from tkheur.learning.checkpoint import build_model, load_checkpoint
+from tkheur.learning.features import canvas_shape, centred_features
+from tkheur.grid.maps import parse_envs
+from tkheur.learning.model import inference_form
 
 
 class Timing(NamedTuple):
@@ -240,9 +240,9 @@ class LearnedHeuristic:
     def _calibration_inputs(self) -> List[np.ndarray]:
         """Feature images of ``INT8_CALIBRATION_MAPS`` seeded generated maps of the model's (first)
         environment with the protocol's query: what ``onnx-int8`` calibrates on."""
-        from tkheur.evaluation import default_query
-        from tkheur.generators import generate_maps
-        from tkheur.maps import ENVS
+        from tkheur.evaluation.protocol import default_query
+        from tkheur.grid.generators import generate_maps
+        from tkheur.grid.maps import ENVS
 
         env = self.envs[0] if self.envs else ENVS[0]
         out = []

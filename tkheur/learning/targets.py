@@ -6,7 +6,7 @@
   Two options add labels without any whole-map search: more paths to the same goal
   (``paths``), and ``labels="closed"``, which runs the A* backward (goal -> start) and labels
   every vertex it closed with its g-value, the exact cost-to-go (see
-  :func:`tkheur.planning.closed_cost_to_go`).
+  :func:`tkheur.grid.planning.closed_cost_to_go`).
 - ``sparse-td``: ``sparse`` plus the TD term of eq. 6, built from the current prediction during
   training (see :func:`td_targets`).
 
@@ -18,8 +18,8 @@ from typing import List, NamedTuple, Optional
 import numpy as np
 from scipy import ndimage
 
-from tkheur.fields import cost_to_go_batch, td_sweep
-from tkheur.planning import MODE_ASTAR, closed_cost_to_go, euclid_heuristic, run_search
+from tkheur.grid.fields import cost_to_go_batch, td_sweep
+from tkheur.grid.planning import MODE_ASTAR, closed_cost_to_go, euclid_heuristic, run_search
 
 TARGETS = ("bd", "sparse", "sparse-td")
 SPARSE_LABELS = ("path", "closed")

@@ -4,7 +4,7 @@ A checkpoint holds ``format`` ("tkheur-checkpoint"), ``format_version``, ``model
 ``model_config``, ``optimizer``, ``step``, ``rng`` and ``config`` (the full training config), plus
 ``metrics`` and ``machine``. Eval rebuilds the model from the checkpoint alone.
 
-A *shipped* checkpoint (``tkheur.zoo``, the files under ``models/``) has ``shipped`` set and no
+A *shipped* checkpoint (``tkheur.zoo.registry``, the files under ``models/``) has ``shipped`` set and no
 optimizer or rng state: it evaluates but does not resume. Its weights may be float16; loading
 casts them into the float32 model. An *eval-only* checkpoint (a run's ``best.pt``) has
 ``eval_only`` set and no optimizer or rng state either; it ships (``python -m train.ship``) and
@@ -17,8 +17,8 @@ from pathlib import Path
 
 import torch
 
-from tkheur.io import atomic_write_bytes
-from tkheur.model import HeuristicNet, ModelConfig
+from tkheur.core.files import atomic_write_bytes
+from tkheur.learning.model import HeuristicNet, ModelConfig
 
 FORMAT = "tkheur-checkpoint"
 FORMAT_VERSION = 1

@@ -14,11 +14,11 @@ from typing import Optional
 
 import numpy as np
 
-from tkheur.evaluation import METHODS
-from tkheur.tables import fmt_grouped, format_timing, paper_tables
-from tkheur.io import atomic_write_bytes, atomic_write_text
-from tkheur.runtime import describe_machine, machine_info
-from tkheur.runstate import read_metrics
+from tkheur.evaluation.protocol import METHODS
+from tkheur.evaluation.tables import fmt_grouped, format_timing, paper_tables
+from tkheur.core.files import atomic_write_bytes, atomic_write_text
+from tkheur.core.runtime import describe_machine, machine_info
+from tkheur.learning.runstate import read_metrics
 
 ENV_TITLES = {
     "shifting_gaps": "Shifting gap", "bugtrap_forest": "Bugtrap and Forest", "forest": "Forest",
@@ -28,7 +28,7 @@ ENV_TITLES = {
 PAPER_ENV_ORDER = ["shifting_gaps", "bugtrap_forest", "forest", "gaps_and_forest", "single_bugtrap", "mazes", "multiple_bugtraps", "alternating_gaps"]
 
 
-_fmt = fmt_grouped  # the report's number format (tkheur.tables)
+_fmt = fmt_grouped  # the report's number format (tkheur.evaluation.tables)
 
 
 def _ratio(x, base):
@@ -121,7 +121,7 @@ def fig_search_cost_per_map(results: dict, out: Path):
     n = len(envs)
     cols = 2 if n > 1 else 1
     fig, axes = plt.subplots((n + cols - 1) // cols, cols, figsize=(6 * cols, 3.2 * ((n + cols - 1) // cols)), squeeze=False)
-    from tkheur.recording import method_color
+    from tkheur.core.recording import method_color
 
     for ax, env in zip(axes.flat, envs):
         for m in methods:
@@ -181,7 +181,7 @@ def fig_pareto(results: dict, out: Path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from tkheur.recording import method_color
+    from tkheur.core.recording import method_color
 
     pts = pareto_points(results)
     envs = list(pts)
@@ -238,7 +238,7 @@ def fig_best_worst(env, picks, out: Path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from tkheur.recording import method_color
+    from tkheur.core.recording import method_color
 
     fig, axes = plt.subplots(len(picks), 2, figsize=(8, 4 * len(picks)), squeeze=False)
     for row, (kind, free, h, paths) in enumerate(picks):
@@ -383,7 +383,7 @@ def write_report(target, results: dict, learned: dict, extra_csvs, argv, extreme
     """Write the report (DIR/report.md, or FILE.md) and its PNGs; return the report's path.
 
     ``multi_env``: the shipped multi-environment models beside the per-environment ones
-    (:func:`tkheur.zoo.multi_env_table`), shown as its own section when given.
+    (:func:`tkheur.zoo.registry.multi_env_table`), shown as its own section when given.
 
     ``extremes`` holds the best and worst maps that evaluation produced (Fig. 4); nothing is searched here.
     """

@@ -9,9 +9,9 @@ from typing import List, Optional
 
 import torch
 
-from tkheur import runtime
-from tkheur.maps import parse_envs
-from tkheur.targets import SPARSE_LABELS, TARGETS
+from tkheur.core import runtime
+from tkheur.grid.maps import parse_envs
+from tkheur.learning.targets import SPARSE_LABELS, TARGETS
 
 
 @dataclass

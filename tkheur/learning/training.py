@@ -18,21 +18,22 @@ from typing import List, Optional
 import numpy as np
 import torch
 
-from tkheur import recording, runtime
-from tkheur.checkpoint import CheckpointError, build_model, load_checkpoint_digest, save_checkpoint
-from tkheur.distributed import World, any_rank, rank_seed, torch_device_for
-from tkheur.ema import EMA
-from tkheur.features import GOAL_SCALE, features, random_offsets
-from tkheur.hardmaps import HardMaps
-from tkheur.model import HeuristicNet, ModelConfig, count_parameters
-from tkheur.planning import MODE_GREEDY, run_search
-from tkheur.progress import format_seconds
-from tkheur.runstate import read_metrics, remove_stale_temp_files, write_best, write_metrics
-from tkheur.targets import Batch, make_targets, td_targets
-from tkheur.trainconfig import (AUGMENTS, EMA_BN, EXTEND, MONITOR_FIELDS, PRESETS, RESUMABLE_FIELDS, TrainConfig, check_config, config_from_dict, cpu_has_bf16,  # noqa: F401
+from tkheur.core import recording
+from tkheur.core import runtime
+from tkheur.learning.checkpoint import CheckpointError, build_model, load_checkpoint_digest, save_checkpoint
+from tkheur.learning.distributed import World, any_rank, rank_seed, torch_device_for
+from tkheur.learning.ema import EMA
+from tkheur.learning.features import GOAL_SCALE, features, random_offsets
+from tkheur.learning.hardmaps import HardMaps
+from tkheur.learning.model import HeuristicNet, ModelConfig, count_parameters
+from tkheur.grid.planning import MODE_GREEDY, run_search
+from tkheur.core.progress import format_seconds
+from tkheur.learning.runstate import read_metrics, remove_stale_temp_files, write_best, write_metrics
+from tkheur.learning.targets import Batch, make_targets, td_targets
+from tkheur.learning.config import (AUGMENTS, EMA_BN, EXTEND, MONITOR_FIELDS, PRESETS, RESUMABLE_FIELDS, TrainConfig, check_config, config_from_dict, cpu_has_bf16,  # noqa: F401
                                 extend_schedule, lr_at, make_adam, schedule_segment, torch_device, use_amp)
-from tkheur.trainingdata import TrainingData
-from tkheur.validation import validate
+from tkheur.learning.data import TrainingData
+from tkheur.learning.monitor import validate
 
 
 NEIGHBOURS = ((0, 1), (1, 0), (1, 1), (1, -1))
@@ -83,7 +84,7 @@ def warm_start(model: HeuristicNet, path) -> dict:
         raise CheckpointError(f"--init: {path} has another architecture than this run builds (differs in {', '.join(diff)}; "
                               f"match its --residual and --target-scale)")
     model.load_state_dict(donor.state_dict())  # copies into the model's own tensors (its channels_last layout stays)
-    from tkheur.zoo import train_command
+    from tkheur.zoo.registry import train_command
 
     cfg = ckpt["config"]
     return {"path": str(path), "sha256": sha256, "step": int(ckpt["step"]),
@@ -94,15 +95,15 @@ class Trainer:
     """One training run: owns the model, optimiser, RNG, metrics and recording of ``cfg``.
 
     It is longer than the other classes because it is the one place where the run's pieces meet:
-    the maps (``tkheur.trainingdata``), the EMA (``tkheur.ema``), the files (``tkheur.runstate``),
-    the schedule (``tkheur.trainconfig``) and validation (``tkheur.validation``) live in their own
+    the maps (``tkheur.learning.data``), the EMA (``tkheur.learning.ema``), the files (``tkheur.learning.runstate``),
+    the schedule (``tkheur.learning.config``) and validation (``tkheur.learning.monitor``) live in their own
     modules; what stays here is the step, the loss, the checkpoint's state and its restore, and the loop.
     """
 
     def __init__(self, cfg: TrainConfig, rr=None, say=print, world: World = World(), load_init: bool = True):
         """``load_init=False`` skips ``cfg.init`` (a resume, whose weights come from :meth:`restore`)."""
         check_config(cfg)
-        self.world = world  # rank 0 of 1 without torchrun; see tkheur.distributed
+        self.world = world  # rank 0 of 1 without torchrun; see tkheur.learning.distributed
         self.cfg, self.rr = cfg, rr if world.is_writer else None
         self.say = say if world.is_writer else (lambda *_: None)
         self.out = Path(cfg.out)
@@ -145,7 +146,7 @@ class Trainer:
         self.data = TrainingData(cfg, self.say, with_validation=world.is_writer)
         self.envs, self.pools, self.vals, self.shape, self.canvas = self.data.envs, self.data.pools, self.data.vals, self.data.shape, self.data.canvas
         self.timing = {"targets": 0.0, "features": 0.0, "model": 0.0, "td": 0.0}
-        self.hardmaps: Optional[HardMaps] = None  # --hard-maps: the train maps' scoring (tkheur.hardmaps)
+        self.hardmaps: Optional[HardMaps] = None  # --hard-maps: the train maps' scoring (tkheur.learning.hardmaps)
         self.hard_row: dict = {}  # the last scoring's figures, for the next metrics row
         if cfg.hard_maps > 0:
             self.timing["hard"] = 0.0
@@ -156,7 +157,7 @@ class Trainer:
             self.say(f"hard maps: optimal-greedy on {len(self.data.pool)} train maps in {time.perf_counter() - t0:.1f} s; "
                      f"{100 * cfg.hard_maps:.0f}% of each batch from the hardest {100 * cfg.hard_top:.0f}% every {cfg.hard_every} steps")
 
-    # ---- the EMA (tkheur.ema)
+    # ---- the EMA (tkheur.learning.ema)
     @property
     def ema_model(self) -> Optional[HeuristicNet]:
         """The EMA model, or None without ``--ema``."""
@@ -173,7 +174,7 @@ class Trainer:
 
     def bn_inputs(self) -> List[torch.Tensor]:
         """Training-like inputs that re-estimate the EMA model's BatchNorm statistics at this step,
-        from an RNG of (seed, step) alone (:meth:`tkheur.trainingdata.TrainingData.bn_batches`)."""
+        from an RNG of (seed, step) alone (:meth:`tkheur.learning.data.TrainingData.bn_batches`)."""
         return self.data.bn_batches(np.random.default_rng([self.cfg.seed, self.step, 0xB17]), self.cfg.ema_bn_batches)
 
     def refresh_ema_bn(self) -> None:
@@ -276,7 +277,7 @@ class Trainer:
         return math.hypot(*self.shape) * (cfg.curriculum_start + (1.0 - cfg.curriculum_start) * step / cfg.curriculum)
 
     def draw_maps(self, rng: np.random.Generator):
-        """One step's maps, goal, start and visit masks (:meth:`tkheur.trainingdata.TrainingData.draw_maps`)."""
+        """One step's maps, goal, start and visit masks (:meth:`tkheur.learning.data.TrainingData.draw_maps`)."""
         return self.data.draw_maps(rng)
 
     def sample_batch(self):

@@ -8,8 +8,8 @@ import numpy as np
 from kernels.common import GridConfig
 from kernels.costtogo import sweep_kernel, td_gauss_seidel_kernel, td_step_kernel
 from kernels.distance import edt_kernels, features_kernels, goal_distance_kernel
-from tkheur import runtime
-from tkheur.validate import as_cell, as_free, as_free_batch
+from tkheur.core import runtime
+from tkheur.grid.checks import as_cell, as_free, as_free_batch
 
 
 def _u8(free: np.ndarray) -> np.ndarray:

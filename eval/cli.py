@@ -1,10 +1,12 @@
 """Helpers shared by the entry points: one-line errors, cell parsing, and rerun's command-line
-flags (a recording is started from them here; ``tkheur.recording`` logs to it)."""
+flags (a recording is started from them here; ``tkheur.core.recording`` logs to it)."""
 import argparse
 import os
 import sys
 from pathlib import Path
 from typing import NamedTuple, Optional
+
+from tkheur.core.files import absolute  # noqa: F401  (the CLIs' path rule, defined with the files)
 
 
 class UsageError(ValueError):
@@ -22,15 +24,6 @@ def parse_cell(text: str, name: str) -> tuple:
         raise UsageError(f"{name}: coordinates must be integers, got {text!r}") from None
 
 
-def absolute(path):
-    """``path`` made absolute against the folder the user typed it in (None stays None).
-
-    Paths are resolved once, where they enter (CLI parsing, environment variables), so nothing
-    that later changes folder or starts a subprocess reads a relative path against another folder.
-    """
-    if path is None or str(path) == "":
-        return None
-    return str(Path(os.path.expanduser(str(path))).absolute())
 
 
 def parse_list(text: str, allowed, name: str) -> list:
@@ -95,7 +88,7 @@ def setup(args, application_id: str, default_save=None, blueprint=None) -> Optio
             return None
         options.save = str(default_save)
     rr.script_setup(options, application_id, default_blueprint=blueprint)
-    from tkheur.recording import log_annotation
+    from tkheur.core.recording import log_annotation
 
     log_annotation(rr)
     return Recording(rr, options)

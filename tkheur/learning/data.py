@@ -6,14 +6,14 @@ from typing import Dict, List, NamedTuple, Optional
 import numpy as np
 import torch
 
-from tkheur.evaluation import default_query
-from tkheur.features import canvas_shape, centred_features, features, random_offsets
-from tkheur.generators import generate_maps
-from tkheur.hardmaps import draw_indices, hard_count
-from tkheur.maps import data_dir, load_dataset, parse_envs
-from tkheur.targets import _goal_cells, corner_mask, symmetry
-from tkheur.trainconfig import TrainConfig
-from tkheur.validation import ValSet
+from tkheur.evaluation.protocol import default_query
+from tkheur.learning.features import canvas_shape, centred_features, features, random_offsets
+from tkheur.grid.generators import generate_maps
+from tkheur.learning.hardmaps import draw_indices, hard_count
+from tkheur.grid.maps import data_dir, load_dataset, parse_envs
+from tkheur.learning.targets import _goal_cells, corner_mask, symmetry
+from tkheur.learning.config import TrainConfig
+from tkheur.learning.monitor import ValSet
 
 
 class Draw(NamedTuple):
@@ -43,7 +43,7 @@ class TrainingData:
             raise ValueError(f"--augment: d8 needs square maps, the {cfg.env} maps are {self.shape[0]}x{self.shape[1]}")
         self.corners = corner_mask(self.shape, cfg.corner_box)
         self.canvas = canvas_shape(self.shape, cfg.canvas)
-        self.hard: Optional[np.ndarray] = None  # --hard-maps: indices into pool of the hard maps (tkheur.hardmaps)
+        self.hard: Optional[np.ndarray] = None  # --hard-maps: indices into pool of the hard maps (tkheur.learning.hardmaps)
         self.visited: Optional[np.ndarray] = None  # --hard-starts: bool (len(hard), H, W), what each one's search closed
 
     def _load(self, say, with_validation: bool):
@@ -99,7 +99,7 @@ class TrainingData:
             for b in range(n_hard):
                 goal_masks[b] = False
                 goal_masks[b][goal] = True
-            if self.visited is not None:  # the scoring kept the cells each search closed (tkheur.hardmaps.keep_visited)
+            if self.visited is not None:  # the scoring kept the cells each search closed (tkheur.learning.hardmaps.keep_visited)
                 row = {int(m): j for j, m in enumerate(self.hard)}
                 seen = np.zeros(free.shape, bool)
                 for b in range(n_hard):
@@ -132,7 +132,7 @@ class TrainingData:
 
     def protocol_batches(self, rng: np.random.Generator, n: int) -> List[torch.Tensor]:
         """``n`` feature batches (B, 3, S, S) of train maps as evaluation presents a map: the
-        protocol's goal (:func:`tkheur.evaluation.default_query`), the centred placement, no turn.
+        protocol's goal (:func:`tkheur.evaluation.protocol.default_query`), the centred placement, no turn.
         The maps are drawn from ``rng`` uniformly over every env's train maps, without repeats
         while there are enough of them. Train maps only: the validation maps stay unseen."""
         pairs = [(env, i) for env in self.envs for i in range(len(self.pools[env]))]

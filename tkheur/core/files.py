@@ -54,3 +54,14 @@ def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+def absolute(path):
+    """``path`` made absolute against the folder the user typed it in (None stays None).
+
+    Paths are resolved once, where they enter (CLI parsing, environment variables), so nothing
+    that later changes folder or starts a subprocess reads a relative path against another folder.
+    """
+    if path is None or str(path) == "":
+        return None
+    return str(Path(os.path.expanduser(str(path))).absolute())

@@ -5,8 +5,8 @@ import io
 from pathlib import Path
 from typing import List
 
-from tkheur.checkpoint import save_checkpoint
-from tkheur.io import atomic_write_text
+from tkheur.learning.checkpoint import save_checkpoint
+from tkheur.core.files import atomic_write_text
 
 TEMP_PREFIXES = (".model.pt.", ".metrics.csv.", ".best.pt.")
 BEST_KEYS = ("model", "model_config", "step", "config", "metrics", "machine", "sessions", "schedule", "best", "init")

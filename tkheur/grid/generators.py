@@ -24,7 +24,7 @@ from typing import Callable, Dict, List
 
 import numpy as np
 
-from tkheur.maps import ENVS
+from tkheur.grid.maps import ENVS
 
 REF = 201  # the size the geometry constants are measured on
 

@@ -8,7 +8,7 @@ import math
 import numpy as np
 
 from kernels.common import COSTS, OFFSETS
-from tkheur.planning import SearchResult, path_cost
+from tkheur.grid.planning import SearchResult, path_cost
 
 
 def _valid(free, r, c, dr, dc, corner_cutting):
@@ -210,7 +210,7 @@ def _bellman(free, cur, r, c, corner_cutting) -> float:
 
 
 def td_sweep(h, free, goal, steps, corner_cutting=True) -> np.ndarray:
-    """numpy loop version of ``tkheur.fields.td_sweep`` for one map."""
+    """numpy loop version of ``tkheur.grid.fields.td_sweep`` for one map."""
     free = np.asarray(free, bool)
     H, W = free.shape
     cur = _td_start(h, free, goal)

@@ -17,14 +17,14 @@ from typing import Dict, NamedTuple, Optional, Tuple
 
 import numpy as np
 
-from tkheur.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from tkheur.cli import absolute
-from tkheur.evaluation import METHODS, Method, evaluate_maps, summarize
-from tkheur.io import atomic_write_json, atomic_write_text
-from tkheur.maps import ENVS, data_dir, dataset_files, load_map, parse_envs
-from tkheur.tables import fmt_grouped as _f  # the report's number format
-from tkheur.runtime import machine_info
-from tkheur.runstate import read_metrics
+from tkheur.learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from tkheur.core.files import absolute
+from tkheur.evaluation.protocol import METHODS, Method, evaluate_maps, summarize
+from tkheur.core.files import atomic_write_json, atomic_write_text
+from tkheur.grid.maps import ENVS, data_dir, dataset_files, load_map, parse_envs
+from tkheur.evaluation.tables import fmt_grouped as _f  # the report's number format
+from tkheur.core.runtime import machine_info
+from tkheur.learning.runstate import read_metrics
 
 MODELS_ENV = "TKHEUR_MODELS"
 TARGET_OF_PROVIDER = {"learned": "sparse", "learned-sparse": "sparse", "learned-bd": "bd", "learned-sparse-td": "sparse-td"}
@@ -45,7 +45,7 @@ def models_dir(given=None) -> Path:
         return Path(absolute(given))
     if os.environ.get(MODELS_ENV):
         return Path(absolute(os.environ[MODELS_ENV]))
-    return Path(__file__).resolve().parent.parent / "models"
+    return Path(__file__).resolve().parents[2] / "models"
 
 
 def shipped_path(root, env: str, target: str) -> Path:
@@ -69,7 +69,7 @@ def train_command(config: dict, sessions=None) -> str:
     ...) and its earlier value (``val_maps_before``, ...): the first command gets the value it ran
     with, and that resume its flag.
     """
-    from tkheur.training import RESUMABLE_FIELDS, TrainConfig
+    from tkheur.learning.training import RESUMABLE_FIELDS, TrainConfig
 
     defaults = TrainConfig()
     first = dict(config)
@@ -153,7 +153,7 @@ def pick_backend(model: Path, files: Dict[str, list], eager_cost: Optional[float
     ``files`` ({env: [map files]}) against eager (``eager_cost``: its mean search cost there, if
     already known), and record the fastest backend within ``BACKEND_TOLERANCE`` of eager in the
     model file (``shipped.cnn_backend``): ``aot-bf16``, else ``compile``."""
-    from tkheur.learned import AUTO_FALLBACK, BACKEND_TOLERANCE, BF16_CANDIDATE, LearnedHeuristic
+    from tkheur.learning.heuristic import AUTO_FALLBACK, BACKEND_TOLERANCE, BF16_CANDIDATE, LearnedHeuristic
 
     model = Path(model)
     providers = {"bf16": LearnedHeuristic(model, backend=BF16_CANDIDATE)}
@@ -187,7 +187,7 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
     (``force`` replaces it anyway). ``raw_bn`` ships the EMA weights with the raw model's BatchNorm
     statistics (a measurement of ``--ema-bn copy`` against ``recompute``; ship it into another
     ``root``)."""
-    from tkheur.learned import LearnedHeuristic
+    from tkheur.learning.heuristic import LearnedHeuristic
 
     run = Path(run)
     src = run / "model.pt" if run.is_dir() else run
@@ -325,7 +325,7 @@ def refuse_if_worse(root: Path, name: str, n_maps: int, cost: float, src: Path, 
 
 def backend_line(c: dict) -> str:
     """The card's line on the CNN backend that ``--cnn-backend auto`` uses for this model."""
-    from tkheur.learned import BACKEND_TOLERANCE
+    from tkheur.learning.heuristic import BACKEND_TOLERANCE
 
     pct = 100 * (c["bf16_search_cost"] / c["eager_search_cost"] - 1) if c["eager_search_cost"] else math.nan
     return (f"- CNN backend under `--cnn-backend auto`: **{c['backend']}**. {c.get('candidate', BackendChoice._field_defaults['candidate'])}'s search cost is "
@@ -357,7 +357,7 @@ def update_gate(root: Path, fig: dict) -> Path:
 
 def write_index(root: Path) -> Path:
     """``root``/README.md: one row per shipped model, from the figures files."""
-    from tkheur.progress import format_seconds
+    from tkheur.core.progress import format_seconds
 
     rows = []
     for f in sorted(Path(root).glob("*.json")):
@@ -395,9 +395,9 @@ def init_line(init: dict) -> str:
 
 def model_card(fig: dict) -> str:
     """The Markdown model card of one shipped model, from its figures."""
-    from tkheur.tables import paper_tables
-    from tkheur.progress import format_seconds
-    from tkheur.runtime import describe_machine
+    from tkheur.evaluation.tables import paper_tables
+    from tkheur.core.progress import format_seconds
+    from tkheur.core.runtime import describe_machine
 
     t, e = fig["train"], fig["eval"]
     paper = paper_tables()
@@ -510,7 +510,7 @@ def glance_table(root) -> str:
     """The README's "Results at a glance": per env, its best shipped model's figures on the whole
     validation split (from the ``.json`` files ``python -m train.ship`` wrote) beside the paper's
     Learned (Sparse) ratio."""
-    from tkheur.tables import paper_tables
+    from tkheur.evaluation.tables import paper_tables
 
     paper = paper_tables()
     lines = ["| env | optimal-greedy | euclid-greedy | **learned-greedy (ours)** | ours / optimal | paper's Learned(Sparse) / optimal "
@@ -549,7 +549,7 @@ def cells_table(root) -> Tuple[str, int, int]:
     """The 32 learned cells (8 envs x learned-greedy and the three targets) from the shipped models'
     figures on the whole validation split: each cell's search cost / optimal-greedy's against the
     paper's ratio for that cell. Returns (Markdown table, cells at or under their bar, cells)."""
-    from tkheur.tables import paper_tables
+    from tkheur.evaluation.tables import paper_tables
 
     paper = paper_tables()
     head = "| env | " + " | ".join(f"{m} (paper)" for m, _, _ in CELL_COLUMNS) + " |"
@@ -579,7 +579,7 @@ def multi_env_table(root) -> Optional[str]:
     learned-greedy search cost / optimal-greedy's on that env's whole validation split (the model's
     ``eval_by_env`` figures), against the env's own model of the same target, the env's
     learned-greedy model and the paper's ratio for the target. None when none is shipped."""
-    from tkheur.tables import paper_tables
+    from tkheur.evaluation.tables import paper_tables
 
     paper = paper_tables()
     column = {t: c for _, t, c in CELL_COLUMNS if t}
@@ -618,7 +618,7 @@ def _ratio_of(e: dict) -> Optional[float]:
 
 def load_shipped(root, envs, providers_needed, device="cpu", backend=None) -> Dict[str, Dict[str, object]]:
     """{env: {provider name: LearnedHeuristic}} of the shipped models that exist, for the asked providers."""
-    from tkheur.learned import LearnedHeuristic
+    from tkheur.learning.heuristic import LearnedHeuristic
 
     out = {}
     cache = {}

@@ -8,9 +8,9 @@ from kernels.common import COSTS, OFFSETS, GridConfig
 from kernels.focal import MODE_FOCAL, focal_kernel, focal_work_sizes
 from kernels.search import (H_ARRAY, H_EUCLID, H_OCTILE, H_ZERO, MODE_ASTAR, MODE_DIJKSTRA, MODE_GREEDY, SearchIO, SearchOutput,
                             search_kernel, work_sizes)
-from tkheur import runtime
-from tkheur.fields import cost_to_go
-from tkheur.validate import as_free, as_free_cell
+from tkheur.core import runtime
+from tkheur.grid.fields import cost_to_go
+from tkheur.grid.checks import as_free, as_free_cell
 
 PLANNERS = {"dijkstra": MODE_DIJKSTRA, "astar": MODE_ASTAR, "greedy": MODE_GREEDY, "focal": MODE_FOCAL}
 HEURISTICS = ("euclid", "octile", "optimal", "zero")
@@ -90,11 +90,11 @@ def refine_heuristic(h, free, goal, sweeps: int, corner_cutting: bool = True, ki
     Each sweep sets h(v) = min over valid successors v' of (cost(v, v') + h(v')), with h(goal) = 0
     and inf on blocked cells. ``kind`` "gauss-seidel" (the default) updates in place, cell by cell,
     in the four raster orders in turn, one pass per sweep; "jacobi" computes every cell from the
-    previous sweep (:func:`tkheur.fields.td_sweep`). Started from a learned heuristic, a few sweeps
+    previous sweep (:func:`tkheur.grid.fields.td_sweep`). Started from a learned heuristic, a few sweeps
     repair its local errors; enough of them give the exact cost-to-go on the goal's region.
     ``sweeps = 0`` returns ``h`` (as float64, blocked cells inf).
     """
-    from tkheur.fields import td_sweep
+    from tkheur.grid.fields import td_sweep
 
     fr = as_free(free)
     g = as_free_cell(goal, fr, "goal")

@@ -9,7 +9,7 @@ For each size, generated maps of one environment (geometry scaled up) with the q
 - ``bd-optimal-greedy``: the exact backward cost-to-go (BD) + Algorithm 1 on it (a perfect heuristic);
 - ``pyastar2d``: A* of the pyastar2d package (8-connected), when it is installed.
 
-Medians over maps; the CNN warms up on each new shape before it is timed (``tkheur.learned``).
+Medians over maps; the CNN warms up on each new shape before it is timed (``tkheur.learning.heuristic``).
 """
 import math
 import statistics
@@ -42,12 +42,12 @@ def measure(sizes: Sequence[int], env: str, heuristic, maps: int = 3, seed: int 
             say=print) -> List[CrossoverRow]:
     """Time every planner of :data:`PLANNERS` on ``maps`` generated ``env`` maps of each size.
 
-    ``heuristic`` is a :class:`tkheur.learned.LearnedHeuristic`. Every planner runs on the same maps
+    ``heuristic`` is a :class:`tkheur.learning.heuristic.LearnedHeuristic`. Every planner runs on the same maps
     and queries, map by map in turns, so that a slow moment of the machine hits them alike.
     """
     import tkheur
-    from tkheur.generators import generate_maps
-    from tkheur.planning import MODE_ASTAR, MODE_GREEDY, refine_heuristic, run_search
+    from tkheur.grid.generators import generate_maps
+    from tkheur.grid.planning import MODE_ASTAR, MODE_GREEDY, refine_heuristic, run_search
 
     try:
         import pyastar2d
@@ -135,8 +135,8 @@ def plot(rows: Sequence[CrossoverRow], path, title: str = "") -> None:
     import matplotlib.pyplot as plt
     import matplotlib.ticker
 
-    from tkheur.io import atomic_write_bytes
-    from tkheur.recording import method_color
+    from tkheur.core.files import atomic_write_bytes
+    from tkheur.core.recording import method_color
 
     fig, ax = plt.subplots(figsize=(6.5, 4))
     for p in PLANNERS:

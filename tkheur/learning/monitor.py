@@ -7,11 +7,11 @@ from typing import Dict, List
 import numpy as np
 import torch
 
-from tkheur.evaluation import default_query
-from tkheur.features import canvas_shape, centred_features
-from tkheur.fields import cost_to_go_batch
-from tkheur.planning import MODE_GREEDY, run_search
-from tkheur.trainconfig import TrainConfig
+from tkheur.evaluation.protocol import default_query
+from tkheur.learning.features import canvas_shape, centred_features
+from tkheur.grid.fields import cost_to_go_batch
+from tkheur.grid.planning import MODE_GREEDY, run_search
+from tkheur.learning.config import TrainConfig
 
 
 def monitor_search(m: np.ndarray, query, h, cfg: TrainConfig, trace=None):
@@ -21,7 +21,7 @@ def monitor_search(m: np.ndarray, query, h, cfg: TrainConfig, trace=None):
     The cap bounds the time one validation takes when a young model leads greedy search around a
     trap; the stopped map counts the cap. Shipping and eval search without a cap, so where maps hit
     it (``val_capped``) the monitoring mean reads low. ``trace``: an int32 array that receives the
-    first ``len(trace)`` expanded cells as flat indices (:func:`tkheur.planning.run_search`)."""
+    first ``len(trace)`` expanded cells as flat indices (:func:`tkheur.grid.planning.run_search`)."""
     s, g = query
     cap = cfg.monitor_cap or None
     return run_search(m, s, g, MODE_GREEDY, h, corner_cutting=cfg.corner_cutting, max_expansions=cap, trace=trace)

@@ -9,12 +9,14 @@ from pathlib import Path
 import numpy as np
 
 import tkheur
-from tkheur import cli, recording, runtime
-from tkheur.cli import UsageError, absolute, parse_cell, parse_list
-from tkheur.evaluation import DEFAULT_METHODS, METHODS, evaluate_maps, format_table, format_timing, summarize
-from tkheur.generators import generate_maps
-from tkheur.io import atomic_write_json, check_writable
-from tkheur.maps import ENVS, data_dir, dataset_files, load_map
+from eval import cli
+from tkheur.core import recording
+from tkheur.core import runtime
+from eval.cli import UsageError, absolute, parse_cell, parse_list
+from tkheur.evaluation.protocol import DEFAULT_METHODS, METHODS, evaluate_maps, format_table, format_timing, summarize
+from tkheur.grid.generators import generate_maps
+from tkheur.core.files import atomic_write_json, check_writable
+from tkheur.grid.maps import ENVS, data_dir, dataset_files, load_map
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -62,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _absolute_model(spec: str) -> str:
-    """``[ENV=]PATH`` (or ``[LABEL=]PATH``) with PATH made absolute (see :func:`tkheur.cli.absolute`)."""
+    """``[ENV=]PATH`` (or ``[LABEL=]PATH``) with PATH made absolute (see :func:`eval.cli.absolute`)."""
     env, sep, path = spec.partition("=")
     if sep and "/" not in env:
         return f"{env}={absolute(path)}"
@@ -100,7 +102,7 @@ def check_args(args):
     if args.animate < 0:
         raise UsageError(f"--animate: must be >= 0, got {args.animate}")
     if args.report:
-        from tkheur.report import report_paths
+        from tkheur.evaluation.report import report_paths
 
         check_writable(report_paths(args.report)[0], "--report")
         if args.notes and not Path(args.notes).is_file():
@@ -120,7 +122,7 @@ def resolve_models(args, envs, methods, torch_dev: str, backend: str, say):
     env_providers = {env: providers_of(hs) for env, hs in models.items()}
     wanted = [m.heuristic for m in methods if m.heuristic.startswith("learned")]
     if wanted and not args.model:  # the shipped models of each env
-        from tkheur import zoo
+        from tkheur.zoo import registry as zoo
 
         mdir = zoo.models_dir(args.models_dir)
         env_providers = zoo.load_shipped(mdir, envs, wanted, torch_dev, backend)
@@ -142,12 +144,12 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     envs, methods, start, goal, out = check_args(args)
     root = data_dir(args.data_dir)
-    from tkheur.training import torch_device
+    from tkheur.learning.training import torch_device
 
     torch_dev = str(torch_device(args.device))  # raises the one-line --device error
     arch = runtime.init("cpu")  # the search and the BD sweeps are serial per map: the CPU is their device
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
-    from tkheur.learned import AUTO, BACKENDS, DEFAULT_BACKEND
+    from tkheur.learning.heuristic import AUTO, BACKENDS, DEFAULT_BACKEND
 
     backend = args.cnn_backend or DEFAULT_BACKEND
     if backend not in BACKENDS + (AUTO,):
@@ -173,7 +175,7 @@ def main(argv=None) -> int:
 
     extremes = None
     if args.report:
-        from tkheur.report import ExtremeMaps
+        from tkheur.evaluation.report import ExtremeMaps
 
         extremes = ExtremeMaps()  # Fig. 4's maps, kept as evaluation produces them
 
@@ -213,10 +215,10 @@ def main(argv=None) -> int:
     cli.teardown(rec)
     print_summary(summary, methods, learned, out)
     if args.report:
-        from tkheur.report import write_report
+        from tkheur.evaluation.report import write_report
 
         curves = [f"{h.env} {h.target}={c}" for hs in models.values() for h in hs for c in [metrics_csv_of(h.path)] if c]
-        from tkheur.zoo import models_dir, multi_env_table
+        from tkheur.zoo.registry import models_dir, multi_env_table
 
         multi = multi_env_table(models_dir(args.models_dir)) if not args.model else None
         path = write_report(args.report, results, learned, list(dict.fromkeys(curves)) + args.train_csv, sys.argv, extremes=extremes,
@@ -270,7 +272,7 @@ def print_summary(summary, methods, learned, out) -> None:
 
 def load_models(specs, envs, device, backend=None):
     """Map each env to its LearnedHeuristics, in flag order, from ``--model [ENV=]PATH`` flags."""
-    from tkheur.learned import DEFAULT_BACKEND, LearnedHeuristic
+    from tkheur.learning.heuristic import DEFAULT_BACKEND, LearnedHeuristic
 
     out, bare = {}, []
     cache = {}

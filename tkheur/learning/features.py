@@ -18,7 +18,7 @@ channel 2), so targets are about 0-4 on 201x201 maps.
 """
 import numpy as np
 
-from tkheur.fields import feature_channels
+from tkheur.grid.fields import feature_channels
 
 DIST_SCALE = 32.0
 GOAL_SCALE = 100.0

@@ -10,10 +10,10 @@ from typing import Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 
-from tkheur.fields import cost_to_go_batch
-from tkheur.planning import PLANNERS, heuristic_map, refine_heuristic, run_search, trace_search
-from tkheur.progress import Progress
-from tkheur.tables import format_table, format_timing, paper_tables  # noqa: F401 (the tables of an evaluation)
+from tkheur.grid.fields import cost_to_go_batch
+from tkheur.grid.planning import PLANNERS, heuristic_map, refine_heuristic, run_search, trace_search
+from tkheur.core.progress import Progress
+from tkheur.evaluation.tables import format_table, format_timing, paper_tables  # noqa: F401 (the tables of an evaluation)
 
 
 @dataclass(frozen=True)
@@ -21,9 +21,9 @@ class Method:
     """One evaluated method: a planner, a heuristic and the re-opening rule.
 
     name: the CLI name. planner: "greedy", "astar", "dijkstra" or "focal". heuristic: a name of
-    ``tkheur.planning.HEURISTICS`` or the name of a heuristic provider (e.g. "learned").
+    ``tkheur.grid.planning.HEURISTICS`` or the name of a heuristic provider (e.g. "learned").
     reopen: Algorithm 1's re-opening. paper_column: the column of the paper's tables, if any.
-    refine: the heuristic first takes ``td_sweeps`` TD sweeps (:func:`tkheur.planning.refine_heuristic`).
+    refine: the heuristic first takes ``td_sweeps`` TD sweeps (:func:`tkheur.grid.planning.refine_heuristic`).
     weighted: A* with f = g + ``weight`` x h (weighted A*).
     """
 
@@ -103,7 +103,7 @@ class MapRow(NamedTuple):
 def warm_up_kernels(corner_cutting: bool = True) -> None:
     """Run every kernel an evaluation times once, on a tiny map, so that Taichi's compilation (or its
     offline cache's load) and first-launch set-up never count in a map's timings."""
-    from tkheur.features import canvas_shape, centred_features
+    from tkheur.learning.features import canvas_shape, centred_features
 
     free = np.ones((8, 8), bool)
     s, g = (0, 0), (7, 7)
@@ -139,7 +139,7 @@ def evaluate_maps(
     A map is solvable iff start and goal are free and the BD cost-to-go at the start is finite;
     methods are still run on unsolvable maps with free ends (they must report found=False).
     ``providers`` maps a heuristic name to ``f(free, start, goal) -> (h float (H, W), timing)``
-    where timing has ``features_ms`` and ``cnn_ms`` (see ``tkheur.learned``).
+    where timing has ``features_ms`` and ``cnn_ms`` (see ``tkheur.learning.heuristic``).
     ``on_map(MapOutcome)``, if given, receives each map's heuristics, results and (with
     ``trace_limit`` > 0) expansion orders, e.g. for a recording; searches are timed without it.
     ``td_sweeps`` (of kind ``td_kind``) is the refinement of the ``refine`` methods, ``weight`` the w of the ``weighted`` ones,

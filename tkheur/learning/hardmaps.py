@@ -9,7 +9,7 @@ search cost over optimal-greedy's on the same map (computed once, from the BD fi
 is drawn uniformly from it (the rest uniformly from all maps, as without the option). Only train
 maps are scored: validation stays what selects checkpoints. With ``--hard-starts`` the scoring also
 keeps the cells each hard map's search closed (``HardPool.visited``), and the hard maps of a batch
-take the protocol's goal with their A* paths started from those cells (``tkheur.trainingdata``).
+take the protocol's goal with their A* paths started from those cells (``tkheur.learning.data``).
 
 train map + protocol query -> features -> model -> heuristic -> greedy search -> score -> hard pool
 """
@@ -19,12 +19,12 @@ from typing import List, NamedTuple, Optional
 import numpy as np
 import torch
 
-from tkheur.evaluation import default_query
-from tkheur.features import canvas_shape, centred_features
-from tkheur.fields import cost_to_go_batch
-from tkheur.planning import MODE_GREEDY, run_search
-from tkheur.trainconfig import TrainConfig
-from tkheur.validation import monitor_search, predict
+from tkheur.evaluation.protocol import default_query
+from tkheur.learning.features import canvas_shape, centred_features
+from tkheur.grid.fields import cost_to_go_batch
+from tkheur.grid.planning import MODE_GREEDY, run_search
+from tkheur.learning.config import TrainConfig
+from tkheur.learning.monitor import monitor_search, predict
 
 CHUNK = 32
 """Train maps per feature / BD batch while scoring (bounds the memory: 32 feature images at a time)."""
@@ -109,7 +109,7 @@ def keep_visited(cfg: TrainConfig) -> bool:
 
 
 def visited_cells(m: np.ndarray, query, h, cfg: TrainConfig):
-    """The monitoring search of :func:`tkheur.validation.monitor_search` with its expansion order:
+    """The monitoring search of :func:`tkheur.learning.monitor.monitor_search` with its expansion order:
     (bool (H, W) of the cells it closed, its search cost)."""
     limit = cfg.monitor_cap or 2 * m.size  # uncapped: the buffer grows below if the search re-expands more
     while True:

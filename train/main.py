@@ -4,11 +4,14 @@ import sys
 from dataclasses import asdict, fields
 from pathlib import Path
 
-from tkheur import cli, distributed, recording, runtime
-from tkheur.checkpoint import load_checkpoint
-from tkheur.cli import UsageError, absolute
-from tkheur.io import check_writable
-from tkheur.training import EXTEND, PRESETS, RESUMABLE_FIELDS, TrainConfig, Trainer, check_config, config_from_dict
+from eval import cli
+from tkheur.learning import distributed
+from tkheur.core import recording
+from tkheur.core import runtime
+from tkheur.learning.checkpoint import load_checkpoint
+from eval.cli import UsageError, absolute
+from tkheur.core.files import check_writable
+from tkheur.learning.training import EXTEND, PRESETS, RESUMABLE_FIELDS, TrainConfig, Trainer, check_config, config_from_dict
 
 
 

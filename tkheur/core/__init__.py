@@ -1,0 +1,3 @@
+"""The base layer: errors, atomic files, progress, the Taichi runtime and rerun logging helpers.
+
+Nothing here imports another tkheur layer."""
