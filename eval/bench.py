@@ -36,7 +36,7 @@ import numpy as np
 from eval.cli import run_cli
 import tkheur
 from tkheur.grid import reference as ref
-from tkheur.evaluation.protocol import default_query
+from tkheur.grid.maps import default_query
 from tkheur.learning.features import canvas_shape, centred_features
 from tkheur.grid.fields import cost_to_go_batch
 from tkheur.grid.generators import generate_maps
@@ -215,7 +215,7 @@ def crossover(args, sizes) -> int:
     """``--sizes``: end-to-end planning time of every planner against map size (tkheur.evaluation.crossover)."""
     import torch
 
-    from tkheur.evaluation.protocol import crossover as xo
+    from tkheur.evaluation import crossover as xo
     from tkheur.zoo import registry as zoo
     from tkheur.learning.heuristic import LearnedHeuristic
 

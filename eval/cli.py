@@ -3,10 +3,10 @@ flags (a recording is started from them here; ``tkheur.core.recording`` logs to 
 import argparse
 import os
 import sys
-from pathlib import Path
 from typing import NamedTuple, Optional
 
-from tkheur.core.files import absolute  # noqa: F401  (the CLIs' path rule, defined with the files)
+from tkheur.core.errors import FieldError
+
 
 
 class UsageError(ValueError):
@@ -37,10 +37,19 @@ def parse_list(text: str, allowed, name: str) -> list:
     return items
 
 
+FLAGS = {"backend": "--cnn-backend"}
+"""Fields whose flag is not ``--field-name`` (the library's errors name fields; these commands name flags)."""
+
+
 def run_cli(main, prog: str, argv=None) -> int:
-    """Run ``main(argv)``; turn ValueError (bad input) into a one-line error and exit code 2."""
+    """Run ``main(argv)``; turn bad input (ValueError) into a one-line error and exit code 2.
+
+    A :class:`tkheur.core.errors.FieldError` names a field; it is printed with its flag instead."""
     try:
         return int(main(argv) or 0)
+    except FieldError as e:
+        print(f"{prog}: error: {e.as_flags(FLAGS)}", file=sys.stderr)
+        return 2
     except ValueError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2

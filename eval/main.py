@@ -12,8 +12,11 @@ import tkheur
 from eval import cli
 from tkheur.core import recording
 from tkheur.core import runtime
-from eval.cli import UsageError, absolute, parse_cell, parse_list
-from tkheur.evaluation.protocol import DEFAULT_METHODS, METHODS, evaluate_maps, format_table, format_timing, summarize
+from eval.cli import UsageError, parse_cell, parse_list
+from tkheur.core.files import absolute
+from tkheur.evaluation.protocol import DEFAULT_METHODS, METHODS, evaluate_maps, summarize
+from tkheur.evaluation.tables import format_timing
+from tkheur.evaluation.tables import format_table
 from tkheur.grid.generators import generate_maps
 from tkheur.core.files import atomic_write_json, check_writable
 from tkheur.grid.maps import ENVS, data_dir, dataset_files, load_map
@@ -144,7 +147,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     envs, methods, start, goal, out = check_args(args)
     root = data_dir(args.data_dir)
-    from tkheur.learning.training import torch_device
+    from tkheur.learning.config import torch_device
 
     torch_dev = str(torch_device(args.device))  # raises the one-line --device error
     arch = runtime.init("cpu")  # the search and the BD sweeps are serial per map: the CPU is their device
@@ -218,7 +221,8 @@ def main(argv=None) -> int:
         from tkheur.evaluation.report import write_report
 
         curves = [f"{h.env} {h.target}={c}" for hs in models.values() for h in hs for c in [metrics_csv_of(h.path)] if c]
-        from tkheur.zoo.registry import models_dir, multi_env_table
+        from tkheur.zoo.registry import models_dir
+        from tkheur.zoo.tables import multi_env_table
 
         multi = multi_env_table(models_dir(args.models_dir)) if not args.model else None
         path = write_report(args.report, results, learned, list(dict.fromkeys(curves)) + args.train_csv, sys.argv, extremes=extremes,

@@ -19,7 +19,8 @@ import numpy as np
 
 from eval.cli import run_cli
 from tkheur.core import runtime
-from eval.cli import UsageError, absolute
+from eval.cli import UsageError
+from tkheur.core.files import absolute
 from tkheur.evaluation.protocol import METHODS, evaluate_maps
 from tkheur.grid.generators import generate_maps
 from tkheur.grid.maps import ENVS, data_dir, dataset_files, load_map

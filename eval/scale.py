@@ -18,6 +18,8 @@ import time
 
 import numpy as np
 
+from eval.cli import run_cli
+
 STAGES = ("features", "cost_to_go", "cnn", "optimal-greedy", "euclid-greedy", "euclid-greedy-noreopen", "euclid-astar",
           "octile-astar", "dijkstra", "learned-greedy", "unreachable")
 

@@ -22,7 +22,8 @@ import time
 import urllib.request
 from pathlib import Path
 
-from eval.cli import run_cli, UsageError, absolute
+from eval.cli import run_cli, UsageError
+from tkheur.core.files import absolute
 from tkheur.core.files import atomic_write_bytes
 
 BROWSERS = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")

@@ -10,7 +10,7 @@ settings.register_profile("thorough", max_examples=3000)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 import tkheur
-import eval.cli
+from tkheur.core.files import absolute
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -23,11 +23,11 @@ def pytest_configure(config):
     subprocesses that run the CLIs in other folders: resolve them once, here."""
     for name in PATH_VARIABLES:
         if os.environ.get(name):
-            os.environ[name] = eval.cli.absolute(os.environ[name])
+            os.environ[name] = absolute(os.environ[name])
     for opt in ("data_dir", "movingai_dir"):
         v = config.getoption(opt, default=None)
         if v:
-            setattr(config.option, opt, eval.cli.absolute(v))
+            setattr(config.option, opt, absolute(v))
 
 
 def pytest_addoption(parser):

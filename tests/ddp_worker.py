@@ -15,7 +15,8 @@ import torch
 
 import tkheur
 from tkheur.learning import distributed
-from tkheur.learning.training import TrainConfig, Trainer
+from tkheur.learning.training import Trainer
+from tkheur.learning.config import TrainConfig
 
 
 def main():

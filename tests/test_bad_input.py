@@ -13,7 +13,8 @@ import tkheur
 from tkheur.learning.checkpoint import CheckpointError, FORMAT_VERSION, load_checkpoint, save_checkpoint
 from tkheur.learning.heuristic import LearnedHeuristic
 from tkheur.grid.maps import MapError
-from tkheur.learning.training import TrainConfig, Trainer
+from tkheur.learning.training import Trainer
+from tkheur.learning.config import TrainConfig
 
 
 @pytest.fixture(scope="module")

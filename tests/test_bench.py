@@ -17,7 +17,7 @@ def _untrained():
 
 
 def test_crossover_rows_time_every_planner_and_the_exact_ones_are_optimal():
-    from tkheur.evaluation.protocol import crossover as xo
+    from tkheur.evaluation import crossover as xo
     from tkheur.learning.heuristic import LearnedHeuristic
 
     h = LearnedHeuristic(_untrained(), backend="eager")

@@ -12,7 +12,8 @@ import torch
 
 from tkheur.learning.checkpoint import load_checkpoint
 from tkheur.learning.distributed import World, rank_seed
-from tkheur.learning.training import TrainConfig, Trainer
+from tkheur.learning.training import Trainer
+from tkheur.learning.config import TrainConfig
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent

@@ -53,7 +53,7 @@ def test_eval_real_validation(tmp_path, data_dir):
     }
     assert res["maps"][0]["map"] == "800.png"
     from tkheur.grid import reference as ref
-    from tkheur.evaluation.protocol import default_query
+    from tkheur.grid.maps import default_query
     from tkheur.grid.maps import load_map
 
     for r in res["maps"]:  # every figure against the BD optimum of the real map (the mazes query mirrored)
@@ -190,7 +190,7 @@ def test_eval_figures_equal_the_plain_python_references(tmp_path, corner_cutting
     """End to end: eval's optimal-greedy path quality is the BD optimum, and every search cost equals
     the plain-Python planner's (heapq Algorithm 1) on the same generated maps, under either edge rule."""
     from tkheur.grid import reference as ref
-    from tkheur.evaluation.protocol import default_query
+    from tkheur.grid.maps import default_query
     from tkheur.grid.generators import generate_maps
     from tkheur.grid.planning import euclid_heuristic, octile_heuristic
 

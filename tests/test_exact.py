@@ -8,7 +8,8 @@ import torch
 
 from tkheur.evaluation.protocol import MapRow, summarize
 from tkheur.learning.targets import Batch
-from tkheur.learning.training import TrainConfig, Trainer
+from tkheur.learning.training import Trainer
+from tkheur.learning.config import TrainConfig
 
 
 def _trainer(tmp_path, monkeypatch, **kw):
@@ -104,7 +105,7 @@ def test_warmup_ramps_the_first_steps_and_the_step_uses_it(tmp_path, monkeypatch
     long as the run is a one-line --warmup error."""
     import math
     from tkheur.learning.config import check_config
-    from tkheur.zoo.registry import describe_schedule
+    from tkheur.zoo.cards import describe_schedule
     t = _trainer(tmp_path, monkeypatch, lr=0.01, lr_schedule="cosine", steps=10, warmup=4)
     cos = [0.01 * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * s / 10))) for s in range(11)]
     expect = [cos[s] * min((s + 1) / 4, 1.0) for s in range(11)]
@@ -150,7 +151,7 @@ def test_feature_channels_on_a_hand_made_map():
 
 def test_the_query_of_each_environment():
     """The protocol's start and goal: (0, 0) -> (H-1, W-1); mazes use (H-1, 0) -> (0, W-1)."""
-    from tkheur.evaluation.protocol import default_query
+    from tkheur.grid.maps import default_query
     from tkheur.grid.maps import ENVS
 
     for env in ENVS:

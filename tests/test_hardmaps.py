@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from tkheur.learning.checkpoint import load_checkpoint
-from tkheur.evaluation.protocol import default_query
+from tkheur.grid.maps import default_query
 from tkheur.learning.features import canvas_shape, center_offset
 from tkheur.learning.hardmaps import HardMaps, draw_indices, hard_indices
 from tkheur.grid.planning import MODE_GREEDY, run_search

@@ -9,13 +9,16 @@ import pytest
 import torch
 
 import tkheur
+from eval.cli import FLAGS
+from tkheur.core.errors import FieldError
 from tkheur.grid import reference as ref
 from tkheur.learning.checkpoint import load_checkpoint
 from tkheur.learning.features import DIST_SCALE, GOAL_SCALE, canvas_shape, center_offset, centred_features, crop, features, random_offsets
 from tkheur.grid.generators import generate_maps
 from tkheur.learning.model import HeuristicNet, ModelConfig, TapSumHead, count_parameters, inference_form
 from tkheur.learning.targets import bd_targets, path_cost_to_go, sparse_targets, td_targets
-from tkheur.learning.training import TrainConfig, Trainer
+from tkheur.learning.training import Trainer
+from tkheur.learning.config import TrainConfig
 
 
 def test_model_output_shape_and_parameter_count():
@@ -262,7 +265,7 @@ def test_resume_continues_and_matches_uninterrupted(tmp_path, monkeypatch):
     b = load_checkpoint(tmp_path / "part" / "model.pt")
     assert b["step"] == 4
     assert b["sessions"] == [{"from": 0, "to": 4}, {"from": 2, "to": 4}]  # the model card reads the resume from it
-    from tkheur.zoo.registry import train_command
+    from tkheur.learning.config import train_command
 
     assert train_command(b["config"], b["sessions"]).endswith(f"&& python -m train --resume --out {tmp_path / 'part'}")
     for k in a["model"]:
@@ -344,8 +347,9 @@ def test_resume_keeps_the_planned_schedule_and_extending_is_explicit(tmp_path, m
     same.restore(ck)
     assert _lrs(same, range(4)) == pytest.approx([cosine(s, 0, 4, 0.01) for s in range(4)])
     longer = TrainConfig(**{**cfg.__dict__, "steps": 8})
-    with pytest.raises(ValueError, match="--extend-schedule"):
+    with pytest.raises(FieldError, match="extend_schedule") as e:
         Trainer(longer, say=say).restore(ck)  # never a silent warm restart
+    assert e.value.field == "steps" and "--extend-schedule hold" in e.value.as_flags()
     hold = Trainer(longer, say=say)
     hold.restore(ck, extend="hold")
     assert _lrs(hold, range(8)) == pytest.approx([cosine(s, 0, 4, 0.01) for s in range(4)] + [0.0001] * 4)
@@ -353,7 +357,8 @@ def test_resume_keeps_the_planned_schedule_and_extending_is_explicit(tmp_path, m
     restart = Trainer(longer, say=say)
     restart.restore(ck, extend="restart")
     assert _lrs(restart, range(8)) == pytest.approx([cosine(s, 0, 4, 0.01) for s in range(2)] + [cosine(s, 2, 8, 0.01) for s in range(2, 8)])
-    from tkheur.zoo.registry import describe_schedule, train_command
+    from tkheur.learning.config import train_command
+    from tkheur.zoo.cards import describe_schedule
 
     assert "--resume --steps 8 --extend-schedule hold" in train_command(hold.cfg.__dict__, hold.sessions)
     assert describe_schedule(hold.schedule) == "cosine to 1% from 0.01 over steps 0-4; then constant 0.0001 over steps 4-8"
@@ -379,9 +384,10 @@ def test_anneal_ends_a_long_schedule_early_from_the_current_lr(tmp_path, monkeyp
     want += [lr3 * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * (s - 3) / 4))) for s in range(3, 7)]
     assert _lrs(short, range(7)) == pytest.approx(want)
     assert short.sessions[-1] == {"from": 3, "to": 7, "extend": "anneal"}
-    with pytest.raises(ValueError, match="--steps"):
+    with pytest.raises(FieldError, match="^steps: anneal needs a steps after") as e:
         Trainer(TrainConfig(**{**cfg.__dict__, "steps": 3}), say=say).restore(ck, extend="anneal")
-    from tkheur.zoo.registry import train_command
+    assert e.value.as_flags().startswith("--steps: anneal needs a --steps after")
+    from tkheur.learning.config import train_command
 
     assert "--resume --steps 7 --extend-schedule anneal" in train_command(short.cfg.__dict__, short.sessions)
 
@@ -579,8 +585,9 @@ def test_cnn_backends_agree_with_eager(tmp_path, monkeypatch):
                 continue
             tol = 1e-3 * (1 + np.abs(w)) if not b.endswith("bf16") else 0.01 * (1 + np.abs(w))
             assert (np.abs(g_ - w)[f] <= tol[f]).all(), (b, float(np.abs(g_ - w)[f].max()))
-    with pytest.raises(ValueError, match="--cnn-backend"):
+    with pytest.raises(FieldError, match="^backend: unknown backend 'tpu'") as e:
         LearnedHeuristic(tmp_path / "run" / "model.pt", backend="tpu")
+    assert e.value.as_flags(FLAGS).startswith("--cnn-backend: unknown backend 'tpu'")
 
 
 def test_compiled_training_step_matches_eager(tmp_path, monkeypatch):
@@ -623,7 +630,7 @@ def test_warm_up_runs_once_per_input_shape_before_any_timing(tmp_path, monkeypat
 
 
 def test_stop_at_ends_a_sitting_and_the_resumed_run_equals_an_unbroken_one(tmp_path):
-    from tkheur.zoo.registry import train_command
+    from tkheur.learning.config import train_command
 
     a, b = tmp_path / "a", tmp_path / "b"
     args = ["--env", "forest", *TINY[:1], "5", *TINY[2:], "--ckpt-every", "1"]
@@ -687,7 +694,7 @@ def _resume_with_a_new_monitor(tmp_path, *flags):
 def test_a_resume_with_a_larger_monitoring_set_is_in_the_card_command(tmp_path):
     """--val-maps on --resume: the new set validates from there on, best.pt restarts on it, and the
     command chain gives each sitting the set it ran with."""
-    from tkheur.zoo.registry import train_command
+    from tkheur.learning.config import train_command
 
     _, _, ck = _resume_with_a_new_monitor(tmp_path, "--val-maps", "3")
     assert ck["config"]["val_maps"] == 3 and ck["sessions"][1]["val_maps"] == 3 and ck["sessions"][1]["val_maps_before"] == 2
@@ -700,7 +707,7 @@ def test_a_resume_with_a_larger_monitoring_set_is_in_the_card_command(tmp_path):
 def test_a_resume_that_lifts_the_monitoring_cap_is_in_the_card_command(tmp_path):
     """--monitor-cap on --resume: a new monitor, so best.pt restarts on it, and the command chain
     gives the first sitting the default cap (no flag) and the resume its --monitor-cap."""
-    from tkheur.zoo.registry import train_command
+    from tkheur.learning.config import train_command
 
     out, before, ck = _resume_with_a_new_monitor(tmp_path, "--monitor-cap", "0")
     assert before["config"]["monitor_cap"] == 200_000 and before["best"]["step"] <= 2
@@ -718,7 +725,7 @@ def test_a_resume_with_a_denser_validation_keeps_the_stream_and_the_best(tmp_pat
     validation follows the new cadence, best.pt keeps its figures, and the command chain has it."""
     import csv
 
-    from tkheur.zoo.registry import train_command
+    from tkheur.learning.config import train_command
 
     out, before, ck = _resume_with_a_new_monitor(tmp_path, "--eval-every", "1")
     full = tmp_path / "full"

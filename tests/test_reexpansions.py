@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from kernels.common import COSTS, OFFSETS
-from tkheur.evaluation.protocol import METHODS, default_query
+from tkheur.evaluation.protocol import METHODS
+from tkheur.grid.maps import default_query
 from tkheur.grid.generators import generate_maps
 from tkheur.learning.heuristic import Timing
 from tkheur.grid.planning import euclid_heuristic

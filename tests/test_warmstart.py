@@ -1,13 +1,14 @@
 """--init: a run that starts from the weights of another checkpoint (a warm start)."""
 import hashlib
 
-import numpy as np
 import pytest
 import torch
 
 from tkheur.learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from tkheur.learning.training import Trainer
-from tkheur.zoo.registry import export, init_line, train_command
+from tkheur.learning.config import train_command
+from tkheur.zoo.cards import init_line
+from tkheur.zoo.ship import export
 
 from tests.test_learning import TINY, _tiny_cfg, run_module
 
@@ -71,7 +72,8 @@ def test_init_of_another_architecture_is_a_one_line_error(tmp_path, monkeypatch)
     path = _donor(tmp_path, residual=False)
     with pytest.raises(CheckpointError) as e:
         Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "warm"), init=str(path)), say=SAY)
-    assert "--init:" in str(e.value) and "goal_residual" in str(e.value) and "\n" not in str(e.value)
+    assert e.value.field == "init" and "goal_residual" in str(e.value) and "\n" not in str(e.value)
+    assert e.value.as_flags().startswith("--init: ") and "match its --residual and --target-scale" in e.value.as_flags()
 
 
 def test_init_cli_errors_and_a_resume_that_no_longer_needs_the_file(tmp_path):

@@ -10,11 +10,16 @@ import pytest
 import torch
 
 from tkheur.zoo import registry as zoo
+from tkheur.learning.config import train_command
+from tkheur.zoo.cards import model_card
+from tkheur.zoo.gate import gate_threshold
+from tkheur.zoo.ship import WorseThanShipped, export, ship
+from tkheur.zoo.tables import cells_table, multi_env_table
 from tkheur.learning.checkpoint import load_checkpoint, save_checkpoint
 from tkheur.grid.generators import generate_maps
 from tkheur.learning.heuristic import LearnedHeuristic
 from tkheur.learning.model import HeuristicNet, ModelConfig
-from tkheur.learning.training import TrainConfig
+from tkheur.learning.config import TrainConfig
 
 
 def _training_ckpt(env="forest", target="sparse", **cfg):
@@ -32,7 +37,7 @@ def _training_ckpt(env="forest", target="sparse", **cfg):
 def test_fp16_export_is_half_the_size_and_gives_the_same_heuristic(tmp_path):
     ckpt = _training_ckpt()
     save_checkpoint(tmp_path / "model.pt", ckpt)
-    save_checkpoint(tmp_path / "ship.pt", zoo.export(ckpt, fp16=True))
+    save_checkpoint(tmp_path / "ship.pt", export(ckpt, fp16=True))
     shipped = load_checkpoint(tmp_path / "ship.pt")
     assert shipped["shipped"]["dtype"] == "float16" and "optimizer" not in shipped
     assert all(v.dtype == torch.float16 for v in shipped["model"].values() if v.is_floating_point())
@@ -48,7 +53,7 @@ def test_fp16_export_is_half_the_size_and_gives_the_same_heuristic(tmp_path):
 
 def test_shipped_model_cannot_resume(tmp_path):
     (tmp_path / "run").mkdir()
-    save_checkpoint(tmp_path / "run" / "model.pt", zoo.export(_training_ckpt()))
+    save_checkpoint(tmp_path / "run" / "model.pt", export(_training_ckpt()))
     env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
     p = subprocess.run([sys.executable, "-m", "train", "--resume", "--out", str(tmp_path / "run")], cwd=tmp_path, env=env,
                        capture_output=True, text=True, timeout=300)
@@ -59,22 +64,22 @@ def test_train_command_round_trips_through_the_parser():
     from train.main import build_parser, make_config
 
     cfg = asdict(TrainConfig(env="mazes", target="sparse-td", steps=500, ema=0.99, sparse_paths=8, residual=False, out="runs/x"))
-    cmd = zoo.train_command(cfg)
+    cmd = train_command(cfg)
     assert cmd.startswith("python -m train --env mazes --target sparse-td --steps 500")
     again = asdict(make_config(build_parser().parse_args(cmd.split()[3:])))
     assert again == cfg
 
 
 def test_gate_threshold_never_looser_than_a_third_of_euclid():
-    assert zoo.gate_threshold(100.0, 9000.0) == 150.0  # the margin
-    assert zoo.gate_threshold(2000.0, 6000.0) == 2000.0  # capped at euclid / 3
-    assert zoo.gate_threshold(5000.0, 6000.0) == 2000.0  # even when the model is worse: the gate then fails it
+    assert gate_threshold(100.0, 9000.0) == 150.0  # the margin
+    assert gate_threshold(2000.0, 6000.0) == 2000.0  # capped at euclid / 3
+    assert gate_threshold(5000.0, 6000.0) == 2000.0  # even when the model is worse: the gate then fails it
 
 
 def test_eval_without_model_uses_the_shipped_models(tmp_path):
     models = tmp_path / "models"
     models.mkdir()
-    save_checkpoint(zoo.shipped_path(models, "forest", "sparse"), zoo.export(_training_ckpt("forest", "sparse")))
+    save_checkpoint(zoo.shipped_path(models, "forest", "sparse"), export(_training_ckpt("forest", "sparse")))
     env = {k: v for k, v in os.environ.items() if k not in ("TKHEUR_DATA", "TKHEUR_MODELS")}
     out = tmp_path / "r.json"
     p = subprocess.run([sys.executable, "-m", "eval", "--envs", "forest,mazes", "--generated", "1", "--methods",
@@ -98,7 +103,7 @@ def test_ship_writes_weights_card_figures_and_gate(tmp_path, data_dir):
     run.mkdir(parents=True)
     save_checkpoint(run / "model.pt", _training_ckpt("forest", "sparse", steps=7))
     (run / "metrics.csv").write_text("step,val_mae,val_search_cost,elapsed_s\n7,3.5,300,12.5\n")
-    shipped = zoo.ship(run, tmp_path / "models", str(data_dir), limit=3, say=lambda m: None)
+    shipped = ship(run, tmp_path / "models", str(data_dir), limit=3, say=lambda m: None)
     fig = json.loads((tmp_path / "models" / "forest-sparse.json").read_text())
     assert fig["eval"]["n_maps"] == 3 and fig["train"]["val_mae"] == 3.5 and fig["train"]["wall_s"] == 12.5
     e = fig["eval"]  # the 1% rule: float16 ships only at most 1% above float32's search cost
@@ -110,12 +115,12 @@ def test_ship_writes_weights_card_figures_and_gate(tmp_path, data_dir):
     assert "python -m train --env forest --target sparse --steps 7" in card and "3.50 cells" in card
     gate = json.loads((tmp_path / "models" / "gate.json").read_text())
     g = gate["envs"]["forest"]
-    assert g["threshold"] == zoo.gate_threshold(fig["eval"]["first_learned"], fig["eval"]["first_euclid"])
+    assert g["threshold"] == gate_threshold(fig["eval"]["first_learned"], fig["eval"]["first_euclid"])
     assert (tmp_path / "models" / "forest-sparse.csv").exists()
     # --cnn-backend auto: aot-bf16 only at most 1% above eager's search cost, measured here again
     c = fig["cnn_backend"]
     assert c["eager_search_cost"] == pytest.approx(e["learned_search_cost"])
-    from tkheur.evaluation.protocol import default_query
+    from tkheur.grid.maps import default_query
     from tkheur.grid.maps import dataset_files, load_map
     from tkheur.grid.planning import MODE_GREEDY, run_search
 
@@ -137,7 +142,7 @@ def test_auto_backend_reads_the_shipped_choice(tmp_path):
     """``auto`` (the default) runs a shipped model under the backend recorded when it shipped; a
     training checkpoint, or a shipped model with no record, runs under compile; a named backend wins."""
     save_checkpoint(tmp_path / "run.pt", _training_ckpt())
-    shipped = zoo.export(load_checkpoint(tmp_path / "run.pt"))
+    shipped = export(load_checkpoint(tmp_path / "run.pt"))
     save_checkpoint(tmp_path / "plain.pt", shipped)
     save_checkpoint(tmp_path / "bf16.pt", {**shipped, "shipped": {**shipped["shipped"], "cnn_backend": "bf16"}})
     assert LearnedHeuristic(tmp_path / "run.pt").backend == "compile"
@@ -173,8 +178,10 @@ def test_ship_bad_input_one_line_error(tmp_path, args, needle):
 
 def test_shipped_lookup_finds_a_multi_environment_model(tmp_path, monkeypatch):
     from tkheur.learning.checkpoint import save_checkpoint
-    from tkheur.learning.training import TrainConfig, Trainer
-    from tkheur.zoo.registry import export, load_shipped
+    from tkheur.learning.training import Trainer
+    from tkheur.learning.config import TrainConfig
+    from tkheur.zoo.registry import load_shipped
+    from tkheur.zoo.ship import export
 
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
     t = Trainer(TrainConfig(env="forest,mazes", target="sparse", steps=1, batch_size=2, val_maps=1, generated_maps=4,
@@ -193,7 +200,7 @@ def test_learned_greedy_takes_the_best_shipped_model_of_its_env(tmp_path):
     root = tmp_path / "models"
     root.mkdir()
     for target, cost in (("sparse", 900.0), ("bd", 300.0), ("sparse-td", 500.0)):
-        save_checkpoint(zoo.shipped_path(root, "forest", target), zoo.export(_training_ckpt("forest", target)))
+        save_checkpoint(zoo.shipped_path(root, "forest", target), export(_training_ckpt("forest", target)))
         (root / f"forest-{target}.json").write_text(json.dumps({"eval": {"learned_search_cost": cost}}))
     assert best_shipped(root, "forest") == zoo.shipped_path(root, "forest", "bd")
     got = load_shipped(root, ["forest"], ["learned", "learned-sparse"])["forest"]
@@ -208,7 +215,7 @@ def test_glance_table_takes_each_envs_best_shipped_model(tmp_path):
     computed from those figures and the paper's Table 2 ratio beside it."""
     import json
 
-    from tkheur.zoo.registry import glance_table
+    from tkheur.zoo.tables import glance_table
 
     def ship_fake(name, step, learned, optimal=250.0, euclid=9000.0):
         (tmp_path / f"{name}.pt").write_bytes(b"")
@@ -236,7 +243,7 @@ def test_ship_a_multi_environment_model_per_environment(tmp_path, data_dir):
     import numpy as np
 
     import tkheur
-    from tkheur.evaluation.protocol import default_query
+    from tkheur.grid.maps import default_query
     from tkheur.grid.maps import dataset_files, load_map
 
     env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
@@ -287,7 +294,7 @@ def test_cells_table_counts_the_cells_at_the_papers_ratio(tmp_path):
     model("forest-sparse", bar_sparse * 0.99)  # under: sparse and learned-greedy (the best) both count
     model("forest-bd", bar_bd * 1.01)  # over
     model("alternating_gaps-sparse-td", 1.49)  # under the 1.5x bar; also alternating_gaps' best model
-    table, met, total = zoo.cells_table(root)
+    table, met, total = cells_table(root)
     assert (met, total) == (4, 32)
     forest = next(line for line in table.splitlines() if line.startswith("| forest |"))
     assert f"**{bar_sparse * 0.99:.2f}x** ({bar_sparse:.2f}x)" in forest and f"| {bar_bd * 1.01:.2f}x ({bar_bd:.2f}x) |" in forest
@@ -304,7 +311,7 @@ def test_multi_env_table_puts_each_env_beside_its_own_models(tmp_path):
     paper = {(r["env"], r["column"]): float(r["search_cost"]) for r in rows}
     root = tmp_path / "models"
     root.mkdir()
-    assert zoo.multi_env_table(root) is None
+    assert multi_env_table(root) is None
 
     def fig(name, **extra):
         (root / f"{name}.pt").write_bytes(b"")
@@ -315,7 +322,7 @@ def test_multi_env_table_puts_each_env_beside_its_own_models(tmp_path):
                      "mazes": {"learned_search_cost": 900.0, "optimal_search_cost": 300.0}})
     fig("forest-bd", eval={"learned_search_cost": 275.0, "optimal_search_cost": 250.0})
     fig("forest-sparse", eval={"learned_search_cost": 260.0, "optimal_search_cost": 250.0})
-    table = zoo.multi_env_table(root)
+    table = multi_env_table(root)
     forest = next(line for line in table.splitlines() if "| forest |" in line)
     bar = paper[("forest", "learned_bd_greedy")] / paper[("forest", "optimal_greedy")]
     assert forest == f"| forest+mazes-bd | 700 | forest | {300 / 250:.2f}x | {275 / 250:.2f}x | {260 / 250:.2f}x | {bar:.2f}x |"
@@ -353,7 +360,7 @@ def test_ship_refuses_to_replace_a_better_shipped_model(tmp_path, data_dir):
     models.mkdir()
     # a shipped model with figures on other maps (99): not comparable, so it is replaced
     (models / "forest-sparse.json").write_text(json.dumps({"eval": {"learned_search_cost": 1.0, "n_maps": 99}}))
-    first = zoo.ship(run, models, str(data_dir), limit=2, say=lambda m: None)
+    first = ship(run, models, str(data_dir), limit=2, say=lambda m: None)
     cost = first.figures["eval"]["learned_search_cost"]
     assert first.figures["eval"]["n_maps"] == 2 and cost > 2.0
     # now pretend the shipped one is twice as good on the same 2 maps
@@ -367,9 +374,9 @@ def test_ship_refuses_to_replace_a_better_shipped_model(tmp_path, data_dir):
     assert p.returncode == 1, p.stderr
     assert "refused" in p.stderr and "worse than the shipped forest-sparse" in p.stderr and "Traceback" not in p.stderr
     assert {q.name: q.read_bytes() for q in models.iterdir()} == before  # nothing replaced, no temporary left
-    with pytest.raises(zoo.WorseThanShipped):
-        zoo.ship(run, models, str(data_dir), limit=2, say=lambda m: None)
-    forced = zoo.ship(run, models, str(data_dir), limit=2, say=lambda m: None, force=True)
+    with pytest.raises(WorseThanShipped):
+        ship(run, models, str(data_dir), limit=2, say=lambda m: None)
+    forced = ship(run, models, str(data_dir), limit=2, say=lambda m: None, force=True)
     assert json.loads((models / "forest-sparse.json").read_text())["eval"]["learned_search_cost"] == pytest.approx(cost)
     assert forced.figures["eval"]["learned_search_cost"] == pytest.approx(cost)
     assert not [q for q in models.iterdir() if q.name.startswith(".")]
@@ -383,5 +390,5 @@ def test_shipped_cards_are_their_figures_rendered():
     root = Path(zoo.__file__).resolve().parents[2] / "models"
     figures = [p for p in sorted(root.glob("*.json")) if "name" in json.loads(p.read_text())]
     assert len(figures) >= 24  # 8 envs x 3 targets, plus the multi-environment models
-    stale = [p.stem for p in figures if p.with_suffix(".md").read_text() != zoo.model_card(json.loads(p.read_text()))]
+    stale = [p.stem for p in figures if p.with_suffix(".md").read_text() != model_card(json.loads(p.read_text()))]
     assert not stale, f"cards that differ from their figures: {stale}"

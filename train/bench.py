@@ -18,7 +18,9 @@ import torch
 
 from eval.cli import run_cli
 import tkheur
-from tkheur.learning.training import TrainConfig, Trainer, cpu_has_bf16
+from tkheur.learning.training import Trainer
+from tkheur.learning.config import cpu_has_bf16
+from tkheur.learning.config import TrainConfig
 
 
 STEP_OPTIONS = ("eager", "fused-adam", "compile", "canvas-208")

@@ -1,5 +1,7 @@
 """The ``python -m train`` command (``train/__main__.py`` is a thin wrapper over this)."""
 import argparse
+import os
+import signal
 import sys
 from dataclasses import asdict, fields
 from pathlib import Path
@@ -9,9 +11,16 @@ from tkheur.learning import distributed
 from tkheur.core import recording
 from tkheur.core import runtime
 from tkheur.learning.checkpoint import load_checkpoint
-from eval.cli import UsageError, absolute
+from eval.cli import UsageError
+from tkheur.core.files import absolute
 from tkheur.core.files import check_writable
-from tkheur.learning.training import EXTEND, PRESETS, RESUMABLE_FIELDS, TrainConfig, Trainer, check_config, config_from_dict
+from tkheur.learning.training import Trainer
+from tkheur.learning.config import config_from_dict
+from tkheur.learning.config import check_config
+from tkheur.learning.config import TrainConfig
+from tkheur.learning.config import RESUMABLE_FIELDS
+from tkheur.learning.config import PRESETS
+from tkheur.learning.config import EXTEND
 
 
 
@@ -80,6 +89,36 @@ def make_config(args) -> TrainConfig:
     return cfg
 
 
+
+def run_until_signal(trainer, stop_at=None) -> int:
+    """``trainer.run(stop_at)`` with SIGINT and SIGTERM asking it to stop cleanly: it finishes its step,
+    writes its checkpoint and returns 128 + the signal. The old handlers come back afterwards."""
+
+    def handler(signum, frame):
+        trainer.request_stop(signum)
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return trainer.run(stop_at=stop_at)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def exit_process(code: int) -> None:
+    """Leave a rank process of a distributed run with ``code``, skipping the interpreter's finalization
+    (its exit-time destructors of library threads are where a rank could abort after its work was
+    done); for one process, an ordinary ``sys.exit``. Call it last, after the world's shutdown."""
+    try:
+        is_distributed = distributed.world_from_env().distributed
+    except ValueError:  # torchrun's variables were bad; main has said so
+        is_distributed = False
+    if not is_distributed:
+        sys.exit(code)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -134,7 +173,7 @@ def main(argv=None) -> int:
             say(f"train: resumed from step {trainer.step}")
         if args.stop_at is not None and args.stop_at <= trainer.step:
             raise UsageError(f"--stop-at: {args.stop_at} is not after the run's step {trainer.step}")
-        code = trainer.run(stop_at=args.stop_at)
+        code = run_until_signal(trainer, args.stop_at)
         clean = True
         return code
     finally:

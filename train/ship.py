@@ -7,7 +7,8 @@ from eval.cli import run_cli
 from tkheur.core import runtime
 from eval.cli import UsageError
 from tkheur.grid.maps import data_dir
-from tkheur.zoo.registry import MODELS_ENV, WorseThanShipped, models_dir, ship
+from tkheur.zoo.registry import MODELS_ENV, models_dir
+from tkheur.zoo.ship import WorseThanShipped, ship
 
 
 def main(argv=None) -> int:
@@ -29,12 +30,12 @@ def main(argv=None) -> int:
                    "in each model, its figures and its card (shipping does this itself)")
     args = p.parse_args(argv)
     if args.glance:
-        from tkheur.zoo.registry import glance_table
+        from tkheur.zoo.tables import glance_table
 
         print(glance_table(models_dir(args.models_dir)))
         return 0
     if args.cells:
-        from tkheur.zoo.registry import cells_table, multi_env_table
+        from tkheur.zoo.tables import cells_table, multi_env_table
 
         table, met, total = cells_table(models_dir(args.models_dir))
         print(table)
@@ -82,7 +83,8 @@ def _pick_backends(args) -> int:
     from tkheur.learning.checkpoint import load_checkpoint
     from tkheur.core.files import atomic_write_json, atomic_write_text
     from tkheur.grid.maps import dataset_files, parse_envs
-    from tkheur.zoo.registry import model_card, pick_backend
+    from tkheur.zoo.backend import pick_backend
+    from tkheur.zoo.cards import model_card
 
     models = [Path(r) for r in args.runs]
     for m in models:

@@ -1,6 +1,12 @@
-"""A small progress reporter for long loops: count, rate and ETA on stderr."""
+"""Progress of long work: a reporter for loops (count, rate and ETA on stderr), and the library's
+logger, the default ``say`` of every function that reports progress (callers pass ``print`` or
+their own callback)."""
+import logging
 import sys
 import time
+
+LOG = logging.getLogger("tkheur")
+"""Where library progress goes unless a ``say`` callback is passed."""
 
 
 class Progress:

@@ -17,6 +17,7 @@ import time
 from typing import Dict, List, NamedTuple, Optional, Sequence
 
 import numpy as np
+from tkheur.core.progress import LOG
 
 PLANNERS = ("learned-greedy", "learned-td-greedy", "euclid-astar", "octile-astar", "bd-optimal-greedy", "pyastar2d")
 
@@ -39,13 +40,14 @@ def _ms(t0: float) -> float:
 
 
 def measure(sizes: Sequence[int], env: str, heuristic, maps: int = 3, seed: int = 0, td_sweeps: int = 100,
-            say=print) -> List[CrossoverRow]:
+            say=LOG.info) -> List[CrossoverRow]:
     """Time every planner of :data:`PLANNERS` on ``maps`` generated ``env`` maps of each size.
 
     ``heuristic`` is a :class:`tkheur.learning.heuristic.LearnedHeuristic`. Every planner runs on the same maps
     and queries, map by map in turns, so that a slow moment of the machine hits them alike.
     """
-    import tkheur
+    from tkheur.grid.fields import cost_to_go
+    from tkheur.grid.planning import path_cost
     from tkheur.grid.generators import generate_maps
     from tkheur.grid.planning import MODE_ASTAR, MODE_GREEDY, refine_heuristic, run_search
 
@@ -65,7 +67,7 @@ def measure(sizes: Sequence[int], env: str, heuristic, maps: int = 3, seed: int 
             """{planner: (stage times, expansions, path / optimal)} on one map; {} if unsolvable."""
             out = {}
             t0 = time.perf_counter()
-            ctg = tkheur.cost_to_go(free, g).astype(np.float64)
+            ctg = cost_to_go(free, g).astype(np.float64)
             ctg_ms = _ms(t0)
             opt = float(ctg[s])
             if not math.isfinite(opt):
@@ -92,7 +94,7 @@ def measure(sizes: Sequence[int], env: str, heuristic, maps: int = 3, seed: int 
                 w = np.where(free, 1.0, np.inf).astype(np.float32)
                 t0 = time.perf_counter()
                 path = pyastar2d.astar_path(w, s, g, allow_diagonal=True)
-                out["pyastar2d"] = ({"search": _ms(t0)}, math.nan, tkheur.path_cost(path) / opt if path is not None else math.inf)
+                out["pyastar2d"] = ({"search": _ms(t0)}, math.nan, path_cost(path) / opt if path is not None else math.inf)
             return out
 
         warm = free_maps[0].copy()

@@ -6,14 +6,15 @@ See docs/protocol.md for the rules every number here follows.
 import math
 import time
 from dataclasses import dataclass
-from typing import Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple
+from typing import Callable, Dict, List, NamedTuple, Optional, Sequence
 
 import numpy as np
 
+from tkheur.core.errors import FieldError
 from tkheur.grid.fields import cost_to_go_batch
 from tkheur.grid.planning import PLANNERS, heuristic_map, refine_heuristic, run_search, trace_search
+from tkheur.grid.maps import default_query
 from tkheur.core.progress import Progress
-from tkheur.evaluation.tables import format_table, format_timing, paper_tables  # noqa: F401 (the tables of an evaluation)
 
 
 @dataclass(frozen=True)
@@ -56,14 +57,6 @@ METHODS: Dict[str, Method] = {
     )
 }
 DEFAULT_METHODS = ("optimal-greedy", "euclid-greedy", "euclid-greedy-noreopen", "euclid-astar")
-
-
-def default_query(env: str, shape) -> Tuple[tuple, tuple]:
-    """The protocol's (start, goal): (0, 0) -> (H-1, W-1); mazes use (H-1, 0) -> (0, W-1)."""
-    H, W = shape
-    if env == "mazes":
-        return (H - 1, 0), (0, W - 1)
-    return (0, 0), (H - 1, W - 1)
 
 
 class MapOutcome(NamedTuple):
@@ -178,8 +171,8 @@ def evaluate_maps(
                 f_ms, c_ms = timing.features_ms, timing.cnn_ms
                 h_ms = f_ms + c_ms
             elif m.heuristic.startswith("learned"):
-                what = "a model" if m.heuristic == "learned" else f"a model trained with --target {m.heuristic[len('learned-'):]}"
-                raise ValueError(f"--model: no model for env {env} ({m.name} needs {what})")
+                what = "a model" if m.heuristic == "learned" else f"a model trained with target {m.heuristic[len('learned-'):]}"
+                raise FieldError("model", f"no model for env {env} ({m.name} needs {what})", "target")
             elif m.heuristic in ("euclid", "octile", "zero"):
                 h, h_ms = m.heuristic, 0.0  # computed on the fly inside the search kernel
             else:
@@ -247,3 +240,9 @@ def summarize(rows: Sequence[MapRow]) -> List[dict]:
             )
         )
     return out
+
+
+def summary_value(summary: Sequence[dict], method: str, key: str):
+    """``key`` of ``method``'s row in a :func:`summarize` output (None when the method has no row)."""
+    r = next((s for s in summary if s["method"] == method), None)
+    return None if r is None else r[key]

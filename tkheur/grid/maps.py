@@ -2,7 +2,9 @@
 import os
 import re
 from pathlib import Path
-from typing import List, NamedTuple
+from typing import List, NamedTuple, Optional, Tuple
+
+from tkheur.core.errors import FieldError
 
 import numpy as np
 
@@ -20,8 +22,12 @@ SPLITS = ("train", "validation", "test")
 FREE_THRESHOLD = 128  # 8-bit gray value at or above which a cell is free
 
 
-class MapError(ValueError):
-    """A map file or dataset folder that cannot be used; the message names it."""
+class MapError(FieldError):
+    """A map file, dataset folder or environment name that cannot be used; the message names it, and
+    ``field`` the argument or config field it came in through, when there is one."""
+
+    def __init__(self, why: str, field: Optional[str] = None, *mentions: str):
+        super().__init__(field, why, *mentions)
 
 
 def load_map(path) -> np.ndarray:
@@ -85,16 +91,16 @@ def load_dataset(root, env: str, split: str = "validation", limit=None) -> List[
     return [load_map(f) for f in files]
 
 
-def parse_envs(text, flag: str = "--env") -> List[str]:
+def parse_envs(text, field: str = "env") -> List[str]:
     """Environments named by ``text``: one of ENVS, a comma list of them, or ``all``; in order, once each."""
     items = [x for x in str(text).replace(" ", "").split(",") if x]
     if items == ["all"]:
         return list(ENVS)
     if not items:
-        raise MapError(f"{flag}: empty environment list")
+        raise MapError("empty environment list", field)
     for x in items:
         if x not in ENVS:
-            raise MapError(f"{flag}: unknown environment {x!r}; choose from {', '.join(ENVS)}, a comma list of them, or all")
+            raise MapError(f"unknown environment {x!r}; choose from {', '.join(ENVS)}, a comma list of them, or all", field)
     return list(dict.fromkeys(items))
 
 
@@ -155,3 +161,11 @@ def read_movingai_scen(path) -> List[Scenario]:
         except ValueError:
             break
     return out
+
+
+def default_query(env: str, shape) -> Tuple[tuple, tuple]:
+    """The protocol's (start, goal): (0, 0) -> (H-1, W-1); mazes use (H-1, 0) -> (0, W-1)."""
+    H, W = shape
+    if env == "mazes":
+        return (H - 1, 0), (0, W - 1)
+    return (0, 0), (H - 1, W - 1)

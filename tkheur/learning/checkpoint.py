@@ -14,9 +14,11 @@ import hashlib
 import io
 import warnings
 from pathlib import Path
+from typing import Optional
 
 import torch
 
+from tkheur.core.errors import FieldError
 from tkheur.core.files import atomic_write_bytes
 from tkheur.learning.model import HeuristicNet, ModelConfig
 
@@ -26,8 +28,12 @@ REQUIRED = ("model", "model_config", "optimizer", "step", "rng", "config")
 REQUIRED_SHIPPED = ("model", "model_config", "step", "config")
 
 
-class CheckpointError(ValueError):
-    """A file that is not a usable checkpoint; the message names it and says why."""
+class CheckpointError(FieldError):
+    """A file that is not a usable checkpoint; the message names it and says why, and ``field``
+    the config field or argument it came in through, when there is one."""
+
+    def __init__(self, why: str, field: Optional[str] = None, *mentions: str):
+        super().__init__(field, why, *mentions)
 
 
 def save_checkpoint(path, ckpt: dict) -> None:

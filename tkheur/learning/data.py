@@ -6,7 +6,9 @@ from typing import Dict, List, NamedTuple, Optional
 import numpy as np
 import torch
 
-from tkheur.evaluation.protocol import default_query
+from tkheur.core.progress import LOG
+from tkheur.core.errors import FieldError
+from tkheur.grid.maps import default_query
 from tkheur.learning.features import canvas_shape, centred_features, features, random_offsets
 from tkheur.grid.generators import generate_maps
 from tkheur.learning.hardmaps import draw_indices, hard_count
@@ -33,14 +35,14 @@ class TrainingData:
     train split (or generated maps), ``vals`` {env: ValSet} (on the writer rank only), ``shape`` (H, W),
     the CNN's ``canvas``, and with ``--hard-maps`` the current ``hard`` pool (None before its first scoring)."""
 
-    def __init__(self, cfg: TrainConfig, say=print, with_validation: bool = True):
+    def __init__(self, cfg: TrainConfig, say=LOG.info, with_validation: bool = True):
         self.cfg = cfg
         self.envs: List[str] = parse_envs(cfg.env)
         self.pools, self.vals = self._load(say, with_validation)
         self.pool = self.pools[self.envs[0]] if len(self.envs) == 1 else None  # one env: its maps
         self.shape = self.pools[self.envs[0]][0].shape
         if cfg.augment == "d8" and self.shape[0] != self.shape[1]:
-            raise ValueError(f"--augment: d8 needs square maps, the {cfg.env} maps are {self.shape[0]}x{self.shape[1]}")
+            raise FieldError('augment', f"d8 needs square maps, the {cfg.env} maps are {self.shape[0]}x{self.shape[1]}")
         self.corners = corner_mask(self.shape, cfg.corner_box)
         self.canvas = canvas_shape(self.shape, cfg.canvas)
         self.hard: Optional[np.ndarray] = None  # --hard-maps: indices into pool of the hard maps (tkheur.learning.hardmaps)
@@ -63,11 +65,11 @@ class TrainingData:
                     f"validation on {len(val)} other generated maps")
             shapes = {m.shape for m in pool + val}
             if len(shapes) != 1:
-                raise ValueError(f"--data-dir: the {env} maps have different sizes {sorted(shapes)}; one size per run")
+                raise FieldError('data_dir', f"the {env} maps have different sizes {sorted(shapes)}; one size per run")
             pools[env], val_maps[env] = pool, val
         sizes = {env: pools[env][0].shape for env in self.envs}
         if len(set(sizes.values())) != 1:
-            raise ValueError("--env: the environments' maps differ in size (" + ", ".join(f"{e} {h}x{w}" for e, (h, w) in sizes.items())
+            raise FieldError('env', "the environments' maps differ in size (" + ", ".join(f"{e} {h}x{w}" for e, (h, w) in sizes.items())
                              + "); a multi-environment run needs one map size")
         if not with_validation:  # validation runs on rank 0 alone
             return pools, {}

@@ -8,11 +8,11 @@ WORLD_SIZE from its environment; gloo runs on the CPU and nccl on CUDA.
 import datetime
 import gc
 import os
-import sys
 from typing import NamedTuple
 
 import torch
 import torch.distributed as dist
+from tkheur.core.errors import FieldError
 
 DEFAULT_TIMEOUT_S = 1800
 """How long a collective waits for the other ranks before it fails (the time of rank 0's longest
@@ -58,12 +58,12 @@ def torch_device_for(world: World, device: str) -> torch.device:
     """
     cuda = torch.cuda.is_available()
     if device == "cuda" and not cuda:
-        raise ValueError("--device: 'cuda' was asked for but torch sees no CUDA device on this machine")
+        raise FieldError('device', "'cuda' was asked for but torch sees no CUDA device on this machine")
     if device == "cuda" or (device == "auto" and cuda):
         n = torch.cuda.device_count()
         if world.local_rank >= n:
-            raise ValueError(f"--device: cuda with local rank {world.local_rank}, but this machine has {n} GPU(s); "
-                             f"start at most {n} processes per node (--nproc-per-node)")
+            raise FieldError('device', f"cuda with local rank {world.local_rank}, but this machine has {n} GPU(s); "
+                             f"start at most {n} processes per node (nproc_per_node)", 'nproc_per_node')
         return torch.device("cuda", world.local_rank)
     return torch.device("cpu")
 
@@ -97,19 +97,6 @@ def shutdown(world: World, clean: bool = True) -> None:
     dist.destroy_process_group()
 
 
-def exit_process(code: int) -> None:
-    """Leave a rank process of a distributed run with ``code``, skipping the interpreter's finalization
-    (its exit-time destructors of library threads are where a rank could abort after its work was
-    done); for one process, an ordinary ``sys.exit``. Call it last, after :func:`shutdown`."""
-    try:
-        distributed = world_from_env().distributed
-    except ValueError:  # torchrun's variables were bad; main has said so
-        distributed = False
-    if not distributed:
-        sys.exit(code)
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
 
 
 def any_rank(world: World, flag: bool) -> bool:
@@ -138,5 +125,5 @@ def rank_seed(seed: int, world: World, step: int = 0):
     return [int(seed), int(world.rank), int(step)]
 
 
-__all__ = ["World", "world_from_env", "torch_device_for", "init", "shutdown", "exit_process", "any_rank", "barrier", "rank_seed",
+__all__ = ["World", "world_from_env", "torch_device_for", "init", "shutdown", "any_rank", "barrier", "rank_seed",
            "DEFAULT_TIMEOUT_S"]

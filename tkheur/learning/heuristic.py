@@ -30,6 +30,7 @@ from typing import List, NamedTuple, Sequence
 import numpy as np
 import torch
 
+from tkheur.core.errors import FieldError
 from tkheur.learning.checkpoint import build_model, load_checkpoint
 from tkheur.learning.features import canvas_shape, centred_features
 from tkheur.grid.maps import parse_envs
@@ -78,7 +79,7 @@ def make_forward(model: torch.nn.Module, backend: str, device: torch.device, cal
     ``calibration``: for ``onnx-int8``, a callable returning the float32 (1, 3, S_r, S_c) feature
     images to calibrate the activation ranges on."""
     if backend not in BACKENDS:
-        raise ValueError(f"--cnn-backend: unknown backend {backend!r}; choose from {AUTO}, {', '.join(BACKENDS)}")
+        raise FieldError('backend', f"unknown backend {backend!r}; choose from {AUTO}, {', '.join(BACKENDS)}")
     if backend.startswith("onnx"):
         return _onnx_forward(model, device, calibration if backend == "onnx-int8" else None)
     bf16 = backend.endswith("bf16")
@@ -157,9 +158,9 @@ def _onnx_forward(model: torch.nn.Module, device: torch.device, calibration=None
     try:
         import onnxruntime as ort
     except ImportError:
-        raise ValueError("--cnn-backend: onnx needs onnxruntime; pip install -e .[onnx]") from None
+        raise FieldError('backend', "onnx needs onnxruntime; pip install -e .[onnx]") from None
     if device.type != "cpu":
-        raise ValueError("--cnn-backend: onnx runs on the CPU; use --device cpu")
+        raise FieldError('backend', "onnx runs on the CPU; use device cpu", 'device')
     buf = io.BytesIO()
     x = torch.zeros(1, 3, 224, 224)
     model.eval()
@@ -240,7 +241,7 @@ class LearnedHeuristic:
     def _calibration_inputs(self) -> List[np.ndarray]:
         """Feature images of ``INT8_CALIBRATION_MAPS`` seeded generated maps of the model's (first)
         environment with the protocol's query: what ``onnx-int8`` calibrates on."""
-        from tkheur.evaluation.protocol import default_query
+        from tkheur.grid.maps import default_query
         from tkheur.grid.generators import generate_maps
         from tkheur.grid.maps import ENVS
 

@@ -7,7 +7,7 @@ from typing import Dict, List
 import numpy as np
 import torch
 
-from tkheur.evaluation.protocol import default_query
+from tkheur.grid.maps import default_query
 from tkheur.learning.features import canvas_shape, centred_features
 from tkheur.grid.fields import cost_to_go_batch
 from tkheur.grid.planning import MODE_GREEDY, run_search

@@ -18,6 +18,7 @@ from typing import List, Optional
 import numpy as np
 import torch
 
+from tkheur.core.errors import FieldError
 from tkheur.core import recording
 from tkheur.core import runtime
 from tkheur.learning.checkpoint import CheckpointError, build_model, load_checkpoint_digest, save_checkpoint
@@ -27,11 +28,10 @@ from tkheur.learning.features import GOAL_SCALE, features, random_offsets
 from tkheur.learning.hardmaps import HardMaps
 from tkheur.learning.model import HeuristicNet, ModelConfig, count_parameters
 from tkheur.grid.planning import MODE_GREEDY, run_search
-from tkheur.core.progress import format_seconds
+from tkheur.core.progress import LOG, format_seconds
 from tkheur.learning.runstate import read_metrics, remove_stale_temp_files, write_best, write_metrics
 from tkheur.learning.targets import Batch, make_targets, td_targets
-from tkheur.learning.config import (AUGMENTS, EMA_BN, EXTEND, MONITOR_FIELDS, PRESETS, RESUMABLE_FIELDS, TrainConfig, check_config, config_from_dict, cpu_has_bf16,  # noqa: F401
-                                extend_schedule, lr_at, make_adam, schedule_segment, torch_device, use_amp)
+from tkheur.learning.config import (MONITOR_FIELDS, RESUMABLE_FIELDS, TrainConfig, check_config, config_from_dict, extend_schedule, lr_at, make_adam, schedule_segment, torch_device, use_amp)
 from tkheur.learning.data import TrainingData
 from tkheur.learning.monitor import validate
 
@@ -50,7 +50,7 @@ def cell_loss(d: torch.Tensor, kind: str, delta: float) -> torch.Tensor:
     if kind == "huber":
         a = d.abs()
         return torch.where(a <= delta, 0.5 * d * d, delta * (a - 0.5 * delta))
-    raise ValueError(f"--loss: unknown loss {kind!r}")
+    raise FieldError('loss', f"unknown loss {kind!r}")
 
 
 def neighbour_loss(pred: torch.Tensor, tgt: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -77,14 +77,14 @@ def warm_start(model: HeuristicNet, path) -> dict:
         ckpt, sha256 = load_checkpoint_digest(path)
         donor = build_model(ckpt, path)  # its weights against its own architecture (float16 cast to float32)
     except CheckpointError as e:
-        raise CheckpointError(f"--init: {e}") from None
+        raise CheckpointError(f"{e}", 'init') from None
     theirs, ours = donor.cfg.to_dict(), model.cfg.to_dict()
     if theirs != ours:
         diff = sorted(k for k in ours if theirs[k] != ours[k])
-        raise CheckpointError(f"--init: {path} has another architecture than this run builds (differs in {', '.join(diff)}; "
-                              f"match its --residual and --target-scale)")
+        raise CheckpointError(f"{path} has another architecture than this run builds (differs in {', '.join(diff)}; "
+                              f"match its residual and target_scale)", 'init', 'residual', 'target_scale')
     model.load_state_dict(donor.state_dict())  # copies into the model's own tensors (its channels_last layout stays)
-    from tkheur.zoo.registry import train_command
+    from tkheur.learning.config import train_command
 
     cfg = ckpt["config"]
     return {"path": str(path), "sha256": sha256, "step": int(ckpt["step"]),
@@ -100,7 +100,7 @@ class Trainer:
     modules; what stays here is the step, the loss, the checkpoint's state and its restore, and the loop.
     """
 
-    def __init__(self, cfg: TrainConfig, rr=None, say=print, world: World = World(), load_init: bool = True):
+    def __init__(self, cfg: TrainConfig, rr=None, say=LOG.info, world: World = World(), load_init: bool = True):
         """``load_init=False`` skips ``cfg.init`` (a resume, whose weights come from :meth:`restore`)."""
         check_config(cfg)
         self.world = world  # rank 0 of 1 without torchrun; see tkheur.learning.distributed
@@ -151,7 +151,7 @@ class Trainer:
         if cfg.hard_maps > 0:
             self.timing["hard"] = 0.0
             if world.distributed:
-                raise ValueError("--hard-maps: runs in one process (the scoring of the train maps is not shared between ranks)")
+                raise FieldError('hard_maps', "runs in one process (the scoring of the train maps is not shared between ranks)")
             t0 = time.perf_counter()
             self.hardmaps = HardMaps(self.data.pool, self.envs[0], cfg)
             self.say(f"hard maps: optimal-greedy on {len(self.data.pool)} train maps in {time.perf_counter() - t0:.1f} s; "
@@ -394,74 +394,67 @@ class Trainer:
         recording.log_training_map(rr, batch.free[0], h, batch.target[0], batch.mask[0], path, label, batch.starts[0], batch.goals[0])
 
     # ---- the loop
-    def install_signal_handlers(self):
-        def handler(signum, frame):
-            self.stop_signal = signum
-
-        old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-        return old
+    def request_stop(self, signum: int = int(signal.SIGTERM)) -> None:
+        """Ask the loop to stop after the current step, write its checkpoint and return ``128 + signum``
+        (what a signal handler of the entry point calls; safe to call from one)."""
+        self.stop_signal = int(signum)
 
     def run(self, stop_at: Optional[int] = None) -> int:
         """Train to ``cfg.steps``, or stop cleanly at ``stop_at`` (a sitting of a longer run: the
-        schedule stays the planned one); return the exit code (0, or 128 + signal on SIGINT/SIGTERM).
+        schedule stays the planned one); return the exit code (0, or 128 + signal after :meth:`request_stop`).
         A sitting that ends early records its last step as ``stopped`` in its ``sessions`` entry."""
         cfg = self.cfg
         end = cfg.steps if stop_at is None else min(int(stop_at), cfg.steps)
-        old = self.install_signal_handlers()
-        try:
-            self.say(f"model: HeuristicNet, {count_parameters(self.model):,} parameters, device {self.device}, "
-                     f"{'bfloat16 autocast' if self.amp else 'float32'}{', torch.compile (the first step compiles)' if self.compiled else ''}")
-            start_step = self.step
-            if self.step == 0 and self.init is not None and self.hardmaps is not None:  # trained weights: hard maps from the start
+        self.say(f"model: HeuristicNet, {count_parameters(self.model):,} parameters, device {self.device}, "
+                 f"{'bfloat16 autocast' if self.amp else 'float32'}{', torch.compile (the first step compiles)' if self.compiled else ''}")
+        start_step = self.step
+        if self.step == 0 and self.init is not None and self.hardmaps is not None:  # trained weights: hard maps from the start
+            self.hard_row = self.rescore_hard_maps()
+        t_start = time.perf_counter() - (self.metrics[-1]["elapsed_s"] if self.metrics else 0.0)  # cumulative over resumes
+        recent = []
+        while self.step < end:
+            t0 = time.perf_counter()
+            out = self.train_step()
+            recent.append(time.perf_counter() - t0)
+            recent = recent[-20:]
+            done = self.step == end
+            if self.hardmaps is not None and self.step % cfg.hard_every == 0 and self.step < cfg.steps:  # (none after the last step)
                 self.hard_row = self.rescore_hard_maps()
-            t_start = time.perf_counter() - (self.metrics[-1]["elapsed_s"] if self.metrics else 0.0)  # cumulative over resumes
-            recent = []
-            while self.step < end:
-                t0 = time.perf_counter()
-                out = self.train_step()
-                recent.append(time.perf_counter() - t0)
-                recent = recent[-20:]
-                done = self.step == end
-                if self.hardmaps is not None and self.step % cfg.hard_every == 0 and self.step < cfg.steps:  # (none after the last step)
-                    self.hard_row = self.rescore_hard_maps()
-                if (self.step % cfg.eval_every == 0 or done) and self.world.is_writer:  # the other ranks go on and
-                    m = {"step": self.step, **out, **self.validate(), **self.hard_row, "elapsed_s": time.perf_counter() - t_start}
-                    self.metrics.append(m)
-                    self.keep_if_best(m)
-                    if self.rr is not None:
-                        self.rr.log("train/val_mae", self.rr.Scalars(m["val_mae"]))
-                        self.rr.log("train/val_search_cost", self.rr.Scalars(m["val_search_cost"]))
-                        self.log_images()
-                    for env in (self.envs if len(self.envs) > 1 else [None]):
-                        k = "" if env is None else f"_{env}"
-                        capped = int(m.get("val_capped" + k, 0))
-                        self.say(f"step {self.step}: {'' if env is None else env + ' '}validation MAE {m['val_mae' + k]:.2f} cells, "
-                                 f"learned-greedy search cost {m['val_search_cost' + k]:.0f} (optimal {m['val_optimal_cost' + k]:.0f}, "
-                                 f"euclid {m['val_euclid_cost' + k]:.0f})"
-                                 + (f"; {capped} search{'' if capped == 1 else 'es'} stopped at {cfg.monitor_cap:,} expansions, so it reads low"
-                                    if capped else ""))
-                if self.step % cfg.log_every == 0 or done:
-                    sps = len(recent) / sum(recent)
-                    eta = (cfg.steps - self.step) / sps
-                    total = sum(self.timing.values())
-                    share = (self.timing["targets"] + self.timing["features"] + self.timing["td"]) / total if total else 0
-                    self.say(f"step {self.step}/{cfg.steps} loss {out['loss']:.5f}" + (f" td {out['loss_td']:.5f}" if cfg.target == "sparse-td" else "")
-                             + f" | {sps:.2f} steps/s | ETA {format_seconds(eta)} | targets+features {100 * share:.0f}% of step time")
-                if self.step % cfg.ckpt_every == 0 or done:
-                    self.save()
-                if any_rank(self.world, self.stop_signal is not None):  # every rank stops at the same step
-                    self.sessions[-1]["stopped"] = self.step
-                    path = self.save()
-                    signum = int(self.stop_signal or signal.SIGTERM)
-                    self.say(f"train: stopped by signal {signum} at step {self.step}; checkpoint written to {path}")
-                    return 128 + signum
-            if self.step < cfg.steps:
+            if (self.step % cfg.eval_every == 0 or done) and self.world.is_writer:  # the other ranks go on and
+                m = {"step": self.step, **out, **self.validate(), **self.hard_row, "elapsed_s": time.perf_counter() - t_start}
+                self.metrics.append(m)
+                self.keep_if_best(m)
+                if self.rr is not None:
+                    self.rr.log("train/val_mae", self.rr.Scalars(m["val_mae"]))
+                    self.rr.log("train/val_search_cost", self.rr.Scalars(m["val_search_cost"]))
+                    self.log_images()
+                for env in (self.envs if len(self.envs) > 1 else [None]):
+                    k = "" if env is None else f"_{env}"
+                    capped = int(m.get("val_capped" + k, 0))
+                    self.say(f"step {self.step}: {'' if env is None else env + ' '}validation MAE {m['val_mae' + k]:.2f} cells, "
+                             f"learned-greedy search cost {m['val_search_cost' + k]:.0f} (optimal {m['val_optimal_cost' + k]:.0f}, "
+                             f"euclid {m['val_euclid_cost' + k]:.0f})"
+                             + (f"; {capped} search{'' if capped == 1 else 'es'} stopped at {cfg.monitor_cap:,} expansions, so it reads low"
+                                if capped else ""))
+            if self.step % cfg.log_every == 0 or done:
+                sps = len(recent) / sum(recent)
+                eta = (cfg.steps - self.step) / sps
+                total = sum(self.timing.values())
+                share = (self.timing["targets"] + self.timing["features"] + self.timing["td"]) / total if total else 0
+                self.say(f"step {self.step}/{cfg.steps} loss {out['loss']:.5f}" + (f" td {out['loss_td']:.5f}" if cfg.target == "sparse-td" else "")
+                         + f" | {sps:.2f} steps/s | ETA {format_seconds(eta)} | targets+features {100 * share:.0f}% of step time")
+            if self.step % cfg.ckpt_every == 0 or done:
+                self.save()
+            if any_rank(self.world, self.stop_signal is not None):  # every rank stops at the same step
                 self.sessions[-1]["stopped"] = self.step
-            path = self.save()
-            n = max(self.step - start_step, 1)
-            self.say(f"train: done, {self.step} steps; checkpoint {path}; per step: "
-                     + ", ".join(f"{k} {1e3 * v / n:.0f} ms" for k, v in self.timing.items()))
-            return 0
-        finally:
-            for s, h in old.items():
-                signal.signal(s, h)
+                path = self.save()
+                signum = int(self.stop_signal or signal.SIGTERM)
+                self.say(f"train: stopped by signal {signum} at step {self.step}; checkpoint written to {path}")
+                return 128 + signum
+        if self.step < cfg.steps:
+            self.sessions[-1]["stopped"] = self.step
+        path = self.save()
+        n = max(self.step - start_step, 1)
+        self.say(f"train: done, {self.step} steps; checkpoint {path}; per step: "
+                 + ", ".join(f"{k} {1e3 * v / n:.0f} ms" for k, v in self.timing.items()))
+        return 0

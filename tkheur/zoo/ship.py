@@ -1,0 +1,210 @@
+"""Shipping a trained run: float16 export, the evaluation on the whole validation split, the
+refusal to replace a better shipped model, and the files written under ``models/``.
+
+A run folder of ``python -m train`` (model.pt + metrics.csv) -> :func:`export` (float16 weights,
+no optimizer) -> ``models/<env>-<target>.pt`` -> :func:`ship` evaluates it on the whole validation
+split beside optimal-greedy and euclid-greedy, checks that float16 costs nothing in search cost, and
+writes ``<env>-<target>.json`` (the figures) and ``<env>-<target>.md`` (the model card). Sparse
+models also get their entry in ``gate.json``.
+"""
+import json
+import math
+import os
+from pathlib import Path
+from typing import NamedTuple, Optional
+
+import numpy as np
+
+from tkheur.core.progress import LOG
+from tkheur.core.errors import FieldError
+from tkheur.core.files import atomic_write_json, atomic_write_text
+from tkheur.core.runtime import machine_info
+from tkheur.evaluation.protocol import METHODS, Method, evaluate_maps, summarize, summary_value
+from tkheur.grid.maps import data_dir, dataset_files, load_map, parse_envs
+from tkheur.learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from tkheur.learning.config import train_command
+from tkheur.learning.runstate import read_metrics
+from tkheur.zoo.backend import FP16_TOLERANCE, pick_backend
+from tkheur.zoo.cards import model_card, write_index
+from tkheur.zoo.gate import GATE_MAPS, update_gate
+from tkheur.zoo.registry import multi_env_name
+
+
+
+
+def export(ckpt: dict, fp16: bool = True) -> dict:
+    """A shippable copy of a training checkpoint: eval weights only (float16 if ``fp16``), no optimizer."""
+    weights = {k: (v.half() if fp16 and v.is_floating_point() else v.clone()) for k, v in ckpt["model"].items()}
+    keep = {k: ckpt[k] for k in ("model_config", "step", "config", "metrics", "machine") if k in ckpt}
+    return {**keep, "model": weights, "shipped": {"dtype": "float16" if fp16 else "float32"}}
+
+
+class Shipped(NamedTuple):
+    """What :func:`ship` wrote and measured."""
+
+    name: str
+    weights: Path
+    card: Path
+    figures: dict
+
+
+
+
+def with_raw_batchnorm(ckpt: dict) -> dict:
+    """``ckpt`` with its EMA weights' BatchNorm statistics replaced by the raw model's (what
+    ``--ema-bn copy`` trains with): the comparison of the two choices on one run."""
+    if "model_train" not in ckpt:
+        raise CheckpointError("the checkpoint has no raw model (it trained without ema)", 'raw_bn', 'ema')
+    model = dict(ckpt["model"])
+    for k, v in ckpt["model_train"].items():
+        if k.endswith(("running_mean", "running_var", "num_batches_tracked")):
+            model[k] = v.clone()
+    return {**ckpt, "model": model}
+
+
+def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int] = None, say=LOG.info, raw_bn: bool = False,
+         force: bool = False) -> Shipped:
+    """Export ``run``/model.pt into ``root``, evaluate it on the validation split, write its card.
+
+    Nothing under ``root`` changes until the new model is known to be no worse than the one it
+    would replace: when ``root`` already ships ``<name>`` with figures on the same maps and its
+    search cost is lower, :class:`WorseThanShipped` is raised and every file is left as it was
+    (``force`` replaces it anyway). ``raw_bn`` ships the EMA weights with the raw model's BatchNorm
+    statistics (a measurement of ``--ema-bn copy`` against ``recompute``; ship it into another
+    ``root``)."""
+    from tkheur.learning.heuristic import LearnedHeuristic
+
+    run = Path(run)
+    src = run / "model.pt" if run.is_dir() else run
+    ckpt = load_checkpoint(src)
+    if ckpt.get("shipped"):
+        raise CheckpointError(f"{src}: is already a shipped model; ship a training checkpoint (runs/<name>/model.pt)")
+    if raw_bn:
+        ckpt = with_raw_batchnorm(ckpt)
+        src = root / f".{src.parent.name}.rawbn.pt"
+        Path(root).mkdir(parents=True, exist_ok=True)
+        save_checkpoint(src, ckpt)
+    cfg = ckpt["config"]
+    env, target = cfg["env"], cfg["target"]
+    envs = parse_envs(env)
+    name = multi_env_name(envs, target) if len(envs) > 1 else f"{env}-{target}"
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    dataset = data_dir(data)
+    if dataset is None:
+        raise FieldError('data_dir', "shipping evaluates on the real validation split; pass data_dir or set $TKHEUR_DATA", 'data_dir')
+    files = {e: dataset_files(dataset, e, "validation")[:limit] for e in envs}
+    n_maps = sum(len(f) for f in files.values())
+
+    dst = root / f"{name}.pt"
+    tmp16 = root / f".{name}.fp16.pt"
+    save_checkpoint(tmp16, export(ckpt, fp16=True))
+    try:
+        h32 = LearnedHeuristic(src, backend="eager")  # the weights' own figures: float32 torch for both
+        h16 = LearnedHeuristic(tmp16, backend="eager")
+        methods = [METHODS["optimal-greedy"], METHODS["euclid-greedy"], Method("fp32", "greedy", "fp32"), Method("fp16", "greedy", "fp16")]
+        say(f"ship {name}: evaluating float32 and float16 weights on {n_maps} validation maps")
+        rows = []
+        for e in envs:  # a multi-environment model: each env's validation split, under its own query
+            rows += evaluate_maps(e, [load_map(f) for f in files[e]], [f.name for f in files[e]], methods,
+                                  providers={"fp32": h32, "fp16": h16}, progress=False)
+    except BaseException:
+        tmp16.unlink(missing_ok=True)
+        raise
+    finally:
+        if raw_bn:
+            src.unlink(missing_ok=True)
+    summary = summarize([r._replace(env=name) for r in rows])  # over every map (of every env)
+    c32, c16 = summary_value(summary, "fp32", "search_cost_mean"), summary_value(summary, "fp16", "search_cost_mean")
+    fp16 = c16 <= c32 * (1 + FP16_TOLERANCE)
+    shipped = "fp16" if fp16 else "fp32"
+    staged = tmp16  # the weights to ship, under a temporary name until every check has passed
+    if not fp16:
+        tmp16.unlink(missing_ok=True)
+        staged = root / f".{name}.fp32.pt"
+        save_checkpoint(staged, export(ckpt, fp16=False))
+    try:
+        refuse_if_worse(root, name, n_maps, summary_value(summary, shipped, "search_cost_mean"), src, int(ckpt["step"]), force)
+        choice = pick_backend(staged, files, eager_cost=c16 if fp16 else c32, say=say)
+    except BaseException:
+        staged.unlink(missing_ok=True)
+        raise
+
+    def eval_figures(rs, sm=None) -> dict:
+        """The ``eval`` figures of rows ``rs`` (one env's, or every env's; ``sm`` their summary if known)."""
+        sm = sm if sm is not None else summarize([r._replace(env=name) for r in rs])
+
+        def first(method, n=GATE_MAPS):
+            vals = [r.expanded for r in rs if r.method == method and r.solvable and r.found][:n]
+            return float(np.mean(vals)) if vals else math.nan
+
+        return {
+            "split": "validation", "n_maps": sum(1 for r in rs if r.method == "optimal-greedy"),
+            "n_solvable": int(next(x["n_solvable"] for x in sm if x["method"] == "optimal-greedy")),
+            "learned_search_cost": summary_value(sm, shipped, "search_cost_mean"),
+            "learned_path_quality": summary_value(sm, shipped, "path_quality_mean"),
+            "learned_solved": summary_value(sm, shipped, "n_solved"),
+            "fp32_search_cost": summary_value(sm, "fp32", "search_cost_mean"), "fp16_search_cost": summary_value(sm, "fp16", "search_cost_mean"),
+            "fp32_path_quality": summary_value(sm, "fp32", "path_quality_mean"), "fp16_path_quality": summary_value(sm, "fp16", "path_quality_mean"),
+            "optimal_search_cost": summary_value(sm, "optimal-greedy", "search_cost_mean"),
+            "optimal_path_quality": summary_value(sm, "optimal-greedy", "path_quality_mean"),
+            "euclid_search_cost": summary_value(sm, "euclid-greedy", "search_cost_mean"),
+            "euclid_path_quality": summary_value(sm, "euclid-greedy", "path_quality_mean"),
+            "cnn_ms_median": summary_value(sm, shipped, "cnn_ms_median"),
+            "first_maps": GATE_MAPS, "first_learned": first(shipped), "first_euclid": first("euclid-greedy"),
+            "first_optimal": first("optimal-greedy"),
+        }
+
+    mcsv = (run if run.is_dir() else run.parent) / "metrics.csv"  # beside model.pt
+    metrics = read_metrics(mcsv, upto=math.inf)
+    at_step = [r for r in metrics if int(r["step"]) == int(ckpt["step"])]  # best.pt: its own row, not the run's last
+    last = at_step[-1] if at_step else metrics[-1] if metrics else dict(ckpt.get("metrics") or {})
+    figures = {
+        "name": name, "run": str(run), "env": env, "target": target, "step": int(ckpt["step"]), "dtype": "float16" if fp16 else "float32",
+        "selected": "best.pt: the lowest monitoring search cost so far" if ckpt.get("eval_only") else "model.pt: the run's latest step",
+        "weights_bytes": staged.stat().st_size, "shipped_on": machine_info(), "cnn_backend": choice._asdict(),
+        "train": {
+            "command": train_command(cfg, ckpt.get("sessions")), "sessions": ckpt.get("sessions"),
+            "schedule": ckpt.get("schedule"), "data": "the real train split ($TKHEUR_DATA)" if cfg.get("data_dir") is None else cfg["data_dir"],
+            "wall_s": float(last.get("elapsed_s", math.nan)), "val_mae": float(last.get("val_mae", math.nan)),
+            "val_search_cost_monitor": float(last.get("val_search_cost", math.nan)), "val_maps_monitor": int(cfg.get("val_maps", 0)),
+            "machine": ckpt.get("machine"), "init": ckpt.get("init"),
+        },
+        "eval": eval_figures(rows, summary),  # the summary over every map, already made for the fp16 choice
+        **({"envs": envs, "eval_by_env": {e: eval_figures([r for r in rows if r.env == e]) for e in envs}} if len(envs) > 1 else {}),
+    }
+    os.replace(staged, dst)
+    atomic_write_json(root / f"{name}.json", figures)
+    if mcsv.exists():  # the learning curve travels with the weights (the report draws it)
+        atomic_write_text(root / f"{name}.csv", mcsv.read_text())
+    card = root / f"{name}.md"
+    atomic_write_text(card, model_card(figures))
+    if target == "sparse" and len(envs) == 1:  # the gate holds per-env models
+        update_gate(root, figures)
+    write_index(root)
+    say(f"ship {name}: {figures['dtype']} weights {dst} ({figures['weights_bytes'] / 1024:.0f} KiB), card {card}")
+    return Shipped(name, dst, card, figures)
+
+
+class WorseThanShipped(FieldError):
+    """A run would replace a shipped model that has the lower search cost on the same maps."""
+
+
+def refuse_if_worse(root: Path, name: str, n_maps: int, cost: float, src: Path, step: int, force: bool = False) -> None:
+    """Raise :class:`WorseThanShipped` when ``root`` ships ``name`` with figures on ``n_maps``
+    validation maps and a lower mean search cost than ``cost`` (the new model's on the same maps).
+    Figures on other maps (another ``--limit``) are not comparable and never block; nor does ``force``."""
+    path = Path(root) / f"{name}.json"
+    if force or not path.exists():
+        return
+    try:
+        old = json.loads(path.read_text())["eval"]
+        old_cost, old_maps = float(old["learned_search_cost"]), int(old["n_maps"])
+    except (ValueError, KeyError, TypeError):
+        return  # no readable figures: nothing to compare against
+    if old_maps == n_maps and cost > old_cost:
+        raise WorseThanShipped(
+            None,
+            f"{src}: step {step} has search cost {cost:.1f} on the {n_maps} validation maps, worse than the shipped "
+            f"{name} ({old_cost:.1f}, {path}); nothing was replaced (force ships it anyway)",
+            "force")
