@@ -87,6 +87,11 @@ def main(argv=None) -> int:
         return backends(args)
     if sizes:
         return crossover(args, sizes)
+    return kernels_bench(args)
+
+
+def kernels_bench(args) -> int:
+    """The planning core against its references: distance fields, features and the search (see above)."""
     root = data_dir(args.data_dir)
     if root:
         maps = load_dataset(root, args.env, "validation", limit=args.maps)

@@ -20,6 +20,7 @@ from tkheur.evaluation.tables import format_table
 from tkheur.grid.generators import generate_maps
 from tkheur.core.files import atomic_write_json, check_writable
 from tkheur.grid.maps import ENVS, data_dir, dataset_files, load_map
+from tkheur.zoo.registry import resolve_models
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -117,30 +118,21 @@ def check_args(args):
     return envs, methods, start, goal, out
 
 
-def resolve_models(args, envs, methods, torch_dev: str, backend: str, say):
-    """The learned heuristics of every env: (models {env: [LearnedHeuristic]}, providers {env:
-    {provider name: LearnedHeuristic}}, learned {env: learned-greedy's model}), from ``--model`` or
-    the shipped models."""
-    models = load_models(args.model, envs, torch_dev, backend) if args.model else {}
-    env_providers = {env: providers_of(hs) for env, hs in models.items()}
-    wanted = [m.heuristic for m in methods if m.heuristic.startswith("learned")]
-    if wanted and not args.model:  # the shipped models of each env
-        from tkheur.zoo import registry as zoo
+def env_maps(env: str, files, n_gen: int, seed: int):
+    """(maps, names) of one env: its dataset ``files``, or ``n_gen`` generated maps when None."""
+    if files is not None:
+        return [load_map(f) for f in files], [f.name for f in files]
+    return generate_maps(env, n_gen, seed=seed), [f"generated-{seed}-{i}" for i in range(n_gen)]
 
-        mdir = zoo.models_dir(args.models_dir)
-        env_providers = zoo.load_shipped(mdir, envs, wanted, torch_dev, backend)
-        for m in methods:
-            if not m.heuristic.startswith("learned"):
-                continue
-            have = [e for e in envs if m.heuristic in env_providers.get(e, {})]
-            if not have:
-                raise UsageError(f"--model: no shipped model in {mdir} for {m.name} (target "
-                                 f"{zoo.TARGET_OF_PROVIDER[m.heuristic]}); train one or pass --model PATH")
-            if len(have) < len(envs):
-                say(f"eval: {m.name}: no shipped model for {', '.join(e for e in envs if e not in have)}; left out there")
-        models = {env: list(dict.fromkeys(p.values())) for env, p in env_providers.items()}
-    learned = {env: p["learned"] for env, p in env_providers.items() if "learned" in p}  # learned-greedy's model
-    return models, env_providers, learned
+
+def start_recording(args, envs, files, n_gen: int):
+    """The recording of the rerun flags in ``args`` (None without), its views framed on the map size."""
+    shape = None  # read only when something is recorded
+    n_maps = sum(len(files[e]) for e in envs) if files is not None else n_gen * len(envs)
+    if cli.wants_recording(args):
+        first = files[envs[0]][0] if files is not None and files.get(envs[0]) else None
+        shape = load_map(first).shape if first is not None else generate_maps(envs[0], 1, seed=args.seed)[0].shape
+    return cli.setup(args, "tkheur_eval", blueprint=recording.eval_blueprint(shape, n_maps))
 
 
 def main(argv=None) -> int:
@@ -157,7 +149,9 @@ def main(argv=None) -> int:
     backend = args.cnn_backend or DEFAULT_BACKEND
     if backend not in BACKENDS + (AUTO,):
         raise UsageError(f"--cnn-backend: unknown backend {backend!r}; choose from {AUTO}, {', '.join(BACKENDS)}")
-    models, env_providers, learned = resolve_models(args, envs, methods, torch_dev, backend, say)
+    wanted = {m.name: m.heuristic for m in methods if m.heuristic.startswith("learned")}
+    models, env_providers, learned = resolve_models(envs, wanted, args.model, args.models_dir, torch_dev, backend,
+                                                    lambda msg: say(f"eval: {msg}"))
     n_gen = args.generated if args.limit is None else min(args.limit, args.generated)
     if root is None:
         say(f"eval: no --data-dir or $TKHEUR_DATA: evaluating {n_gen} generated maps per env (seed {args.seed})")
@@ -167,12 +161,7 @@ def main(argv=None) -> int:
     if root is not None:
         for env in envs:  # check every env before the long work starts
             files[env] = dataset_files(root, env, args.split)[: args.limit]
-    shape = None  # the views frame on the map size; read only when something is recorded
-    n_maps = sum(len(files[e]) for e in envs) if root is not None else n_gen * len(envs)
-    if cli.wants_recording(args):
-        first = files[envs[0]][0] if root is not None and files.get(envs[0]) else None
-        shape = load_map(first).shape if first is not None else generate_maps(envs[0], 1, seed=args.seed)[0].shape
-    rec = cli.setup(args, "tkheur_eval", blueprint=recording.eval_blueprint(shape, n_maps))
+    rec = start_recording(args, envs, files if root is not None else None, n_gen)
     rr = rec.rr if rec is not None else None
     counter = {"map": 0, "search_step": 0}
 
@@ -198,12 +187,7 @@ def main(argv=None) -> int:
     rows = []
     t0 = time.perf_counter()
     for env in envs:
-        if root is not None:
-            maps = [load_map(f) for f in files[env]]
-            names = [f.name for f in files[env]]
-        else:
-            maps = generate_maps(env, n_gen, seed=args.seed)
-            names = [f"generated-{args.seed}-{i}" for i in range(n_gen)]
+        maps, names = env_maps(env, files.get(env) if root is not None else None, n_gen, args.seed)
         providers = env_providers.get(env, {})
         env_methods = [m for m in methods if not m.heuristic.startswith("learned") or m.heuristic in providers or args.model]
         rows += evaluate_maps(
@@ -274,40 +258,6 @@ def print_summary(summary, methods, learned, out) -> None:
     print(f"paper's test-split figures in parentheses; results written to {out}")
 
 
-def load_models(specs, envs, device, backend=None):
-    """Map each env to its LearnedHeuristics, in flag order, from ``--model [ENV=]PATH`` flags."""
-    from tkheur.learning.heuristic import DEFAULT_BACKEND, LearnedHeuristic
-
-    out, bare = {}, []
-    cache = {}
-
-    def add(env, h):
-        if h not in out.setdefault(env, []):
-            out[env].append(h)
-
-    def get(path):
-        if path not in cache:
-            cache[path] = LearnedHeuristic(path, device, backend or DEFAULT_BACKEND)
-        return cache[path]
-
-    for spec in specs:
-        env, sep, path = spec.partition("=")
-        if sep and env in ENVS:
-            add(env, get(path))
-        else:
-            bare.append(spec)
-    if len(bare) == 1 and not out:
-        h = get(bare[0])
-        return {env: [h] for env in envs}
-    for path in bare:
-        h = get(path)
-        if not h.envs:
-            raise UsageError(f"--model: {path} does not say which env it was trained on; pass ENV={path}")
-        for env in h.envs:  # a multi-environment model serves each of its environments
-            add(env, h)
-    return out
-
-
 def metrics_csv_of(path):
     """The training metrics of a checkpoint: ``<run>/metrics.csv`` beside model.pt, or ``<name>.csv`` beside a shipped model."""
     p = Path(path)
@@ -317,10 +267,3 @@ def metrics_csv_of(path):
     return None
 
 
-def providers_of(models) -> dict:
-    """Heuristic providers of one env's models: ``learned`` is the first, ``learned-<target>`` the first of each target."""
-    providers = {}
-    for h in reversed(models):  # the first model given wins
-        providers["learned"] = h
-        providers[f"learned-{h.target}"] = h
-    return providers

@@ -143,10 +143,11 @@ def main(argv=None) -> int:
     runtime.init("cpu")
     providers, label = {}, method.name
     if method.heuristic.startswith("learned"):  # the models python -m eval would use, found as it finds them
-        from eval.main import resolve_models
+        from tkheur.zoo.registry import resolve_models
 
-        found = argparse.Namespace(model=[model] if model else [], models_dir=absolute(args.models_dir))
-        providers = resolve_models(found, [args.env], [method], "cpu", args.cnn_backend, lambda *a: None)[1].get(args.env, {})
+        found = resolve_models([args.env], {method.name: method.heuristic}, [model] if model else [], absolute(args.models_dir),
+                               "cpu", args.cnn_backend, say=lambda *a: None)
+        providers = found.providers.get(args.env, {})
         if method.heuristic not in providers:
             raise UsageError(f"--model: no model for {method.name} on {args.env}; pass --model PATH")
         label = f"{method.name} ({providers[method.heuristic].path})"

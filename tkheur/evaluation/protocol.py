@@ -109,6 +109,38 @@ def warm_up_kernels(corner_cutting: bool = True) -> None:
         refine_heuristic(ctg, free, g, 1, corner_cutting, kind)
 
 
+def method_heuristic(m: Method, env: str, free: np.ndarray, s, g, ctg: np.ndarray, ctg_ms: float, providers: Dict[str, Callable],
+                     corner_cutting: bool, td_sweeps: int, td_kind: str, weight: float):
+    """The heuristic that method ``m`` searches with on one map, and its times: (h, heuristic ms,
+    features ms, CNN ms, refinement ms); nan where a part does not apply. ``ctg`` is the map's BD
+    cost-to-go (optimal-greedy's heuristic, computed in ``ctg_ms``)."""
+    t0 = time.perf_counter()
+    f_ms = c_ms = math.nan
+    if m.heuristic == "optimal":
+        h, h_ms = ctg.astype(np.float64), ctg_ms
+    elif m.heuristic in providers:
+        h, timing = providers[m.heuristic](free, s, g)
+        f_ms, c_ms = timing.features_ms, timing.cnn_ms
+        h_ms = f_ms + c_ms
+    elif m.heuristic.startswith("learned"):
+        what = "a model" if m.heuristic == "learned" else f"a model trained with target {m.heuristic[len('learned-'):]}"
+        raise FieldError("model", f"no model for env {env} ({m.name} needs {what})", "target")
+    elif m.heuristic in ("euclid", "octile", "zero"):
+        h, h_ms = m.heuristic, 0.0  # computed on the fly inside the search kernel
+    else:
+        h = heuristic_map(free, g, m.heuristic, corner_cutting)
+        h_ms = (time.perf_counter() - t0) * 1e3
+    r_ms = math.nan
+    if m.refine:  # TD sweeps on the heuristic before the search, timed apart
+        t_r = time.perf_counter()
+        h = refine_heuristic(h, free, g, td_sweeps, corner_cutting, td_kind)
+        r_ms = (time.perf_counter() - t_r) * 1e3
+        h_ms += r_ms
+    if m.weighted:
+        h = weight * heuristic_map(free, g, h, corner_cutting)
+    return h, h_ms, f_ms, c_ms, r_ms
+
+
 def evaluate_maps(
     env: str,
     maps: Sequence[np.ndarray],
@@ -149,7 +181,7 @@ def evaluate_maps(
         g = tuple(goal) if goal is not None else g0
         for label, cell in (("start", s), ("goal", g)):
             if not (0 <= cell[0] < free.shape[0] and 0 <= cell[1] < free.shape[1]):
-                raise ValueError(f"--{label}: {cell} is outside the {free.shape[0]}x{free.shape[1]} map {name}")
+                raise FieldError(label, f"{cell} is outside the {free.shape[0]}x{free.shape[1]} map {name}")
         ends_free = bool(free[s] and free[g])
         t0 = time.perf_counter()
         ctg = cost_to_go_batch(free[None], np.array([g]), corner_cutting)[0] if free[g] else np.full(free.shape, np.inf, np.float32)
@@ -162,30 +194,8 @@ def evaluate_maps(
             if not solvable:  # counted, left out of the means, not searched (see plan())
                 rows.append(MapRow(env, name, m.name, False, False, 0, 0, math.inf, math.nan, math.nan, opt))
                 continue
-            t0 = time.perf_counter()
-            f_ms = c_ms = math.nan
-            if m.heuristic == "optimal":
-                h, h_ms = ctg.astype(np.float64), ctg_ms
-            elif m.heuristic in providers:
-                h, timing = providers[m.heuristic](free, s, g)
-                f_ms, c_ms = timing.features_ms, timing.cnn_ms
-                h_ms = f_ms + c_ms
-            elif m.heuristic.startswith("learned"):
-                what = "a model" if m.heuristic == "learned" else f"a model trained with target {m.heuristic[len('learned-'):]}"
-                raise FieldError("model", f"no model for env {env} ({m.name} needs {what})", "target")
-            elif m.heuristic in ("euclid", "octile", "zero"):
-                h, h_ms = m.heuristic, 0.0  # computed on the fly inside the search kernel
-            else:
-                h = heuristic_map(free, g, m.heuristic, corner_cutting)
-                h_ms = (time.perf_counter() - t0) * 1e3
-            r_ms = math.nan
-            if m.refine:  # TD sweeps on the heuristic before the search, timed apart
-                t_r = time.perf_counter()
-                h = refine_heuristic(h, free, g, td_sweeps, corner_cutting, td_kind)
-                r_ms = (time.perf_counter() - t_r) * 1e3
-                h_ms += r_ms
-            if m.weighted:
-                h = weight * heuristic_map(free, g, h, corner_cutting)
+            h, h_ms, f_ms, c_ms, r_ms = method_heuristic(m, env, free, s, g, ctg, ctg_ms, providers, corner_cutting, td_sweeps, td_kind,
+                                                       weight)
             t1 = time.perf_counter()
             if trace_limit and on_map is not None:  # the same search, also writing its expansion order
                 res, outcome.orders[m.name] = trace_search(free, s, g, PLANNERS[m.planner], h, reopen=m.reopen, corner_cutting=corner_cutting,

@@ -378,6 +378,22 @@ class ExtremeMaps:
                 for env in self.best}
 
 
+def draw_figures(results: dict, out: Path, extra_csvs, extremes: Optional[ExtremeMaps]) -> list:
+    """The report's PNGs under ``out``: search cost per map, the Pareto plot, the learning curves of
+    ``extra_csvs`` (``[LABEL=]PATH`` each) and Fig. 4's best and worst maps of ``extremes``."""
+    figures = [fig_search_cost_per_map(results, out), fig_pareto(results, out)]
+    csvs = {}
+    for spec in extra_csvs:
+        label, sep, path = spec.partition("=")
+        csvs[label if sep else Path(spec).parent.name] = Path(path if sep else spec)
+    if csvs:
+        figures.append(fig_learning_curves(csvs, out))
+    # Fig. 4: best and worst maps by the learned / euclid search-cost ratio, as evaluation ran them
+    for env, picks in (extremes.picks() if extremes is not None else {}).items():
+        figures.append(fig_best_worst(env, picks, out))
+    return figures
+
+
 def write_report(target, results: dict, learned: dict, extra_csvs, argv, extremes: Optional[ExtremeMaps] = None, notes=None,
                  multi_env: Optional[str] = None) -> Path:
     """Write the report (DIR/report.md, or FILE.md) and its PNGs; return the report's path.
@@ -391,16 +407,7 @@ def write_report(target, results: dict, learned: dict, extra_csvs, argv, extreme
     out.mkdir(parents=True, exist_ok=True)
     learned_targets = {env: h.target for env, h in learned.items()}
     rows = table_rows(results, learned_targets)
-    figures = [fig_search_cost_per_map(results, out), fig_pareto(results, out)]
-    csvs = {}
-    for spec in extra_csvs:
-        label, sep, path = spec.partition("=")
-        csvs[label if sep else Path(spec).parent.name] = Path(path if sep else spec)
-    if csvs:
-        figures.append(fig_learning_curves(csvs, out))
-    # Fig. 4: best and worst maps by the learned / euclid search-cost ratio, as evaluation ran them
-    for env, picks in (extremes.picks() if extremes is not None else {}).items():
-        figures.append(fig_best_worst(env, picks, out))
+    figures = draw_figures(results, out, extra_csvs, extremes)
     proto = results["protocol"]
     rel = lambda f: Path(f).relative_to(report_file.parent).as_posix() if report_file.parent in Path(f).parents else Path(f).name  # noqa: E731
     md = [

@@ -68,7 +68,13 @@ def centred_features(free_batch: np.ndarray, goals, canvas):
     return features(free_batch, np.asarray(goals, np.int64).reshape(B, 2), offsets, canvas), offsets
 
 
-def crop(canvas_images: np.ndarray, offsets: np.ndarray, shape) -> np.ndarray:
-    """Cut (B, H, W) maps out of (B, S_r, S_c) canvas images at ``offsets``."""
+def crop(canvas_images, offsets: np.ndarray, shape):
+    """Cut (B, H, W) maps out of (B, S_r, S_c) canvas images at ``offsets``: numpy arrays or torch
+    tensors (the training loss crops its prediction, with its gradient), of the same kind out."""
     H, W = shape
-    return np.stack([canvas_images[i, r0 : r0 + H, c0 : c0 + W] for i, (r0, c0) in enumerate(offsets)])
+    pieces = [canvas_images[i, r0 : r0 + H, c0 : c0 + W] for i, (r0, c0) in enumerate(offsets)]
+    if isinstance(canvas_images, np.ndarray):
+        return np.stack(pieces)
+    import torch
+
+    return torch.stack(pieces)

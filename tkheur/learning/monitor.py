@@ -1,8 +1,10 @@
 """Validation of a training run (the paper's Fig. 3): the mean absolute error against the BD
 cost-to-go on fixed validation maps, under the protocol's query, and the learned-greedy search cost
 there, beside optimal-greedy's and euclid-greedy's on the same maps."""
+import contextlib
 import math
-from typing import Dict, List
+import time
+from typing import Dict, List, Optional
 
 import numpy as np
 import torch
@@ -12,6 +14,7 @@ from tkheur.learning.features import canvas_shape, centred_features
 from tkheur.grid.fields import cost_to_go_batch
 from tkheur.grid.planning import MODE_GREEDY, run_search
 from tkheur.learning.config import TrainConfig
+from tkheur.learning.model import HeuristicNet
 
 
 def monitor_search(m: np.ndarray, query, h, cfg: TrainConfig, trace=None):
@@ -96,3 +99,63 @@ def validate(model: torch.nn.Module, vals: Dict[str, ValSet], cfg: TrainConfig, 
 
 
 __all__ = ["ValSet", "monitor_search", "predict", "validate", "validate_env"]
+
+
+class EvalWeights:
+    """The validated side of :class:`tkheur.learning.training.Trainer`: the eval weights (the EMA's,
+    with their own BatchNorm statistics, when on), their validation and the hard maps' scoring."""
+
+    @property
+    def ema_model(self) -> Optional[HeuristicNet]:
+        """The EMA model, or None without ``--ema``."""
+        return self.ema.model if self.ema is not None else None
+
+    @property
+    def eval_model(self) -> HeuristicNet:
+        """The weights that are validated, checkpointed as ``model`` and evaluated: the EMA if on."""
+        return self.ema_model if self.ema_model is not None else self.model
+
+    def update_ema(self) -> None:
+        if self.ema is not None:
+            self.ema.update(self.model)
+
+    def bn_inputs(self) -> List[torch.Tensor]:
+        """Training-like inputs that re-estimate the EMA model's BatchNorm statistics at this step,
+        from an RNG of (seed, step) alone (:meth:`tkheur.learning.data.TrainingData.bn_batches`)."""
+        return self.data.bn_batches(np.random.default_rng([self.cfg.seed, self.step, 0xB17]), self.cfg.ema_bn_batches)
+
+    def refresh_ema_bn(self) -> None:
+        """Re-estimate the EMA model's BatchNorm statistics for its own weights at this step (on
+        :meth:`bn_inputs`), with ``--ema-bn recompute``."""
+        if self.ema is not None:
+            self.ema.refresh_bn(self.step, self.bn_inputs, self.device, self.amp)
+
+    @contextlib.contextmanager
+    def eval_weights(self):
+        """The eval weights (the EMA's, with their own BatchNorm statistics, when on) in eval mode;
+        the raw model is back in train mode afterwards."""
+        self.refresh_ema_bn()
+        model = self.eval_model
+        model.eval()
+        try:
+            yield model
+        finally:
+            self.model.train()
+
+    def validate(self) -> dict:
+        """Validation of the eval weights."""
+        with self.eval_weights() as model:
+            return validate(model, self.vals, self.cfg, self.device)
+
+    def rescore_hard_maps(self) -> dict:
+        """Score the train maps with the eval weights and install the new hard pool (--hard-maps)."""
+        t0 = time.perf_counter()
+        with self.eval_weights() as model:
+            pool = self.hardmaps.score(model, self.device)
+        self.data.hard, self.data.visited = pool.indices, pool.visited
+        self.timing["hard"] += time.perf_counter() - t0
+        fin = pool.scores[np.isfinite(pool.scores)]
+        row = {"hard_cut": pool.cut, "train_ratio_mean": float(fin.mean()) if len(fin) else float("nan")}
+        self.say(f"step {self.step}: hard maps: {len(pool.indices)} of {len(fin)} train maps at {pool.cut:.2f}x optimal-greedy "
+                 f"or more (mean over all {row['train_ratio_mean']:.2f}x), scored in {time.perf_counter() - t0:.1f} s")
+        return row

@@ -2,10 +2,16 @@
 ``best.pt`` (eval weights of the lowest validation search cost) and the clean-up of killed writes."""
 import csv
 import io
+from dataclasses import asdict
 from pathlib import Path
-from typing import List
+from typing import List, Optional
+
+import numpy as np
+import torch
 
 from tkheur.learning.checkpoint import save_checkpoint
+from tkheur.learning.config import MONITOR_FIELDS, RESUMABLE_FIELDS, config_from_dict, extend_schedule, schedule_segment
+from tkheur.learning.distributed import rank_seed
 from tkheur.core.files import atomic_write_text
 
 TEMP_PREFIXES = (".model.pt.", ".metrics.csv.", ".best.pt.")
@@ -49,3 +55,89 @@ def write_best(path: Path, state: dict, metrics_row: dict) -> None:
 
 
 __all__ = ["remove_stale_temp_files", "read_metrics", "write_metrics", "write_best"]
+
+
+class RunState:
+    """The checkpoint side of :class:`tkheur.learning.training.Trainer`: the state it saves, ``best.pt``,
+    and the restore of a resumed run (its schedule, sessions, RNG streams and hard-map pool)."""
+
+    def state(self) -> dict:
+        self.refresh_ema_bn()
+        extra = {"model_train": self.model.state_dict()} if self.ema_model is not None else {}
+        return {
+            "model": self.eval_model.state_dict(),
+            **extra,
+            "model_config": self.model.cfg.to_dict(),
+            "optimizer": self.opt.state_dict(),
+            "step": self.step,
+            "rng": {"numpy": self.rng.bit_generator.state, "torch": torch.get_rng_state()},
+            "config": {**asdict(self.cfg), "world_size": self.world.world_size},
+            "metrics": self.metrics[-1] if self.metrics else {},
+            "machine": self.machine,
+            "sessions": self.sessions,
+            "schedule": self.schedule,
+            "best": self.best,
+            "init": self.init,
+            "hard": None if self.data.hard is None else [int(i) for i in self.data.hard],
+            **({"hard_visited": torch.from_numpy(np.packbits(self.data.visited, axis=-1))} if self.data.visited is not None else {}),
+        }
+
+    def save(self) -> Path:
+        """Write the checkpoint and metrics.csv atomically (rank 0 alone; the others return the path)."""
+        path = self.out / "model.pt"
+        if not self.world.is_writer:
+            return path
+        save_checkpoint(path, self.state())
+        write_metrics(self.out / "metrics.csv", self.metrics)
+        return path
+
+    def keep_if_best(self, m: dict) -> bool:
+        """Write ``best.pt`` (the eval weights just validated, no optimizer) when ``m``'s
+        learned-greedy search cost is the lowest of the run; True if it was."""
+        cost = m.get("val_search_cost", float("nan"))
+        if not self.world.is_writer or not np.isfinite(cost) or (self.best is not None and cost >= self.best["val_search_cost"]):
+            return False
+        self.best = {"step": self.step, "val_search_cost": float(cost)}
+        write_best(self.out / "best.pt", self.state(), m)
+        return True
+
+    def _session(self, start: int, end: int) -> dict:
+        """One invocation's entry of ``sessions`` (its world size when several processes ran it)."""
+        return {"from": start, "to": end, **({"world_size": self.world.world_size} if self.world.distributed else {})}
+
+    def restore(self, ckpt: dict, extend: Optional[str] = None) -> None:
+        """Continue ``ckpt``. Its learning-rate schedule continues as planned; a ``--steps`` past its
+        end needs ``extend``: "hold" keeps the schedule's last lr for the extra steps, "restart" starts
+        a new ``lr_schedule`` segment from the peak lr at the current step (a warm restart). "anneal"
+        decays the current lr to ``--steps`` by a cosine, before or past the planned end."""
+        self.model.load_state_dict(ckpt.get("model_train", ckpt["model"]))
+        if self.ema is not None:
+            self.ema.model.load_state_dict(ckpt["model"])
+            self.ema.bn_step = int(ckpt["step"])  # the checkpoint's statistics are this step's
+        self.opt.load_state_dict(ckpt["optimizer"])
+        self.step = int(ckpt["step"])
+        old = config_from_dict(ckpt["config"])
+        changed = [k for k in RESUMABLE_FIELDS if getattr(old, k) != getattr(self.cfg, k)]
+        monitor = [k for k in changed if k in MONITOR_FIELDS]
+        self.best = None if monitor else ckpt.get("best")  # figures of another monitor do not compare
+        planned = ckpt.get("schedule") or [schedule_segment(0, old.steps, old.lr_schedule, old.lr)]
+        self.schedule = extend_schedule(planned, self.step, self.cfg.steps, extend, self.cfg)
+        session = self._session(self.step, self.cfg.steps)
+        if self.schedule != planned:  # the sitting changed the plan: its card command needs the choice
+            session["extend"] = extend
+        for k in changed:  # a new monitor or cadence from here on (the card's --val-maps, --eval-every, ...)
+            session[k], session[k + "_before"] = getattr(self.cfg, k), getattr(old, k)
+        before = ckpt.get("sessions") or [{"from": 0, "to": int(ckpt["config"]["steps"])}]
+        self.sessions = [dict(x) for x in before] + [session]
+        if self.world.distributed:  # fresh per-rank streams from (seed, rank, step), whatever the old world size
+            self.rng = np.random.default_rng(rank_seed(self.cfg.seed, self.world, self.step))
+        else:  # one process: the saved stream goes on (rank 0's after a multi-process sitting), exactly
+            self.rng.bit_generator.state = ckpt["rng"]["numpy"]  # as an unbroken one-process run draws
+        torch.set_rng_state(ckpt["rng"]["torch"])
+        self.metrics = read_metrics(self.out / "metrics.csv", self.step) or self.metrics
+        self.init = ckpt.get("init")
+        hard = ckpt.get("hard")  # the hard pool in force at the checkpoint's step (--hard-maps)
+        self.data.hard = np.asarray(hard, np.int64) if hard is not None and self.cfg.hard_maps > 0 else None
+        visited = ckpt.get("hard_visited")  # --hard-starts: the cells each hard map's search closed, bit-packed by row
+        if visited is not None and self.data.hard is not None and self.cfg.hard_starts:
+            self.data.visited = np.unpackbits(visited.numpy(), axis=-1, count=self.shape[1]).astype(bool)

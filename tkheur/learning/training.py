@@ -7,11 +7,9 @@ search cost there. Checkpoints are written atomically every ``ckpt_every`` steps
 SIGINT/SIGTERM. ``best.pt`` beside ``model.pt`` holds the eval weights of the validation with the
 lowest learned-greedy search cost so far (no optimizer; ``python -m train.ship RUN/best.pt`` ships it).
 """
-import contextlib
 import math
 import signal
 import time
-from dataclasses import asdict
 from pathlib import Path
 from typing import List, Optional
 
@@ -21,19 +19,19 @@ import torch
 from tkheur.core.errors import FieldError
 from tkheur.core import recording
 from tkheur.core import runtime
-from tkheur.learning.checkpoint import CheckpointError, build_model, load_checkpoint_digest, save_checkpoint
+from tkheur.learning.checkpoint import CheckpointError, build_model, load_checkpoint_digest
 from tkheur.learning.distributed import World, any_rank, rank_seed, torch_device_for
 from tkheur.learning.ema import EMA
-from tkheur.learning.features import GOAL_SCALE, features, random_offsets
+from tkheur.learning.features import GOAL_SCALE, crop, features, random_offsets
 from tkheur.learning.hardmaps import HardMaps
 from tkheur.learning.model import HeuristicNet, ModelConfig, count_parameters
 from tkheur.grid.planning import MODE_GREEDY, run_search
 from tkheur.core.progress import LOG, format_seconds
-from tkheur.learning.runstate import read_metrics, remove_stale_temp_files, write_best, write_metrics
+from tkheur.learning.runstate import RunState, remove_stale_temp_files
 from tkheur.learning.targets import Batch, make_targets, td_targets
-from tkheur.learning.config import (MONITOR_FIELDS, RESUMABLE_FIELDS, TrainConfig, check_config, config_from_dict, extend_schedule, lr_at, make_adam, schedule_segment, torch_device, use_amp)
+from tkheur.learning.config import (TrainConfig, check_config, lr_at, make_adam, schedule_segment, torch_device, use_amp)
 from tkheur.learning.data import TrainingData
-from tkheur.learning.monitor import validate
+from tkheur.learning.monitor import EvalWeights
 
 
 NEIGHBOURS = ((0, 1), (1, 0), (1, 1), (1, -1))
@@ -91,13 +89,13 @@ def warm_start(model: HeuristicNet, path) -> dict:
             "env": cfg.get("env"), "target": cfg.get("target"), "command": train_command(cfg, ckpt.get("sessions"))}
 
 
-class Trainer:
+class Trainer(RunState, EvalWeights):
     """One training run: owns the model, optimiser, RNG, metrics and recording of ``cfg``.
 
-    It is longer than the other classes because it is the one place where the run's pieces meet:
-    the maps (``tkheur.learning.data``), the EMA (``tkheur.learning.ema``), the files (``tkheur.learning.runstate``),
-    the schedule (``tkheur.learning.config``) and validation (``tkheur.learning.monitor``) live in their own
-    modules; what stays here is the step, the loss, the checkpoint's state and its restore, and the loop.
+    The run's pieces live in their own modules: the maps (``tkheur.learning.data``), the EMA
+    (``tkheur.learning.ema``), the checkpoint's state and its restore (:class:`RunState`), the eval
+    weights and their validation (:class:`EvalWeights`) and the schedule (``tkheur.learning.config``).
+    What stays here is the setup, the step, the loss and the loop.
     """
 
     def __init__(self, cfg: TrainConfig, rr=None, say=LOG.info, world: World = World(), load_init: bool = True):
@@ -157,112 +155,6 @@ class Trainer:
             self.say(f"hard maps: optimal-greedy on {len(self.data.pool)} train maps in {time.perf_counter() - t0:.1f} s; "
                      f"{100 * cfg.hard_maps:.0f}% of each batch from the hardest {100 * cfg.hard_top:.0f}% every {cfg.hard_every} steps")
 
-    # ---- the EMA (tkheur.learning.ema)
-    @property
-    def ema_model(self) -> Optional[HeuristicNet]:
-        """The EMA model, or None without ``--ema``."""
-        return self.ema.model if self.ema is not None else None
-
-    @property
-    def eval_model(self) -> HeuristicNet:
-        """The weights that are validated, checkpointed as ``model`` and evaluated: the EMA if on."""
-        return self.ema_model if self.ema_model is not None else self.model
-
-    def update_ema(self) -> None:
-        if self.ema is not None:
-            self.ema.update(self.model)
-
-    def bn_inputs(self) -> List[torch.Tensor]:
-        """Training-like inputs that re-estimate the EMA model's BatchNorm statistics at this step,
-        from an RNG of (seed, step) alone (:meth:`tkheur.learning.data.TrainingData.bn_batches`)."""
-        return self.data.bn_batches(np.random.default_rng([self.cfg.seed, self.step, 0xB17]), self.cfg.ema_bn_batches)
-
-    def refresh_ema_bn(self) -> None:
-        """Re-estimate the EMA model's BatchNorm statistics for its own weights at this step (on
-        :meth:`bn_inputs`), with ``--ema-bn recompute``."""
-        if self.ema is not None:
-            self.ema.refresh_bn(self.step, self.bn_inputs, self.device, self.amp)
-
-    def state(self) -> dict:
-        self.refresh_ema_bn()
-        extra = {"model_train": self.model.state_dict()} if self.ema_model is not None else {}
-        return {
-            "model": self.eval_model.state_dict(),
-            **extra,
-            "model_config": self.model.cfg.to_dict(),
-            "optimizer": self.opt.state_dict(),
-            "step": self.step,
-            "rng": {"numpy": self.rng.bit_generator.state, "torch": torch.get_rng_state()},
-            "config": {**asdict(self.cfg), "world_size": self.world.world_size},
-            "metrics": self.metrics[-1] if self.metrics else {},
-            "machine": self.machine,
-            "sessions": self.sessions,
-            "schedule": self.schedule,
-            "best": self.best,
-            "init": self.init,
-            "hard": None if self.data.hard is None else [int(i) for i in self.data.hard],
-            **({"hard_visited": torch.from_numpy(np.packbits(self.data.visited, axis=-1))} if self.data.visited is not None else {}),
-        }
-
-    def save(self) -> Path:
-        """Write the checkpoint and metrics.csv atomically (rank 0 alone; the others return the path)."""
-        path = self.out / "model.pt"
-        if not self.world.is_writer:
-            return path
-        save_checkpoint(path, self.state())
-        write_metrics(self.out / "metrics.csv", self.metrics)
-        return path
-
-    def keep_if_best(self, m: dict) -> bool:
-        """Write ``best.pt`` (the eval weights just validated, no optimizer) when ``m``'s
-        learned-greedy search cost is the lowest of the run; True if it was."""
-        cost = m.get("val_search_cost", float("nan"))
-        if not self.world.is_writer or not np.isfinite(cost) or (self.best is not None and cost >= self.best["val_search_cost"]):
-            return False
-        self.best = {"step": self.step, "val_search_cost": float(cost)}
-        write_best(self.out / "best.pt", self.state(), m)
-        return True
-
-    def _session(self, start: int, end: int) -> dict:
-        """One invocation's entry of ``sessions`` (its world size when several processes ran it)."""
-        return {"from": start, "to": end, **({"world_size": self.world.world_size} if self.world.distributed else {})}
-
-    def restore(self, ckpt: dict, extend: Optional[str] = None) -> None:
-        """Continue ``ckpt``. Its learning-rate schedule continues as planned; a ``--steps`` past its
-        end needs ``extend``: "hold" keeps the schedule's last lr for the extra steps, "restart" starts
-        a new ``lr_schedule`` segment from the peak lr at the current step (a warm restart). "anneal"
-        decays the current lr to ``--steps`` by a cosine, before or past the planned end."""
-        self.model.load_state_dict(ckpt.get("model_train", ckpt["model"]))
-        if self.ema is not None:
-            self.ema.model.load_state_dict(ckpt["model"])
-            self.ema.bn_step = int(ckpt["step"])  # the checkpoint's statistics are this step's
-        self.opt.load_state_dict(ckpt["optimizer"])
-        self.step = int(ckpt["step"])
-        old = config_from_dict(ckpt["config"])
-        changed = [k for k in RESUMABLE_FIELDS if getattr(old, k) != getattr(self.cfg, k)]
-        monitor = [k for k in changed if k in MONITOR_FIELDS]
-        self.best = None if monitor else ckpt.get("best")  # figures of another monitor do not compare
-        planned = ckpt.get("schedule") or [schedule_segment(0, old.steps, old.lr_schedule, old.lr)]
-        self.schedule = extend_schedule(planned, self.step, self.cfg.steps, extend, self.cfg)
-        session = self._session(self.step, self.cfg.steps)
-        if self.schedule != planned:  # the sitting changed the plan: its card command needs the choice
-            session["extend"] = extend
-        for k in changed:  # a new monitor or cadence from here on (the card's --val-maps, --eval-every, ...)
-            session[k], session[k + "_before"] = getattr(self.cfg, k), getattr(old, k)
-        before = ckpt.get("sessions") or [{"from": 0, "to": int(ckpt["config"]["steps"])}]
-        self.sessions = [dict(x) for x in before] + [session]
-        if self.world.distributed:  # fresh per-rank streams from (seed, rank, step), whatever the old world size
-            self.rng = np.random.default_rng(rank_seed(self.cfg.seed, self.world, self.step))
-        else:  # one process: the saved stream goes on (rank 0's after a multi-process sitting), exactly
-            self.rng.bit_generator.state = ckpt["rng"]["numpy"]  # as an unbroken one-process run draws
-        torch.set_rng_state(ckpt["rng"]["torch"])
-        self.metrics = read_metrics(self.out / "metrics.csv", self.step) or self.metrics
-        self.init = ckpt.get("init")
-        hard = ckpt.get("hard")  # the hard pool in force at the checkpoint's step (--hard-maps)
-        self.data.hard = np.asarray(hard, np.int64) if hard is not None and self.cfg.hard_maps > 0 else None
-        visited = ckpt.get("hard_visited")  # --hard-starts: the cells each hard map's search closed, bit-packed by row
-        if visited is not None and self.data.hard is not None and self.cfg.hard_starts:
-            self.data.visited = np.unpackbits(visited.numpy(), axis=-1, count=self.shape[1]).astype(bool)
 
     # ---- one step
     def lr_at(self, step: int) -> float:
@@ -297,16 +189,12 @@ class Trainer:
         self.timing["features"] += t2 - t1
         return batch, offsets, x
 
-    def crop(self, pred: torch.Tensor, offsets: np.ndarray) -> torch.Tensor:
-        H, W = self.shape
-        return torch.stack([pred[i, r : r + H, c : c + W] for i, (r, c) in enumerate(offsets)])  # (B, H, W)
-
     def loss(self, batch: Batch, offsets: np.ndarray, x: np.ndarray):
         cfg = self.cfg
         xt = torch.from_numpy(x).to(self.device).to(memory_format=torch.channels_last)  # (B, 3, S, S)
         with torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=self.amp):
             out = self.net(xt)  # (B, S, S) float32 (the output layer is float32)
-        pred = self.crop(out, offsets)  # (B, H, W), cost-to-go / target_scale
+        pred = crop(out, offsets, self.shape)  # (B, H, W), cost-to-go / target_scale
         tgt = torch.from_numpy(batch.target / cfg.target_scale).to(self.device)
         mask = torch.from_numpy(batch.mask).to(self.device)
         n = mask.sum().clamp(min=1)
@@ -347,36 +235,6 @@ class Trainer:
         self._last = (batch, offsets, pred.detach())
         return out
 
-    # ---- validation (Fig. 3 of the paper) and learned-greedy search cost
-    @contextlib.contextmanager
-    def eval_weights(self):
-        """The eval weights (the EMA's, with their own BatchNorm statistics, when on) in eval mode;
-        the raw model is back in train mode afterwards."""
-        self.refresh_ema_bn()
-        model = self.eval_model
-        model.eval()
-        try:
-            yield model
-        finally:
-            self.model.train()
-
-    def validate(self) -> dict:
-        """Validation of the eval weights."""
-        with self.eval_weights() as model:
-            return validate(model, self.vals, self.cfg, self.device)
-
-    def rescore_hard_maps(self) -> dict:
-        """Score the train maps with the eval weights and install the new hard pool (--hard-maps)."""
-        t0 = time.perf_counter()
-        with self.eval_weights() as model:
-            pool = self.hardmaps.score(model, self.device)
-        self.data.hard, self.data.visited = pool.indices, pool.visited
-        self.timing["hard"] += time.perf_counter() - t0
-        fin = pool.scores[np.isfinite(pool.scores)]
-        row = {"hard_cut": pool.cut, "train_ratio_mean": float(fin.mean()) if len(fin) else float("nan")}
-        self.say(f"step {self.step}: hard maps: {len(pool.indices)} of {len(fin)} train maps at {pool.cut:.2f}x optimal-greedy "
-                 f"or more (mean over all {row['train_ratio_mean']:.2f}x), scored in {time.perf_counter() - t0:.1f} s")
-        return row
 
     def log_images(self) -> None:
         rr = self.rr

@@ -8,9 +8,11 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import Dict, Optional
+from typing import Dict, NamedTuple, Optional
 
+from tkheur.core.errors import FieldError
 from tkheur.core.files import absolute
+from tkheur.core.progress import LOG
 from tkheur.grid.maps import ENVS, parse_envs
 
 
@@ -92,3 +94,79 @@ def load_shipped(root, envs, providers_needed, device="cpu", backend=None) -> Di
                     cache[path] = LearnedHeuristic(path, device, **({"backend": backend} if backend else {}))
                 out.setdefault(env, {})[prov] = cache[path]
     return out
+
+
+class ModelSet(NamedTuple):
+    """The learned heuristics of a command, per env: ``models`` {env: [LearnedHeuristic]} (each once,
+    in order), ``providers`` {env: {provider name: LearnedHeuristic}} (what each learned method
+    searches with) and ``learned`` {env: learned-greedy's model}."""
+
+    models: Dict[str, list]
+    providers: Dict[str, Dict[str, object]]
+    learned: Dict[str, object]
+
+
+def load_model_files(specs, envs, device="cpu", backend=None) -> Dict[str, list]:
+    """{env: [LearnedHeuristic]} in the given order from model files ``specs``, each ``PATH`` or
+    ``ENV=PATH``. One bare ``PATH`` alone serves every env in ``envs``; otherwise a bare path serves
+    the envs its checkpoint was trained on (FieldError ``model`` when it does not say)."""
+    from tkheur.learning.heuristic import DEFAULT_BACKEND, LearnedHeuristic
+
+    out, bare, cache = {}, [], {}
+
+    def add(env, h):
+        if h not in out.setdefault(env, []):
+            out[env].append(h)
+
+    def get(path):
+        if path not in cache:
+            cache[path] = LearnedHeuristic(path, device, backend or DEFAULT_BACKEND)
+        return cache[path]
+
+    for spec in specs:
+        env, sep, path = spec.partition("=")
+        if sep and env in ENVS:
+            add(env, get(path))
+        else:
+            bare.append(spec)
+    if len(bare) == 1 and not out:
+        h = get(bare[0])
+        return {env: [h] for env in envs}
+    for path in bare:
+        h = get(path)
+        if not h.envs:
+            raise FieldError("model", f"{path} does not say which env it was trained on; pass ENV={path}")
+        for env in h.envs:  # a multi-environment model serves each of its environments
+            add(env, h)
+    return out
+
+
+def providers_of(models) -> dict:
+    """Heuristic providers of one env's models: ``learned`` is the first, ``learned-<target>`` the first of each target."""
+    providers = {}
+    for h in reversed(models):  # the first model given wins
+        providers["learned"] = h
+        providers[f"learned-{h.target}"] = h
+    return providers
+
+
+def resolve_models(envs, wanted, model_files=(), models_root=None, device="cpu", backend=None, say=LOG.info) -> ModelSet:
+    """The learned heuristics that the learned methods ``wanted`` ({method name: provider}, e.g.
+    ``{"learned-greedy": "learned", "learned-bd-greedy": "learned-bd"}``) search with on ``envs``: from ``model_files`` (see :func:`load_model_files`) when given, else the
+    shipped models under ``models_root`` (:func:`models_dir`). FieldError ``model`` when a wanted
+    provider has no model in any env; ``say`` names the envs a provider leaves out."""
+    models = load_model_files(model_files, envs, device, backend) if model_files else {}
+    providers = {env: providers_of(hs) for env, hs in models.items()}
+    if wanted and not model_files:
+        root = models_dir(models_root)
+        providers = load_shipped(root, envs, list(dict.fromkeys(wanted.values())), device, backend)
+        for method, prov in wanted.items():
+            have = [e for e in envs if prov in providers.get(e, {})]
+            if not have:
+                raise FieldError("model", f"no shipped model in {root} for {method} (target {TARGET_OF_PROVIDER[prov]}); "
+                                 "train one or pass model PATH", "model")
+            if len(have) < len(envs):
+                say(f"{method}: no shipped model for {', '.join(e for e in envs if e not in have)}; left out there")
+        models = {env: list(dict.fromkeys(p.values())) for env, p in providers.items()}
+    learned = {env: p["learned"] for env, p in providers.items() if "learned" in p}  # learned-greedy's model
+    return ModelSet(models, providers, learned)

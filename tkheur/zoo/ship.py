@@ -62,6 +62,79 @@ def with_raw_batchnorm(ckpt: dict) -> dict:
     return {**ckpt, "model": model}
 
 
+def eval_figures(rows, name: str, shipped: str, summary=None) -> dict:
+    """The ``eval`` figures of one shipped model from its evaluation ``rows`` (one env's, or every
+    env's; ``summary`` their summary if already made); ``shipped`` is the method of the weights that
+    ship ("fp16" or "fp32")."""
+    sm = summary if summary is not None else summarize([r._replace(env=name) for r in rows])
+
+    def first(method, n=GATE_MAPS):
+        vals = [r.expanded for r in rows if r.method == method and r.solvable and r.found][:n]
+        return float(np.mean(vals)) if vals else math.nan
+
+    def mean(method, key="search_cost_mean"):
+        return summary_value(sm, method, key)
+
+    return {
+        "split": "validation", "n_maps": sum(1 for r in rows if r.method == "optimal-greedy"),
+        "n_solvable": int(mean("optimal-greedy", "n_solvable")),
+        "learned_search_cost": mean(shipped), "learned_path_quality": mean(shipped, "path_quality_mean"),
+        "learned_solved": mean(shipped, "n_solved"),
+        "fp32_search_cost": mean("fp32"), "fp16_search_cost": mean("fp16"),
+        "fp32_path_quality": mean("fp32", "path_quality_mean"), "fp16_path_quality": mean("fp16", "path_quality_mean"),
+        "optimal_search_cost": mean("optimal-greedy"), "optimal_path_quality": mean("optimal-greedy", "path_quality_mean"),
+        "euclid_search_cost": mean("euclid-greedy"), "euclid_path_quality": mean("euclid-greedy", "path_quality_mean"),
+        "cnn_ms_median": mean(shipped, "cnn_ms_median"),
+        "first_maps": GATE_MAPS, "first_learned": first(shipped), "first_euclid": first("euclid-greedy"),
+        "first_optimal": first("optimal-greedy"),
+    }
+
+
+def train_figures(run: Path, ckpt: dict) -> dict:
+    """The ``train`` figures of a shipped model: its command chain, schedule, data, wall time and
+    the monitor's last figures at the shipped step (from the run's ``metrics.csv`` when there)."""
+    cfg = ckpt["config"]
+    mcsv = (run if run.is_dir() else run.parent) / "metrics.csv"  # beside model.pt
+    metrics = read_metrics(mcsv, upto=math.inf)
+    at_step = [r for r in metrics if int(r["step"]) == int(ckpt["step"])]  # best.pt: its own row, not the run's last
+    last = at_step[-1] if at_step else metrics[-1] if metrics else dict(ckpt.get("metrics") or {})
+    return {
+        "command": train_command(cfg, ckpt.get("sessions")), "sessions": ckpt.get("sessions"),
+        "schedule": ckpt.get("schedule"), "data": "the real train split ($TKHEUR_DATA)" if cfg.get("data_dir") is None else cfg["data_dir"],
+        "wall_s": float(last.get("elapsed_s", math.nan)), "val_mae": float(last.get("val_mae", math.nan)),
+        "val_search_cost_monitor": float(last.get("val_search_cost", math.nan)), "val_maps_monitor": int(cfg.get("val_maps", 0)),
+        "machine": ckpt.get("machine"), "init": ckpt.get("init"),
+    }
+
+
+def _source(run: Path, root: Path, raw_bn: bool):
+    """(checkpoint path, checkpoint) of the run to ship; with ``raw_bn`` a temporary copy under ``root``
+    with the raw model's BatchNorm statistics (the caller deletes it)."""
+    src = run / "model.pt" if run.is_dir() else run
+    ckpt = load_checkpoint(src)
+    if ckpt.get("shipped"):
+        raise CheckpointError(f"{src}: is already a shipped model; ship a training checkpoint (runs/<name>/model.pt)")
+    if raw_bn:
+        ckpt = with_raw_batchnorm(ckpt)
+        src = root / f".{src.parent.name}.rawbn.pt"
+        save_checkpoint(src, ckpt)
+    return src, ckpt
+
+
+def _evaluate_precisions(name: str, src: Path, fp16_file: Path, files: dict, say) -> list:
+    """Evaluation rows of optimal-greedy, euclid-greedy and the float32 and float16 weights (eager
+    torch for both) on the validation ``files`` ({env: [map files]}), each env under its own query."""
+    from tkheur.learning.heuristic import LearnedHeuristic
+
+    providers = {"fp32": LearnedHeuristic(src, backend="eager"), "fp16": LearnedHeuristic(fp16_file, backend="eager")}
+    methods = [METHODS["optimal-greedy"], METHODS["euclid-greedy"], Method("fp32", "greedy", "fp32"), Method("fp16", "greedy", "fp16")]
+    say(f"ship {name}: evaluating float32 and float16 weights on {sum(len(f) for f in files.values())} validation maps")
+    rows = []
+    for e, fs in files.items():
+        rows += evaluate_maps(e, [load_map(f) for f in fs], [f.name for f in fs], methods, providers=providers, progress=False)
+    return rows
+
+
 def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int] = None, say=LOG.info, raw_bn: bool = False,
          force: bool = False) -> Shipped:
     """Export ``run``/model.pt into ``root``, evaluate it on the validation split, write its card.
@@ -72,42 +145,21 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
     (``force`` replaces it anyway). ``raw_bn`` ships the EMA weights with the raw model's BatchNorm
     statistics (a measurement of ``--ema-bn copy`` against ``recompute``; ship it into another
     ``root``)."""
-    from tkheur.learning.heuristic import LearnedHeuristic
-
-    run = Path(run)
-    src = run / "model.pt" if run.is_dir() else run
-    ckpt = load_checkpoint(src)
-    if ckpt.get("shipped"):
-        raise CheckpointError(f"{src}: is already a shipped model; ship a training checkpoint (runs/<name>/model.pt)")
-    if raw_bn:
-        ckpt = with_raw_batchnorm(ckpt)
-        src = root / f".{src.parent.name}.rawbn.pt"
-        Path(root).mkdir(parents=True, exist_ok=True)
-        save_checkpoint(src, ckpt)
-    cfg = ckpt["config"]
-    env, target = cfg["env"], cfg["target"]
-    envs = parse_envs(env)
-    name = multi_env_name(envs, target) if len(envs) > 1 else f"{env}-{target}"
-    root = Path(root)
+    run, root = Path(run), Path(root)
     root.mkdir(parents=True, exist_ok=True)
     dataset = data_dir(data)
     if dataset is None:
-        raise FieldError('data_dir', "shipping evaluates on the real validation split; pass data_dir or set $TKHEUR_DATA", 'data_dir')
+        raise FieldError("data_dir", "shipping evaluates on the real validation split; pass data_dir or set $TKHEUR_DATA", "data_dir")
+    src, ckpt = _source(run, root, raw_bn)
+    env, target = ckpt["config"]["env"], ckpt["config"]["target"]
+    envs = parse_envs(env)
+    name = multi_env_name(envs, target) if len(envs) > 1 else f"{env}-{target}"
     files = {e: dataset_files(dataset, e, "validation")[:limit] for e in envs}
     n_maps = sum(len(f) for f in files.values())
-
-    dst = root / f"{name}.pt"
-    tmp16 = root / f".{name}.fp16.pt"
+    dst, tmp16 = root / f"{name}.pt", root / f".{name}.fp16.pt"
     save_checkpoint(tmp16, export(ckpt, fp16=True))
     try:
-        h32 = LearnedHeuristic(src, backend="eager")  # the weights' own figures: float32 torch for both
-        h16 = LearnedHeuristic(tmp16, backend="eager")
-        methods = [METHODS["optimal-greedy"], METHODS["euclid-greedy"], Method("fp32", "greedy", "fp32"), Method("fp16", "greedy", "fp16")]
-        say(f"ship {name}: evaluating float32 and float16 weights on {n_maps} validation maps")
-        rows = []
-        for e in envs:  # a multi-environment model: each env's validation split, under its own query
-            rows += evaluate_maps(e, [load_map(f) for f in files[e]], [f.name for f in files[e]], methods,
-                                  providers={"fp32": h32, "fp16": h16}, progress=False)
+        rows = _evaluate_precisions(name, src, tmp16, files, say)
     except BaseException:
         tmp16.unlink(missing_ok=True)
         raise
@@ -129,61 +181,33 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
     except BaseException:
         staged.unlink(missing_ok=True)
         raise
-
-    def eval_figures(rs, sm=None) -> dict:
-        """The ``eval`` figures of rows ``rs`` (one env's, or every env's; ``sm`` their summary if known)."""
-        sm = sm if sm is not None else summarize([r._replace(env=name) for r in rs])
-
-        def first(method, n=GATE_MAPS):
-            vals = [r.expanded for r in rs if r.method == method and r.solvable and r.found][:n]
-            return float(np.mean(vals)) if vals else math.nan
-
-        return {
-            "split": "validation", "n_maps": sum(1 for r in rs if r.method == "optimal-greedy"),
-            "n_solvable": int(next(x["n_solvable"] for x in sm if x["method"] == "optimal-greedy")),
-            "learned_search_cost": summary_value(sm, shipped, "search_cost_mean"),
-            "learned_path_quality": summary_value(sm, shipped, "path_quality_mean"),
-            "learned_solved": summary_value(sm, shipped, "n_solved"),
-            "fp32_search_cost": summary_value(sm, "fp32", "search_cost_mean"), "fp16_search_cost": summary_value(sm, "fp16", "search_cost_mean"),
-            "fp32_path_quality": summary_value(sm, "fp32", "path_quality_mean"), "fp16_path_quality": summary_value(sm, "fp16", "path_quality_mean"),
-            "optimal_search_cost": summary_value(sm, "optimal-greedy", "search_cost_mean"),
-            "optimal_path_quality": summary_value(sm, "optimal-greedy", "path_quality_mean"),
-            "euclid_search_cost": summary_value(sm, "euclid-greedy", "search_cost_mean"),
-            "euclid_path_quality": summary_value(sm, "euclid-greedy", "path_quality_mean"),
-            "cnn_ms_median": summary_value(sm, shipped, "cnn_ms_median"),
-            "first_maps": GATE_MAPS, "first_learned": first(shipped), "first_euclid": first("euclid-greedy"),
-            "first_optimal": first("optimal-greedy"),
-        }
-
-    mcsv = (run if run.is_dir() else run.parent) / "metrics.csv"  # beside model.pt
-    metrics = read_metrics(mcsv, upto=math.inf)
-    at_step = [r for r in metrics if int(r["step"]) == int(ckpt["step"])]  # best.pt: its own row, not the run's last
-    last = at_step[-1] if at_step else metrics[-1] if metrics else dict(ckpt.get("metrics") or {})
     figures = {
         "name": name, "run": str(run), "env": env, "target": target, "step": int(ckpt["step"]), "dtype": "float16" if fp16 else "float32",
         "selected": "best.pt: the lowest monitoring search cost so far" if ckpt.get("eval_only") else "model.pt: the run's latest step",
         "weights_bytes": staged.stat().st_size, "shipped_on": machine_info(), "cnn_backend": choice._asdict(),
-        "train": {
-            "command": train_command(cfg, ckpt.get("sessions")), "sessions": ckpt.get("sessions"),
-            "schedule": ckpt.get("schedule"), "data": "the real train split ($TKHEUR_DATA)" if cfg.get("data_dir") is None else cfg["data_dir"],
-            "wall_s": float(last.get("elapsed_s", math.nan)), "val_mae": float(last.get("val_mae", math.nan)),
-            "val_search_cost_monitor": float(last.get("val_search_cost", math.nan)), "val_maps_monitor": int(cfg.get("val_maps", 0)),
-            "machine": ckpt.get("machine"), "init": ckpt.get("init"),
-        },
-        "eval": eval_figures(rows, summary),  # the summary over every map, already made for the fp16 choice
-        **({"envs": envs, "eval_by_env": {e: eval_figures([r for r in rows if r.env == e]) for e in envs}} if len(envs) > 1 else {}),
+        "train": train_figures(run, ckpt),
+        "eval": eval_figures(rows, name, shipped, summary),  # the summary over every map, already made for the fp16 choice
+        **({"envs": envs, "eval_by_env": {e: eval_figures([r for r in rows if r.env == e], name, shipped) for e in envs}}
+           if len(envs) > 1 else {}),
     }
     os.replace(staged, dst)
+    write_shipped_files(root, figures, run)
+    say(f"ship {name}: {figures['dtype']} weights {dst} ({figures['weights_bytes'] / 1024:.0f} KiB), card {root / (name + '.md')}")
+    return Shipped(name, dst, root / f"{name}.md", figures)
+
+
+def write_shipped_files(root: Path, figures: dict, run: Path) -> None:
+    """Beside the weights: the figures (``.json``), the learning curve (``.csv``, from the run), the
+    card (``.md``), the gate entry of a per-env sparse model, and the index."""
+    name = figures["name"]
     atomic_write_json(root / f"{name}.json", figures)
+    mcsv = (run if run.is_dir() else run.parent) / "metrics.csv"
     if mcsv.exists():  # the learning curve travels with the weights (the report draws it)
         atomic_write_text(root / f"{name}.csv", mcsv.read_text())
-    card = root / f"{name}.md"
-    atomic_write_text(card, model_card(figures))
-    if target == "sparse" and len(envs) == 1:  # the gate holds per-env models
+    atomic_write_text(root / f"{name}.md", model_card(figures))
+    if figures["target"] == "sparse" and not figures.get("envs"):  # the gate holds per-env models
         update_gate(root, figures)
     write_index(root)
-    say(f"ship {name}: {figures['dtype']} weights {dst} ({figures['weights_bytes'] / 1024:.0f} KiB), card {card}")
-    return Shipped(name, dst, card, figures)
 
 
 class WorseThanShipped(FieldError):
