@@ -1,8 +1,9 @@
 """Evaluate planners over the maps of each environment and print the paper's tables beside ours.
 
-    python -m eval [--data-dir DIR] [--split validation] [--envs forest,mazes] [--methods ...]
-                   [--limit N] [--out results.json]
+python -m eval [--data-dir DIR] [--split validation] [--envs forest,mazes] [--methods ...]
+               [--limit N] [--out results.json]
 """
+
 import sys
 
 from eval.cli import run_cli

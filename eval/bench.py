@@ -24,6 +24,7 @@ of each size (``tkheur.evaluation.crossover``): learned-greedy (features + CNN +
 Gauss-Seidel sweeps), euclid-astar, octile-astar, exact BD + optimal-greedy, and pyastar2d when
 installed. Prints the table and the crossing points, and writes the plot.
 """
+
 import argparse
 import os
 import platform
@@ -33,15 +34,14 @@ import time
 
 import numpy as np
 
-from eval.cli import run_cli
 import tkheur
+from eval.cli import run_cli
 from tkheur.grid import reference as ref
-from tkheur.grid.maps import default_query
-from tkheur.learning.features import canvas_shape, centred_features
 from tkheur.grid.fields import cost_to_go_batch
 from tkheur.grid.generators import generate_maps
-from tkheur.grid.maps import data_dir, load_dataset
+from tkheur.grid.maps import data_dir, default_query, load_dataset
 from tkheur.grid.planning import heuristic_map, run_search
+from tkheur.learning.features import canvas_shape, centred_features
 
 
 def _time(fn, repeats):
@@ -55,10 +55,17 @@ def _time(fn, repeats):
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m eval.bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="python -m eval.bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--data-dir", help="dataset folder (default $TKHEUR_DATA; none: generated maps)")
     p.add_argument("--env", default="forest")
-    p.add_argument("--maps", type=int, default=None, help="validation maps (queries) to use (default 100; with --sizes, 3 per size)")
+    p.add_argument(
+        "--maps",
+        type=int,
+        default=None,
+        help="validation maps (queries) to use (default 100; with --sizes, 3 per size)",
+    )
     p.add_argument("--repeats", type=int, default=5, help="repeats per timing; the median is kept (default 5)")
     p.add_argument("--backends", action="store_true", help="time the CNN under every --cnn-backend instead (see above)")
     p.add_argument("--model", help="with --backends: the checkpoint (default: the shipped sparse model of --env)")
@@ -117,7 +124,10 @@ def kernels_bench(args) -> int:
     ours = [_time(ctg_single(m, q[1]), args.repeats) for m, q in zip(maps, queries)]
     theirs = [_time(scipy_ctg(m, q[1]), args.repeats) for m, q in zip(maps, queries)]
     ratios = [t / o for o, t in zip(ours, theirs)]
-    print(f"cost_to_go single map   : ours {statistics.median(ours):7.2f} ms  scipy {statistics.median(theirs):7.2f} ms  ratio {statistics.median(ratios):5.2f}x  (target >= 1x)")
+    print(
+        f"cost_to_go single map   : ours {statistics.median(ours):7.2f} ms  scipy {statistics.median(theirs):7.2f} "
+        f"ms  ratio {statistics.median(ratios):5.2f}x  (target >= 1x)"
+    )
     B = 32
     per_map = []
     for i in range(0, len(maps) - B + 1, B) or [0]:
@@ -125,17 +135,28 @@ def kernels_bench(args) -> int:
         goals = np.array([q[1] for q in queries[i : i + B]])
         per_map.append(_time(lambda: cost_to_go_batch(batch, goals), args.repeats) / len(batch))
     pm = statistics.median(per_map)
-    print(f"cost_to_go batched x{B}  : ours {pm:7.2f} ms/map  scipy {statistics.median(theirs):7.2f} ms/map  ratio {statistics.median(theirs) / pm:5.2f}x  (target >= 3x)")
+    print(
+        f"cost_to_go batched x{B}  : ours {pm:7.2f} ms/map  scipy {statistics.median(theirs):7.2f} ms/map  ratio "
+        f"{statistics.median(theirs) / pm:5.2f}x  (target >= 3x)"
+    )
 
     ours = [_time(lambda m=m: tkheur.obstacle_distance(m), args.repeats) for m in maps]
     theirs = [_time(lambda m=m: ref.obstacle_distance(m), args.repeats) for m in maps]
     ratios = [t / o for o, t in zip(ours, theirs)]
-    print(f"obstacle distance (EDT) : ours {statistics.median(ours):7.2f} ms  scipy {statistics.median(theirs):7.2f} ms  ratio {statistics.median(ratios):5.2f}x  (target >= 1x)")
+    print(
+        f"obstacle distance (EDT) : ours {statistics.median(ours):7.2f} ms  scipy {statistics.median(theirs):7.2f} "
+        f"ms  ratio {statistics.median(ratios):5.2f}x  (target >= 1x)"
+    )
     # the CNN's whole input (3 channels on the centred canvas, as eval's features_ms) against scipy's EDT alone
     canvas = canvas_shape(maps[0].shape)
-    feats = [_time(lambda m=m, q=q: centred_features(m[None], [q[1]], canvas), args.repeats) for m, q in zip(maps, queries)]
+    feats = [
+        _time(lambda m=m, q=q: centred_features(m[None], [q[1]], canvas), args.repeats) for m, q in zip(maps, queries)
+    ]
     ratios = [t / o for o, t in zip(feats, theirs)]
-    print(f"features (3 channels)   : ours {statistics.median(feats):7.2f} ms  scipy EDT alone {statistics.median(theirs):7.2f} ms  ratio {statistics.median(ratios):5.2f}x  (target >= 1x)")
+    print(
+        f"features (3 channels)   : ours {statistics.median(feats):7.2f} ms  scipy EDT alone "
+        f"{statistics.median(theirs):7.2f} ms  ratio {statistics.median(ratios):5.2f}x  (target >= 1x)"
+    )
 
     # the search: plan() end to end (heuristic map included), and the kernel alone per expansion
     t_plan, per_exp = [], {}
@@ -146,20 +167,30 @@ def kernels_bench(args) -> int:
         for m, (s, g) in zip(maps, queries):
             h = heuristic_map(m, g, hname)
             res = run_search(m, s, g, mode, h)
-            ns.append(_time(lambda m=m, s=s, g=g, h=h: run_search(m, s, g, mode, h), args.repeats) * 1e6 / max(res.expanded, 1))
+            ns.append(
+                _time(lambda m=m, s=s, g=g, h=h: run_search(m, s, g, mode, h), args.repeats)
+                * 1e6
+                / max(res.expanded, 1)
+            )
         per_exp[f"{planner}-{hname}"] = statistics.median(ns)
     total_ours = sum(t_plan)
     try:
         import pyastar2d
     except ImportError:
-        print(f"astar octile, {len(maps)} queries: ours {total_ours:8.1f} ms total; pyastar2d not installed (pip install -e .[bench])")
+        print(
+            f"astar octile, {len(maps)} queries: ours {total_ours:8.1f} ms total; pyastar2d not installed (pip "
+            "install -e .[bench])"
+        )
     else:
         t_py = []
         for m, (s, g) in zip(maps, queries):
             w = np.where(m, 1.0, np.inf).astype(np.float32)
             t_py.append(_time(lambda w=w, s=s, g=g: pyastar2d.astar_path(w, s, g, allow_diagonal=True), args.repeats))
         total_py = sum(t_py)
-        print(f"astar octile, {len(maps)} queries: ours {total_ours:8.1f} ms total  pyastar2d {total_py:8.1f} ms total  ours/pyastar2d {total_ours / total_py:5.2f}x  (target <= 2x)")
+        print(
+            f"astar octile, {len(maps)} queries: ours {total_ours:8.1f} ms total  pyastar2d {total_py:8.1f} ms total "
+            f" ours/pyastar2d {total_ours / total_py:5.2f}x  (target <= 2x)"
+        )
     for k, v in per_exp.items():
         print(f"search kernel {k:14s}: {v:6.1f} ns per expanded vertex")
     return 0
@@ -169,16 +200,23 @@ def backends(args) -> int:
     """The CNN under every backend on the same maps, in turns (see the module docstring)."""
     import torch
 
-    from tkheur.zoo import registry as zoo
+    from tkheur.grid.planning import MODE_GREEDY
     from tkheur.learning.checkpoint import load_checkpoint
     from tkheur.learning.heuristic import AUTO, BACKENDS, LearnedHeuristic, resolve_backend
-    from tkheur.grid.planning import MODE_GREEDY
+    from tkheur.zoo import registry as zoo
 
     root = data_dir(args.data_dir)
-    maps = load_dataset(root, args.env, "validation", limit=args.maps) if root else generate_maps(args.env, args.maps, seed=0)
+    maps = (
+        load_dataset(root, args.env, "validation", limit=args.maps)
+        if root
+        else generate_maps(args.env, args.maps, seed=0)
+    )
     model = args.model or zoo.shipped_path(zoo.models_dir(), args.env, "sparse")
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, {torch.get_num_threads()} threads; "
-          f"model {model}; {len(maps)} {'validation' if root else 'generated'} {args.env} maps")
+    print(
+        f"machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
+        f"{torch.get_num_threads()} threads; "
+        f"model {model}; {len(maps)} {'validation' if root else 'generated'} {args.env} maps"
+    )
     hs = {}
     for b in BACKENDS:
         try:
@@ -200,8 +238,10 @@ def backends(args) -> int:
     base_ms, base_cost = statistics.median(cnn["eager"]), float(np.mean(cost["eager"]))
     for b in hs:
         ms, c = statistics.median(cnn[b]), float(np.mean(cost[b]))
-        print(f"cnn {b:13s}: {ms:6.2f} ms median, {base_ms / ms:4.2f}x eager; learned-greedy search cost {c:8.1f} "
-              f"({100 * (c / base_cost - 1):+.2f}% against eager)")
+        print(
+            f"cnn {b:13s}: {ms:6.2f} ms median, {base_ms / ms:4.2f}x eager; learned-greedy search cost {c:8.1f} "
+            f"({100 * (c / base_cost - 1):+.2f}% against eager)"
+        )
     auto = resolve_backend(AUTO, load_checkpoint(model))  # the record alone: no second model built
     print(f"--cnn-backend auto runs this model under {auto} (its shipped record; docs/planning.md)")
     for b in ("eager", hs and max(hs, key=lambda k: base_ms / statistics.median(cnn[k]))):
@@ -221,18 +261,29 @@ def crossover(args, sizes) -> int:
     import torch
 
     from tkheur.evaluation import crossover as xo
-    from tkheur.zoo import registry as zoo
     from tkheur.learning.heuristic import LearnedHeuristic
+    from tkheur.zoo import registry as zoo
 
     model = args.model or zoo.shipped_path(zoo.models_dir(), args.env, "sparse")
     h = LearnedHeuristic(model)
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, {torch.get_num_threads()} threads; "
-          f"model {model} (CNN backend {h.backend}); {args.maps} generated {args.env} maps per size, query (0,0) -> (N-1,N-1)")
+    print(
+        f"machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
+        f"{torch.get_num_threads()} threads; "
+        f"model {model} (CNN backend {h.backend}); {args.maps} generated {args.env} maps per size, query (0,0) -> "
+        "(N-1,N-1)"
+    )
     rows = xo.measure(sizes, args.env, h, maps=args.maps, say=lambda m: print(m, file=sys.stderr, flush=True))
     print(xo.format_rows(rows))
-    for a, b in (("learned-greedy", "euclid-astar"), ("learned-greedy", "bd-optimal-greedy"), ("learned-td-greedy", "bd-optimal-greedy")):
+    for a, b in (
+        ("learned-greedy", "euclid-astar"),
+        ("learned-greedy", "bd-optimal-greedy"),
+        ("learned-td-greedy", "bd-optimal-greedy"),
+    ):
         n = xo.crossing(rows, a, b)
-        print(f"{a} faster than {b}: " + (f"from size {n} on the measured sizes" if n else "at none of the measured sizes"))
+        print(
+            f"{a} faster than {b}: "
+            + (f"from size {n} on the measured sizes" if n else "at none of the measured sizes")
+        )
     xo.plot(rows, args.plot, title=f"{args.env}, {args.maps} maps per size, CPU {os.cpu_count()} cores")
     print(f"plot written to {args.plot}")
     return 0

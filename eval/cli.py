@@ -1,12 +1,12 @@
 """Helpers shared by the entry points: one-line errors, cell parsing, and rerun's command-line
 flags (a recording is started from them here; ``tkheur.core.recording`` logs to it)."""
+
 import argparse
 import os
 import sys
 from typing import NamedTuple, Optional
 
 from tkheur.core.errors import FieldError
-
 
 
 class UsageError(ValueError):
@@ -22,8 +22,6 @@ def parse_cell(text: str, name: str) -> tuple:
         return int(parts[0]), int(parts[1])
     except ValueError:
         raise UsageError(f"{name}: coordinates must be integers, got {text!r}") from None
-
-
 
 
 def parse_list(text: str, allowed, name: str) -> list:
@@ -67,8 +65,13 @@ def add_args(parser: argparse.ArgumentParser) -> None:
 
 def wants_recording(args) -> bool:
     """True if the user passed one of rerun's output flags."""
-    return bool(getattr(args, "save", None) or getattr(args, "connect", False) or getattr(args, "serve", False)
-                or getattr(args, "stdout", False) or getattr(args, "headless", False))
+    return bool(
+        getattr(args, "save", None)
+        or getattr(args, "connect", False)
+        or getattr(args, "serve", False)
+        or getattr(args, "stdout", False)
+        or getattr(args, "headless", False)
+    )
 
 
 class Recording(NamedTuple):

@@ -1,4 +1,5 @@
 """The ``python -m eval`` command (the module ``eval/__main__.py`` is a thin wrapper over this)."""
+
 import argparse
 import math
 import platform
@@ -10,22 +11,21 @@ import numpy as np
 
 import tkheur
 from eval import cli
-from tkheur.core import recording
-from tkheur.core import runtime
 from eval.cli import UsageError, parse_cell, parse_list
-from tkheur.core.files import absolute
+from tkheur.core import recording, runtime
+from tkheur.core.files import absolute, atomic_write_json, check_writable
 from tkheur.evaluation.protocol import DEFAULT_METHODS, METHODS, evaluate_maps, summarize
-from tkheur.evaluation.tables import format_timing
-from tkheur.evaluation.tables import format_table
+from tkheur.evaluation.tables import format_table, format_timing
 from tkheur.grid.generators import generate_maps
-from tkheur.core.files import atomic_write_json, check_writable
 from tkheur.grid.maps import ENVS, data_dir, dataset_files, load_map
 from tkheur.zoo.registry import resolve_models
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m eval", description=__doc__)
-    p.add_argument("--data-dir", help="dataset folder <env>/<split>/<n>.png (default: $TKHEUR_DATA; none: generated maps)")
+    p.add_argument(
+        "--data-dir", help="dataset folder <env>/<split>/<n>.png (default: $TKHEUR_DATA; none: generated maps)"
+    )
     p.add_argument("--split", default="validation", help="dataset split (default: validation)")
     p.add_argument("--envs", default=",".join(ENVS), help="comma-separated environments (default: all 8)")
     p.add_argument("--methods", default=",".join(DEFAULT_METHODS), help=f"comma-separated, from {', '.join(METHODS)}")
@@ -35,34 +35,76 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--start", help="ROW,COL start for every env (default: per env, see docs/protocol.md)")
     p.add_argument("--goal", help="ROW,COL goal for every env (default: per env, see docs/protocol.md)")
     p.add_argument("--no-corner-cutting", action="store_true", help="diagonal moves need both cardinal cells free")
-    p.add_argument("--td-sweeps", type=int, default=100, metavar="K",
-                   help="TD sweeps on the heuristic of learned-td-greedy and euclid-td-greedy (default 100)")
-    p.add_argument("--td-kind", default="gauss-seidel", choices=("jacobi", "gauss-seidel"),
-                   help="how the TD sweeps update: jacobi (all cells from the previous sweep) or gauss-seidel "
-                        "(in place, alternating raster orders; the default, measured in docs/planning.md)")
-    p.add_argument("--weight", type=float, default=2.0, metavar="W",
-                   help="w of learned-wastar, f = g + w h (default 2; >= 1)")
-    p.add_argument("--focal-w", type=float, default=1.1, metavar="W",
-                   help="bound of learned-focal: its paths cost at most W x optimal (default 1.1; >= 1)")
+    p.add_argument(
+        "--td-sweeps",
+        type=int,
+        default=100,
+        metavar="K",
+        help="TD sweeps on the heuristic of learned-td-greedy and euclid-td-greedy (default 100)",
+    )
+    p.add_argument(
+        "--td-kind",
+        default="gauss-seidel",
+        choices=("jacobi", "gauss-seidel"),
+        help="how the TD sweeps update: jacobi (all cells from the previous sweep) or gauss-seidel "
+        "(in place, alternating raster orders; the default, measured in docs/planning.md)",
+    )
+    p.add_argument(
+        "--weight", type=float, default=2.0, metavar="W", help="w of learned-wastar, f = g + w h (default 2; >= 1)"
+    )
+    p.add_argument(
+        "--focal-w",
+        type=float,
+        default=1.1,
+        metavar="W",
+        help="bound of learned-focal: its paths cost at most W x optimal (default 1.1; >= 1)",
+    )
     p.add_argument("--max-expansions", type=int, help="cap on expansions per search; a capped search counts as failed")
-    p.add_argument("--model", action="append", default=[], metavar="[ENV=]PATH",
-                   help="checkpoint for learned-greedy; repeat for several envs. A bare PATH serves the env in its "
-                        "config (or every env when it is the only one given)")
-    p.add_argument("--models-dir", help="shipped models used when no --model is given (default: $TKHEUR_MODELS or models/)")
-    p.add_argument("--cnn-backend", default=None, metavar="NAME",
-                   help="how the CNN runs: auto (default: each shipped model's recorded choice, the fastest at most 1%% above "
-                        "eager's search cost on validation, else compile), eager (float32 torch, the baseline), bf16, compile, "
-                        "compile-bf16, aot, aot-bf16, onnx or onnx-int8 (docs/planning.md)")
-    p.add_argument("--device", default="cpu", help="the CNN's device: auto, cpu or cuda (default cpu); Taichi runs on the CPU")
+    p.add_argument(
+        "--model",
+        action="append",
+        default=[],
+        metavar="[ENV=]PATH",
+        help="checkpoint for learned-greedy; repeat for several envs. A bare PATH serves the env in its "
+        "config (or every env when it is the only one given)",
+    )
+    p.add_argument(
+        "--models-dir", help="shipped models used when no --model is given (default: $TKHEUR_MODELS or models/)"
+    )
+    p.add_argument(
+        "--cnn-backend",
+        default=None,
+        metavar="NAME",
+        help="how the CNN runs: auto (default: each shipped model's recorded choice, the fastest at most 1%% above "
+        "eager's search cost on validation, else compile), eager (float32 torch, the baseline), bf16, compile, "
+        "compile-bf16, aot, aot-bf16, onnx or onnx-int8 (docs/planning.md)",
+    )
+    p.add_argument(
+        "--device", default="cpu", help="the CNN's device: auto, cpu or cuda (default cpu); Taichi runs on the CPU"
+    )
     p.add_argument("--out", default="results.json", help="where to write results (default results.json)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
-    p.add_argument("--animate", type=int, default=0, metavar="N",
-                   help="record the search step by step (search_step timeline) for the first N maps of each env")
-    p.add_argument("--report", metavar="DIR|FILE.md",
-                   help="write DIR/report.md (or FILE.md, figures in <file>_figures/) with PNG figures; needs matplotlib (pip install -e .[report])")
+    p.add_argument(
+        "--animate",
+        type=int,
+        default=0,
+        metavar="N",
+        help="record the search step by step (search_step timeline) for the first N maps of each env",
+    )
+    p.add_argument(
+        "--report",
+        metavar="DIR|FILE.md",
+        help="write DIR/report.md (or FILE.md, figures in <file>_figures/) with PNG figures; needs matplotlib (pip "
+        "install -e .[report])",
+    )
     p.add_argument("--notes", metavar="FILE", help="Markdown appended to the report as its discussion")
-    p.add_argument("--train-csv", action="append", default=[], metavar="[LABEL=]PATH",
-                   help="extra training metrics.csv files for the report's learning curves (the models' own are found)")
+    p.add_argument(
+        "--train-csv",
+        action="append",
+        default=[],
+        metavar="[LABEL=]PATH",
+        help="extra training metrics.csv files for the report's learning curves (the models' own are found)",
+    )
     cli.add_args(p)
     return p
 
@@ -150,8 +192,9 @@ def main(argv=None) -> int:
     if backend not in BACKENDS + (AUTO,):
         raise UsageError(f"--cnn-backend: unknown backend {backend!r}; choose from {AUTO}, {', '.join(BACKENDS)}")
     wanted = {m.name: m.heuristic for m in methods if m.heuristic.startswith("learned")}
-    models, env_providers, learned = resolve_models(envs, wanted, args.model, args.models_dir, torch_dev, backend,
-                                                    lambda msg: say(f"eval: {msg}"))
+    models, env_providers, learned = resolve_models(
+        envs, wanted, args.model, args.models_dir, torch_dev, backend, lambda msg: say(f"eval: {msg}")
+    )
     n_gen = args.generated if args.limit is None else min(args.limit, args.generated)
     if root is None:
         say(f"eval: no --data-dir or $TKHEUR_DATA: evaluating {n_gen} generated maps per env (seed {args.seed})")
@@ -176,8 +219,19 @@ def main(argv=None) -> int:
             extremes.update(o)
         if rr is None:
             return
-        recording.log_eval_map(rr, counter["map"], o.env, o.name, o.free, o.start, o.goal, o.heuristics, o.results,
-                               {k: np.unique(v, axis=0) for k, v in o.orders.items()}, style_series=o.index == 0)
+        recording.log_eval_map(
+            rr,
+            counter["map"],
+            o.env,
+            o.name,
+            o.free,
+            o.start,
+            o.goal,
+            o.heuristics,
+            o.results,
+            {k: np.unique(v, axis=0) for k, v in o.orders.items()},
+            style_series=o.index == 0,
+        )
         if o.index < args.animate and o.orders:
             rr.set_time("map", sequence=counter["map"])
             for method, order in o.orders.items():
@@ -189,10 +243,25 @@ def main(argv=None) -> int:
     for env in envs:
         maps, names = env_maps(env, files.get(env) if root is not None else None, n_gen, args.seed)
         providers = env_providers.get(env, {})
-        env_methods = [m for m in methods if not m.heuristic.startswith("learned") or m.heuristic in providers or args.model]
+        env_methods = [
+            m for m in methods if not m.heuristic.startswith("learned") or m.heuristic in providers or args.model
+        ]
         rows += evaluate_maps(
-            env, maps, names, env_methods, start, goal, not args.no_corner_cutting, args.max_expansions, providers,
-            progress=not args.quiet, trace_limit=1_000_000 if rr is not None else 0, td_sweeps=args.td_sweeps, td_kind=args.td_kind, weight=args.weight, focal_w=args.focal_w,
+            env,
+            maps,
+            names,
+            env_methods,
+            start,
+            goal,
+            not args.no_corner_cutting,
+            args.max_expansions,
+            providers,
+            progress=not args.quiet,
+            trace_limit=1_000_000 if rr is not None else 0,
+            td_sweeps=args.td_sweeps,
+            td_kind=args.td_kind,
+            weight=args.weight,
+            focal_w=args.focal_w,
             on_map=on_map if rr is not None or extremes is not None else None,
         )
     summary = summarize(rows)
@@ -204,13 +273,23 @@ def main(argv=None) -> int:
     if args.report:
         from tkheur.evaluation.report import write_report
 
-        curves = [f"{h.env} {h.target}={c}" for hs in models.values() for h in hs for c in [metrics_csv_of(h.path)] if c]
+        curves = [
+            f"{h.env} {h.target}={c}" for hs in models.values() for h in hs for c in [metrics_csv_of(h.path)] if c
+        ]
         from tkheur.zoo.registry import models_dir
         from tkheur.zoo.tables import multi_env_table
 
         multi = multi_env_table(models_dir(args.models_dir)) if not args.model else None
-        path = write_report(args.report, results, learned, list(dict.fromkeys(curves)) + args.train_csv, sys.argv, extremes=extremes,
-                            notes=Path(args.notes).read_text() if args.notes else None, multi_env=multi)
+        path = write_report(
+            args.report,
+            results,
+            learned,
+            list(dict.fromkeys(curves)) + args.train_csv,
+            sys.argv,
+            extremes=extremes,
+            notes=Path(args.notes).read_text() if args.notes else None,
+            multi_env=multi,
+        )
         print(f"report written to {path}")
     return 0
 
@@ -221,7 +300,9 @@ def protocol_of(args, start, goal, root, arch, torch_dev, backend, wall_s, model
         graph="8-connected grid, cells (row, col); an edge is valid iff both ends are free",
         corner_cutting=not args.no_corner_cutting,
         edge_cost={"cardinal": 1.0, "diagonal": float(np.sqrt(2.0))},
-        query="start/goal from --start/--goal" if (start or goal) else "start (0,0), goal (H-1,W-1); mazes: start (H-1,0), goal (0,W-1)",
+        query="start/goal from --start/--goal"
+        if (start or goal)
+        else "start (0,0), goal (H-1,W-1); mazes: start (H-1,0), goal (0,W-1)",
         start=start,
         goal=goal,
         search="Algorithm 1: lazy 4-ary heap, ties by push order; search cost = closings incl. re-expansions",
@@ -240,8 +321,13 @@ def protocol_of(args, start, goal, root, arch, torch_dev, backend, wall_s, model
         python=platform.python_version(),
         machine=platform.machine(),
         wall_s=round(wall_s, 2),
-        models={env: [{"path": h.path, "target": h.target, "step": h.step, "trained_env": h.env, "cnn_backend": h.backend} for h in hs]
-                for env, hs in models.items()},
+        models={
+            env: [
+                {"path": h.path, "target": h.target, "step": h.step, "trained_env": h.env, "cnn_backend": h.backend}
+                for h in hs
+            ]
+            for env, hs in models.items()
+        },
     )
 
 
@@ -251,7 +337,15 @@ def print_summary(summary, methods, learned, out) -> None:
     print(format_table(summary, methods, paper_cols))
     if learned:
         print()
-        print(format_timing([s for s in summary if s["method"].startswith("learned") or s["method"] in ("euclid-greedy", "euclid-astar")]))
+        print(
+            format_timing(
+                [
+                    s
+                    for s in summary
+                    if s["method"].startswith("learned") or s["method"] in ("euclid-greedy", "euclid-astar")
+                ]
+            )
+        )
     unsolv = {s["env"]: s["n_maps"] - s["n_solvable"] for s in summary}
     if any(unsolv.values()):
         print("unsolvable maps (left out of the means): " + ", ".join(f"{e} {n}" for e, n in unsolv.items() if n))
@@ -259,11 +353,10 @@ def print_summary(summary, methods, learned, out) -> None:
 
 
 def metrics_csv_of(path):
-    """The training metrics of a checkpoint: ``<run>/metrics.csv`` beside model.pt, or ``<name>.csv`` beside a shipped model."""
+    """The training metrics of a checkpoint: ``<run>/metrics.csv`` beside model.pt, or ``<name>.csv``
+    beside a shipped model."""
     p = Path(path)
     for c in (p.with_suffix(".csv"), p.parent / "metrics.csv"):
         if c.exists():
             return c
     return None
-
-

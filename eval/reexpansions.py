@@ -10,16 +10,16 @@ closings that were re-expansions: the ``--top`` costliest maps, then the whole s
 heavy tail made of re-expansions is a heuristic that sends greedy into a region first by a long way
 round, so that every shorter way in found later re-opens and re-expands it.
 """
-import sys
+
 import argparse
+import sys
 from pathlib import Path
 from typing import List, NamedTuple, Sequence
 
 import numpy as np
 
-from eval.cli import run_cli
+from eval.cli import UsageError, run_cli
 from tkheur.core import runtime
-from eval.cli import UsageError
 from tkheur.core.files import absolute
 from tkheur.evaluation.protocol import METHODS, evaluate_maps
 from tkheur.grid.generators import generate_maps
@@ -48,8 +48,16 @@ def distinct_vertices(order: np.ndarray) -> int:
     return int(len(np.unique(np.asarray(order).reshape(-1, 2), axis=0)))
 
 
-def count_reexpansions(env: str, maps: Sequence[np.ndarray], names: Sequence[str], method, providers=None,
-                       max_expansions=None, trace_limit: int = TRACE_LIMIT, progress: bool = True) -> List[Reexpansions]:
+def count_reexpansions(
+    env: str,
+    maps: Sequence[np.ndarray],
+    names: Sequence[str],
+    method,
+    providers=None,
+    max_expansions=None,
+    trace_limit: int = TRACE_LIMIT,
+    progress: bool = True,
+) -> List[Reexpansions]:
     """Run ``method`` on every solvable map (as :func:`tkheur.evaluation.protocol.evaluate_maps`) and count
     each search's distinct closed vertices from its expansion order."""
     out: List[Reexpansions] = []
@@ -61,8 +69,17 @@ def count_reexpansions(env: str, maps: Sequence[np.ndarray], names: Sequence[str
         order = o.orders[method.name]
         out.append(Reexpansions(o.name, bool(res.found), int(res.expanded), distinct_vertices(order), len(order)))
 
-    evaluate_maps(env, maps, names, [method], max_expansions=max_expansions, providers=providers, progress=progress,
-                  trace_limit=trace_limit, on_map=on_map)
+    evaluate_maps(
+        env,
+        maps,
+        names,
+        [method],
+        max_expansions=max_expansions,
+        providers=providers,
+        progress=progress,
+        trace_limit=trace_limit,
+        on_map=on_map,
+    )
     return out
 
 
@@ -80,9 +97,11 @@ def format_report(rows: Sequence[Reexpansions], top: int) -> str:
     held = sum(r.expanded for r in ranked[:top])
     n = len(rows)
     lines.append("")
-    lines.append(f"{n} maps: mean search cost {total / n:,.1f}, mean distinct vertices {distinct / n:,.1f}; "
-                 f"re-expansions are {100 * (1 - distinct / total) if total else 0.0:.1f}% of all closings; "
-                 f"the {min(top, n)} costliest maps hold {100 * held / total if total else 0.0:.1f}% of them")
+    lines.append(
+        f"{n} maps: mean search cost {total / n:,.1f}, mean distinct vertices {distinct / n:,.1f}; "
+        f"re-expansions are {100 * (1 - distinct / total) if total else 0.0:.1f}% of all closings; "
+        f"the {min(top, n)} costliest maps hold {100 * held / total if total else 0.0:.1f}% of them"
+    )
     failed = [r.map for r in rows if not r.found]
     if failed:
         lines.append(f"not found (capped by --max-expansions): {', '.join(failed)}")
@@ -90,7 +109,9 @@ def format_report(rows: Sequence[Reexpansions], top: int) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m eval.reexpansions", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="python -m eval.reexpansions", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--env", required=True, help=f"one environment, from {', '.join(ENVS)}")
     p.add_argument("--method", default="learned-greedy", help="a method of python -m eval (default learned-greedy)")
     p.add_argument("--model", metavar="PATH", help="checkpoint for a learned method (default: the shipped model)")
@@ -110,8 +131,12 @@ def main(argv=None) -> int:
         raise UsageError(f"--env: unknown environment {args.env!r}; choose from {', '.join(ENVS)}")
     if args.method not in METHODS:
         raise UsageError(f"--method: unknown method {args.method!r}; choose from {', '.join(METHODS)}")
-    for flag, v, least in (("--limit", args.limit, 1), ("--generated", args.generated, 1), ("--top", args.top, 1),
-                           ("--max-expansions", args.max_expansions, 1)):
+    for flag, v, least in (
+        ("--limit", args.limit, 1),
+        ("--generated", args.generated, 1),
+        ("--top", args.top, 1),
+        ("--max-expansions", args.max_expansions, 1),
+    ):
         if v is not None and v < least:
             raise UsageError(f"{flag}: must be >= {least}, got {v}")
     from tkheur.learning.heuristic import BACKENDS
@@ -145,8 +170,15 @@ def main(argv=None) -> int:
     if method.heuristic.startswith("learned"):  # the models python -m eval would use, found as it finds them
         from tkheur.zoo.registry import resolve_models
 
-        found = resolve_models([args.env], {method.name: method.heuristic}, [model] if model else [], absolute(args.models_dir),
-                               "cpu", args.cnn_backend, say=lambda *a: None)
+        found = resolve_models(
+            [args.env],
+            {method.name: method.heuristic},
+            [model] if model else [],
+            absolute(args.models_dir),
+            "cpu",
+            args.cnn_backend,
+            say=lambda *a: None,
+        )
         providers = found.providers.get(args.env, {})
         if method.heuristic not in providers:
             raise UsageError(f"--model: no model for {method.name} on {args.env}; pass --model PATH")

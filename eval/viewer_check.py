@@ -8,7 +8,7 @@ Needs Chromium (``chromium``, ``chromium-browser`` or ``google-chrome`` on PATH;
 (``pip install -e .[viewer]``). WebGL runs in software (SwiftShader), so the first frames take a
 while: ``--wait`` seconds after the page loads.
 """
-import sys
+
 import argparse
 import base64
 import json
@@ -17,14 +17,14 @@ import shutil
 import signal
 import socket
 import subprocess
+import sys
 import tempfile
 import time
 import urllib.request
 from pathlib import Path
 
-from eval.cli import run_cli, UsageError
-from tkheur.core.files import absolute
-from tkheur.core.files import atomic_write_bytes
+from eval.cli import UsageError, run_cli
+from tkheur.core.files import absolute, atomic_write_bytes
 
 BROWSERS = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
 
@@ -58,9 +58,23 @@ def screenshot(browser: str, url: str, out: Path, size=(1600, 1000), wait_s: flo
 
     port = free_port()
     with tempfile.TemporaryDirectory() as profile:
-        proc = subprocess.Popen(start_new_session=True, args=[browser, "--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-                                 f"--remote-debugging-port={port}", f"--user-data-dir={profile}", f"--window-size={size[0]},{size[1]}",
-                                 "--hide-scrollbars", "about:blank"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        proc = subprocess.Popen(
+            start_new_session=True,
+            args=[
+                browser,
+                "--headless=new",
+                "--no-sandbox",
+                "--use-angle=swiftshader",
+                "--enable-unsafe-swiftshader",
+                f"--remote-debugging-port={port}",
+                f"--user-data-dir={profile}",
+                f"--window-size={size[0]},{size[1]}",
+                "--hide-scrollbars",
+                "about:blank",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         try:
             pages = json.loads(_wait_http(f"http://127.0.0.1:{port}/json", 30))
             page = next(p for p in pages if p.get("type") == "page")
@@ -102,10 +116,14 @@ def _stop_group(proc: subprocess.Popen) -> None:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m eval.viewer_check", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="python -m eval.viewer_check", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("recording", help="a .rrd file (python -m eval ... --save FILE, or a training run's train.rrd)")
     p.add_argument("--out", default="viewer.png", help="the screenshot, PNG (default viewer.png)")
-    p.add_argument("--wait", type=float, default=40.0, help="seconds to let the viewer draw after the page loads (default 40)")
+    p.add_argument(
+        "--wait", type=float, default=40.0, help="seconds to let the viewer draw after the page loads (default 40)"
+    )
     p.add_argument("--size", default="1600x1000", help="window WIDTHxHEIGHT (default 1600x1000)")
     args = p.parse_args(argv)
     rrd = Path(absolute(args.recording))
@@ -120,7 +138,9 @@ def main(argv=None) -> int:
         raise UsageError(f"--wait: must be >= 0 seconds, got {args.wait}")
     browser = find_browser()
     if browser is None:
-        raise UsageError("chromium: not found on PATH (" + ", ".join(BROWSERS) + "); install it, e.g. apt-get install chromium")
+        raise UsageError(
+            "chromium: not found on PATH (" + ", ".join(BROWSERS) + "); install it, e.g. apt-get install chromium"
+        )
     try:
         import websocket  # noqa: F401
     except ImportError:
@@ -130,8 +150,12 @@ def main(argv=None) -> int:
         raise UsageError("rerun: the rerun-sdk command is not on PATH")
     web, grpc = free_port(), free_port()
     # its own process group: the rerun command starts the viewer binary as a child, and both must go
-    server = subprocess.Popen([rerun, "--serve-web", "--web-viewer-port", str(web), "--port", str(grpc), str(rrd)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    server = subprocess.Popen(
+        [rerun, "--serve-web", "--web-viewer-port", str(web), "--port", str(grpc), str(rrd)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     try:
         _wait_http(f"http://127.0.0.1:{web}/", 30)
         url = f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy"

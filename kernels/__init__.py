@@ -7,6 +7,7 @@ called here; see ``tkheur.core.runtime``.
 Do not turn on postponed evaluation of annotations (PEP 563) in this package's modules: it breaks
 Taichi's annotation parsing.
 """
+
 import os
 
 # Keep stdout for results: Taichi prints a banner on import unless told not to.

@@ -3,6 +3,7 @@
 Neighbour order (also the order in which the search pushes successors, which matters for ties):
 N, S, W, E, NW, NE, SW, SE, as (d_row, d_col).
 """
+
 import math
 from dataclasses import dataclass
 

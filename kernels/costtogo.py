@@ -14,16 +14,19 @@ h'(v) = min over valid successors v' of (cost(v, v') + h(v')), h'(goal) = 0, inf
 It is the TD update of the paper (eq. 5), and iterated to its fixed point it is also a fully parallel
 backward cost-to-go for devices with many threads.
 """
+
 import functools
 
 import taichi as ti
 
-from kernels.common import BIG, F32_3, F64_3, GridConfig, I32_1, I32_2, MAP_STRIDE, OFFSETS, SQRT2, U8_3
+from kernels.common import BIG, F32_3, F64_3, I32_1, I32_2, MAP_STRIDE, OFFSETS, SQRT2, U8_3, GridConfig
 
 
 def _edge_valid_func(corner_cutting: bool):
     @ti.func
-    def edge_valid(free: ti.template(), b: ti.i32, r: ti.i32, c: ti.i32, dr: ti.template(), dc: ti.template()) -> ti.i32:
+    def edge_valid(
+        free: ti.template(), b: ti.i32, r: ti.i32, c: ti.i32, dr: ti.template(), dc: ti.template()
+    ) -> ti.i32:
         """1 iff the edge from free cell (r, c) to (r+dr, c+dc) is valid."""
         H, W = free.shape[1], free.shape[2]
         nr, nc = r + dr, c + dc
@@ -94,7 +97,9 @@ def sweep_kernel(cfg: GridConfig):
                                             best = dist[b, r, c]
                                             for dc in ti.static(range(-1, 2)):
                                                 if edge_valid(free, b, r, c, drow, dc):
-                                                    cand = dist[b, pr, c + dc] + ti.f64(ti.static(1.0 if dc == 0 else SQRT2))
+                                                    cand = dist[b, pr, c + dc] + ti.f64(
+                                                        ti.static(1.0 if dc == 0 else SQRT2)
+                                                    )
                                                     if cand < best:
                                                         best = cand
                                             if best < dist[b, r, c]:

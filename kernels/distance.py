@@ -15,6 +15,7 @@ of columns row by row, so every access is contiguous.
 obstacle map, the scaled and clipped obstacle distance and the scaled goal distance
 (``tkheur.learning.features`` documents the channels).
 """
+
 import functools
 
 import taichi as ti
@@ -160,8 +161,9 @@ def features_kernels():
     """
 
     @ti.kernel
-    def feature_rows(free: U8_3, goals: I32_2, g: F32_3, v: I32_3, z: F64_3, dist_scale: ti.f32, goal_scale: ti.f32,
-                     out: F32_4):
+    def feature_rows(
+        free: U8_3, goals: I32_2, g: F32_3, v: I32_3, z: F64_3, dist_scale: ti.f32, goal_scale: ti.f32, out: F32_4
+    ):
         B, H, W = g.shape[0], g.shape[1], g.shape[2]
         n = B * H
         for t in range(((n + LINES - 1) // LINES) * MAP_STRIDE):

@@ -28,15 +28,15 @@ after closing) and its latest push has that order (``cur``). Arguments, besides 
 - ``cur`` int64 (N,): the push order of each cell's latest push;
 - ``closed`` uint8 (N,): 0 open or unseen, 1 closed, 2 re-opened; ``trace`` int32 (T,) as in ``kernels.search``.
 """
+
 import functools
 
 import taichi as ti
 
-from kernels.common import BIG, COSTS, F64_1, F64_2, GridConfig, I32_1, I64_1, OFFSETS, U8_1, U8_2
+from kernels.common import BIG, COSTS, F64_1, F64_2, I32_1, I64_1, OFFSETS, U8_1, U8_2, GridConfig
 from kernels.heap import VERTEX_MASK, heap_pop, heap_push
 from kernels.search_io import IO_CAP, IO_GC, IO_GR, IO_MAX_EXP, IO_REOPEN, IO_SC, IO_SR
 from kernels.searchparts import close, edge_valid_func, octile, write_outputs, write_path
-
 
 MODE_FOCAL = 3  # beside kernels.search's MODE_* constants
 
@@ -48,15 +48,26 @@ def focal_work_sizes(n_cells: int, cap: int):
 
 @functools.lru_cache(maxsize=None)
 def focal_kernel(cfg: GridConfig):
-    """Return ``focal(free u8 (H,W), h f64 (H,W), w f64, io i64, wf f64, wp i64, wi i32, cur i64, closed u8, trace i32)``.
+    """Return ``focal(free u8 (H,W), h f64 (H,W), w f64, io i64, wf f64, wp i64, wi i32, cur i64, closed u8,
+    trace i32)``.
 
     ``h`` = inf marks a dead cell, never pushed. ``io[IO_MAX_EXP] <= 0`` means no cap.
     """
     edge_valid = edge_valid_func(cfg.corner_cutting)
 
     @ti.kernel
-    def focal(free: U8_2, h: F64_2, w: ti.f64, io: I64_1, wf: F64_1, wp: I64_1, wi: I32_1, cur: I64_1, closed: U8_1,
-              trace: I32_1):
+    def focal(
+        free: U8_2,
+        h: F64_2,
+        w: ti.f64,
+        io: I64_1,
+        wf: F64_1,
+        wp: I64_1,
+        wi: I32_1,
+        cur: I64_1,
+        closed: U8_1,
+        trace: I32_1,
+    ):
         H, W = free.shape[0], free.shape[1]
         N = H * W
         ti.loop_config(serialize=True)

@@ -5,6 +5,7 @@ A heap lives in two flat arrays from offset ``base``: ``keys`` (float64 scores) 
 unique, ties in score pop the earliest push and the pop sequence does not depend on the arity.
 The caller keeps the size and checks capacity before a push.
 """
+
 import taichi as ti
 
 ARITY = 4
@@ -12,7 +13,9 @@ VERTEX_MASK = 0xFFFFFFFF
 
 
 @ti.func
-def heap_push(keys: ti.template(), packs: ti.template(), base: ti.i64, size: ti.i64, key: ti.f64, packed: ti.i64) -> ti.i64:
+def heap_push(
+    keys: ti.template(), packs: ti.template(), base: ti.i64, size: ti.i64, key: ti.f64, packed: ti.i64
+) -> ti.i64:
     """Insert (key, packed) into the heap of ``size`` entries at ``base``; return the new size."""
     j = size
     while j > 0:

@@ -18,16 +18,41 @@ body is serial top-level code (a parallel loop would cost a thread-pool dispatch
 - ``closed`` uint8 (N,);
 - ``trace`` int32 (T,): the first T expanded vertices in order, for recordings (T = 1 when unused).
 """
+
 import functools
 
 import taichi as ti
 
-from kernels.common import BIG, COSTS, F64_1, F64_2, GridConfig, I32_1, I64_1, OFFSETS, U8_1, U8_2
+from kernels.common import BIG, COSTS, F64_1, F64_2, I32_1, I64_1, OFFSETS, U8_1, U8_2, GridConfig
 from kernels.heap import VERTEX_MASK, heap_pop, heap_push
-from kernels.search_io import (H_ARRAY, H_EUCLID, H_OCTILE, H_ZERO, IO_CAP, IO_GC, IO_GR, IO_HKIND,  # noqa: F401 (re-exported)
-                               IO_MAX_EXP, IO_MODE, IO_REOPEN, IO_SC, IO_SIZE, IO_SR, MODE_ASTAR, MODE_DIJKSTRA, MODE_GREEDY,
-                               SearchIO, SearchOutput, work_sizes)
-from kernels.search_io import IO_CAPPED, IO_EVALUATED, IO_EXPANDED, IO_FOUND, IO_OVERFLOW, IO_PATH_LEN  # noqa: F401
+from kernels.search_io import (  # noqa: F401
+    H_ARRAY,
+    H_EUCLID,
+    H_OCTILE,
+    H_ZERO,
+    IO_CAP,
+    IO_CAPPED,
+    IO_EVALUATED,
+    IO_EXPANDED,
+    IO_FOUND,
+    IO_GC,
+    IO_GR,
+    IO_HKIND,  # noqa: F401 (re-exported)
+    IO_MAX_EXP,
+    IO_MODE,
+    IO_OVERFLOW,
+    IO_PATH_LEN,
+    IO_REOPEN,
+    IO_SC,
+    IO_SIZE,
+    IO_SR,
+    MODE_ASTAR,
+    MODE_DIJKSTRA,
+    MODE_GREEDY,
+    SearchIO,
+    SearchOutput,
+    work_sizes,
+)
 from kernels.searchparts import close, edge_valid_func, octile, write_outputs, write_path
 
 

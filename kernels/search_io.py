@@ -1,6 +1,7 @@
 """The search kernels' packed arguments, typed: the ``io`` array's layout (``IO_*``), its inputs
 (:class:`SearchIO`), the outputs read back (:class:`SearchOutput`), and the work arrays' sizes.
 The layout of the work arrays is in ``kernels.search``'s docstring."""
+
 from typing import NamedTuple
 
 import numpy as np
@@ -49,8 +50,15 @@ class SearchOutput(NamedTuple):
         """Read the outputs of a kernel call on a map of ``n_cells`` cells (layout in the module docstring)."""
         k = int(io[IO_PATH_LEN]) if io[IO_FOUND] else 0
         path = wi[n_cells : n_cells + 2 * k].reshape(k, 2)[::-1].astype(np.int64)
-        return SearchOutput(bool(io[IO_FOUND]), int(io[IO_EXPANDED]), int(io[IO_EVALUATED]), bool(io[IO_OVERFLOW]),
-                            bool(io[IO_CAPPED]), wf[:n_cells], path)
+        return SearchOutput(
+            bool(io[IO_FOUND]),
+            int(io[IO_EXPANDED]),
+            int(io[IO_EVALUATED]),
+            bool(io[IO_OVERFLOW]),
+            bool(io[IO_CAPPED]),
+            wf[:n_cells],
+            path,
+        )
 
 
 def work_sizes(n_cells: int, cap: int):

@@ -1,5 +1,6 @@
 """``ti.func`` pieces shared by the search kernels (``kernels.search``, ``kernels.focal``): the edge
 rule on one map, the octile distance, the path read back from the parents, and the output counters."""
+
 import functools
 
 import taichi as ti
@@ -62,8 +63,9 @@ def write_path(wi: ti.template(), goal: ti.i32, W: ti.i32, P: ti.i32) -> ti.i32:
 
 
 @ti.func
-def write_outputs(io: ti.template(), found: ti.i32, expanded: ti.i64, pushes: ti.i64, n_path: ti.i32, overflow: ti.i32,
-                  capped: ti.i32):
+def write_outputs(
+    io: ti.template(), found: ti.i32, expanded: ti.i64, pushes: ti.i64, n_path: ti.i32, overflow: ti.i32, capped: ti.i32
+):
     """The counters of a finished search into ``io`` (layout in ``kernels.search_io``)."""
     io[IO_FOUND] = found
     io[IO_EXPANDED] = expanded

@@ -9,8 +9,8 @@ settings.register_profile("ci", max_examples=150, derandomize=True)
 settings.register_profile("thorough", max_examples=3000)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
-import tkheur
-from tkheur.core.files import absolute
+import tkheur  # noqa: E402  (after the profiles: hypothesis reads them at import)
+from tkheur.core.files import absolute  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 

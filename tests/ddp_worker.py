@@ -7,6 +7,7 @@ OUT/rank<r>_step<k>.pt. With ``die``, rank 1 exits abruptly after its first step
 the automatic garbage collector is off, and after ``distributed.shutdown`` each rank writes to
 OUT/rank<r>_ddp_alive.txt how many DistributedDataParallel wrappers are still alive.
 """
+
 import gc
 import os
 import sys
@@ -15,8 +16,8 @@ import torch
 
 import tkheur
 from tkheur.learning import distributed
-from tkheur.learning.training import Trainer
 from tkheur.learning.config import TrainConfig
+from tkheur.learning.training import Trainer
 
 
 def main():
@@ -28,12 +29,29 @@ def main():
     tkheur.init("cpu")
     world = distributed.world_from_env()
     world = distributed.init(world, torch.device("cpu"), timeout_s=60)
-    cfg = TrainConfig(env="forest", target="bd", steps=steps, batch_size=2, val_maps=1, eval_every=1000, ckpt_every=1000,
-                      generated_maps=6, device="cpu", out=os.path.join(out, "run"), threads=1, amp="off", compile="off", seed=3)
+    cfg = TrainConfig(
+        env="forest",
+        target="bd",
+        steps=steps,
+        batch_size=2,
+        val_maps=1,
+        eval_every=1000,
+        ckpt_every=1000,
+        generated_maps=6,
+        device="cpu",
+        out=os.path.join(out, "run"),
+        threads=1,
+        amp="off",
+        compile="off",
+        seed=3,
+    )
     t = Trainer(cfg, say=lambda *_: None, world=world)
     for k in range(1, steps + 1):
         t.train_step()
-        torch.save({n: p.detach().clone() for n, p in t.model.named_parameters()}, os.path.join(out, f"rank{world.rank}_step{k}.pt"))
+        torch.save(
+            {n: p.detach().clone() for n, p in t.model.named_parameters()},
+            os.path.join(out, f"rank{world.rank}_step{k}.pt"),
+        )
         if die and world.rank == 1:
             os._exit(1)
     del t  # the Trainer (and its DDP wrapper) is in a reference cycle: only the collector frees it

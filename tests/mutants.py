@@ -6,6 +6,7 @@ that guard that area (``pytest -x``), and prints whether they caught it. Without
 run with no dataset (``TKHEUR_DATA`` unset), as on a user's machine. Exit code 1 if any bug was missed.
 Not collected by pytest (the name does not start with ``test_``).
 """
+
 import argparse
 import os
 import shutil
@@ -34,32 +35,121 @@ LEARN = ("tests/test_exact.py", "tests/test_learning.py")
 EVAL = ("tests/test_exact.py", "tests/test_eval_cli.py")
 
 MUTANTS = (
-    Mutant("reopen inverted", "kernels/search.py", "(reopen != 0 or closed[u] == 0)", "(reopen == 0 or closed[u] == 0)", SEARCH),
-    Mutant("every move costs 1", "kernels/common.py", "COSTS = (1.0, 1.0, 1.0, 1.0, math.sqrt(2.0), math.sqrt(2.0), math.sqrt(2.0), math.sqrt(2.0))",
-           "COSTS = (1.0,) * 8", SEARCH),
-    Mutant("BD sweep without diagonals", "kernels/costtogo.py", "for dc in ti.static(range(-1, 2)):", "for dc in ti.static(range(0, 1)):", SEARCH),
-    Mutant("sparse labels shifted by one vertex", "tkheur/learning/targets.py", "target[b, p[:, 0], p[:, 1]] = path_cost_to_go(p)",
-           "target[b, p[:, 0], p[:, 1]] = np.roll(path_cost_to_go(p), 1)", LEARN),
-    Mutant("checkpoints unpickled", "tkheur/learning/checkpoint.py", "weights_only=True)", "weights_only=False)", ("tests/test_bad_input.py", "tests/test_crash.py")),
-    Mutant("loss ignores the mask", "tkheur/learning/training.py", "main = ((pred - tgt) ** 2 * mask).sum() / n", "main = ((pred - tgt) ** 2).mean()", LEARN),
-    Mutant("TD term never applied", "tkheur/learning/training.py", 'if cfg.target == "sparse-td" and cfg.td_lambda > 0:',
-           'if cfg.target == "sparse_td" and cfg.td_lambda > 0:', LEARN),
-    Mutant("failed searches dropped", "tkheur/evaluation/protocol.py", "failed = [r for r in rs if r.solvable and not r.found]", "failed = []", EVAL),
-    Mutant("EDT chunks skip a column", "kernels/distance.py", "c1 = ti.min(W, c0 + LINES)", "c1 = ti.min(W, c0 + LINES - 1)",
-           ("tests/test_kernels.py", "tests/test_learning.py")),
-    Mutant("goal channel scaled by 50", "tkheur/learning/features.py", "GOAL_SCALE = 100.0", "GOAL_SCALE = 50.0", LEARN),
-    Mutant("mazes start and goal swapped", "tkheur/evaluation/protocol.py", "return (H - 1, 0), (0, W - 1)", "return (0, W - 1), (H - 1, 0)", EVAL),
-    Mutant("focal search without its bound", "kernels/focal.py", "if closed[top] == 2:", "if closed[top] == 3:", SEARCH),
+    Mutant(
+        "reopen inverted",
+        "kernels/search.py",
+        "(reopen != 0 or closed[u] == 0)",
+        "(reopen == 0 or closed[u] == 0)",
+        SEARCH,
+    ),
+    Mutant(
+        "every move costs 1",
+        "kernels/common.py",
+        "COSTS = (1.0, 1.0, 1.0, 1.0, math.sqrt(2.0), math.sqrt(2.0), math.sqrt(2.0), math.sqrt(2.0))",
+        "COSTS = (1.0,) * 8",
+        SEARCH,
+    ),
+    Mutant(
+        "BD sweep without diagonals",
+        "kernels/costtogo.py",
+        "for dc in ti.static(range(-1, 2)):",
+        "for dc in ti.static(range(0, 1)):",
+        SEARCH,
+    ),
+    Mutant(
+        "sparse labels shifted by one vertex",
+        "tkheur/learning/targets.py",
+        "target[b, p[:, 0], p[:, 1]] = path_cost_to_go(p)",
+        "target[b, p[:, 0], p[:, 1]] = np.roll(path_cost_to_go(p), 1)",
+        LEARN,
+    ),
+    Mutant(
+        "checkpoints unpickled",
+        "tkheur/learning/checkpoint.py",
+        "weights_only=True)",
+        "weights_only=False)",
+        ("tests/test_bad_input.py", "tests/test_crash.py"),
+    ),
+    Mutant(
+        "loss ignores the mask",
+        "tkheur/learning/training.py",
+        "cell_loss(pred - tgt, cfg.loss, cfg.huber_delta / cfg.target_scale) * weight",
+        "cell_loss(pred - tgt, cfg.loss, cfg.huber_delta / cfg.target_scale) * torch.ones_like(weight)",
+        LEARN,
+    ),
+    Mutant(
+        "TD term never applied",
+        "tkheur/learning/training.py",
+        'if cfg.target == "sparse-td" and cfg.td_lambda > 0:',
+        'if cfg.target == "sparse_td" and cfg.td_lambda > 0:',
+        LEARN,
+    ),
+    Mutant(
+        "failed searches dropped",
+        "tkheur/evaluation/protocol.py",
+        "failed = [r for r in rs if r.solvable and not r.found]",
+        "failed = []",
+        EVAL,
+    ),
+    Mutant(
+        "EDT chunks skip a column",
+        "kernels/distance.py",
+        "c1 = ti.min(W, c0 + LINES)",
+        "c1 = ti.min(W, c0 + LINES - 1)",
+        ("tests/test_kernels.py", "tests/test_learning.py"),
+    ),
+    Mutant(
+        "goal channel scaled by 50", "tkheur/learning/features.py", "GOAL_SCALE = 100.0", "GOAL_SCALE = 50.0", LEARN
+    ),
+    Mutant(
+        "mazes start and goal swapped",
+        "tkheur/grid/maps.py",
+        "return (H - 1, 0), (0, W - 1)",
+        "return (0, W - 1), (H - 1, 0)",
+        EVAL,
+    ),
+    Mutant(
+        "focal search without its bound", "kernels/focal.py", "if closed[top] == 2:", "if closed[top] == 3:", SEARCH
+    ),
     Mutant("Gauss-Seidel in one order only", "kernels/costtogo.py", "down = (p % 4) < 2", "down = True", SEARCH),
-    Mutant("EMA weights swapped", "tkheur/learning/ema.py", "e.mul_(d).add_(p.detach(), alpha=1 - d)", "e.mul_(1 - d).add_(p.detach(), alpha=d)", LEARN),
-    Mutant("cosine schedule without its floor", "tkheur/learning/config.py", "(0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * t)))",
-           "(0.5 * (1 + math.cos(math.pi * t)))", LEARN),
-    Mutant("warmup ramp off by a step", "tkheur/learning/config.py", '(k + 1) / seg["warmup"]', 'k / seg["warmup"]', LEARN),
-    Mutant("goal residual dropped", "tkheur/learning/model.py", "y = y + self.cfg.goal_residual * x[:, 2].float()", "y = y + 0 * x[:, 2].float()", LEARN),
-    Mutant("BatchNorm fold leaves transposed convs unscaled", "tkheur/learning/model.py", "w = conv.weight.detach().float() * s.view(1, -1, 1, 1)",
-           "w = conv.weight.detach().float()", LEARN),
-    Mutant("search kernels cut corners always", "kernels/searchparts.py", "if ti.static(not corner_cutting and dr != 0 and dc != 0):",
-           "if ti.static(False):", SEARCH),
+    Mutant(
+        "EMA weights swapped",
+        "tkheur/learning/ema.py",
+        "e.mul_(d).add_(p.detach(), alpha=1 - d)",
+        "e.mul_(1 - d).add_(p.detach(), alpha=d)",
+        LEARN,
+    ),
+    Mutant(
+        "cosine schedule without its floor",
+        "tkheur/learning/config.py",
+        "(0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * t)))",
+        "(0.5 * (1 + math.cos(math.pi * t)))",
+        LEARN,
+    ),
+    Mutant(
+        "warmup ramp off by a step", "tkheur/learning/config.py", '(k + 1) / seg["warmup"]', 'k / seg["warmup"]', LEARN
+    ),
+    Mutant(
+        "goal residual dropped",
+        "tkheur/learning/model.py",
+        "y = y + self.cfg.goal_residual * x[:, 2].float()",
+        "y = y + 0 * x[:, 2].float()",
+        LEARN,
+    ),
+    Mutant(
+        "BatchNorm fold leaves transposed convs unscaled",
+        "tkheur/learning/model.py",
+        "w = conv.weight.detach().float() * s.view(1, -1, 1, 1)",
+        "w = conv.weight.detach().float()",
+        LEARN,
+    ),
+    Mutant(
+        "search kernels cut corners always",
+        "kernels/searchparts.py",
+        "if ti.static(not corner_cutting and dr != 0 and dc != 0):",
+        "if ti.static(False):",
+        SEARCH,
+    ),
 )
 
 
@@ -75,7 +165,9 @@ def run(m: Mutant, data, timeout: int) -> Tuple[bool, float, str]:
         target = Path(tmp) / m.path
         text = target.read_text()
         if text.count(m.old) != 1:
-            raise SystemExit(f"mutants: {m.name}: the text to replace occurs {text.count(m.old)} times in {m.path}, expected once")
+            raise SystemExit(
+                f"mutants: {m.name}: the text to replace occurs {text.count(m.old)} times in {m.path}, expected once"
+            )
         target.write_text(text.replace(m.old, m.new))
         env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
         env["TKHEUR_MODELS"] = str(ROOT / "models")
@@ -84,13 +176,27 @@ def run(m: Mutant, data, timeout: int) -> Tuple[bool, float, str]:
         env["PYTHONPATH"] = tmp
         t0 = time.perf_counter()
         try:
-            p = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *m.tests], cwd=tmp, env=env,
-                               capture_output=True, text=True, timeout=timeout)
+            p = subprocess.run(
+                [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *m.tests],
+                cwd=tmp,
+                env=env,
+                capture_output=True,
+                text=True,
+                timeout=timeout,
+            )
         except subprocess.TimeoutExpired:
-            return True, time.perf_counter() - t0, f"timed out after {timeout} s (counts as caught: the suite does not pass)"
+            return (
+                True,
+                time.perf_counter() - t0,
+                f"timed out after {timeout} s (counts as caught: the suite does not pass)",
+            )
         dt = time.perf_counter() - t0
         failed = [ln for ln in p.stdout.splitlines() if ln.startswith("FAILED") or ln.startswith("ERROR")]
-        return p.returncode not in (0, 5), dt, (failed[0] if failed else p.stdout.strip().splitlines()[-1] if p.stdout.strip() else p.stderr[-200:])
+        return (
+            p.returncode not in (0, 5),
+            dt,
+            (failed[0] if failed else p.stdout.strip().splitlines()[-1] if p.stdout.strip() else p.stderr[-200:]),
+        )
 
 
 def main(argv=None) -> int:

@@ -1,4 +1,5 @@
 """Bad checkpoints, maps and sizes: clear one-line errors, never code execution, never a traceback."""
+
 import os
 import pickle
 import subprocess
@@ -10,11 +11,11 @@ import torch
 from PIL import Image
 
 import tkheur
-from tkheur.learning.checkpoint import CheckpointError, FORMAT_VERSION, load_checkpoint, save_checkpoint
-from tkheur.learning.heuristic import LearnedHeuristic
 from tkheur.grid.maps import MapError
-from tkheur.learning.training import Trainer
+from tkheur.learning.checkpoint import FORMAT_VERSION, CheckpointError, load_checkpoint, save_checkpoint
 from tkheur.learning.config import TrainConfig
+from tkheur.learning.heuristic import LearnedHeuristic
+from tkheur.learning.training import Trainer
 
 
 @pytest.fixture(scope="module")
@@ -22,7 +23,10 @@ def ckpt_path(tmp_path_factory):
     d = tmp_path_factory.mktemp("ck")
     saved = os.environ.pop("TKHEUR_DATA", None)  # train on generated maps; put the variable back after
     try:
-        t = Trainer(TrainConfig(steps=1, batch_size=1, val_maps=1, generated_maps=2, out=str(d), device="cpu", threads=1), say=lambda *_: None)
+        t = Trainer(
+            TrainConfig(steps=1, batch_size=1, val_maps=1, generated_maps=2, out=str(d), device="cpu", threads=1),
+            say=lambda *_: None,
+        )
         t.train_step()
         t.save()
     finally:
@@ -85,7 +89,9 @@ def test_map_with_no_free_cell(tmp_path):
 
 def _eval(args, cwd):
     env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
-    return subprocess.run([sys.executable, "-m", "eval", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "eval", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=600
+    )
 
 
 @pytest.mark.parametrize("kind", ["torn", "other", "dir"])
@@ -98,7 +104,21 @@ def test_eval_bad_model_one_line_error(tmp_path, ckpt_path, kind):
         torch.save([1, 2, 3], path)
     else:
         path = tmp_path
-    p = _eval(["--methods", "learned-greedy", "--model", str(path), "--envs", "forest", "--limit", "1", "--out", str(tmp_path / "r.json")], tmp_path)
+    p = _eval(
+        [
+            "--methods",
+            "learned-greedy",
+            "--model",
+            str(path),
+            "--envs",
+            "forest",
+            "--limit",
+            "1",
+            "--out",
+            str(tmp_path / "r.json"),
+        ],
+        tmp_path,
+    )
     assert p.returncode == 2 and "Traceback" not in p.stderr
     assert len([ln for ln in p.stderr.splitlines() if ln.startswith("eval: error")]) == 1
 
@@ -113,8 +133,23 @@ def test_other_sizes_work_everywhere(tmp_path, ckpt_path):
         img[0, 0] = img[-1, -1] = 255
         Image.fromarray(img).save(root / "forest" / "validation" / f"{i}.png")
     out = tmp_path / "r.json"
-    p = _eval(["--data-dir", str(root), "--envs", "forest", "--out", str(out), "--model", str(ckpt_path),
-               "--methods", "optimal-greedy,euclid-greedy,euclid-astar,dijkstra,learned-greedy", "--max-expansions", "100000"], tmp_path)
+    p = _eval(
+        [
+            "--data-dir",
+            str(root),
+            "--envs",
+            "forest",
+            "--out",
+            str(out),
+            "--model",
+            str(ckpt_path),
+            "--methods",
+            "optimal-greedy,euclid-greedy,euclid-astar,dijkstra,learned-greedy",
+            "--max-expansions",
+            "100000",
+        ],
+        tmp_path,
+    )
     assert p.returncode == 0, p.stderr
     import json
 
@@ -139,11 +174,31 @@ def test_other_sizes_work_everywhere(tmp_path, ckpt_path):
             assert not per[m]["found"] or per[m]["path_quality"] >= best - 1e-9, m
 
 
-@pytest.mark.parametrize("module", ["train", "eval", "train.ship", "train.bench", "train.compare", "train.bnspread", "eval.bench", "eval.scale", "eval.viewer_check", "eval.reexpansions"])
+@pytest.mark.parametrize(
+    "module",
+    [
+        "train",
+        "eval",
+        "train.ship",
+        "train.bench",
+        "train.compare",
+        "train.bnspread",
+        "eval.bench",
+        "eval.scale",
+        "eval.viewer_check",
+        "eval.reexpansions",
+    ],
+)
 def test_every_command_prints_its_help(module, tmp_path):
     """``--help`` of every entry point exits 0 with its usage (a stray % in a help text, e.g. "1% of
     lr", once made argparse's formatter raise)."""
     env = {**os.environ, "RERUN": "off"}
-    p = subprocess.run([sys.executable, "-m", module, "--help"], cwd=os.path.dirname(os.path.dirname(__file__)), env=env,
-                       capture_output=True, text=True, timeout=300)
+    p = subprocess.run(
+        [sys.executable, "-m", module, "--help"],
+        cwd=os.path.dirname(os.path.dirname(__file__)),
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert p.returncode == 0 and p.stdout.startswith(f"usage: python -m {module}") and "Traceback" not in p.stderr

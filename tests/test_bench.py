@@ -1,4 +1,5 @@
 """The crossover benchmark (``python -m eval.bench --sizes``): its rows, its invariants and its CLI."""
+
 import math
 import os
 import subprocess
@@ -13,7 +14,12 @@ from tkheur.learning.model import HeuristicNet
 def _untrained():
     torch.manual_seed(0)
     net = HeuristicNet()
-    return {"model": net.state_dict(), "model_config": net.cfg.to_dict(), "config": {"env": "forest", "target": "bd"}, "step": 0}
+    return {
+        "model": net.state_dict(),
+        "model_config": net.cfg.to_dict(),
+        "config": {"env": "forest", "target": "bd"},
+        "step": 0,
+    }
 
 
 def test_crossover_rows_time_every_planner_and_the_exact_ones_are_optimal():
@@ -28,7 +34,12 @@ def test_crossover_rows_time_every_planner_and_the_exact_ones_are_optimal():
             r = by[(n, p)]
             assert r.maps >= 1 and r.total_ms > 0
             assert r.total_ms == pytest.approx(sum(r.stages_ms.values()), rel=0.5)  # medians of sums vs sums of medians
-        for p in ("euclid-astar", "octile-astar", "bd-optimal-greedy", "learned-td-greedy"):  # 200 sweeps on 40x40: exact
+        for p in (
+            "euclid-astar",
+            "octile-astar",
+            "bd-optimal-greedy",
+            "learned-td-greedy",
+        ):  # 200 sweeps on 40x40: exact
             assert by[(n, p)].path_ratio == pytest.approx(1.0), p
         assert by[(n, "learned-greedy")].path_ratio >= 1.0 - 1e-12
         assert set(by[(n, "learned-td-greedy")].stages_ms) == {"features", "cnn", "refine", "search"}
@@ -39,8 +50,17 @@ def test_crossover_rows_time_every_planner_and_the_exact_ones_are_optimal():
 def test_crossing_is_the_first_size_where_one_planner_is_faster():
     from tkheur.evaluation.crossover import CrossoverRow, crossing
 
-    rows = [CrossoverRow(n, p, 1, t, {}, math.nan, 1.0) for n, p, t in
-            ((100, "a", 5.0), (100, "b", 1.0), (200, "a", 3.0), (200, "b", 3.0), (400, "a", 2.0), (400, "b", 9.0))]
+    rows = [
+        CrossoverRow(n, p, 1, t, {}, math.nan, 1.0)
+        for n, p, t in (
+            (100, "a", 5.0),
+            (100, "b", 1.0),
+            (200, "a", 3.0),
+            (200, "b", 3.0),
+            (400, "a", 2.0),
+            (400, "b", 9.0),
+        )
+    ]
     assert crossing(rows, "a", "b") == 400  # equal at 200 is not faster
     assert crossing(rows, "b", "a") == 100
     assert crossing(rows, "a", "c") is None
@@ -52,8 +72,14 @@ def test_bench_sizes_cli_writes_the_table_and_the_plot(tmp_path):
 
     save_checkpoint(ck, {**_untrained(), "optimizer": {}, "rng": {}})
     env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
-    run = lambda *a: subprocess.run([sys.executable, "-m", "eval.bench", *a], cwd=tmp_path, env=env, capture_output=True,  # noqa: E731
-                                    text=True, timeout=600)
+    run = lambda *a: subprocess.run(
+        [sys.executable, "-m", "eval.bench", *a],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,  # noqa: E731
+        text=True,
+        timeout=600,
+    )
     p = run("--sizes", "24,32", "--maps", "1", "--model", str(ck), "--plot", str(tmp_path / "x.png"))
     assert p.returncode == 0, p.stderr
     assert (tmp_path / "x.png").stat().st_size > 5_000
@@ -78,11 +104,32 @@ def test_scale_benchmark_runs_every_stage_and_its_figures_agree(tmp_path):
     from tkheur.grid.generators import generate_map
 
     env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
-    p = subprocess.run([sys.executable, "-m", "eval.scale", "--size", "48"], cwd=tmp_path, env=env, capture_output=True,
-                       text=True, timeout=600)
+    p = subprocess.run(
+        [sys.executable, "-m", "eval.scale", "--size", "48"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert p.returncode == 0, p.stderr
-    lines = {ln.split()[0]: ln for ln in p.stdout.splitlines() if ln and ln.split()[0] in (
-        "features", "cost_to_go", "cnn", "optimal-greedy", "euclid-astar", "octile-astar", "dijkstra", "learned-greedy", "unreachable")}
+    lines = {
+        ln.split()[0]: ln
+        for ln in p.stdout.splitlines()
+        if ln
+        and ln.split()[0]
+        in (
+            "features",
+            "cost_to_go",
+            "cnn",
+            "optimal-greedy",
+            "euclid-astar",
+            "octile-astar",
+            "dijkstra",
+            "learned-greedy",
+            "unreachable",
+        )
+    }
     assert len(lines) == 9, p.stdout
     free = generate_map("forest", np.random.default_rng(0), 48)
     free[0, 0] = free[47, 47] = True
@@ -100,8 +147,14 @@ def test_bench_backends_cli_times_every_available_backend(tmp_path):
     from tkheur.learning.heuristic import BACKENDS
 
     env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
-    p = subprocess.run([sys.executable, "-m", "eval.bench", "--backends", "--maps", "2", "--repeats", "1"], cwd=tmp_path, env=env,
-                       capture_output=True, text=True, timeout=900)
+    p = subprocess.run(
+        [sys.executable, "-m", "eval.bench", "--backends", "--maps", "2", "--repeats", "1"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert p.returncode == 0, p.stderr
     for b in BACKENDS:
         assert f"cnn {b:13s}:" in p.stdout or f"{b}: skipped" in p.stdout, b

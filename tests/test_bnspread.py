@@ -1,4 +1,5 @@
 """``python -m train.bnspread`` and the BatchNorm re-estimate it shares with the EMA."""
+
 import csv
 import re
 import statistics
@@ -7,9 +8,9 @@ import numpy as np
 import torch
 
 from tests.test_learning import TINY, _tiny_cfg, run_module
+from tkheur.learning.data import TrainingData
 from tkheur.learning.ema import recompute_bn
 from tkheur.learning.model import HeuristicNet, ModelConfig
-from tkheur.learning.data import TrainingData
 from tkheur.learning.monitor import ValSet
 
 
@@ -37,8 +38,25 @@ def test_recompute_bn_matches_torch_update_bn():
 
 def test_bnspread_reproduces_the_runs_validation_and_prints_its_draws(tmp_path):
     out = tmp_path / "m"
-    p = run_module("train", ["--env", "forest", "--target", "bd", "--ema", "0.9", "--ema-bn-batches", "1", "--out", str(out),
-                             *TINY, "--steps", "2"], tmp_path)  # the later --steps wins
+    p = run_module(
+        "train",
+        [
+            "--env",
+            "forest",
+            "--target",
+            "bd",
+            "--ema",
+            "0.9",
+            "--ema-bn-batches",
+            "1",
+            "--out",
+            str(out),
+            *TINY,
+            "--steps",
+            "2",
+        ],
+        tmp_path,
+    )  # the later --steps wins
     assert p.returncode == 0, p.stderr
     with open(out / "metrics.csv", newline="") as f:
         logged = float(list(csv.DictReader(f))[-1]["val_search_cost"])  # the run's own validation at step 2
@@ -50,11 +68,17 @@ def test_bnspread_reproduces_the_runs_validation_and_prints_its_draws(tmp_path):
     assert len(draws) == 3
     m = re.search(r"3 draws: median ([\d.]+), range ([\d.]+)-([\d.]+); (\d) of 3 below", p.stdout)
     assert m, p.stdout
-    assert float(m.group(1)) == statistics.median(draws) and float(m.group(2)) == min(draws) and float(m.group(3)) == max(draws)
+    assert (
+        float(m.group(1)) == statistics.median(draws)
+        and float(m.group(2)) == min(draws)
+        and float(m.group(3)) == max(draws)
+    )
     assert int(m.group(4)) == sum(d < stored for d in draws)
     q = run_module("train.bnspread", [str(out / "model.pt"), "--draws", "3", "--threads", "1"], tmp_path)
     assert q.stdout == p.stdout  # each draw comes from its own seeded RNG
-    r = run_module("train.bnspread", [str(out / "model.pt"), "--draws", "2", "--threads", "1", "--inputs", "protocol"], tmp_path)
+    r = run_module(
+        "train.bnspread", [str(out / "model.pt"), "--draws", "2", "--threads", "1", "--inputs", "protocol"], tmp_path
+    )
     assert r.returncode == 0, r.stderr
     assert f"stored statistics: search cost {stored:.1f}" in r.stdout
     assert len(re.findall(r"draw \d \(1 protocol batches of 2\): search cost [\d.]+", r.stdout)) == 2
@@ -80,8 +104,14 @@ def test_bnspread_bad_input_is_one_line(tmp_path):
     p = run_module("train.bnspread", [str(tmp_path / "nope.pt")], tmp_path)
     assert p.returncode == 2 and "no such checkpoint" in p.stderr and "Traceback" not in p.stderr
     p = run_module("train.bnspread", [str(tmp_path / "nope.pt"), "--draws", "0"], tmp_path)
-    assert p.returncode == 2 and "--draws: expected an integer of at least 1, got '0'" in p.stderr and "Traceback" not in p.stderr
+    assert (
+        p.returncode == 2
+        and "--draws: expected an integer of at least 1, got '0'" in p.stderr
+        and "Traceback" not in p.stderr
+    )
     p = run_module("train.bnspread", [str(tmp_path / "nope.pt"), "--threads", "-1"], tmp_path)
-    assert p.returncode == 2 and "--threads: expected an integer of at least 0" in p.stderr and "Traceback" not in p.stderr
+    assert (
+        p.returncode == 2 and "--threads: expected an integer of at least 0" in p.stderr and "Traceback" not in p.stderr
+    )
     p = run_module("train.bnspread", [str(tmp_path / "nope.pt"), "--inputs", "eval"], tmp_path)
     assert p.returncode == 2 and "--inputs: invalid choice: 'eval'" in p.stderr and "Traceback" not in p.stderr

@@ -1,4 +1,5 @@
 """``python -m train.compare``: curves side by side, and the checkpoint pick on another column."""
+
 import csv
 import statistics
 
@@ -19,7 +20,10 @@ def write_run(folder, rows):
 
 
 def rows_of(vals, ratios):
-    return [{"step": 100 * (i + 1), "val_search_cost": v, "train_ratio_mean": "" if t is None else t} for i, (v, t) in enumerate(zip(vals, ratios))]
+    return [
+        {"step": 100 * (i + 1), "val_search_cost": v, "train_ratio_mean": "" if t is None else t}
+        for i, (v, t) in enumerate(zip(vals, ratios))
+    ]
 
 
 def test_pick_by_reads_column_at_the_other_columns_lowest(tmp_path, capsys):

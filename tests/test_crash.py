@@ -1,4 +1,5 @@
 """Crash safety: signals checkpoint and exit; SIGKILL never leaves a torn checkpoint."""
+
 import os
 import signal
 import subprocess
@@ -9,15 +10,48 @@ import pytest
 
 from tkheur.learning.checkpoint import load_checkpoint
 
-ARGS = ["--env", "forest", "--batch-size", "2", "--val-maps", "2", "--eval-every", "50", "--generated-maps", "6",
-        "--device", "cpu", "--threads", "1", "--log-every", "1"]
+ARGS = [
+    "--env",
+    "forest",
+    "--batch-size",
+    "2",
+    "--val-maps",
+    "2",
+    "--eval-every",
+    "50",
+    "--generated-maps",
+    "6",
+    "--device",
+    "cpu",
+    "--threads",
+    "1",
+    "--log-every",
+    "1",
+]
 
 
 def start_train(out, steps, ckpt_every, cwd):
     env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
     env["RERUN"] = "off"
-    return subprocess.Popen([sys.executable, "-m", "train", "--out", str(out), "--steps", str(steps), "--ckpt-every", str(ckpt_every), *ARGS],
-                            cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "train",
+            "--out",
+            str(out),
+            "--steps",
+            str(steps),
+            "--ckpt-every",
+            str(ckpt_every),
+            *ARGS,
+        ],
+        cwd=cwd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def wait_for_line(proc, needle, timeout=300):
@@ -74,5 +108,11 @@ def _resume(out, cwd, steps=None):
     env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
     env["RERUN"] = "off"
     extra = ["--steps", str(steps)] if steps else []
-    return subprocess.Popen([sys.executable, "-m", "train", "--out", str(out), "--resume", *extra], cwd=cwd, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "train", "--out", str(out), "--resume", *extra],
+        cwd=cwd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )

@@ -4,6 +4,7 @@ Marked ``cuda`` and skipped cleanly on a machine without CUDA (CI has none). Run
 ``python -m pytest -m cuda tests/test_cuda.py``. The Taichi checks run in a child process, since a
 process initialises Taichi once (here on the CPU).
 """
+
 import json
 import os
 import subprocess
@@ -24,7 +25,12 @@ def test_cnn_on_cuda_equals_the_cpu():
 
     torch.manual_seed(0)
     net = HeuristicNet()
-    ck = {"model": net.state_dict(), "model_config": net.cfg.to_dict(), "config": {"env": "forest", "target": "bd"}, "step": 0}
+    ck = {
+        "model": net.state_dict(),
+        "model_config": net.cfg.to_dict(),
+        "config": {"env": "forest", "target": "bd"},
+        "step": 0,
+    }
     free = generate_maps("forest", 1, seed=0)[0]
     cpu = LearnedHeuristic(ck, device="cpu", backend="eager")(free, (0, 0), (200, 200))[0]
     gpu, timing = LearnedHeuristic(ck, device="cuda", backend="eager")(free, (0, 0), (200, 200))
@@ -42,11 +48,13 @@ assert tkheur.init("cuda") == "cuda"
 free = generate_maps("forest", 1, seed=1, size=96)[0]
 g = (95, 95)
 free[g] = True
+def gap(ours, theirs):
+    return float(np.nanmax(np.abs(np.where(np.isfinite(theirs), ours - theirs, 0))))
 out = {
-    "ctg": float(np.nanmax(np.abs(np.where(np.isfinite(ref.cost_to_go(free, g)), tkheur.cost_to_go(free, g) - ref.cost_to_go(free, g), 0)))),
+    "ctg": gap(tkheur.cost_to_go(free, g), ref.cost_to_go(free, g)),
     "edt": float(np.abs(tkheur.obstacle_distance(free) - ref.obstacle_distance(free)).max()),
-    "td": float(np.nanmax(np.abs(np.where(np.isfinite(ref.td_sweep(np.zeros(free.shape), free, g, 3)),
-                tkheur.td_sweep(np.zeros(free.shape, np.float32), free, np.array([g]), 3) - ref.td_sweep(np.zeros(free.shape), free, g, 3), 0)))),
+    "td": gap(tkheur.td_sweep(np.zeros(free.shape, np.float32), free, np.array([g]), 3),
+              ref.td_sweep(np.zeros(free.shape), free, g, 3)),
 }
 print(json.dumps(out))
 """
@@ -54,7 +62,9 @@ print(json.dumps(out))
 
 def test_taichi_kernels_on_the_cuda_arch_equal_their_references(tmp_path):
     env = {k: v for k, v in os.environ.items()}
-    p = subprocess.run([sys.executable, "-c", CHILD], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    p = subprocess.run(
+        [sys.executable, "-c", CHILD], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600
+    )
     assert p.returncode == 0, p.stderr
     err = json.loads(p.stdout.strip().splitlines()[-1])
     assert err["ctg"] < 1e-3 and err["edt"] < 1e-4 and err["td"] < 1e-4, err  # float32 fields
@@ -64,9 +74,32 @@ def test_eval_on_cuda_prints_the_papers_timing_columns(tmp_path):
     """The paper-comparable figures on a GPU: features, CNN and search ms for learned-greedy beside
     euclid-astar (docs/planning.md, "On a GPU")."""
     env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
-    p = subprocess.run([sys.executable, "-m", "eval", "--device", "cuda", "--envs", "forest", "--limit", "3", "--methods",
-                        "euclid-astar,learned-greedy", "--out", str(tmp_path / "r.json"), "--quiet"], cwd=tmp_path, env=env,
-                       capture_output=True, text=True, timeout=600)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "eval",
+            "--device",
+            "cuda",
+            "--envs",
+            "forest",
+            "--limit",
+            "3",
+            "--methods",
+            "euclid-astar,learned-greedy",
+            "--out",
+            str(tmp_path / "r.json"),
+            "--quiet",
+        ],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert p.returncode == 0, p.stderr
     res = {r["method"]: r for r in json.loads((tmp_path / "r.json").read_text())["results"]}
-    assert res["learned-greedy"]["cnn_ms_median"] > 0 and res["learned-greedy"]["n_solved"] == res["learned-greedy"]["n_solvable"]
+    assert (
+        res["learned-greedy"]["cnn_ms_median"] > 0
+        and res["learned-greedy"]["n_solved"] == res["learned-greedy"]["n_solvable"]
+    )

@@ -1,16 +1,16 @@
 """--curriculum: the labels' reach from the goal, for BD and sparse targets, and in a run."""
+
 import math
 
 import numpy as np
 import pytest
 
+from tests.test_learning import TINY, _tiny_cfg, run_module
 from tkheur.grid.generators import generate_maps
 from tkheur.grid.reference import cost_to_go as reference_cost_to_go
-from tkheur.learning.targets import make_targets
 from tkheur.learning.config import TrainConfig, check_config
+from tkheur.learning.targets import make_targets
 from tkheur.learning.training import Trainer
-
-from tests.test_learning import _tiny_cfg, run_module, TINY
 
 
 def _dist(a, b) -> float:
@@ -69,7 +69,9 @@ def test_reach_grows_to_the_whole_map_and_a_run_uses_it(tmp_path, monkeypatch):
     """reach_at follows D * (start + (1 - start) t / curriculum), is None from the curriculum's end;
     the batch of step 0 has its starts within reach, and a run with it trains and checkpoints."""
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
-    t = Trainer(_tiny_cfg(tmp_path, target="sparse", curriculum=10, curriculum_start=0.1, batch_size=4), say=lambda *_: None)
+    t = Trainer(
+        _tiny_cfg(tmp_path, target="sparse", curriculum=10, curriculum_start=0.1, batch_size=4), say=lambda *_: None
+    )
     D = math.hypot(*t.shape)
     assert t.reach_at(0) == pytest.approx(0.1 * D)
     assert t.reach_at(5) == pytest.approx(D * (0.1 + 0.9 * 0.5))
@@ -81,11 +83,17 @@ def test_reach_grows_to_the_whole_map_and_a_run_uses_it(tmp_path, monkeypatch):
     assert off.reach_at(0) is None
 
 
-@pytest.mark.parametrize("kw,needle", [
-    (dict(curriculum=-1), "--curriculum: must be an integer >= 0"),
-    (dict(curriculum_start=0.0), "--curriculum-start: must be a share in (0, 1]"),
-    (dict(curriculum=100, target="sparse", sparse_labels="closed"), "--curriculum: draws the starts of path labels"),
-])
+@pytest.mark.parametrize(
+    "kw,needle",
+    [
+        (dict(curriculum=-1), "--curriculum: must be an integer >= 0"),
+        (dict(curriculum_start=0.0), "--curriculum-start: must be a share in (0, 1]"),
+        (
+            dict(curriculum=100, target="sparse", sparse_labels="closed"),
+            "--curriculum: draws the starts of path labels",
+        ),
+    ],
+)
 def test_curriculum_bad_config(kw, needle):
     with pytest.raises(ValueError) as e:
         check_config(TrainConfig(**kw))
@@ -94,4 +102,8 @@ def test_curriculum_bad_config(kw, needle):
 
 def test_curriculum_bad_flag_one_line_error(tmp_path):
     p = run_module("train", ["--out", str(tmp_path / "x"), "--curriculum-start", "2", *TINY], tmp_path)
-    assert p.returncode == 2 and "--curriculum-start: must be a share in (0, 1]" in p.stderr and "Traceback" not in p.stderr
+    assert (
+        p.returncode == 2
+        and "--curriculum-start: must be a share in (0, 1]" in p.stderr
+        and "Traceback" not in p.stderr
+    )

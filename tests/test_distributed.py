@@ -1,4 +1,5 @@
 """Data-parallel training under torchrun, 2 CPU processes with gloo, tiny budgets."""
+
 import os
 import signal
 import subprocess
@@ -11,9 +12,9 @@ import pytest
 import torch
 
 from tkheur.learning.checkpoint import load_checkpoint
+from tkheur.learning.config import TrainConfig
 from tkheur.learning.distributed import World, rank_seed
 from tkheur.learning.training import Trainer
-from tkheur.learning.config import TrainConfig
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
@@ -26,7 +27,16 @@ def _env():
 
 
 def torchrun(args, cwd, timeout=600):
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", str(29500 + os.getpid() % 2000), *args]
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nproc-per-node",
+        "2",
+        "--master-port",
+        str(29500 + os.getpid() % 2000),
+        *args,
+    ]
     return subprocess.run(cmd, cwd=cwd, env=_env(), capture_output=True, text=True, timeout=timeout)
 
 
@@ -39,8 +49,20 @@ def test_ranks_agree_after_every_step_and_equal_averaged_single_process_gradient
             torch.testing.assert_close(a[n], b[n], rtol=0, atol=0)  # DDP keeps the replicas identical
     # the first step by hand: each rank's own batch (its seed from (seed, rank)), gradients averaged, one Adam step
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
-    cfg = TrainConfig(env="forest", target="bd", steps=3, batch_size=2, val_maps=1, generated_maps=6, device="cpu",
-                      out=str(tmp_path / "ref"), threads=1, amp="off", compile="off", seed=3)
+    cfg = TrainConfig(
+        env="forest",
+        target="bd",
+        steps=3,
+        batch_size=2,
+        val_maps=1,
+        generated_maps=6,
+        device="cpu",
+        out=str(tmp_path / "ref"),
+        threads=1,
+        amp="off",
+        compile="off",
+        seed=3,
+    )
     grads = []
     ref = None
     for r in (0, 1):
@@ -63,15 +85,48 @@ def test_ranks_agree_after_every_step_and_equal_averaged_single_process_gradient
 
 def test_torchrun_trains_writes_once_and_resumes_on_one_process(tmp_path):
     out = tmp_path / "run"
-    p = torchrun(["-m", "train", "--env", "forest", "--steps", "3", "--batch-size", "2", "--val-maps", "1", "--eval-every", "3",
-                  "--generated-maps", "6", "--device", "cpu", "--threads", "1", "--out", str(out)], tmp_path)
+    p = torchrun(
+        [
+            "-m",
+            "train",
+            "--env",
+            "forest",
+            "--steps",
+            "3",
+            "--batch-size",
+            "2",
+            "--val-maps",
+            "1",
+            "--eval-every",
+            "3",
+            "--generated-maps",
+            "6",
+            "--device",
+            "cpu",
+            "--threads",
+            "1",
+            "--out",
+            str(out),
+        ],
+        tmp_path,
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     assert p.stderr.count("config:") == 1 and "world_size = 2 (gloo; global batch 4)" in p.stderr  # rank 0 alone speaks
     ck = load_checkpoint(out / "model.pt")
-    assert ck["step"] == 3 and ck["config"]["world_size"] == 2 and ck["sessions"] == [{"from": 0, "to": 3, "world_size": 2}]
+    assert (
+        ck["step"] == 3
+        and ck["config"]["world_size"] == 2
+        and ck["sessions"] == [{"from": 0, "to": 3, "world_size": 2}]
+    )
     assert len((out / "metrics.csv").read_text().splitlines()) == 2  # header and step 3, written once
-    q = subprocess.run([sys.executable, "-m", "train", "--resume", "--steps", "5", "--extend-schedule", "hold", "--out", str(out)],
-                       cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=600)
+    q = subprocess.run(
+        [sys.executable, "-m", "train", "--resume", "--steps", "5", "--extend-schedule", "hold", "--out", str(out)],
+        cwd=tmp_path,
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert q.returncode == 0, q.stderr[-3000:]
     ck = load_checkpoint(out / "model.pt")
     assert ck["step"] == 5 and ck["config"]["world_size"] == 1
@@ -94,10 +149,41 @@ def test_a_dead_rank_ends_the_run_with_an_error(tmp_path):
 
 def test_sigterm_checkpoints_once_and_stops_every_rank(tmp_path):
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", str(31500 + os.getpid() % 2000),
-           "-m", "train", "--env", "forest", "--steps", "500", "--batch-size", "2", "--val-maps", "1", "--eval-every", "1000",
-           "--ckpt-every", "1000", "--log-every", "1", "--generated-maps", "6", "--device", "cpu", "--threads", "1", "--compile", "off",
-           "--out", str(out)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nproc-per-node",
+        "2",
+        "--master-port",
+        str(31500 + os.getpid() % 2000),
+        "-m",
+        "train",
+        "--env",
+        "forest",
+        "--steps",
+        "500",
+        "--batch-size",
+        "2",
+        "--val-maps",
+        "1",
+        "--eval-every",
+        "1000",
+        "--ckpt-every",
+        "1000",
+        "--log-every",
+        "1",
+        "--generated-maps",
+        "6",
+        "--device",
+        "cpu",
+        "--threads",
+        "1",
+        "--compile",
+        "off",
+        "--out",
+        str(out),
+    ]
     log = open(tmp_path / "log.txt", "w")
     proc = subprocess.Popen(cmd, cwd=tmp_path, env=_env(), stdout=log, stderr=subprocess.STDOUT)
     try:
@@ -120,6 +206,8 @@ def test_sigterm_checkpoints_once_and_stops_every_rank(tmp_path):
 def test_cuda_with_more_ranks_than_gpus_is_a_one_line_error(tmp_path):
     if torch.cuda.is_available():
         pytest.skip("this machine has CUDA")
-    p = torchrun(["-m", "train", "--device", "cuda", "--steps", "2", "--out", str(tmp_path / "x")], tmp_path, timeout=300)
+    p = torchrun(
+        ["-m", "train", "--device", "cuda", "--steps", "2", "--out", str(tmp_path / "x")], tmp_path, timeout=300
+    )
     assert p.returncode != 0 and "train: error: --device: 'cuda'" in p.stderr
     assert "tkheur/" not in p.stderr  # each rank's one-line error; the only traceback is torchrun's own report

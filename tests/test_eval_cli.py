@@ -1,4 +1,5 @@
 """The ``python -m eval`` entry point, run for real with tiny budgets."""
+
 import json
 import os
 import subprocess
@@ -11,7 +12,17 @@ from tkheur.evaluation.protocol import METHODS
 
 CLASSICAL = [m for m in METHODS if not METHODS[m].heuristic.startswith("learned")]
 
-ROW_KEYS = {"env", "method", "n_maps", "n_solved", "n_failed", "search_cost_mean", "evaluated_mean", "path_quality_mean", "time_ms_median"}
+ROW_KEYS = {
+    "env",
+    "method",
+    "n_maps",
+    "n_solved",
+    "n_failed",
+    "search_cost_mean",
+    "evaluated_mean",
+    "path_quality_mean",
+    "time_ms_median",
+}
 
 
 def run_eval(args, cwd, data=False):
@@ -19,12 +30,16 @@ def run_eval(args, cwd, data=False):
     env = dict(os.environ)
     if not data:
         env.pop("TKHEUR_DATA", None)
-    return subprocess.run([sys.executable, "-m", "eval", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "eval", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=600
+    )
 
 
 def test_eval_generated_maps(tmp_path):
     out = tmp_path / "r.json"
-    p = run_eval(["--envs", "forest,mazes", "--limit", "2", "--out", str(out), "--methods", ",".join(CLASSICAL)], tmp_path)
+    p = run_eval(
+        ["--envs", "forest,mazes", "--limit", "2", "--out", str(out), "--methods", ",".join(CLASSICAL)], tmp_path
+    )
     assert p.returncode == 0, p.stderr
     assert "generated maps" in p.stderr
     assert "| forest |" in p.stdout and "(252)" in p.stdout  # the paper's optimal-greedy figure beside ours
@@ -40,7 +55,9 @@ def test_eval_generated_maps(tmp_path):
         assert by[(env, "euclid-astar")]["path_quality_mean"] == pytest.approx(opt, abs=1e-3)
         assert by[(env, "octile-astar")]["path_quality_mean"] == pytest.approx(opt, abs=1e-3)
         assert by[(env, "euclid-greedy")]["search_cost_mean"] >= by[(env, "optimal-greedy")]["search_cost_mean"]
-    assert by[("forest", "euclid-greedy")]["search_cost_mean"] > 2 * by[("forest", "optimal-greedy")]["search_cost_mean"]
+    assert (
+        by[("forest", "euclid-greedy")]["search_cost_mean"] > 2 * by[("forest", "optimal-greedy")]["search_cost_mean"]
+    )
 
 
 def test_eval_real_validation(tmp_path, data_dir):
@@ -49,12 +66,18 @@ def test_eval_real_validation(tmp_path, data_dir):
     assert p.returncode == 0, p.stderr
     res = json.loads(out.read_text())
     assert {r["env"] for r in res["results"]} == {
-        "alternating_gaps", "bugtrap_forest", "forest", "gaps_and_forest", "mazes", "multiple_bugtraps", "shifting_gaps", "single_bugtrap"
+        "alternating_gaps",
+        "bugtrap_forest",
+        "forest",
+        "gaps_and_forest",
+        "mazes",
+        "multiple_bugtraps",
+        "shifting_gaps",
+        "single_bugtrap",
     }
     assert res["maps"][0]["map"] == "800.png"
     from tkheur.grid import reference as ref
-    from tkheur.grid.maps import default_query
-    from tkheur.grid.maps import load_map
+    from tkheur.grid.maps import default_query, load_map
 
     for r in res["maps"]:  # every figure against the BD optimum of the real map (the mazes query mirrored)
         if r["method"] != "euclid-astar":
@@ -64,12 +87,17 @@ def test_eval_real_validation(tmp_path, data_dir):
         best = ref.cost_to_go(free, g)[s]
         assert r["solvable"] == bool(np.isfinite(best))
         if r["solvable"]:
-            assert r["path_quality"] == pytest.approx(best, rel=1e-9) and r["optimal_cost"] == pytest.approx(best, rel=1e-6)
+            assert r["path_quality"] == pytest.approx(best, rel=1e-9) and r["optimal_cost"] == pytest.approx(
+                best, rel=1e-6
+            )
 
 
 def test_eval_unsolvable_query_is_reported(tmp_path):
     out = tmp_path / "r.json"
-    p = run_eval(["--envs", "mazes", "--limit", "2", "--start", "0,0", "--goal", "200,200", "--out", str(out), "--quiet"], tmp_path)
+    p = run_eval(
+        ["--envs", "mazes", "--limit", "2", "--start", "0,0", "--goal", "200,200", "--out", str(out), "--quiet"],
+        tmp_path,
+    )
     assert p.returncode == 0, p.stderr
     assert "unsolvable maps" in p.stdout
     row = json.loads(out.read_text())["results"][0]
@@ -87,8 +115,14 @@ def test_eval_unsolvable_query_is_reported(tmp_path):
         (["--limit", "0"], "--limit: must be >= 1"),
         (["--device", "tpu"], "--device: unknown device"),
         (["--out", "/proc/nope/r.json"], "--out: cannot create folder"),
-        (["--methods", "learned-greedy", "--models-dir", "/nonexistent/models"], "--models-dir: /nonexistent/models is not a folder"),
-        (["--methods", "learned-greedy", "--model", "/nonexistent/model.pt"], "/nonexistent/model.pt: no such checkpoint"),
+        (
+            ["--methods", "learned-greedy", "--models-dir", "/nonexistent/models"],
+            "--models-dir: /nonexistent/models is not a folder",
+        ),
+        (
+            ["--methods", "learned-greedy", "--model", "/nonexistent/model.pt"],
+            "/nonexistent/model.pt: no such checkpoint",
+        ),
     ],
 )
 def test_eval_bad_input_one_line_error(tmp_path, args, needle):
@@ -131,26 +165,70 @@ def test_relative_paths_mean_the_folder_they_were_typed_in(tmp_path):
     _tiny_dataset(work / "data")
     env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
     env["RERUN"] = "off"
-    tr = subprocess.run([sys.executable, "-m", "train", "--env", "forest", "--steps", "2", "--batch-size", "2", "--val-maps", "2",
-                         "--eval-every", "2", "--device", "cpu", "--out", "run", "--data-dir", "data"],
-                        cwd=work, env=env, capture_output=True, text=True, timeout=600)
+    tr = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "train",
+            "--env",
+            "forest",
+            "--steps",
+            "2",
+            "--batch-size",
+            "2",
+            "--val-maps",
+            "2",
+            "--eval-every",
+            "2",
+            "--device",
+            "cpu",
+            "--out",
+            "run",
+            "--data-dir",
+            "data",
+        ],
+        cwd=work,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert tr.returncode == 0, tr.stderr
     assert "3 maps of " + str(work / "data") in tr.stderr
     for how in ("variable", "flag"):
-        args = ["--envs", "forest", "--methods", "optimal-greedy,learned-greedy", "--model", "run/model.pt", "--out", f"r-{how}.json"]
+        args = [
+            "--envs",
+            "forest",
+            "--methods",
+            "optimal-greedy,learned-greedy",
+            "--model",
+            "run/model.pt",
+            "--out",
+            f"r-{how}.json",
+        ]
         e = dict(env)
         if how == "variable":
             e["TKHEUR_DATA"] = "data"
         else:
             args += ["--data-dir", "data"]
-        p = subprocess.run([sys.executable, "-m", "eval", *args], cwd=work, env=e, capture_output=True, text=True, timeout=600)
+        p = subprocess.run(
+            [sys.executable, "-m", "eval", *args], cwd=work, env=e, capture_output=True, text=True, timeout=600
+        )
         assert p.returncode == 0, p.stderr
         res = json.loads((work / f"r-{how}.json").read_text())
         rows = {r["method"]: r for r in res["results"]}
-        assert rows["optimal-greedy"]["n_maps"] == 3 and rows["learned-greedy"]["n_solved"] == 3  # the real (tiny) split, not generated maps
+        assert (
+            rows["optimal-greedy"]["n_maps"] == 3 and rows["learned-greedy"]["n_solved"] == 3
+        )  # the real (tiny) split, not generated maps
         assert "generated" not in p.stderr
-    p = subprocess.run([sys.executable, "-m", "eval", "--envs", "forest", "--limit", "1", "--models-dir", "nowhere"], cwd=work, env=env,
-                       capture_output=True, text=True, timeout=600)
+    p = subprocess.run(
+        [sys.executable, "-m", "eval", "--envs", "forest", "--limit", "1", "--models-dir", "nowhere"],
+        cwd=work,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert p.returncode == 2 and str(work / "nowhere") in p.stderr
 
 
@@ -164,9 +242,17 @@ def test_path_variables_reach_the_tests_absolute():
             assert Path(os.environ[name]).is_absolute(), (name, os.environ[name])
 
 
-@pytest.mark.parametrize("args,needle", [(["--td-sweeps", "-1"], "--td-sweeps: must be >= 0"), (["--weight", "0"], "--weight: must be"),
-                                         (["--weight", "0.9"], "--weight: must be"), (["--cnn-backend", "tpu"], "--cnn-backend: unknown"),
-                                         (["--focal-w", "0.9"], "--focal-w: must be"), (["--focal-w", "inf"], "--focal-w: must be")])
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["--td-sweeps", "-1"], "--td-sweeps: must be >= 0"),
+        (["--weight", "0"], "--weight: must be"),
+        (["--weight", "0.9"], "--weight: must be"),
+        (["--cnn-backend", "tpu"], "--cnn-backend: unknown"),
+        (["--focal-w", "0.9"], "--focal-w: must be"),
+        (["--focal-w", "inf"], "--focal-w: must be"),
+    ],
+)
 def test_refinement_and_weight_flags_are_checked(tmp_path, args, needle):
     p = run_eval(["--envs", "forest", "--limit", "1", *args], tmp_path)
     assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr
@@ -176,13 +262,28 @@ def test_euclid_td_greedy_with_enough_sweeps_is_optimal_greedy(tmp_path):
     """Enough TD sweeps from the Euclidean heuristic give the exact cost-to-go: the same search as
     optimal-greedy (a reference computed by the protocol's own BD field)."""
     out = tmp_path / "r.json"
-    p = run_eval(["--envs", "forest", "--limit", "2", "--methods", "optimal-greedy,euclid-td-greedy", "--td-sweeps", "1000",
-                  "--out", str(out)], tmp_path)
+    p = run_eval(
+        [
+            "--envs",
+            "forest",
+            "--limit",
+            "2",
+            "--methods",
+            "optimal-greedy,euclid-td-greedy",
+            "--td-sweeps",
+            "1000",
+            "--out",
+            str(out),
+        ],
+        tmp_path,
+    )
     assert p.returncode == 0, p.stderr
     rows = {(r["map"], r["method"]): r for r in json.loads(out.read_text())["maps"]}
     for (m, meth), r in rows.items():
         if meth == "euclid-td-greedy":
-            assert r["expanded"] == rows[(m, "optimal-greedy")]["expanded"] and r["path_quality"] == pytest.approx(rows[(m, "optimal-greedy")]["path_quality"])
+            assert r["expanded"] == rows[(m, "optimal-greedy")]["expanded"] and r["path_quality"] == pytest.approx(
+                rows[(m, "optimal-greedy")]["path_quality"]
+            )
 
 
 @pytest.mark.parametrize("corner_cutting", [True, False])
@@ -190,12 +291,21 @@ def test_eval_figures_equal_the_plain_python_references(tmp_path, corner_cutting
     """End to end: eval's optimal-greedy path quality is the BD optimum, and every search cost equals
     the plain-Python planner's (heapq Algorithm 1) on the same generated maps, under either edge rule."""
     from tkheur.grid import reference as ref
-    from tkheur.grid.maps import default_query
     from tkheur.grid.generators import generate_maps
+    from tkheur.grid.maps import default_query
     from tkheur.grid.planning import euclid_heuristic, octile_heuristic
 
     out = tmp_path / "r.json"
-    args = ["--envs", "forest,mazes", "--limit", "2", "--methods", "optimal-greedy,euclid-greedy,octile-astar", "--out", str(out)]
+    args = [
+        "--envs",
+        "forest,mazes",
+        "--limit",
+        "2",
+        "--methods",
+        "optimal-greedy,euclid-greedy,octile-astar",
+        "--out",
+        str(out),
+    ]
     p = run_eval(args + ([] if corner_cutting else ["--no-corner-cutting"]), tmp_path)
     assert p.returncode == 0, p.stderr
     rows = json.loads(out.read_text())["maps"]
@@ -207,7 +317,10 @@ def test_eval_figures_equal_the_plain_python_references(tmp_path, corner_cutting
             got = {r["method"]: r for r in rows if r["env"] == env and r["map"] == f"generated-0-{i}"}
             assert got["optimal-greedy"]["path_quality"] == pytest.approx(ctg[s], rel=1e-9)
             assert got["octile-astar"]["path_quality"] == pytest.approx(ctg[s], rel=1e-9)
-            for method, mode, h in (("optimal-greedy", "greedy", ctg), ("euclid-greedy", "greedy", euclid_heuristic(free.shape, g)),
-                                    ("octile-astar", "astar", octile_heuristic(free.shape, g))):
+            for method, mode, h in (
+                ("optimal-greedy", "greedy", ctg),
+                ("euclid-greedy", "greedy", euclid_heuristic(free.shape, g)),
+                ("octile-astar", "astar", octile_heuristic(free.shape, g)),
+            ):
                 want = ref.search(free, s, g, mode, h, True, corner_cutting)
                 assert got[method]["expanded"] == want.expanded, (env, i, method)

@@ -1,5 +1,6 @@
 """Exact values on hand-made inputs, each against an expected value computed here: the training loss
 (mask, scale, the TD term and its weight), the EMA update, the schedules and eval's accounting."""
+
 import math
 
 import numpy as np
@@ -7,15 +8,24 @@ import pytest
 import torch
 
 from tkheur.evaluation.protocol import MapRow, summarize
+from tkheur.learning.config import TrainConfig
 from tkheur.learning.targets import Batch
 from tkheur.learning.training import Trainer
-from tkheur.learning.config import TrainConfig
 
 
 def _trainer(tmp_path, monkeypatch, **kw):
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
-    base = dict(env="forest", steps=4, batch_size=2, val_maps=2, generated_maps=4, device="cpu", out=str(tmp_path / "run"),
-                threads=1, amp="off")
+    base = dict(
+        env="forest",
+        steps=4,
+        batch_size=2,
+        val_maps=2,
+        generated_maps=4,
+        device="cpu",
+        out=str(tmp_path / "run"),
+        threads=1,
+        amp="off",
+    )
     base.update(kw)
     return Trainer(TrainConfig(**base), say=lambda *_: None)
 
@@ -104,8 +114,10 @@ def test_warmup_ramps_the_first_steps_and_the_step_uses_it(tmp_path, monkeypatch
     it; the optimiser's lr on the first step is the ramped one; the card describes it; a warmup as
     long as the run is a one-line --warmup error."""
     import math
+
     from tkheur.learning.config import check_config
     from tkheur.zoo.cards import describe_schedule
+
     t = _trainer(tmp_path, monkeypatch, lr=0.01, lr_schedule="cosine", steps=10, warmup=4)
     cos = [0.01 * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * s / 10))) for s in range(11)]
     expect = [cos[s] * min((s + 1) / 4, 1.0) for s in range(11)]
@@ -126,8 +138,12 @@ def _row(method, solvable, found, expanded, path=100.0):
 
 
 def test_summarize_counts_failures_and_leaves_them_out_of_the_means():
-    rows = [_row("a", True, True, 100, 10.0), _row("a", True, True, 300, 30.0), _row("a", True, False, 5000, math.nan),
-            _row("a", False, False, 7, math.nan)]
+    rows = [
+        _row("a", True, True, 100, 10.0),
+        _row("a", True, True, 300, 30.0),
+        _row("a", True, False, 5000, math.nan),
+        _row("a", False, False, 7, math.nan),
+    ]
     s = summarize(rows)[0]
     assert (s["n_maps"], s["n_solvable"], s["n_solved"], s["n_failed"]) == (4, 3, 2, 1)
     assert s["search_cost_mean"] == 200.0 and s["path_quality_mean"] == 20.0
@@ -151,8 +167,7 @@ def test_feature_channels_on_a_hand_made_map():
 
 def test_the_query_of_each_environment():
     """The protocol's start and goal: (0, 0) -> (H-1, W-1); mazes use (H-1, 0) -> (0, W-1)."""
-    from tkheur.grid.maps import default_query
-    from tkheur.grid.maps import ENVS
+    from tkheur.grid.maps import ENVS, default_query
 
     for env in ENVS:
         want = ((200, 0), (0, 200)) if env == "mazes" else ((0, 0), (200, 200))

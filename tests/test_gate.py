@@ -9,15 +9,16 @@ An env whose shipped model is itself above a third of euclid-greedy's cost (``me
 false in gate.json) cannot be given an honest threshold: its test is a strict xfail, which turns
 into a failure as soon as a better model is shipped without updating gate.json.
 """
+
 import json
 
 import numpy as np
 import pytest
 
-from tkheur.zoo import registry as zoo
 from tkheur.evaluation.protocol import METHODS, evaluate_maps, summarize
-from tkheur.learning.heuristic import LearnedHeuristic
 from tkheur.grid.maps import ENVS, dataset_files, load_map
+from tkheur.learning.heuristic import LearnedHeuristic
+from tkheur.zoo import registry as zoo
 
 ROOT = zoo.models_dir()
 
@@ -43,21 +44,35 @@ def test_shipped_sparse_model_holds_its_search_cost(env, data_dir, request):
     g = gate["envs"].get(env)
     assert g is not None, f"{env}: no gate entry"
     if not g["meets_floor"]:
-        request.applymarker(pytest.mark.xfail(strict=True, reason=(
-            f"{env}: the shipped sparse model ({g['measured']:.0f}) is above a third of euclid-greedy ({g['euclid']:.0f}); "
-            "see RESULTS.md")))
+        request.applymarker(
+            pytest.mark.xfail(
+                strict=True,
+                reason=(
+                    f"{env}: the shipped sparse model ({g['measured']:.0f}) is above a third of euclid-greedy "
+                    f"({g['euclid']:.0f}); "
+                    "see RESULTS.md"
+                ),
+            )
+        )
     files = dataset_files(data_dir, env, "validation")[: gate["maps"]]
     maps = [load_map(f) for f in files]
     h = LearnedHeuristic(ROOT / g["model"], backend="eager")  # the figures gate.json was made with
     assert h.target == "sparse" and h.env == env
-    rows = evaluate_maps(env, maps, [f.name for f in files], [METHODS["learned-greedy"], METHODS["euclid-greedy"]],
-                         providers={"learned": h}, progress=False)
+    rows = evaluate_maps(
+        env,
+        maps,
+        [f.name for f in files],
+        [METHODS["learned-greedy"], METHODS["euclid-greedy"]],
+        providers={"learned": h},
+        progress=False,
+    )
     s = {r["method"]: r for r in summarize(rows)}
     learned, euclid = s["learned-greedy"], s["euclid-greedy"]
     assert learned["n_solved"] == learned["n_solvable"], f"{env}: learned-greedy failed on a solvable map"
     assert learned["search_cost_mean"] <= g["threshold"], (
         f"{env}: learned-greedy search cost {learned['search_cost_mean']:.1f} over the gate {g['threshold']} "
-        f"(shipped figure {g['measured']:.1f})")
+        f"(shipped figure {g['measured']:.1f})"
+    )
     assert learned["search_cost_mean"] <= euclid["search_cost_mean"] / 3
     assert np.isclose(euclid["search_cost_mean"], g["euclid"]), "euclid-greedy changed: the gate's baseline moved"
 
@@ -75,8 +90,14 @@ def test_gate_fails_a_model_that_learned_nothing(data_dir):
     with torch.no_grad():
         last.weight.zero_()
         last.bias.zero_()
-    rows = evaluate_maps("forest", [load_map(f) for f in files], [f.name for f in files], [METHODS["learned-greedy"]],
-                         providers={"learned": h}, progress=False)
+    rows = evaluate_maps(
+        "forest",
+        [load_map(f) for f in files],
+        [f.name for f in files],
+        [METHODS["learned-greedy"]],
+        providers={"learned": h},
+        progress=False,
+    )
     assert summarize(rows)[0]["search_cost_mean"] > g["threshold"]
 
 
@@ -103,13 +124,26 @@ def test_shipped_sparse_model_against_the_papers_ratio(env, data_dir, request):
     g = gate["envs"][env]
     bar = paper_ratio(env)
     if g["measured"] / g["optimal"] > bar:
-        request.applymarker(pytest.mark.xfail(strict=True, reason=(
-            f"{env}: the shipped sparse model is {g['measured'] / g['optimal']:.2f}x optimal-greedy on these maps; "
-            f"the paper's ratio is {bar:.2f}x (RESULTS.md, issue 10)")))
+        request.applymarker(
+            pytest.mark.xfail(
+                strict=True,
+                reason=(
+                    f"{env}: the shipped sparse model is {g['measured'] / g['optimal']:.2f}x optimal-greedy on these "
+                    "maps; "
+                    f"the paper's ratio is {bar:.2f}x (RESULTS.md, issue 10)"
+                ),
+            )
+        )
     files = dataset_files(data_dir, env, "validation")[: gate["maps"]]
     h = LearnedHeuristic(ROOT / g["model"], backend="eager")
-    rows = evaluate_maps(env, [load_map(f) for f in files], [f.name for f in files],
-                         [METHODS["learned-greedy"], METHODS["optimal-greedy"]], providers={"learned": h}, progress=False)
+    rows = evaluate_maps(
+        env,
+        [load_map(f) for f in files],
+        [f.name for f in files],
+        [METHODS["learned-greedy"], METHODS["optimal-greedy"]],
+        providers={"learned": h},
+        progress=False,
+    )
     s = {r["method"]: r for r in summarize(rows)}
     ratio = s["learned-greedy"]["search_cost_mean"] / s["optimal-greedy"]["search_cost_mean"]
     assert ratio <= bar, f"{env}: {ratio:.2f}x optimal-greedy, the paper's ratio is {bar:.2f}x"

@@ -1,4 +1,5 @@
 """The seeded generators: deterministic, well-formed, and close to the real train split."""
+
 import numpy as np
 import pytest
 

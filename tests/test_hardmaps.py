@@ -1,19 +1,19 @@
 """--hard-maps: the scoring of the train maps, the hard pool, the draw, and a run that resumes."""
+
 import numpy as np
 import pytest
 import torch
 
-from tkheur.learning.checkpoint import load_checkpoint
+from tests.test_learning import TINY, _tiny_cfg, run_module
 from tkheur.grid.maps import default_query
-from tkheur.learning.features import canvas_shape, center_offset
-from tkheur.learning.hardmaps import HardMaps, draw_indices, hard_indices
 from tkheur.grid.planning import MODE_GREEDY, run_search
 from tkheur.grid.reference import cost_to_go as reference_cost_to_go
-from tkheur.learning.targets import make_targets
+from tkheur.learning.checkpoint import load_checkpoint
 from tkheur.learning.config import TrainConfig, check_config
+from tkheur.learning.features import canvas_shape, center_offset
+from tkheur.learning.hardmaps import HardMaps, draw_indices, hard_indices
+from tkheur.learning.targets import make_targets
 from tkheur.learning.training import Trainer
-
-from tests.test_learning import _tiny_cfg, run_module, TINY
 
 
 def test_hard_indices_are_the_top_share_by_score():
@@ -65,7 +65,11 @@ def test_scores_are_search_cost_ratios_to_optimal_greedy(tmp_path, monkeypatch):
         def forward(self, x):
             out = torch.zeros(x.shape[0], *canvas)
             for b in range(x.shape[0]):
-                f = np.where(np.isfinite(self.fs[self.i]), self.fs[self.i], 1e6) if self.value is None else np.full(shape, self.value)
+                f = (
+                    np.where(np.isfinite(self.fs[self.i]), self.fs[self.i], 1e6)
+                    if self.value is None
+                    else np.full(shape, self.value)
+                )
                 out[b, r0 : r0 + shape[0], c0 : c0 + shape[1]] = torch.from_numpy(f.astype(np.float32))
                 self.i += 1
             return out
@@ -75,8 +79,10 @@ def test_scores_are_search_cost_ratios_to_optimal_greedy(tmp_path, monkeypatch):
     flat = hm.score(Exact(fields, value=7.0), torch.device("cpu"))
     for k, (m, f) in enumerate(zip(maps, fields)):
         s, g = default_query("single_bugtrap", m.shape)
-        want = run_search(m, s, g, MODE_GREEDY, np.full(shape, 7.0), max_expansions=200_000).expanded / \
-            run_search(m, s, g, MODE_GREEDY, f).expanded
+        want = (
+            run_search(m, s, g, MODE_GREEDY, np.full(shape, 7.0), max_expansions=200_000).expanded
+            / run_search(m, s, g, MODE_GREEDY, f).expanded
+        )
         assert flat.scores[k] == pytest.approx(want)
     assert flat.cut == pytest.approx(np.sort(flat.scores)[-2])  # top 25% of 5 maps: 2
 
@@ -84,8 +90,10 @@ def test_scores_are_search_cost_ratios_to_optimal_greedy(tmp_path, monkeypatch):
 def test_hard_maps_run_scores_draws_and_resumes(tmp_path, monkeypatch):
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
     say = lambda *_: None  # noqa: E731
-    t = Trainer(_tiny_cfg(tmp_path, env="single_bugtrap", batch_size=4, steps=4, hard_maps=0.5, hard_every=2,
-                          hard_top=0.34), say=say)
+    t = Trainer(
+        _tiny_cfg(tmp_path, env="single_bugtrap", batch_size=4, steps=4, hard_maps=0.5, hard_every=2, hard_top=0.34),
+        say=say,
+    )
     assert t.data.hard is None
     assert t.run(stop_at=2) == 0
     hard = t.data.hard
@@ -98,23 +106,42 @@ def test_hard_maps_run_scores_draws_and_resumes(tmp_path, monkeypatch):
     assert "hard_cut" in t.metrics[-1] and t.metrics[-1]["hard_cut"] >= 0
     p = run_module("train", ["--out", str(tmp_path / "run"), "--resume"], tmp_path)
     assert p.returncode == 0, p.stderr
-    assert "hard maps: optimal-greedy on 6 train maps" in p.stderr  # the resumed run scores with the restored pool in force
-    r = Trainer(_tiny_cfg(tmp_path, env="single_bugtrap", batch_size=4, steps=4, hard_maps=0.5, hard_every=2, hard_top=0.34,
-                          out=str(tmp_path / "other")), say=say)
+    assert (
+        "hard maps: optimal-greedy on 6 train maps" in p.stderr
+    )  # the resumed run scores with the restored pool in force
+    r = Trainer(
+        _tiny_cfg(
+            tmp_path,
+            env="single_bugtrap",
+            batch_size=4,
+            steps=4,
+            hard_maps=0.5,
+            hard_every=2,
+            hard_top=0.34,
+            out=str(tmp_path / "other"),
+        ),
+        say=say,
+    )
     r.restore(ck)
     assert r.data.hard.tolist() == hard.tolist()
 
 
-@pytest.mark.parametrize("kw,needle", [
-    (dict(hard_maps=1.5), "--hard-maps: must be a share in [0, 1]"),
-    (dict(hard_every=0), "--hard-every: must be a positive integer"),
-    (dict(hard_top=0.0), "--hard-top: must be a share in (0, 1]"),
-    (dict(hard_maps=0.5, env="forest,mazes"), "--hard-maps: needs one environment"),
-    (dict(hard_starts=True, target="sparse"), "--hard-starts: needs --hard-maps"),
-    (dict(visit_weight=2.0, hard_maps=0.5), "--visit-weight: needs --hard-starts true"),
-    (dict(visit_weight=-1.0, hard_maps=0.5, hard_starts=True), "--visit-weight: must be a finite weight >= 0"),
-    (dict(visit_weight=float("nan"), hard_maps=0.5, hard_starts=True), "--visit-weight: must be a finite weight >= 0"),
-])
+@pytest.mark.parametrize(
+    "kw,needle",
+    [
+        (dict(hard_maps=1.5), "--hard-maps: must be a share in [0, 1]"),
+        (dict(hard_every=0), "--hard-every: must be a positive integer"),
+        (dict(hard_top=0.0), "--hard-top: must be a share in (0, 1]"),
+        (dict(hard_maps=0.5, env="forest,mazes"), "--hard-maps: needs one environment"),
+        (dict(hard_starts=True, target="sparse"), "--hard-starts: needs --hard-maps"),
+        (dict(visit_weight=2.0, hard_maps=0.5), "--visit-weight: needs --hard-starts true"),
+        (dict(visit_weight=-1.0, hard_maps=0.5, hard_starts=True), "--visit-weight: must be a finite weight >= 0"),
+        (
+            dict(visit_weight=float("nan"), hard_maps=0.5, hard_starts=True),
+            "--visit-weight: must be a finite weight >= 0",
+        ),
+    ],
+)
 def test_hard_maps_bad_config(kw, needle):
     with pytest.raises(ValueError, match=None) as e:
         check_config(TrainConfig(**kw))
@@ -146,17 +173,20 @@ def test_hard_maps_resume_matches_an_unbroken_run(tmp_path, monkeypatch):
     # and the pool matters: the same run drawing uniformly after step 2 ends elsewhere
     plain = Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "plain"), **{**kw, "hard_maps": 0.0}), say=say)
     assert plain.run() == 0
-    assert any(not torch.allclose(a[k], plain.model.state_dict()[k], rtol=1e-4, atol=1e-5) for k in a if a[k].is_floating_point())
+    assert any(
+        not torch.allclose(a[k], plain.model.state_dict()[k], rtol=1e-4, atol=1e-5)
+        for k in a
+        if a[k].is_floating_point()
+    )
 
 
 def test_visited_cells_are_the_cells_an_independent_search_closes():
     """--hard-starts keeps the cells each hard map's search closed: against the greedy search written
     out in tests/test_reexpansions.py, on trap maps where the Euclidean heuristic re-expands."""
-    from tkheur.grid.generators import generate_maps
-    from tkheur.learning.hardmaps import visited_cells
-    from tkheur.grid.planning import euclid_heuristic
-
     from tests.test_reexpansions import greedy_closings
+    from tkheur.grid.generators import generate_maps
+    from tkheur.grid.planning import euclid_heuristic
+    from tkheur.learning.hardmaps import visited_cells
 
     cfg = TrainConfig(monitor_cap=0)
     for m in generate_maps("single_bugtrap", 3, seed=4):
@@ -173,8 +203,18 @@ def test_hard_starts_draw_the_protocol_goal_and_visited_starts(tmp_path, monkeyp
     their map under d8; the sparse paths start there; the other maps draw as before; the masks
     travel in the checkpoint."""
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
-    kw = dict(env="single_bugtrap", target="sparse", batch_size=4, steps=4, hard_maps=0.5, hard_every=2, hard_top=0.34,
-              hard_starts=True, augment="d8", sparse_paths=3)
+    kw = dict(
+        env="single_bugtrap",
+        target="sparse",
+        batch_size=4,
+        steps=4,
+        hard_maps=0.5,
+        hard_every=2,
+        hard_top=0.34,
+        hard_starts=True,
+        augment="d8",
+        sparse_paths=3,
+    )
     t = Trainer(_tiny_cfg(tmp_path, **kw), say=lambda *_: None)
     assert t.run(stop_at=2) == 0
     hard, visited = t.data.hard, t.data.visited
@@ -183,7 +223,12 @@ def test_hard_starts_draw_the_protocol_goal_and_visited_starts(tmp_path, monkeyp
         assert visited[j].any() and not (visited[j] & ~t.data.pool[k]).any()
     H, W = t.shape
     goal = default_query("single_bugtrap", t.shape)[1]
-    corner = {(goal[0], goal[1]), (goal[0], W - 1 - goal[1]), (H - 1 - goal[0], goal[1]), (H - 1 - goal[0], W - 1 - goal[1])}
+    corner = {
+        (goal[0], goal[1]),
+        (goal[0], W - 1 - goal[1]),
+        (H - 1 - goal[0], goal[1]),
+        (H - 1 - goal[0], W - 1 - goal[1]),
+    }
     for seed in range(3):
         d = t.draw_maps(np.random.default_rng(seed))
         sizes = sorted(int(v.sum()) for v in visited)
@@ -192,7 +237,9 @@ def test_hard_starts_draw_the_protocol_goal_and_visited_starts(tmp_path, monkeyp
             assert len(cells) == 1 and cells[0] in corner  # the protocol's goal, turned: a corner of the square map
             assert int(d.start_masks[b].sum()) in sizes and not (d.start_masks[b] & ~d.free[b]).any()
         assert d.start_masks[2:].all() and d.goal_masks[2:].all()
-        batch = make_targets("sparse", d.free, np.random.default_rng(seed), True, 3, "path", d.goal_masks, d.start_masks)
+        batch = make_targets(
+            "sparse", d.free, np.random.default_rng(seed), True, 3, "path", d.goal_masks, d.start_masks
+        )
         for b in range(2):
             s = tuple(int(x) for x in batch.starts[b])
             assert d.start_masks[b][s] and d.goal_masks[b][tuple(int(x) for x in batch.goals[b])]
@@ -209,14 +256,28 @@ def test_bd_hard_starts_take_the_protocol_goal(tmp_path, monkeypatch):
     """With bd targets the hard maps of a batch take the protocol's goal (turned with their map)
     and their dense labels are the exact cost-to-go to it; no starts are kept or restricted."""
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
-    kw = dict(env="single_bugtrap", target="bd", batch_size=4, steps=4, hard_maps=0.5, hard_every=2, hard_top=0.34,
-              hard_starts=True, augment="d8")
+    kw = dict(
+        env="single_bugtrap",
+        target="bd",
+        batch_size=4,
+        steps=4,
+        hard_maps=0.5,
+        hard_every=2,
+        hard_top=0.34,
+        hard_starts=True,
+        augment="d8",
+    )
     t = Trainer(_tiny_cfg(tmp_path, **kw), say=lambda *_: None)
     assert t.run(stop_at=2) == 0
     assert t.data.hard is not None and len(t.data.hard) and t.data.visited is None
     H, W = t.shape
     goal = default_query("single_bugtrap", t.shape)[1]
-    corner = {(goal[0], goal[1]), (goal[0], W - 1 - goal[1]), (H - 1 - goal[0], goal[1]), (H - 1 - goal[0], W - 1 - goal[1])}
+    corner = {
+        (goal[0], goal[1]),
+        (goal[0], W - 1 - goal[1]),
+        (H - 1 - goal[0], goal[1]),
+        (H - 1 - goal[0], W - 1 - goal[1]),
+    }
     for seed in range(3):
         d = t.draw_maps(np.random.default_rng(seed))
         assert d.start_masks is None
@@ -244,8 +305,18 @@ def test_bd_visit_weight_weighs_the_cells_the_learned_search_closed(tmp_path, mo
     the checkpoint."""
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
     w = 5.0
-    kw = dict(env="single_bugtrap", target="bd", batch_size=4, steps=4, hard_maps=0.5, hard_every=2, hard_top=0.34,
-              hard_starts=True, augment="d8", visit_weight=w)
+    kw = dict(
+        env="single_bugtrap",
+        target="bd",
+        batch_size=4,
+        steps=4,
+        hard_maps=0.5,
+        hard_every=2,
+        hard_top=0.34,
+        hard_starts=True,
+        augment="d8",
+        visit_weight=w,
+    )
     t = Trainer(_tiny_cfg(tmp_path, **kw), say=lambda *_: None)
     assert t.run(stop_at=2) == 0
     hard, visited = t.data.hard, t.data.visited

@@ -1,15 +1,18 @@
 """Every Taichi kernel against its numpy/scipy reference."""
+
 import numpy as np
 import pytest
 
 import tkheur
+from tests.conftest import random_map
 from tkheur.grid import reference as ref
 from tkheur.grid.fields import cost_to_go_batch, cost_to_go_jacobi
 from tkheur.grid.generators import generate_maps
-from tests.conftest import random_map
 
 
-@pytest.mark.parametrize("shape,density", [((1, 1), 0.0), ((7, 13), 0.3), ((64, 64), 0.1), ((50, 31), 0.6), ((201, 201), 0.2)])
+@pytest.mark.parametrize(
+    "shape,density", [((1, 1), 0.0), ((7, 13), 0.3), ((64, 64), 0.1), ((50, 31), 0.6), ((201, 201), 0.2)]
+)
 def test_obstacle_distance_equals_scipy(rng, shape, density):
     free = random_map(rng, *shape, density)
     free.flat[rng.integers(free.size)] = False  # at least one obstacle

@@ -5,6 +5,7 @@ layer and the ones below it, never one above, and never the command-line package
 The library holds no command-line code: no argparse, no process exits, no signal handlers, and no
 ``--flag`` in the messages it raises (it names the config field; the entry points name the flag).
 """
+
 import ast
 import re
 from pathlib import Path
@@ -90,30 +91,54 @@ def test_no_import_runs_upward_and_no_command_line_code_in_the_library():
     assert problems == [], "\n".join(problems)
 
 
-@pytest.mark.parametrize("source, module, broken", [
-    ("from tkheur.learning.model import HeuristicNet\n", "tkheur.grid.maps", "a layer above grid"),
-    ("def f():\n    from tkheur.zoo import registry\n", "tkheur.evaluation.report", "a layer above evaluation"),
-    ("from eval.cli import run_cli\n", "tkheur.zoo.ship", "command-line package"),
-    ("import sys\nsys.exit(2)\n", "tkheur.core.files", "calls sys.exit"),
-    ("raise ValueError('--lr: must be positive')\n", "tkheur.learning.config", "flag --lr"),
-    ("import argparse\n", "tkheur.grid.fields", "imports argparse"),
-])
+@pytest.mark.parametrize(
+    "source, module, broken",
+    [
+        ("from tkheur.learning.model import HeuristicNet\n", "tkheur.grid.maps", "a layer above grid"),
+        ("def f():\n    from tkheur.zoo import registry\n", "tkheur.evaluation.report", "a layer above evaluation"),
+        ("from eval.cli import run_cli\n", "tkheur.zoo.ship", "command-line package"),
+        ("import sys\nsys.exit(2)\n", "tkheur.core.files", "calls sys.exit"),
+        ("raise ValueError('--lr: must be positive')\n", "tkheur.learning.config", "flag --lr"),
+        ("import argparse\n", "tkheur.grid.fields", "imports argparse"),
+    ],
+)
 def test_the_checker_catches_each_rule(source, module, broken):
     found = layer_violations(source, module)
     assert any(broken in f for f in found), found
 
 
 def test_the_checker_accepts_imports_that_run_down():
-    ok = "from tkheur.grid.maps import ENVS\nfrom tkheur.core import runtime\nraise ValueError('lr: must be positive')\n"
+    ok = (
+        "from tkheur.grid.maps import ENVS\nfrom tkheur.core import runtime\nraise ValueError('lr: must be positive')\n"
+    )
     assert layer_violations(ok, "tkheur.learning.config") == []
 
 
 def test_field_errors_print_the_field_and_its_mentions_as_flags():
     from tkheur.core.errors import FieldError
 
-    e = FieldError("warmup", "must be an integer in [0, steps), got 9; see hard_maps but not steps_x", "steps", "hard_maps")
+    e = FieldError(
+        "warmup", "must be an integer in [0, steps), got 9; see hard_maps but not steps_x", "steps", "hard_maps"
+    )
     assert str(e) == "warmup: must be an integer in [0, steps), got 9; see hard_maps but not steps_x"
     assert e.as_flags() == "warmup: must be an integer in [0, --steps), got 9; see --hard-maps but not steps_x".replace(
-        "warmup:", "--warmup:")
+        "warmup:", "--warmup:"
+    )
     assert e.as_flags({"warmup": "--warm"}).startswith("--warm: ")
-    assert FieldError(None, "nothing replaced (force ships it)", "force").as_flags() == "nothing replaced (--force ships it)"
+    assert (
+        FieldError(None, "nothing replaced (force ships it)", "force").as_flags()
+        == "nothing replaced (--force ships it)"
+    )
+
+
+def test_every_planted_bug_still_finds_its_code():
+    """``python -m tests.mutants`` plants each bug by one exact text replacement: a file move or a
+    reformat that loses the text would leave that bug unplanted, and the check of it empty."""
+    from tests.mutants import MUTANTS
+
+    stale = [
+        f"{m.name} ({m.path})"
+        for m in MUTANTS
+        if not (REPO / m.path).exists() or m.old not in (REPO / m.path).read_text()
+    ]
+    assert stale == []

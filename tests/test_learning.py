@@ -1,4 +1,5 @@
 """Features, model, targets, losses and the training/eval entry points (tiny budgets)."""
+
 import json
 import os
 import subprocess
@@ -12,13 +13,22 @@ import tkheur
 from eval.cli import FLAGS
 from tkheur.core.errors import FieldError
 from tkheur.grid import reference as ref
-from tkheur.learning.checkpoint import load_checkpoint
-from tkheur.learning.features import DIST_SCALE, GOAL_SCALE, canvas_shape, center_offset, centred_features, crop, features, random_offsets
 from tkheur.grid.generators import generate_maps
+from tkheur.learning.checkpoint import load_checkpoint
+from tkheur.learning.config import TrainConfig
+from tkheur.learning.features import (
+    DIST_SCALE,
+    GOAL_SCALE,
+    canvas_shape,
+    center_offset,
+    centred_features,
+    crop,
+    features,
+    random_offsets,
+)
 from tkheur.learning.model import HeuristicNet, ModelConfig, TapSumHead, count_parameters, inference_form
 from tkheur.learning.targets import bd_targets, path_cost_to_go, sparse_targets, td_targets
 from tkheur.learning.training import Trainer
-from tkheur.learning.config import TrainConfig
 
 
 def test_model_output_shape_and_parameter_count():
@@ -28,9 +38,11 @@ def test_model_output_shape_and_parameter_count():
     assert HeuristicNet()(torch.zeros(1, 3, 64, 96)).shape == (1, 64, 96)  # fully convolutional
     with pytest.raises(ValueError, match="multiples of 8"):
         m(torch.zeros(1, 3, 100, 100))
+
     # parameters from the architecture: conv (no bias) + BN per layer, deconvs, the last conv with bias
     def conv(cin, cout, k):
         return cin * cout * k * k
+
     enc = [(3, 16), (16, 16), (16, 16), (16, 32), (32, 32), (32, 32), (32, 64), (64, 64), (64, 64)]
     n = sum(conv(a, b, 3) + 2 * b for a, b in enc)
     for cin, cout, last in [(64, 32, False), (32, 16, False), (16, 16, True)]:
@@ -200,8 +212,19 @@ def test_td_mask_leaves_out_a_closed_off_pocket(rng, corner_cutting):
 
 
 def _tiny_cfg(tmp_path, **kw):
-    base = dict(env="forest", steps=3, batch_size=2, val_maps=2, eval_every=2, ckpt_every=2, log_every=1,
-                generated_maps=6, device="cpu", out=str(tmp_path / "run"), threads=1)
+    base = dict(
+        env="forest",
+        steps=3,
+        batch_size=2,
+        val_maps=2,
+        eval_every=2,
+        ckpt_every=2,
+        log_every=1,
+        generated_maps=6,
+        device="cpu",
+        out=str(tmp_path / "run"),
+        threads=1,
+    )
     base.update(kw)
     return TrainConfig(**base)
 
@@ -224,10 +247,25 @@ def test_loss_falls_on_a_fixed_batch(tmp_path, target, monkeypatch):
 def run_module(mod, args, cwd, **env_extra):
     env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
     env.update(RERUN="off", **env_extra)
-    return subprocess.run([sys.executable, "-m", mod, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=900)
+    return subprocess.run(
+        [sys.executable, "-m", mod, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=900
+    )
 
 
-TINY = ["--steps", "3", "--batch-size", "2", "--val-maps", "2", "--eval-every", "2", "--generated-maps", "6", "--device", "cpu"]
+TINY = [
+    "--steps",
+    "3",
+    "--batch-size",
+    "2",
+    "--val-maps",
+    "2",
+    "--eval-every",
+    "2",
+    "--generated-maps",
+    "6",
+    "--device",
+    "cpu",
+]
 
 
 def test_train_then_eval_smoke(tmp_path):
@@ -239,8 +277,24 @@ def test_train_then_eval_smoke(tmp_path):
     lines = (tmp_path / "m" / "metrics.csv").read_text().splitlines()
     assert lines[0].startswith("step,") and len(lines) == 3  # header, step 2, step 3
     out = tmp_path / "r.json"
-    p = run_module("eval", ["--methods", "optimal-greedy,learned-greedy", "--model", str(tmp_path / "m" / "model.pt"),
-                            "--envs", "forest", "--limit", "2", "--out", str(out), "--max-expansions", "20000"], tmp_path)
+    p = run_module(
+        "eval",
+        [
+            "--methods",
+            "optimal-greedy,learned-greedy",
+            "--model",
+            str(tmp_path / "m" / "model.pt"),
+            "--envs",
+            "forest",
+            "--limit",
+            "2",
+            "--out",
+            str(out),
+            "--max-expansions",
+            "20000",
+        ],
+        tmp_path,
+    )
     assert p.returncode == 0, p.stderr
     rows = {r["method"]: r for r in json.loads(out.read_text())["results"]}
     lr = rows["learned-greedy"]
@@ -356,12 +410,16 @@ def test_resume_keeps_the_planned_schedule_and_extending_is_explicit(tmp_path, m
     assert hold.sessions[-1] == {"from": 2, "to": 8, "extend": "hold"}
     restart = Trainer(longer, say=say)
     restart.restore(ck, extend="restart")
-    assert _lrs(restart, range(8)) == pytest.approx([cosine(s, 0, 4, 0.01) for s in range(2)] + [cosine(s, 2, 8, 0.01) for s in range(2, 8)])
+    assert _lrs(restart, range(8)) == pytest.approx(
+        [cosine(s, 0, 4, 0.01) for s in range(2)] + [cosine(s, 2, 8, 0.01) for s in range(2, 8)]
+    )
     from tkheur.learning.config import train_command
     from tkheur.zoo.cards import describe_schedule
 
     assert "--resume --steps 8 --extend-schedule hold" in train_command(hold.cfg.__dict__, hold.sessions)
-    assert describe_schedule(hold.schedule) == "cosine to 1% from 0.01 over steps 0-4; then constant 0.0001 over steps 4-8"
+    assert (
+        describe_schedule(hold.schedule) == "cosine to 1% from 0.01 over steps 0-4; then constant 0.0001 over steps 4-8"
+    )
 
 
 def test_anneal_ends_a_long_schedule_early_from_the_current_lr(tmp_path, monkeypatch):
@@ -424,8 +482,10 @@ def test_symmetries_carry_cost_to_go_with_the_map(rng):
 def test_corner_goals_put_goals_in_the_corners(tmp_path, monkeypatch):
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
     for target in ("bd", "sparse"):
-        t = Trainer(_tiny_cfg(tmp_path, target=target, batch_size=8, corner_goals=1.0, corner_box=12, augment="d8"),
-                    say=lambda *_: None)
+        t = Trainer(
+            _tiny_cfg(tmp_path, target=target, batch_size=8, corner_goals=1.0, corner_box=12, augment="d8"),
+            say=lambda *_: None,
+        )
         batch, _, _ = t.sample_batch()
         H, W = batch.free.shape[1:]
         for r, c in batch.goals:
@@ -459,13 +519,31 @@ def test_multi_environment_model_serves_each_of_its_envs(tmp_path):
     header = (tmp_path / "m" / "metrics.csv").read_text().splitlines()[0].split(",")
     assert {"val_search_cost_forest", "val_search_cost_single_bugtrap", "val_search_cost"} <= set(header)
     out = tmp_path / "r.json"
-    p = run_module("eval", ["--methods", "learned-greedy", "--model", str(tmp_path / "m" / "model.pt"), "--envs", "forest,single_bugtrap",
-                            "--limit", "1", "--out", str(out), "--max-expansions", "20000"], tmp_path)
+    p = run_module(
+        "eval",
+        [
+            "--methods",
+            "learned-greedy",
+            "--model",
+            str(tmp_path / "m" / "model.pt"),
+            "--envs",
+            "forest,single_bugtrap",
+            "--limit",
+            "1",
+            "--out",
+            str(out),
+            "--max-expansions",
+            "20000",
+        ],
+        tmp_path,
+    )
     assert p.returncode == 0, p.stderr
     assert {r["env"] for r in json.loads(out.read_text())["results"]} == {"forest", "single_bugtrap"}
 
 
-@pytest.mark.parametrize("env,needle", [("forest,jungle", "unknown environment 'jungle'"), (",", "empty environment list")])
+@pytest.mark.parametrize(
+    "env,needle", [("forest,jungle", "unknown environment 'jungle'"), (",", "empty environment list")]
+)
 def test_bad_environment_lists(tmp_path, env, needle):
     p = run_module("train", ["--env", env, "--out", str(tmp_path / "x"), *TINY], tmp_path)
     assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr
@@ -581,7 +659,11 @@ def test_cnn_backends_agree_with_eager(tmp_path, monkeypatch):
         for g_, w, f in zip(got, want, free):
             if b == "onnx-int8":
                 span = float(w[f].max() - w[f].min())
-                assert np.isfinite(g_[f]).all() and float(np.abs(g_ - w)[f].mean()) <= 0.05 * span, (b, float(np.abs(g_ - w)[f].mean()), span)
+                assert np.isfinite(g_[f]).all() and float(np.abs(g_ - w)[f].mean()) <= 0.05 * span, (
+                    b,
+                    float(np.abs(g_ - w)[f].mean()),
+                    span,
+                )
                 continue
             tol = 1e-3 * (1 + np.abs(w)) if not b.endswith("bf16") else 0.01 * (1 + np.abs(w))
             assert (np.abs(g_ - w)[f] <= tol[f]).all(), (b, float(np.abs(g_ - w)[f].max()))
@@ -598,7 +680,9 @@ def test_compiled_training_step_matches_eager(tmp_path, monkeypatch):
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
     runs = {}
     for mode in ("off", "on"):
-        t = Trainer(_tiny_cfg(tmp_path, steps=2, amp="off", compile=mode, out=str(tmp_path / mode)), say=lambda *_: None)
+        t = Trainer(
+            _tiny_cfg(tmp_path, steps=2, amp="off", compile=mode, out=str(tmp_path / mode)), say=lambda *_: None
+        )
         assert t.compiled == (mode == "on")
         main, td, _ = t.loss(*t.sample_batch())
         (main + td).backward()
@@ -655,8 +739,8 @@ def test_best_checkpoint_holds_the_lowest_validation_search_cost(tmp_path, monke
     weights give that figure again (validated independently here); it ships but does not resume."""
     import csv
 
-    from tkheur.learning.heuristic import LearnedHeuristic
     from tkheur.grid.planning import MODE_GREEDY, run_search
+    from tkheur.learning.heuristic import LearnedHeuristic
 
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
     cfg = _tiny_cfg(tmp_path, steps=6, eval_every=1, ckpt_every=3, lr=0.01, val_maps=3)
@@ -674,7 +758,9 @@ def test_best_checkpoint_holds_the_lowest_validation_search_cost(tmp_path, monke
         if ok:
             got.append(run_search(m, s, g, MODE_GREEDY, h(m, s, g)[0], max_expansions=200_000).expanded)
     assert np.mean(got) == pytest.approx(min(costs))
-    p = run_module("train", ["--out", str(tmp_path / "run"), "--resume", "--steps", "8", "--extend-schedule", "hold"], tmp_path)
+    p = run_module(
+        "train", ["--out", str(tmp_path / "run"), "--resume", "--steps", "8", "--extend-schedule", "hold"], tmp_path
+    )
     assert p.returncode == 0, p.stderr  # resumes from model.pt; the best so far carries over
     assert load_checkpoint(tmp_path / "run" / "model.pt")["best"]["val_search_cost"] <= min(costs)
 
@@ -697,7 +783,11 @@ def test_a_resume_with_a_larger_monitoring_set_is_in_the_card_command(tmp_path):
     from tkheur.learning.config import train_command
 
     _, _, ck = _resume_with_a_new_monitor(tmp_path, "--val-maps", "3")
-    assert ck["config"]["val_maps"] == 3 and ck["sessions"][1]["val_maps"] == 3 and ck["sessions"][1]["val_maps_before"] == 2
+    assert (
+        ck["config"]["val_maps"] == 3
+        and ck["sessions"][1]["val_maps"] == 3
+        and ck["sessions"][1]["val_maps_before"] == 2
+    )
     assert ck["best"]["step"] > 2  # the best of the new set only
     cmd = train_command(ck["config"], ck["sessions"])
     first, second = cmd.split(" && ")
@@ -715,7 +805,11 @@ def test_a_resume_that_lifts_the_monitoring_cap_is_in_the_card_command(tmp_path)
     assert ck["best"]["step"] > 2  # the best of the new monitor only
     first, second = train_command(ck["config"], ck["sessions"]).split(" && ")
     assert "--monitor-cap" not in first and "--resume --monitor-cap 0" in second
-    p = run_module("train", ["--out", str(out), "--resume", "--steps", "6", "--extend-schedule", "hold", "--monitor-cap", "-1"], tmp_path)
+    p = run_module(
+        "train",
+        ["--out", str(out), "--resume", "--steps", "6", "--extend-schedule", "hold", "--monitor-cap", "-1"],
+        tmp_path,
+    )
     assert p.returncode == 2 and "--monitor-cap: must be an integer >= 0 (0 = no cap), got -1" in p.stderr
     assert "Traceback" not in p.stderr and load_checkpoint(out / "model.pt")["step"] == 4  # refused before any work
 
@@ -816,13 +910,13 @@ def test_cell_losses_against_their_formulas(rng):
     d = rng.normal(0, 0.05, size=(4, 9, 9))
     delta = 0.03
     a = np.abs(d)
-    want = {"mse": d ** 2, "l1": a, "huber": np.where(a <= delta, d ** 2 / 2, delta * a - delta ** 2 / 2)}
+    want = {"mse": d**2, "l1": a, "huber": np.where(a <= delta, d**2 / 2, delta * a - delta**2 / 2)}
     assert (a < delta).any() and (a > delta).any()
     for kind, w in want.items():
         np.testing.assert_allclose(cell_loss(torch.from_numpy(d), kind, delta).numpy(), w, rtol=1e-12, atol=1e-15)
     edge = torch.tensor([delta - 1e-9, delta + 1e-9], dtype=torch.float64)
     lo, hi = cell_loss(edge, "huber", delta).tolist()
-    assert abs(lo - hi) < 1e-9 and abs(lo - delta ** 2 / 2) < 1e-9
+    assert abs(lo - hi) < 1e-9 and abs(lo - delta**2 / 2) < 1e-9
 
 
 @pytest.mark.parametrize("loss", ["l1", "huber"])

@@ -1,4 +1,5 @@
 """Map loading, dataset folders and Moving AI files."""
+
 import numpy as np
 import pytest
 from PIL import Image
@@ -75,7 +76,9 @@ def test_movingai_files(tmp_path):
     np.testing.assert_array_equal(read_movingai_map(tmp_path / "t.map"), [[True, False, False], [True, True, True]])
     (tmp_path / "t.map.scen").write_text("version 1\n0\tt.map\t3\t2\t0\t0\t2\t1\t2.41421356\n\n// citation\nfoo bar\n")
     sc = read_movingai_scen(tmp_path / "t.map.scen")
-    assert len(sc) == 1 and sc[0].start == (0, 0) and sc[0].goal == (1, 2) and sc[0].optimal == pytest.approx(2.41421356)
+    assert (
+        len(sc) == 1 and sc[0].start == (0, 0) and sc[0].goal == (1, 2) and sc[0].optimal == pytest.approx(2.41421356)
+    )
     (tmp_path / "bad.map").write_text("hello\n")
     with pytest.raises(MapError, match="Moving AI"):
         read_movingai_map(tmp_path / "bad.map")

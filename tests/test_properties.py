@@ -2,6 +2,7 @@
 
 Run more examples locally with ``pytest --hypothesis-profile thorough``.
 """
+
 import math
 
 import numpy as np
@@ -13,7 +14,14 @@ from tkheur.grid import reference as ref
 from tkheur.grid.planning import PLANNERS as PLANNERS_BY_NAME
 from tkheur.grid.planning import heuristic_map, run_search
 
-PLANNERS = [("astar", "euclid"), ("astar", "octile"), ("dijkstra", "zero"), ("greedy", "euclid"), ("greedy", "optimal"), ("greedy", "octile")]
+PLANNERS = [
+    ("astar", "euclid"),
+    ("astar", "octile"),
+    ("dijkstra", "zero"),
+    ("greedy", "euclid"),
+    ("greedy", "optimal"),
+    ("greedy", "octile"),
+]
 
 
 @st.composite
@@ -62,7 +70,9 @@ def test_compiled_search_equals_reference(case, ph, reopen, corner_cutting):
     free, s, g = case
     planner, hname = ph
     h = heuristic_map(free, g, hname, corner_cutting)
-    got = run_search(free, s, g, PLANNERS_BY_NAME[planner], h, reopen=reopen, corner_cutting=corner_cutting)  # the kernel itself
+    got = run_search(
+        free, s, g, PLANNERS_BY_NAME[planner], h, reopen=reopen, corner_cutting=corner_cutting
+    )  # the kernel itself
     want = ref.search(free, s, g, planner, h, reopen, corner_cutting)
     assert (got.found, got.expanded, got.evaluated) == (want.found, want.expanded, want.evaluated)
     np.testing.assert_array_equal(got.path, want.path)

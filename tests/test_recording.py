@@ -1,4 +1,5 @@
 """Recordings read back with rerun's RrdReader, and the results report."""
+
 import json
 import math
 import os
@@ -16,7 +17,9 @@ rc = pytest.importorskip("rerun.chunk")
 
 def _run(mod, args, cwd):
     env = {k: v for k, v in os.environ.items() if k not in ("TKHEUR_DATA", "RERUN")}
-    return subprocess.run([sys.executable, "-m", mod, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=900)
+    return subprocess.run(
+        [sys.executable, "-m", mod, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=900
+    )
 
 
 def _scalars(path, entity):
@@ -43,8 +46,28 @@ def _contents(path):
 @pytest.fixture(scope="module")
 def tiny_model(tmp_path_factory):
     d = tmp_path_factory.mktemp("model")
-    p = _run("train", ["--env", "forest", "--steps", "4", "--batch-size", "2", "--val-maps", "2", "--eval-every", "2",
-                       "--generated-maps", "6", "--device", "cpu", "--out", str(d)], d)
+    p = _run(
+        "train",
+        [
+            "--env",
+            "forest",
+            "--steps",
+            "4",
+            "--batch-size",
+            "2",
+            "--val-maps",
+            "2",
+            "--eval-every",
+            "2",
+            "--generated-maps",
+            "6",
+            "--device",
+            "cpu",
+            "--out",
+            str(d),
+        ],
+        d,
+    )
     assert p.returncode == 0, p.stderr
     return d
 
@@ -56,18 +79,50 @@ def test_training_recording(tiny_model):
     import csv
 
     csv_rows = list(csv.DictReader(open(tiny_model / "metrics.csv")))  # the values, not only the rows
-    assert _scalars(tiny_model / "train.rrd", "/train/val_mae") == pytest.approx([float(r["val_mae"]) for r in csv_rows])
-    assert _scalars(tiny_model / "train.rrd", "/train/val_search_cost") == pytest.approx([float(r["val_search_cost"]) for r in csv_rows])
-    for e in ("/world/map", "/world/heuristic", "/world/target", "/world/mask", "/world/path/target", "/world/start", "/world/goal"):
+    assert _scalars(tiny_model / "train.rrd", "/train/val_mae") == pytest.approx(
+        [float(r["val_mae"]) for r in csv_rows]
+    )
+    assert _scalars(tiny_model / "train.rrd", "/train/val_search_cost") == pytest.approx(
+        [float(r["val_search_cost"]) for r in csv_rows]
+    )
+    for e in (
+        "/world/map",
+        "/world/heuristic",
+        "/world/target",
+        "/world/mask",
+        "/world/path/target",
+        "/world/start",
+        "/world/goal",
+    ):
         assert rows[e] >= 2, e
     assert reader.blueprints()
 
 
 def test_eval_recording_and_animation(tmp_path, tiny_model):
     rrd = tmp_path / "eval.rrd"
-    p = _run("eval", ["--envs", "forest,mazes", "--limit", "2", "--methods", "optimal-greedy,euclid-greedy,learned-greedy",
-                      "--model", str(tiny_model / "model.pt"), "--max-expansions", "30000", "--animate", "1",
-                      "--save", str(rrd), "--out", str(tmp_path / "r.json"), "--quiet"], tmp_path)
+    p = _run(
+        "eval",
+        [
+            "--envs",
+            "forest,mazes",
+            "--limit",
+            "2",
+            "--methods",
+            "optimal-greedy,euclid-greedy,learned-greedy",
+            "--model",
+            str(tiny_model / "model.pt"),
+            "--max-expansions",
+            "30000",
+            "--animate",
+            "1",
+            "--save",
+            str(rrd),
+            "--out",
+            str(tmp_path / "r.json"),
+            "--quiet",
+        ],
+        tmp_path,
+    )
     assert p.returncode == 0, p.stderr
     reader, rows, timelines = _contents(rrd)
     assert {"map", "search_step"} <= timelines
@@ -77,7 +132,11 @@ def test_eval_recording_and_animation(tmp_path, tiny_model):
         assert rows[f"/world/path/{m}"] == 4 and rows[f"/world/expanded/{m}"] == 4
         assert rows[f"/world/search/{m}"] >= 2  # animated: frames on the search_step timeline
         assert rows[f"/eval/forest/{m}/search_cost"] == 3  # 2 maps, and the curve's colour and name once
-        want = [r["expanded"] for r in json.loads((tmp_path / "r.json").read_text())["maps"] if r["env"] == "forest" and r["method"] == m]
+        want = [
+            r["expanded"]
+            for r in json.loads((tmp_path / "r.json").read_text())["maps"]
+            if r["env"] == "forest" and r["method"] == m
+        ]
         assert _scalars(rrd, f"/eval/forest/{m}/search_cost") == want  # the curve shows eval's own figures
     assert reader.blueprints()
 
@@ -85,9 +144,29 @@ def test_eval_recording_and_animation(tmp_path, tiny_model):
 def test_report(tmp_path, tiny_model, data_dir):
     rep = tmp_path / "rep"
     out = tmp_path / "r.json"
-    p = _run("eval", ["--data-dir", str(data_dir), "--envs", "forest", "--limit", "3", "--model", str(tiny_model / "model.pt"),
-                      "--methods", "optimal-greedy,euclid-greedy,learned-greedy,euclid-astar", "--max-expansions", "30000",
-                      "--out", str(out), "--report", str(rep), "--quiet"], tmp_path)
+    p = _run(
+        "eval",
+        [
+            "--data-dir",
+            str(data_dir),
+            "--envs",
+            "forest",
+            "--limit",
+            "3",
+            "--model",
+            str(tiny_model / "model.pt"),
+            "--methods",
+            "optimal-greedy,euclid-greedy,learned-greedy,euclid-astar",
+            "--max-expansions",
+            "30000",
+            "--out",
+            str(out),
+            "--report",
+            str(rep),
+            "--quiet",
+        ],
+        tmp_path,
+    )
     assert p.returncode == 0, p.stderr
     md = (rep / "report.md").read_text()
     res = {r["method"]: r for r in json.loads(out.read_text())["results"]}
@@ -95,7 +174,9 @@ def test_report(tmp_path, tiny_model, data_dir):
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert cells[1].startswith(f"{res['optimal-greedy']['search_cost_mean']:,.0f} (252)")
     assert cells[2].startswith(f"{res['euclid-greedy']['search_cost_mean']:,.0f} (9,205)")
-    assert cells[3].startswith(f"{res['learned-greedy']['search_cost_mean']:,.0f} (") and cells[3].endswith("[bd]")  # its model's target
+    assert cells[3].startswith(f"{res['learned-greedy']['search_cost_mean']:,.0f} (") and cells[3].endswith(
+        "[bd]"
+    )  # its model's target
     assert "Table 1" in md and "Table 2" in md and "Versions:" in md and "Command:" in md
     pngs = re.findall(r"\]\(([^)]+\.png)\)", md)
     assert {"search_cost_per_map.png", "pareto.png", "learning_curves.png", "best_worst_forest.png"} <= set(pngs)
@@ -107,9 +188,31 @@ def test_report(tmp_path, tiny_model, data_dir):
 def test_report_as_a_file_with_notes_and_spread(tmp_path, tiny_model, data_dir):
     out, notes = tmp_path / "r.json", tmp_path / "notes.md"
     notes.write_text("Our discussion, verbatim.\n")
-    p = _run("eval", ["--data-dir", str(data_dir), "--envs", "forest", "--limit", "3", "--model", str(tiny_model / "model.pt"),
-                      "--methods", "optimal-greedy,euclid-greedy,learned-greedy", "--max-expansions", "30000",
-                      "--out", str(out), "--report", str(tmp_path / "RESULTS.md"), "--notes", str(notes), "--quiet"], tmp_path)
+    p = _run(
+        "eval",
+        [
+            "--data-dir",
+            str(data_dir),
+            "--envs",
+            "forest",
+            "--limit",
+            "3",
+            "--model",
+            str(tiny_model / "model.pt"),
+            "--methods",
+            "optimal-greedy,euclid-greedy,learned-greedy",
+            "--max-expansions",
+            "30000",
+            "--out",
+            str(out),
+            "--report",
+            str(tmp_path / "RESULTS.md"),
+            "--notes",
+            str(notes),
+            "--quiet",
+        ],
+        tmp_path,
+    )
     assert p.returncode == 0, p.stderr
     md = (tmp_path / "RESULTS.md").read_text()
     assert "## Discussion\n\nOur discussion, verbatim." in md
@@ -121,19 +224,58 @@ def test_report_as_a_file_with_notes_and_spread(tmp_path, tiny_model, data_dir):
     med = np.median([lg[k] / og[k] for k in lg])
     row = next(ln for ln in md.split("## Per-map spread")[1].splitlines() if ln.startswith("| Forest | learned-greedy"))
     assert row.split("|")[4].strip() == f"{med:.2f}"
-    p = _run("eval", ["--envs", "forest", "--limit", "1", "--report", str(tmp_path / "R.md"), "--notes", str(tmp_path / "none.md")], tmp_path)
+    p = _run(
+        "eval",
+        ["--envs", "forest", "--limit", "1", "--report", str(tmp_path / "R.md"), "--notes", str(tmp_path / "none.md")],
+        tmp_path,
+    )
     assert p.returncode == 2 and "--notes:" in p.stderr
 
 
 def test_eval_models_per_target(tmp_path, tiny_model):
     """Table 1: one model per target for the same env, each as its own method."""
     sparse = tmp_path / "sparse"
-    p = _run("train", ["--env", "forest", "--target", "sparse", "--steps", "2", "--batch-size", "2", "--val-maps", "2",
-                       "--eval-every", "2", "--generated-maps", "6", "--device", "cpu", "--out", str(sparse)], tmp_path)
+    p = _run(
+        "train",
+        [
+            "--env",
+            "forest",
+            "--target",
+            "sparse",
+            "--steps",
+            "2",
+            "--batch-size",
+            "2",
+            "--val-maps",
+            "2",
+            "--eval-every",
+            "2",
+            "--generated-maps",
+            "6",
+            "--device",
+            "cpu",
+            "--out",
+            str(sparse),
+        ],
+        tmp_path,
+    )
     assert p.returncode == 0, p.stderr
     out = tmp_path / "r.json"
-    args = ["--envs", "forest", "--limit", "2", "--max-expansions", "20000", "--out", str(out), "--quiet",
-            "--model", f"forest={tiny_model / 'model.pt'}", "--model", f"forest={sparse / 'model.pt'}"]
+    args = [
+        "--envs",
+        "forest",
+        "--limit",
+        "2",
+        "--max-expansions",
+        "20000",
+        "--out",
+        str(out),
+        "--quiet",
+        "--model",
+        f"forest={tiny_model / 'model.pt'}",
+        "--model",
+        f"forest={sparse / 'model.pt'}",
+    ]
     p = _run("eval", args + ["--methods", "optimal-greedy,learned-bd-greedy,learned-sparse-greedy"], tmp_path)
     assert p.returncode == 0, p.stderr
     methods = {r["method"] for r in json.loads(out.read_text())["results"]}
@@ -145,8 +287,8 @@ def test_eval_models_per_target(tmp_path, tiny_model):
 def test_every_method_has_its_own_colour():
     """One colour per method everywhere (paths, expanded cells, animation, curves); learned-greedy and
     learned-sparse-greedy are one model and share one."""
-    from tkheur.evaluation.protocol import METHODS
     from tkheur.core.recording import method_color
+    from tkheur.evaluation.protocol import METHODS
 
     colours = {m: method_color(m) for m in METHODS if m != "learned-sparse-greedy"}
     assert len(set(colours.values())) == len(colours), colours
@@ -164,7 +306,10 @@ def test_fig4_draws_the_maps_evaluation_ran():
     ex = ExtremeMaps()
     free = np.ones((4, 4), bool)
     for name, learned, euclid in (("a", 50, 100), ("b", 10, 100), ("c", 300, 100), ("d", 5, 0)):
-        res = {"learned-greedy": NS(expanded=learned, path=np.zeros((1, 2), int)), "euclid-greedy": NS(expanded=euclid, path=np.zeros((1, 2), int))}
+        res = {
+            "learned-greedy": NS(expanded=learned, path=np.zeros((1, 2), int)),
+            "euclid-greedy": NS(expanded=euclid, path=np.zeros((1, 2), int)),
+        }
         ex.update(MapOutcome("forest", 0, name, free, (0, 0), (3, 3), {"learned": np.zeros((4, 4))}, res, {}))
     (best, *_), (worst, *_) = ex.picks()["forest"]
     assert best == "best (b)" and worst == "worst (d)"  # d: 5 / max(0, 1) = 5, the largest ratio
@@ -181,7 +326,11 @@ def test_viewer_check_takes_a_screenshot(tmp_path, tiny_model):
     if not any(shutil.which(b) for b in BROWSERS):
         pytest.skip("no Chromium on PATH")
     out = tmp_path / "shot.png"
-    p = _run("eval.viewer_check", [str(tiny_model / "train.rrd"), "--out", str(out), "--wait", "8", "--size", "800x500"], tmp_path)
+    p = _run(
+        "eval.viewer_check",
+        [str(tiny_model / "train.rrd"), "--out", str(out), "--wait", "8", "--size", "800x500"],
+        tmp_path,
+    )
     assert p.returncode == 0, p.stderr
     assert Image.open(out).size == (800, 500)
 
@@ -214,13 +363,27 @@ def test_pareto_points_are_means_of_per_map_ratios():
     from tkheur.evaluation.report import pareto_points
 
     def row(m, method, expanded, path, opt, solvable=True, found=True):
-        return dict(env="forest", map=m, method=method, expanded=expanded, path_quality=path, optimal_cost=opt,
-                    solvable=solvable, found=found)
+        return dict(
+            env="forest",
+            map=m,
+            method=method,
+            expanded=expanded,
+            path_quality=path,
+            optimal_cost=opt,
+            solvable=solvable,
+            found=found,
+        )
 
-    maps = [row("a", "optimal-greedy", 100, 10.0, 10.0), row("a", "learned-focal", 300, 11.0, 10.0),
-            row("b", "optimal-greedy", 200, 20.0, 20.0), row("b", "learned-focal", 200, 20.0, 20.0),
-            row("c", "optimal-greedy", 50, 5.0, 5.0), row("c", "learned-focal", 5000, math.inf, 5.0, found=False),
-            row("d", "optimal-greedy", 0, math.inf, math.inf, solvable=False), row("d", "learned-focal", 0, math.inf, math.inf, False, False)]
+    maps = [
+        row("a", "optimal-greedy", 100, 10.0, 10.0),
+        row("a", "learned-focal", 300, 11.0, 10.0),
+        row("b", "optimal-greedy", 200, 20.0, 20.0),
+        row("b", "learned-focal", 200, 20.0, 20.0),
+        row("c", "optimal-greedy", 50, 5.0, 5.0),
+        row("c", "learned-focal", 5000, math.inf, 5.0, found=False),
+        row("d", "optimal-greedy", 0, math.inf, math.inf, solvable=False),
+        row("d", "learned-focal", 0, math.inf, math.inf, False, False),
+    ]
     pts = {m: (c, q) for m, c, q in pareto_points({"maps": maps})["forest"]}
     assert pts["optimal-greedy"] == pytest.approx((1.0, 1.0))
     assert pts["learned-focal"] == pytest.approx(((3.0 + 1.0) / 2, (1.1 + 1.0) / 2))
@@ -243,11 +406,25 @@ def test_robust_table_ratios_from_hand_made_rows():
     from tkheur.evaluation.report import format_robust
 
     def row(m, method, expanded, path, opt, found=True):
-        return dict(env="forest", map=m, method=method, expanded=expanded, path_quality=path, optimal_cost=opt, solvable=True, found=found)
+        return dict(
+            env="forest",
+            map=m,
+            method=method,
+            expanded=expanded,
+            path_quality=path,
+            optimal_cost=opt,
+            solvable=True,
+            found=found,
+        )
 
-    maps = [row("a", "optimal-greedy", 100, 10.0, 10.0), row("a", "learned-focal", 150, 10.5, 10.0),
-            row("b", "optimal-greedy", 300, 20.0, 20.0), row("b", "learned-focal", 300, 20.0, 20.0),
-            row("c", "optimal-greedy", 50, 5.0, 5.0), row("c", "learned-focal", 9999, math.inf, 5.0, found=False)]
+    maps = [
+        row("a", "optimal-greedy", 100, 10.0, 10.0),
+        row("a", "learned-focal", 150, 10.5, 10.0),
+        row("b", "optimal-greedy", 300, 20.0, 20.0),
+        row("b", "learned-focal", 300, 20.0, 20.0),
+        row("c", "optimal-greedy", 50, 5.0, 5.0),
+        row("c", "learned-focal", 9999, math.inf, 5.0, found=False),
+    ]
     text = format_robust({"maps": maps, "protocol": {"focal_w": 1.1}})
     line = next(ln for ln in text.splitlines() if "learned-focal" in ln)
     cells = [c.strip() for c in line.strip("|").split("|")]

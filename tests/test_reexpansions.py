@@ -1,4 +1,5 @@
 """python -m eval.reexpansions: distinct closed vertices against an independent Algorithm 1."""
+
 import heapq
 import math
 import os
@@ -8,20 +9,25 @@ import sys
 import numpy as np
 import pytest
 
+from eval.reexpansions import Reexpansions, count_reexpansions, distinct_vertices, format_report
 from kernels.common import COSTS, OFFSETS
 from tkheur.evaluation.protocol import METHODS
-from tkheur.grid.maps import default_query
 from tkheur.grid.generators import generate_maps
-from tkheur.learning.heuristic import Timing
+from tkheur.grid.maps import default_query
 from tkheur.grid.planning import euclid_heuristic
-from eval.reexpansions import count_reexpansions, distinct_vertices, format_report, Reexpansions
-
+from tkheur.learning.heuristic import Timing
 
 
 def _run(args, cwd):
     env = {k: v for k, v in os.environ.items() if k not in ("TKHEUR_DATA", "RERUN")}
-    return subprocess.run([sys.executable, "-m", "eval.reexpansions", *args], cwd=cwd, env=env, capture_output=True, text=True,
-                          timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "eval.reexpansions", *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
 
 
 def greedy_closings(free, start, goal, h):
@@ -84,7 +90,11 @@ def test_counts_match_an_independent_search():
 
 
 def test_report_figures():
-    rows = [Reexpansions("a", True, 100, 10, 100), Reexpansions("b", True, 20, 20, 20), Reexpansions("c", False, 50, 30, 40)]
+    rows = [
+        Reexpansions("a", True, 100, 10, 100),
+        Reexpansions("b", True, 20, 20, 20),
+        Reexpansions("c", False, 50, 30, 40),
+    ]
     text = format_report(rows, top=1)
     lines = text.splitlines()
     assert lines[2] == "| a | 100 | 10 | 90.0% |"
@@ -97,12 +107,15 @@ def test_report_figures():
     assert "(at least)" in format_report(rows, top=3)  # c traced 40 of its 50 closings
 
 
-@pytest.mark.parametrize("argv, needle", [
-    (["--env", "nowhere"], "--env: unknown environment 'nowhere'"),
-    (["--env", "forest", "--method", "fast"], "--method: unknown method 'fast'"),
-    (["--env", "forest", "--top", "0"], "--top: must be >= 1, got 0"),
-    (["--env", "forest", "--model", "no/such.pt", "--method", "learned-greedy"], "--model: "),
-])
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["--env", "nowhere"], "--env: unknown environment 'nowhere'"),
+        (["--env", "forest", "--method", "fast"], "--method: unknown method 'fast'"),
+        (["--env", "forest", "--top", "0"], "--top: must be >= 1, got 0"),
+        (["--env", "forest", "--model", "no/such.pt", "--method", "learned-greedy"], "--model: "),
+    ],
+)
 def test_bad_input_one_line(tmp_path, argv, needle):
     p = _run(argv, tmp_path)
     assert p.returncode == 2, p.stderr

@@ -1,4 +1,5 @@
 """The compiled search (Algorithm 1) against the Python reference, and the protocol's guarantees."""
+
 import math
 import time
 
@@ -6,10 +7,10 @@ import numpy as np
 import pytest
 
 import tkheur
+from tests.conftest import random_map
 from tkheur.grid import reference as ref
 from tkheur.grid.generators import generate_maps
 from tkheur.grid.planning import PLANNERS, heuristic_map, is_valid_path, run_search
-from tests.conftest import random_map
 
 CASES = [
     ("greedy", "euclid"),
@@ -42,7 +43,9 @@ def test_compiled_equals_reference(rng, planner, hname, reopen, corner_cutting):
         g = (int(rng.integers(h_)), int(rng.integers(w_)))
         free[s] = free[g] = True
         h = _heuristic(rng, free, g, hname, corner_cutting)
-        got = run_search(free, s, g, PLANNERS[planner], h, reopen=reopen, corner_cutting=corner_cutting)  # the kernel itself
+        got = run_search(
+            free, s, g, PLANNERS[planner], h, reopen=reopen, corner_cutting=corner_cutting
+        )  # the kernel itself
         want = ref.search(free, s, g, planner, h, reopen, corner_cutting)
         assert (got.found, got.expanded, got.evaluated) == (want.found, want.expanded, want.evaluated)
         np.testing.assert_array_equal(got.path, want.path)
@@ -76,7 +79,13 @@ def test_optimal_planners_match_cost_to_go_and_paths_are_valid(rng, corner_cutti
             if not (free[s] and free[g]):
                 continue
             ctg = tkheur.cost_to_go(free, g, corner_cutting)
-            for planner, h in [("astar", "euclid"), ("astar", "octile"), ("dijkstra", "zero"), ("greedy", "euclid"), ("greedy", "optimal")]:
+            for planner, h in [
+                ("astar", "euclid"),
+                ("astar", "octile"),
+                ("dijkstra", "zero"),
+                ("greedy", "euclid"),
+                ("greedy", "optimal"),
+            ]:
                 res = tkheur.plan(free, s, g, planner, h, corner_cutting=corner_cutting)
                 assert res.found == np.isfinite(ctg[s])
                 if not res.found:
@@ -104,7 +113,9 @@ def test_unreachable_goal_terminates_not_found():
     for planner, reopen in [("dijkstra", True), ("greedy", False)]:
         res = tkheur.plan(free, (0, 0), (299, 299), planner, "euclid", reopen=reopen)
         assert not res.found and res.expanded == 300 * 150  # every reachable cell once
-    res = run_search(free, (0, 0), (299, 299), PLANNERS["greedy"], "euclid", reopen=True)  # re-opening: many re-expansions
+    res = run_search(
+        free, (0, 0), (299, 299), PLANNERS["greedy"], "euclid", reopen=True
+    )  # re-opening: many re-expansions
     assert not res.found and res.expanded > 300 * 150
     res = tkheur.plan(free, (0, 0), (299, 299), "greedy", "euclid")  # plan() sees the goal is cut off
     assert not res.found and res.expanded == 0 and res.evaluated == 0
@@ -220,7 +231,9 @@ def test_focal_paths_cost_at_most_w_times_optimal(rng, corner_cutting):
             opt = ref.cost_to_go(free, g, corner_cutting)[s]
             if not (free[s] and np.isfinite(opt)):
                 continue
-            h = np.where(np.isfinite(ref.cost_to_go(free, g, corner_cutting)), ref.cost_to_go(free, g, corner_cutting), 0.0)
+            h = np.where(
+                np.isfinite(ref.cost_to_go(free, g, corner_cutting)), ref.cost_to_go(free, g, corner_cutting), 0.0
+            )
             h = h + rng.normal(0, 20, h.shape)
             for w in (1.0, 1.05, 1.3, 2.0):
                 res = tkheur.plan(free, s, g, "focal", h, corner_cutting=corner_cutting, w=w)

@@ -1,16 +1,16 @@
 """--init: a run that starts from the weights of another checkpoint (a warm start)."""
+
 import hashlib
 
 import pytest
 import torch
 
+from tests.test_learning import TINY, _tiny_cfg, run_module
 from tkheur.learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from tkheur.learning.training import Trainer
 from tkheur.learning.config import train_command
+from tkheur.learning.training import Trainer
 from tkheur.zoo.cards import init_line
 from tkheur.zoo.ship import export
-
-from tests.test_learning import TINY, _tiny_cfg, run_module
 
 SAY = lambda *_: None  # noqa: E731
 
@@ -40,7 +40,9 @@ def test_init_starts_the_model_and_the_ema_from_the_checkpoint_eval_weights(tmp_
     assert t.run() == 0
     ck = load_checkpoint(tmp_path / "warm" / "model.pt")
     assert ck["init"]["sha256"] == t.init["sha256"]
-    assert load_checkpoint(tmp_path / "warm" / "best.pt")["init"] == ck["init"]  # best.pt ships: its card needs the chain
+    assert (
+        load_checkpoint(tmp_path / "warm" / "best.pt")["init"] == ck["init"]
+    )  # best.pt ships: its card needs the chain
     assert f"--init {path}" in train_command(ck["config"], ck["sessions"])
     line = init_line(ck["init"])  # the card's chain: the donor's own command
     assert f"`{path}`" in line and "--steps 2" in line and "--ema 0.9" in line and t.init["sha256"][:12] in line
@@ -78,7 +80,9 @@ def test_init_of_another_architecture_is_a_one_line_error(tmp_path, monkeypatch)
 
 def test_init_cli_errors_and_a_resume_that_no_longer_needs_the_file(tmp_path):
     p = run_module("train", ["--out", str(tmp_path / "x"), "--init", str(tmp_path / "nope.pt"), *TINY], tmp_path)
-    assert p.returncode == 2 and "--init:" in p.stderr and "no such checkpoint" in p.stderr and "Traceback" not in p.stderr
+    assert (
+        p.returncode == 2 and "--init:" in p.stderr and "no such checkpoint" in p.stderr and "Traceback" not in p.stderr
+    )
     p = run_module("train", ["--out", str(tmp_path / "donor"), "--steps", "2", *TINY[2:]], tmp_path)
     assert p.returncode == 0, p.stderr
     donor = tmp_path / "donor.pt"

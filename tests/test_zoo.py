@@ -1,4 +1,5 @@
 """Shipped models: float16 export, the no-``--model`` default of eval, cards, and gate thresholds."""
+
 import json
 import os
 import subprocess
@@ -9,17 +10,16 @@ import numpy as np
 import pytest
 import torch
 
+from tkheur.grid.generators import generate_maps
+from tkheur.learning.checkpoint import load_checkpoint, save_checkpoint
+from tkheur.learning.config import TrainConfig, train_command
+from tkheur.learning.heuristic import LearnedHeuristic
+from tkheur.learning.model import HeuristicNet, ModelConfig
 from tkheur.zoo import registry as zoo
-from tkheur.learning.config import train_command
 from tkheur.zoo.cards import model_card
 from tkheur.zoo.gate import gate_threshold
 from tkheur.zoo.ship import WorseThanShipped, export, ship
 from tkheur.zoo.tables import cells_table, multi_env_table
-from tkheur.learning.checkpoint import load_checkpoint, save_checkpoint
-from tkheur.grid.generators import generate_maps
-from tkheur.learning.heuristic import LearnedHeuristic
-from tkheur.learning.model import HeuristicNet, ModelConfig
-from tkheur.learning.config import TrainConfig
 
 
 def _training_ckpt(env="forest", target="sparse", **cfg):
@@ -30,8 +30,15 @@ def _training_ckpt(env="forest", target="sparse", **cfg):
             m.running_mean.uniform_(-0.1, 0.1)
             m.running_var.uniform_(0.5, 1.5)
     opt = torch.optim.Adam(model.parameters())
-    return {"model": model.state_dict(), "model_config": model.cfg.to_dict(), "optimizer": opt.state_dict(), "step": 7,
-            "rng": {}, "config": asdict(TrainConfig(env=env, target=target, **cfg)), "metrics": {"val_mae": 1.0}}
+    return {
+        "model": model.state_dict(),
+        "model_config": model.cfg.to_dict(),
+        "optimizer": opt.state_dict(),
+        "step": 7,
+        "rng": {},
+        "config": asdict(TrainConfig(env=env, target=target, **cfg)),
+        "metrics": {"val_mae": 1.0},
+    }
 
 
 def test_fp16_export_is_half_the_size_and_gives_the_same_heuristic(tmp_path):
@@ -55,15 +62,23 @@ def test_shipped_model_cannot_resume(tmp_path):
     (tmp_path / "run").mkdir()
     save_checkpoint(tmp_path / "run" / "model.pt", export(_training_ckpt()))
     env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
-    p = subprocess.run([sys.executable, "-m", "train", "--resume", "--out", str(tmp_path / "run")], cwd=tmp_path, env=env,
-                       capture_output=True, text=True, timeout=300)
+    p = subprocess.run(
+        [sys.executable, "-m", "train", "--resume", "--out", str(tmp_path / "run")],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert p.returncode == 2 and "is a shipped model" in p.stderr and "Traceback" not in p.stderr
 
 
 def test_train_command_round_trips_through_the_parser():
     from train.main import build_parser, make_config
 
-    cfg = asdict(TrainConfig(env="mazes", target="sparse-td", steps=500, ema=0.99, sparse_paths=8, residual=False, out="runs/x"))
+    cfg = asdict(
+        TrainConfig(env="mazes", target="sparse-td", steps=500, ema=0.99, sparse_paths=8, residual=False, out="runs/x")
+    )
     cmd = train_command(cfg)
     assert cmd.startswith("python -m train --env mazes --target sparse-td --steps 500")
     again = asdict(make_config(build_parser().parse_args(cmd.split()[3:])))
@@ -82,9 +97,28 @@ def test_eval_without_model_uses_the_shipped_models(tmp_path):
     save_checkpoint(zoo.shipped_path(models, "forest", "sparse"), export(_training_ckpt("forest", "sparse")))
     env = {k: v for k, v in os.environ.items() if k not in ("TKHEUR_DATA", "TKHEUR_MODELS")}
     out = tmp_path / "r.json"
-    p = subprocess.run([sys.executable, "-m", "eval", "--envs", "forest,mazes", "--generated", "1", "--methods",
-                        "optimal-greedy,learned-greedy", "--models-dir", str(models), "--out", str(out)],
-                       cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "eval",
+            "--envs",
+            "forest,mazes",
+            "--generated",
+            "1",
+            "--methods",
+            "optimal-greedy,learned-greedy",
+            "--models-dir",
+            str(models),
+            "--out",
+            str(out),
+        ],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert p.returncode == 0, p.stderr
     assert "learned-greedy: no shipped model for mazes; left out there" in p.stderr
     res = json.loads(out.read_text())
@@ -92,9 +126,26 @@ def test_eval_without_model_uses_the_shipped_models(tmp_path):
     methods = {(r["env"], r["method"]) for r in res["results"]}
     assert ("forest", "learned-greedy") in methods and ("mazes", "learned-greedy") not in methods
     # with TKHEUR_MODELS instead of the flag, and no shipped model of the asked target at all
-    p = subprocess.run([sys.executable, "-m", "eval", "--envs", "forest", "--generated", "1", "--methods", "learned-bd-greedy",
-                        "--out", str(out)], cwd=tmp_path, env={**env, "TKHEUR_MODELS": str(models)}, capture_output=True,
-                       text=True, timeout=600)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "eval",
+            "--envs",
+            "forest",
+            "--generated",
+            "1",
+            "--methods",
+            "learned-bd-greedy",
+            "--out",
+            str(out),
+        ],
+        cwd=tmp_path,
+        env={**env, "TKHEUR_MODELS": str(models)},
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert p.returncode == 2 and "no shipped model" in p.stderr and "learned-bd-greedy" in p.stderr
 
 
@@ -120,8 +171,7 @@ def test_ship_writes_weights_card_figures_and_gate(tmp_path, data_dir):
     # --cnn-backend auto: aot-bf16 only at most 1% above eager's search cost, measured here again
     c = fig["cnn_backend"]
     assert c["eager_search_cost"] == pytest.approx(e["learned_search_cost"])
-    from tkheur.grid.maps import default_query
-    from tkheur.grid.maps import dataset_files, load_map
+    from tkheur.grid.maps import dataset_files, default_query, load_map
     from tkheur.grid.planning import MODE_GREEDY, run_search
 
     assert c["candidate"] == "aot-bf16"
@@ -150,42 +200,78 @@ def test_auto_backend_reads_the_shipped_choice(tmp_path):
     assert LearnedHeuristic(tmp_path / "bf16.pt").backend == "bf16"
     assert LearnedHeuristic(tmp_path / "bf16.pt", backend="eager").backend == "eager"
     env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
-    for argv, needle in ((["--pick-backend", str(tmp_path / "run.pt")], "not a shipped model"),
-                         (["--pick-backend", str(tmp_path / "bf16.pt")], "not a shipped model")):
-        p = subprocess.run([sys.executable, "-m", "train.ship", *argv], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    for argv, needle in (
+        (["--pick-backend", str(tmp_path / "run.pt")], "not a shipped model"),
+        (["--pick-backend", str(tmp_path / "bf16.pt")], "not a shipped model"),
+    ):
+        p = subprocess.run(
+            [sys.executable, "-m", "train.ship", *argv],
+            cwd=tmp_path,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
         assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr
     (tmp_path / "bf16.json").write_text("{}")
-    p = subprocess.run([sys.executable, "-m", "train.ship", "--pick-backend", str(tmp_path / "bf16.pt")], cwd=tmp_path, env=env,
-                       capture_output=True, text=True, timeout=300)
+    p = subprocess.run(
+        [sys.executable, "-m", "train.ship", "--pick-backend", str(tmp_path / "bf16.pt")],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert p.returncode == 2 and "--data-dir" in p.stderr and "Traceback" not in p.stderr
 
 
-@pytest.mark.parametrize("args,needle", [
-    (["/nonexistent/run"], "/nonexistent/run: no checkpoint"),
-    (["RUN"], "--data-dir: shipping evaluates on the real validation split"),
-    (["RUN", "--limit", "0"], "--limit: must be >= 1"),
-])
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["/nonexistent/run"], "/nonexistent/run: no checkpoint"),
+        (["RUN"], "--data-dir: shipping evaluates on the real validation split"),
+        (["RUN", "--limit", "0"], "--limit: must be >= 1"),
+    ],
+)
 def test_ship_bad_input_one_line_error(tmp_path, args, needle):
     (tmp_path / "run").mkdir()
     save_checkpoint(tmp_path / "run" / "model.pt", _training_ckpt())
     env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
     argv = [str(tmp_path / "run") if a == "RUN" else a for a in args]
-    p = subprocess.run([sys.executable, "-m", "train.ship", *argv, "--models-dir", str(tmp_path / "m")], cwd=tmp_path, env=env,
-                       capture_output=True, text=True, timeout=300)
+    p = subprocess.run(
+        [sys.executable, "-m", "train.ship", *argv, "--models-dir", str(tmp_path / "m")],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr
     assert not (tmp_path / "m").exists()
 
 
 def test_shipped_lookup_finds_a_multi_environment_model(tmp_path, monkeypatch):
     from tkheur.learning.checkpoint import save_checkpoint
-    from tkheur.learning.training import Trainer
     from tkheur.learning.config import TrainConfig
+    from tkheur.learning.training import Trainer
     from tkheur.zoo.registry import load_shipped
     from tkheur.zoo.ship import export
 
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
-    t = Trainer(TrainConfig(env="forest,mazes", target="sparse", steps=1, batch_size=2, val_maps=1, generated_maps=4,
-                            device="cpu", out=str(tmp_path / "run"), threads=1), say=lambda *_: None)
+    t = Trainer(
+        TrainConfig(
+            env="forest,mazes",
+            target="sparse",
+            steps=1,
+            batch_size=2,
+            val_maps=1,
+            generated_maps=4,
+            device="cpu",
+            out=str(tmp_path / "run"),
+            threads=1,
+        ),
+        say=lambda *_: None,
+    )
     root = tmp_path / "models"
     root.mkdir()
     save_checkpoint(root / "forest+mazes-sparse.pt", export(t.state()))
@@ -243,19 +329,49 @@ def test_ship_a_multi_environment_model_per_environment(tmp_path, data_dir):
     import numpy as np
 
     import tkheur
-    from tkheur.grid.maps import default_query
-    from tkheur.grid.maps import dataset_files, load_map
+    from tkheur.grid.maps import dataset_files, default_query, load_map
 
     env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
     env["RERUN"] = "off"
-    p = subprocess.run([sys.executable, "-m", "train", "--env", "forest,mazes", "--steps", "2", "--batch-size", "2", "--val-maps", "2",
-                        "--eval-every", "2", "--generated-maps", "6", "--device", "cpu", "--out", str(tmp_path / "run")],
-                       cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "train",
+            "--env",
+            "forest,mazes",
+            "--steps",
+            "2",
+            "--batch-size",
+            "2",
+            "--val-maps",
+            "2",
+            "--eval-every",
+            "2",
+            "--generated-maps",
+            "6",
+            "--device",
+            "cpu",
+            "--out",
+            str(tmp_path / "run"),
+        ],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert p.returncode == 0, p.stderr
     out = tmp_path / "models"
     env["TKHEUR_DATA"] = str(data_dir)
-    p = subprocess.run([sys.executable, "-m", "train.ship", str(tmp_path / "run"), "--models-dir", str(out), "--limit", "2"],
-                       cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    p = subprocess.run(
+        [sys.executable, "-m", "train.ship", str(tmp_path / "run"), "--models-dir", str(out), "--limit", "2"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert p.returncode == 0, p.stderr
     fig = json.loads((out / "forest+mazes-bd.json").read_text())
     assert fig["envs"] == ["forest", "mazes"] and fig["eval"]["n_maps"] == 4
@@ -289,7 +405,9 @@ def test_cells_table_counts_the_cells_at_the_papers_ratio(tmp_path):
 
     def model(name, ratio):
         (root / f"{name}.pt").write_bytes(b"")
-        (root / f"{name}.json").write_text(json.dumps({"eval": {"learned_search_cost": 200.0 * ratio, "optimal_search_cost": 200.0}}))
+        (root / f"{name}.json").write_text(
+            json.dumps({"eval": {"learned_search_cost": 200.0 * ratio, "optimal_search_cost": 200.0}})
+        )
 
     model("forest-sparse", bar_sparse * 0.99)  # under: sparse and learned-greedy (the best) both count
     model("forest-bd", bar_bd * 1.01)  # over
@@ -297,7 +415,10 @@ def test_cells_table_counts_the_cells_at_the_papers_ratio(tmp_path):
     table, met, total = cells_table(root)
     assert (met, total) == (4, 32)
     forest = next(line for line in table.splitlines() if line.startswith("| forest |"))
-    assert f"**{bar_sparse * 0.99:.2f}x** ({bar_sparse:.2f}x)" in forest and f"| {bar_bd * 1.01:.2f}x ({bar_bd:.2f}x) |" in forest
+    assert (
+        f"**{bar_sparse * 0.99:.2f}x** ({bar_sparse:.2f}x)" in forest
+        and f"| {bar_bd * 1.01:.2f}x ({bar_bd:.2f}x) |" in forest
+    )
     assert table.count("missing") == 32 - 5
 
 
@@ -317,15 +438,24 @@ def test_multi_env_table_puts_each_env_beside_its_own_models(tmp_path):
         (root / f"{name}.pt").write_bytes(b"")
         (root / f"{name}.json").write_text(json.dumps(extra))
 
-    fig("forest+mazes-bd", step=700, envs=["forest", "mazes"],
-        eval_by_env={"forest": {"learned_search_cost": 300.0, "optimal_search_cost": 250.0},
-                     "mazes": {"learned_search_cost": 900.0, "optimal_search_cost": 300.0}})
+    fig(
+        "forest+mazes-bd",
+        step=700,
+        envs=["forest", "mazes"],
+        eval_by_env={
+            "forest": {"learned_search_cost": 300.0, "optimal_search_cost": 250.0},
+            "mazes": {"learned_search_cost": 900.0, "optimal_search_cost": 300.0},
+        },
+    )
     fig("forest-bd", eval={"learned_search_cost": 275.0, "optimal_search_cost": 250.0})
     fig("forest-sparse", eval={"learned_search_cost": 260.0, "optimal_search_cost": 250.0})
     table = multi_env_table(root)
     forest = next(line for line in table.splitlines() if "| forest |" in line)
     bar = paper[("forest", "learned_bd_greedy")] / paper[("forest", "optimal_greedy")]
-    assert forest == f"| forest+mazes-bd | 700 | forest | {300 / 250:.2f}x | {275 / 250:.2f}x | {260 / 250:.2f}x | {bar:.2f}x |"
+    assert (
+        forest
+        == f"| forest+mazes-bd | 700 | forest | {300 / 250:.2f}x | {275 / 250:.2f}x | {260 / 250:.2f}x | {bar:.2f}x |"
+    )
     mazes = next(line for line in table.splitlines() if "| mazes |" in line)
     assert f"| {900 / 300:.2f}x | - | - |" in mazes  # mazes has no model of its own here
 
@@ -339,13 +469,24 @@ def test_compare_prints_curves_at_common_steps(tmp_path):
     vb = {100: 800.0, 200: 600.0, 300: 400.0, 400: 100.0}  # step 400 is b's alone
     for d, v in ((a, va), (b, vb)):
         (d / "metrics.csv").write_text("step,loss,val_search_cost\n" + "".join(f"{s},0.1,{x}\n" for s, x in v.items()))
-    p = subprocess.run([sys.executable, "-m", "train.compare", str(a), str(b)], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    p = subprocess.run(
+        [sys.executable, "-m", "train.compare", str(a), str(b)],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert p.returncode == 0, p.stderr
     assert "| 300 | 700.0 | 400.0 |" in p.stdout and "| 400 |" not in p.stdout
     assert "a: best 500.0 at step 200; median 700.0 over the 3 common steps (100-300)" in p.stdout
     assert "b: best 400.0 at step 300; median 600.0" in p.stdout
-    p = subprocess.run([sys.executable, "-m", "train.compare", str(a), str(b), "--column", "nope"], cwd=tmp_path, capture_output=True,
-                       text=True, timeout=300)
+    p = subprocess.run(
+        [sys.executable, "-m", "train.compare", str(a), str(b), "--column", "nope"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert p.returncode == 2 and "--column: " in p.stderr and "Traceback" not in p.stderr
 
 
@@ -369,8 +510,25 @@ def test_ship_refuses_to_replace_a_better_shipped_model(tmp_path, data_dir):
     (models / "forest-sparse.json").write_text(json.dumps(fig))
     before = {p.name: p.read_bytes() for p in models.iterdir()}
     env = {k: v for k, v in os.environ.items() if k != "TKHEUR_MODELS"}
-    p = subprocess.run([sys.executable, "-m", "train.ship", str(run), "--models-dir", str(models), "--limit", "2",
-                        "--data-dir", str(data_dir)], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "train.ship",
+            str(run),
+            "--models-dir",
+            str(models),
+            "--limit",
+            "2",
+            "--data-dir",
+            str(data_dir),
+        ],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert p.returncode == 1, p.stderr
     assert "refused" in p.stderr and "worse than the shipped forest-sparse" in p.stderr and "Traceback" not in p.stderr
     assert {q.name: q.read_bytes() for q in models.iterdir()} == before  # nothing replaced, no temporary left

@@ -7,11 +7,12 @@ Public API::
     tkheur.plan(free, start, goal, planner=..., heuristic=..., reopen=True,
                 corner_cutting=True, max_expansions=None) -> SearchResult
 """
+
 import kernels  # noqa: F401  (sets Taichi's banner off before taichi is imported)
+from tkheur.core.runtime import init
 from tkheur.grid.fields import cost_to_go, cost_to_go_batch, goal_distance, obstacle_distance, td_sweep
 from tkheur.grid.maps import ENVS, load_dataset, load_map, read_movingai_map, read_movingai_scen
 from tkheur.grid.planning import SearchResult, is_valid_path, path_cost, plan
-from tkheur.core.runtime import init
 
 __version__ = "0.1.0"
 

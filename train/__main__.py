@@ -1,4 +1,5 @@
 """Train the heuristic CNN: ``python -m train --env forest [--target bd|sparse|sparse-td] ...``."""
+
 from eval.cli import run_cli
 from train.main import exit_process, main
 

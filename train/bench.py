@@ -6,22 +6,21 @@
   and the CNN's forward + backward + Adam step (float32 and bfloat16 autocast);
 - CNN inference ms at 224x224, batch 1 (float32, eval mode).
 """
-import sys
+
 import argparse
 import os
 import platform
 import statistics
+import sys
 import tempfile
 import time
 
 import torch
 
-from eval.cli import run_cli
 import tkheur
+from eval.cli import run_cli
+from tkheur.learning.config import TrainConfig, cpu_has_bf16
 from tkheur.learning.training import Trainer
-from tkheur.learning.config import cpu_has_bf16
-from tkheur.learning.config import TrainConfig
-
 
 STEP_OPTIONS = ("eager", "fused-adam", "compile", "canvas-208")
 
@@ -68,14 +67,19 @@ def step_options(batch: int, steps: int) -> int:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m train.bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="python -m train.bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--data-dir", help="dataset folder (default $TKHEUR_DATA; none: generated maps)")
     p.add_argument("--env", default="forest")
     p.add_argument("--steps", type=int, default=8, help="timed steps per figure (default 8; one warm-up step first)")
     p.add_argument("--batch-size", type=int, default=32)
-    p.add_argument("--step-options", action="store_true",
-                   help="only the CNN step (forward, backward, Adam) at batch --batch-size under each speed option, "
-                        "interleaved in one run: eager, fused Adam, torch.compile, canvas 208")
+    p.add_argument(
+        "--step-options",
+        action="store_true",
+        help="only the CNN step (forward, backward, Adam) at batch --batch-size under each speed option, "
+        "interleaved in one run: eager, fused Adam, torch.compile, canvas 208",
+    )
     p.add_argument("--threads", type=int, default=0, help="torch threads (default: all cores)")
     args = p.parse_args(argv)
     if args.steps < 1 or args.batch_size < 1:
@@ -83,8 +87,11 @@ def main(argv=None) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     tkheur.init("cpu")
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, {torch.get_num_threads()} threads, "
-          f"bf16 CPU: {cpu_has_bf16()}")
+    print(
+        f"machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
+        f"{torch.get_num_threads()} threads, "
+        f"bf16 CPU: {cpu_has_bf16()}"
+    )
     if args.step_options:
         return step_options(args.batch_size, args.steps)
     quiet = lambda *_: None  # noqa: E731
@@ -93,8 +100,17 @@ def main(argv=None) -> int:
             for amp in ("off", "on"):
                 if amp == "on" and not cpu_has_bf16():
                     continue
-                cfg = TrainConfig(env=args.env, target=target, batch_size=args.batch_size, data_dir=args.data_dir, out=tmp,
-                                  device="cpu", amp=amp, val_maps=1, generated_maps=64)
+                cfg = TrainConfig(
+                    env=args.env,
+                    target=target,
+                    batch_size=args.batch_size,
+                    data_dir=args.data_dir,
+                    out=tmp,
+                    device="cpu",
+                    amp=amp,
+                    val_maps=1,
+                    generated_maps=64,
+                )
                 t = Trainer(cfg, say=quiet)
                 t.train_step()  # warm-up
                 steps = []
@@ -107,9 +123,11 @@ def main(argv=None) -> int:
                 med = [statistics.median(col) for col in zip(*steps)]
                 cnn = med[3] - med[4]  # the TD sweep runs inside the loss; count it apart
                 gen = med[1] + med[2] + med[4]
-                print(f"step, batch {args.batch_size}, {target:9s}, {'bf16' if amp == 'on' else 'fp32'}: {med[0]:.3f} s"
-                      f"  (targets {1e3 * med[1]:.0f} ms, features {1e3 * med[2]:.0f} ms, TD {1e3 * med[4]:.0f} ms,"
-                      f" CNN fwd+bwd+step {1e3 * cnn:.0f} ms; target generation {100 * gen / med[0]:.0f}% of the step)")
+                print(
+                    f"step, batch {args.batch_size}, {target:9s}, {'bf16' if amp == 'on' else 'fp32'}: {med[0]:.3f} s"
+                    f"  (targets {1e3 * med[1]:.0f} ms, features {1e3 * med[2]:.0f} ms, TD {1e3 * med[4]:.0f} ms,"
+                    f" CNN fwd+bwd+step {1e3 * cnn:.0f} ms; target generation {100 * gen / med[0]:.0f}% of the step)"
+                )
         model = t.model.eval()
         x = torch.zeros(1, 3, 224, 224).to(memory_format=torch.channels_last)
         with torch.inference_mode():

@@ -1,6 +1,6 @@
 """The ``python -m train.compare`` command: the learning curves of runs side by side.
 
-    python -m train.compare checkpoints/gaps_and_forest-bd checkpoints/gaps_and_forest-bd-grad10 [--column val_search_cost]
+    python -m train.compare runs/gaps_and_forest-bd runs/gaps_and_forest-bd-grad10 [--column val_search_cost]
 
 Prints, at every step that all runs validated, each run's ``--column`` from its ``metrics.csv`` (the
 runs must share their monitoring maps for the figures to compare), then per run: the best value
@@ -15,13 +15,14 @@ repeats the last one's figure, so of equal values the earliest step (the scored 
 and a schedule's last step, which is not scored, is never picked for its own figure. With it, one
 run is enough.
 """
-import sys
+
 import argparse
 import math
 import statistics
+import sys
 from pathlib import Path
 
-from eval.cli import run_cli, UsageError
+from eval.cli import UsageError, run_cli
 from tkheur.learning.runstate import read_metrics
 
 
@@ -46,12 +47,20 @@ def read_curves(run: Path, columns: dict) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m train.compare", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="python -m train.compare", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("runs", nargs="+", help="run folders (with metrics.csv) or metrics.csv files")
-    p.add_argument("--column", default="val_search_cost", help="metrics.csv column to compare (default val_search_cost)")
+    p.add_argument(
+        "--column", default="val_search_cost", help="metrics.csv column to compare (default val_search_cost)"
+    )
     p.add_argument("--up-to", type=int, default=None, metavar="STEP", help="only steps up to this one")
-    p.add_argument("--pick-by", default=None, metavar="COLUMN",
-                   help="also print, per run, --column at the step with the lowest COLUMN (e.g. train_ratio_mean)")
+    p.add_argument(
+        "--pick-by",
+        default=None,
+        metavar="COLUMN",
+        help="also print, per run, --column at the step with the lowest COLUMN (e.g. train_ratio_mean)",
+    )
     args = p.parse_args(argv)
     if len(args.runs) < (1 if args.pick_by else 2):
         raise UsageError("runs: give at least two runs to compare (or one with --pick-by)")
@@ -73,14 +82,19 @@ def main(argv=None) -> int:
     for i, (n, c) in enumerate(zip(names, curves)):
         vals = [c[s] for s in steps]
         best = min(steps, key=lambda s: c[s])
-        line = (f"{n}: best {c[best]:,.1f} at step {best}; median {statistics.median(vals):,.1f} over the {len(steps)} common steps "
-                f"({steps[0]}-{steps[-1]})")
+        line = (
+            f"{n}: best {c[best]:,.1f} at step {best}; median {statistics.median(vals):,.1f} over the {len(steps)} "
+            "common steps "
+            f"({steps[0]}-{steps[-1]})"
+        )
         if picks is not None:
             pickable = [s for s in steps if s in picks[i]]
             if pickable:
                 chosen = min(pickable, key=lambda s: (picks[i][s], s))  # the earliest of equal values
-                line += (f"; picked by lowest {args.pick_by} ({picks[i][chosen]:,.3g}, {len(pickable)} steps): "
-                         f"{c[chosen]:,.1f} at step {chosen}")
+                line += (
+                    f"; picked by lowest {args.pick_by} ({picks[i][chosen]:,.3g}, {len(pickable)} steps): "
+                    f"{c[chosen]:,.1f} at step {chosen}"
+                )
             else:
                 line += f"; no common step has {args.pick_by}"
         print(line)

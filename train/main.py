@@ -1,4 +1,5 @@
 """The ``python -m train`` command (``train/__main__.py`` is a thin wrapper over this)."""
+
 import argparse
 import os
 import signal
@@ -7,45 +8,58 @@ from dataclasses import asdict, fields
 from pathlib import Path
 
 from eval import cli
-from tkheur.learning import distributed
-from tkheur.core import recording
-from tkheur.core import runtime
-from tkheur.learning.checkpoint import load_checkpoint
 from eval.cli import UsageError
-from tkheur.core.files import absolute
-from tkheur.core.files import check_writable
+from tkheur.core import recording, runtime
+from tkheur.core.files import absolute, check_writable
+from tkheur.learning import distributed
+from tkheur.learning.checkpoint import load_checkpoint
+from tkheur.learning.config import EXTEND, PRESETS, RESUMABLE_FIELDS, TrainConfig, check_config, config_from_dict
 from tkheur.learning.training import Trainer
-from tkheur.learning.config import config_from_dict
-from tkheur.learning.config import check_config
-from tkheur.learning.config import TrainConfig
-from tkheur.learning.config import RESUMABLE_FIELDS
-from tkheur.learning.config import PRESETS
-from tkheur.learning.config import EXTEND
-
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m train", description="Train the heuristic CNN (BD, Sparse or Sparse+TD).")
+    p = argparse.ArgumentParser(
+        prog="python -m train", description="Train the heuristic CNN (BD, Sparse or Sparse+TD)."
+    )
     docs = _field_docs()
     for f in fields(TrainConfig):
         flag = "--" + f.name.replace("_", "-")
         if f.type in (bool, "bool"):
-            p.add_argument(flag, dest=f.name, type=_parse_bool, default=None, metavar="true|false", help=docs.get(f.name, ""))
+            p.add_argument(
+                flag, dest=f.name, type=_parse_bool, default=None, metavar="true|false", help=docs.get(f.name, "")
+            )
         elif f.name in ("data_dir", "init"):
             p.add_argument(flag, dest=f.name, default=None, help=docs.get(f.name, ""))
         else:
-            typ = {"int": int, "float": float, "str": str}.get(f.type if isinstance(f.type, str) else f.type.__name__, str)
-            p.add_argument(flag, dest=f.name, type=typ, default=None, help=f"{docs.get(f.name, '')} (default {f.default})")
-    p.add_argument("--resume", action="store_true", help="continue from OUT/model.pt (its config and its learning-rate "
-                   "schedule exactly; a --steps past the schedule's end also needs --extend-schedule)")
-    p.add_argument("--stop-at", type=int, default=None, metavar="STEP",
-                   help="stop cleanly at this step (one sitting of a longer run; the schedule stays planned "
-                        "for --steps; resume later with --resume)")
-    p.add_argument("--extend-schedule", choices=EXTEND, default=None,
-                   help="with --resume and a --steps past the schedule's end: hold (keep its last lr) or restart "
-                        "(a new --lr-schedule segment from the peak lr, a warm restart); anneal, with any "
-                        "--steps after the current step: a cosine from the current lr down to 1%% of it at "
-                        "--steps (a long run ended early, or run on)")
+            typ = {"int": int, "float": float, "str": str}.get(
+                f.type if isinstance(f.type, str) else f.type.__name__, str
+            )
+            p.add_argument(
+                flag, dest=f.name, type=typ, default=None, help=f"{docs.get(f.name, '')} (default {f.default})"
+            )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue from OUT/model.pt (its config and its learning-rate "
+        "schedule exactly; a --steps past the schedule's end also needs --extend-schedule)",
+    )
+    p.add_argument(
+        "--stop-at",
+        type=int,
+        default=None,
+        metavar="STEP",
+        help="stop cleanly at this step (one sitting of a longer run; the schedule stays planned "
+        "for --steps; resume later with --resume)",
+    )
+    p.add_argument(
+        "--extend-schedule",
+        choices=EXTEND,
+        default=None,
+        help="with --resume and a --steps past the schedule's end: hold (keep its last lr) or restart "
+        "(a new --lr-schedule segment from the peak lr, a warm restart); anneal, with any "
+        "--steps after the current step: a cosine from the current lr down to 1%% of it at "
+        "--steps (a long run ended early, or run on)",
+    )
     cli.add_args(p)
     return p
 
@@ -69,7 +83,11 @@ def _field_docs() -> dict:
     body = tree.body[0].body
     docs = {}
     for a, b in zip(body, body[1:]):
-        if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(getattr(b, "value", None), ast.Constant):
+        if (
+            isinstance(a, ast.AnnAssign)
+            and isinstance(b, ast.Expr)
+            and isinstance(getattr(b, "value", None), ast.Constant)
+        ):
             docs[a.target.id] = " ".join(str(b.value.value).split()).replace("%", "%%")
     return docs
 
@@ -87,7 +105,6 @@ def make_config(args) -> TrainConfig:
     cfg = TrainConfig(**values)
     check_config(cfg)
     return cfg
-
 
 
 def run_until_signal(trainer, stop_at=None) -> int:
@@ -119,6 +136,7 @@ def exit_process(code: int) -> None:
     sys.stderr.flush()
     os._exit(code)
 
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -132,7 +150,9 @@ def main(argv=None) -> int:
             raise UsageError("--init: not with --resume (a resume continues the run's own weights)")
         ckpt = load_checkpoint(path)
         if ckpt.get("shipped") or ckpt.get("eval_only"):
-            raise UsageError(f"--resume: {path} is a shipped model (weights only, no optimizer state); it cannot resume")
+            raise UsageError(
+                f"--resume: {path} is a shipped model (weights only, no optimizer state); it cannot resume"
+            )
         saved = config_from_dict(ckpt["config"])
         if args.steps is not None:
             saved.steps = args.steps
@@ -158,13 +178,20 @@ def main(argv=None) -> int:
             for k, v in asdict(cfg).items():
                 print(f"  {k} = {v!r}", file=sys.stderr)
             if world.distributed:
-                print(f"  world_size = {world.world_size} ({world.backend}; global batch {world.world_size * cfg.batch_size})",
-                      file=sys.stderr)
+                print(
+                    f"  world_size = {world.world_size} ({world.backend}; global batch "
+                    f"{world.world_size * cfg.batch_size})",
+                    file=sys.stderr,
+                )
         say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
         trainer = Trainer(cfg, say=say, world=world, load_init=ckpt is None)  # a resume's weights are its own
         if world.is_writer:  # after the data: the views frame on the map size
-            rec = cli.setup(args, "tkheur_train", default_save=Path(cfg.out) / "train.rrd",
-                                  blueprint=recording.train_blueprint(trainer.shape))
+            rec = cli.setup(
+                args,
+                "tkheur_train",
+                default_save=Path(cfg.out) / "train.rrd",
+                blueprint=recording.train_blueprint(trainer.shape),
+            )
             trainer.rr = rec.rr if rec is not None else None
             if rec is not None and rec.save:
                 print(f"train: recording to {rec.save}", file=sys.stderr)

@@ -1,11 +1,11 @@
 """The ``python -m train.ship`` command (``train/ship.py`` is a thin wrapper over this)."""
+
 import argparse
 import sys
 from pathlib import Path
 
-from eval.cli import run_cli
+from eval.cli import UsageError, run_cli
 from tkheur.core import runtime
-from eval.cli import UsageError
 from tkheur.grid.maps import data_dir
 from tkheur.zoo.registry import MODELS_ENV, models_dir
 from tkheur.zoo.ship import WorseThanShipped, ship
@@ -13,21 +13,41 @@ from tkheur.zoo.ship import WorseThanShipped, ship
 
 def main(argv=None) -> int:
     """``python -m train.ship RUN [RUN ...]``: ship training runs into the models folder."""
-    p = argparse.ArgumentParser(prog="python -m train.ship", description="Export trained runs as shipped models with cards.")
+    p = argparse.ArgumentParser(
+        prog="python -m train.ship", description="Export trained runs as shipped models with cards."
+    )
     p.add_argument("runs", nargs="*", help="run folders of python -m train (with model.pt), or checkpoint files")
     p.add_argument("--models-dir", help=f"destination (default: ${MODELS_ENV} or models/ of this checkout)")
     p.add_argument("--data-dir", help="dataset folder (default: $TKHEUR_DATA); its validation split is evaluated")
     p.add_argument("--limit", type=int, help="only the first N validation maps (the card says so)")
-    p.add_argument("--raw-bn", action="store_true", help="ship the EMA weights with the raw model's BatchNorm statistics "
-                   "(measures --ema-bn copy against recompute on one run; use another --models-dir)")
-    p.add_argument("--force", action="store_true", help="replace a shipped model even when the run's search cost on the same "
-                   "validation maps is worse (without it such a run is refused, and the shipped files stay as they were)")
-    p.add_argument("--glance", action="store_true", help="only print the README's results table from the shipped models' figures")
-    p.add_argument("--cells", action="store_true", help="only print the 32 learned cells of Tables 1 and 2 (each env's "
-                   "learned-greedy and its bd, sparse and sparse-td models) against the paper's ratios")
-    p.add_argument("--pick-backend", action="store_true", help="the given paths are shipped models (models/NAME.pt): measure "
-                   "aot-bf16 against eager on their validation split and record the --cnn-backend auto choice "
-                   "in each model, its figures and its card (shipping does this itself)")
+    p.add_argument(
+        "--raw-bn",
+        action="store_true",
+        help="ship the EMA weights with the raw model's BatchNorm statistics "
+        "(measures --ema-bn copy against recompute on one run; use another --models-dir)",
+    )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="replace a shipped model even when the run's search cost on the same "
+        "validation maps is worse (without it such a run is refused, and the shipped files stay as they were)",
+    )
+    p.add_argument(
+        "--glance", action="store_true", help="only print the README's results table from the shipped models' figures"
+    )
+    p.add_argument(
+        "--cells",
+        action="store_true",
+        help="only print the 32 learned cells of Tables 1 and 2 (each env's "
+        "learned-greedy and its bd, sparse and sparse-td models) against the paper's ratios",
+    )
+    p.add_argument(
+        "--pick-backend",
+        action="store_true",
+        help="the given paths are shipped models (models/NAME.pt): measure "
+        "aot-bf16 against eager on their validation split and record the --cnn-backend auto choice "
+        "in each model, its figures and its card (shipping does this itself)",
+    )
     args = p.parse_args(argv)
     if args.glance:
         from tkheur.zoo.tables import glance_table
@@ -39,8 +59,10 @@ def main(argv=None) -> int:
 
         table, met, total = cells_table(models_dir(args.models_dir))
         print(table)
-        print(f"\n{met} of {total} cells at or under the paper's ratio (search cost / optimal-greedy's; bold). "
-              "learned-greedy is held to the paper's Learned (Sparse) ratio, alternating_gaps to 1.5x.")
+        print(
+            f"\n{met} of {total} cells at or under the paper's ratio (search cost / optimal-greedy's; bold). "
+            "learned-greedy is held to the paper's Learned (Sparse) ratio, alternating_gaps to 1.5x."
+        )
         multi = multi_env_table(models_dir(args.models_dir))
         if multi:
             print("\nMulti-environment models, env by env (search cost / optimal-greedy's, whole validation split):\n")
@@ -57,7 +79,9 @@ def main(argv=None) -> int:
         if not src.exists():
             raise UsageError(f"{r}: no checkpoint (expected {src})")
     if data_dir(args.data_dir) is None:
-        raise UsageError("--data-dir: shipping evaluates on the real validation split; pass --data-dir or set $TKHEUR_DATA")
+        raise UsageError(
+            "--data-dir: shipping evaluates on the real validation split; pass --data-dir or set $TKHEUR_DATA"
+        )
     root = models_dir(args.models_dir)
     runtime.init("cpu")
     say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
@@ -70,9 +94,11 @@ def main(argv=None) -> int:
             refused += 1
             continue
         e = s.figures["eval"]
-        print(f"{s.name}: search cost {e['learned_search_cost']:.1f} (optimal {e['optimal_search_cost']:.1f}, "
-              f"euclid {e['euclid_search_cost']:.1f}), path {e['learned_path_quality']:.1f} "
-              f"(optimal {e['optimal_path_quality']:.1f}), {s.figures['dtype']}")
+        print(
+            f"{s.name}: search cost {e['learned_search_cost']:.1f} (optimal {e['optimal_search_cost']:.1f}, "
+            f"euclid {e['euclid_search_cost']:.1f}), path {e['learned_path_quality']:.1f} "
+            f"(optimal {e['optimal_path_quality']:.1f}), {s.figures['dtype']}"
+        )
     return 1 if refused else 0
 
 
@@ -80,21 +106,25 @@ def _pick_backends(args) -> int:
     """``--pick-backend MODEL ...``: record the auto backend of shipped models (``zoo.pick_backend``)."""
     import json
 
-    from tkheur.learning.checkpoint import load_checkpoint
     from tkheur.core.files import atomic_write_json, atomic_write_text
     from tkheur.grid.maps import dataset_files, parse_envs
+    from tkheur.learning.checkpoint import load_checkpoint
     from tkheur.zoo.backend import pick_backend
     from tkheur.zoo.cards import model_card
 
     models = [Path(r) for r in args.runs]
     for m in models:
         if not m.is_file() or not m.with_suffix(".json").is_file():
-            raise UsageError(f"{m}: not a shipped model (expected the file and its {m.with_suffix('.json').name} beside it)")
+            raise UsageError(
+                f"{m}: not a shipped model (expected the file and its {m.with_suffix('.json').name} beside it)"
+            )
         if not load_checkpoint(m).get("shipped"):
             raise UsageError(f"{m}: is a training checkpoint; --pick-backend takes shipped models (models/NAME.pt)")
     dataset = data_dir(args.data_dir)
     if dataset is None:
-        raise UsageError("--data-dir: --pick-backend evaluates on the real validation split; pass --data-dir or set $TKHEUR_DATA")
+        raise UsageError(
+            "--data-dir: --pick-backend evaluates on the real validation split; pass --data-dir or set $TKHEUR_DATA"
+        )
     runtime.init("cpu")
     say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
     for m in models:
@@ -104,7 +134,10 @@ def _pick_backends(args) -> int:
         fig["cnn_backend"] = choice._asdict()
         atomic_write_json(m.with_suffix(".json"), fig)
         atomic_write_text(m.with_suffix(".md"), model_card(fig))
-        print(f"{m.stem}: {choice.backend} ({choice.candidate} search cost {choice.bf16_search_cost:.1f}, eager {choice.eager_search_cost:.1f})")
+        print(
+            f"{m.stem}: {choice.backend} ({choice.candidate} search cost {choice.bf16_search_cost:.1f}, eager "
+            f"{choice.eager_search_cost:.1f})"
+        )
     return 0
 
 

@@ -1,5 +1,6 @@
 """Errors for bad input that name what was wrong: the field (a config field, an argument, an
 option) and why. The library names fields; the command-line layer prints them as flags."""
+
 import re
 from typing import Mapping, Optional
 

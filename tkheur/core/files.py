@@ -1,4 +1,5 @@
 """Crash-safe file writing: write to a temporary name in the same folder, then rename."""
+
 import json
 import os
 import tempfile

@@ -1,6 +1,7 @@
 """Progress of long work: a reporter for loops (count, rate and ETA on stderr), and the library's
 logger, the default ``say`` of every function that reports progress (callers pass ``print`` or
 their own callback)."""
+
 import logging
 import sys
 import time

@@ -14,8 +14,14 @@ import numpy as np
 
 FREE, OBSTACLE = 0, 1
 OKABE_ITO = {  # a palette that stays distinct under the common colour-vision deficiencies
-    "orange": (230, 159, 0), "sky blue": (86, 180, 233), "bluish green": (0, 158, 115), "yellow": (240, 228, 66),
-    "blue": (0, 114, 178), "vermillion": (213, 94, 0), "reddish purple": (204, 121, 167), "grey": (153, 153, 153),
+    "orange": (230, 159, 0),
+    "sky blue": (86, 180, 233),
+    "bluish green": (0, 158, 115),
+    "yellow": (240, 228, 66),
+    "blue": (0, 114, 178),
+    "vermillion": (213, 94, 0),
+    "reddish purple": (204, 121, 167),
+    "grey": (153, 153, 153),
 }
 METHOD_COLORS = {
     # one colour per method, the same in every view and curve; learned variants get their own
@@ -56,12 +62,24 @@ def train_blueprint(shape=None):
     return rrb.Blueprint(
         rrb.Vertical(
             rrb.Horizontal(
-                rrb.Spatial2DView(name="map and path", origin="world", visual_bounds=vb,
-                                  contents=["world/map", "world/path/**", "world/start", "world/goal"]),
-                rrb.Spatial2DView(name="predicted heuristic", origin="world", visual_bounds=vb,
-                                  contents=["world/heuristic", "world/obstacles", "world/path/**"]),
-                rrb.Spatial2DView(name="target and mask", origin="world", visual_bounds=vb,
-                                  contents=["world/target", "world/obstacles", "world/mask"]),
+                rrb.Spatial2DView(
+                    name="map and path",
+                    origin="world",
+                    visual_bounds=vb,
+                    contents=["world/map", "world/path/**", "world/start", "world/goal"],
+                ),
+                rrb.Spatial2DView(
+                    name="predicted heuristic",
+                    origin="world",
+                    visual_bounds=vb,
+                    contents=["world/heuristic", "world/obstacles", "world/path/**"],
+                ),
+                rrb.Spatial2DView(
+                    name="target and mask",
+                    origin="world",
+                    visual_bounds=vb,
+                    contents=["world/target", "world/obstacles", "world/mask"],
+                ),
             ),
             rrb.Horizontal(
                 rrb.TimeSeriesView(name="loss", origin="train/loss"),
@@ -75,9 +93,16 @@ def train_blueprint(shape=None):
 def log_annotation(rr) -> None:
     """The free/obstacle annotation contexts (once): ``world`` draws free cells white, and
     ``world/obstacles`` (the mask laid over heuristic views) leaves free cells transparent."""
-    rr.log("world", rr.AnnotationContext([(FREE, "free", (255, 255, 255)), (OBSTACLE, "obstacle", (40, 40, 40))]), static=True)
-    rr.log("world/obstacles", rr.AnnotationContext([(FREE, "free", (0, 0, 0, 0)), (OBSTACLE, "obstacle", (40, 40, 40, 255))]),
-           static=True)
+    rr.log(
+        "world",
+        rr.AnnotationContext([(FREE, "free", (255, 255, 255)), (OBSTACLE, "obstacle", (40, 40, 40))]),
+        static=True,
+    )
+    rr.log(
+        "world/obstacles",
+        rr.AnnotationContext([(FREE, "free", (0, 0, 0, 0)), (OBSTACLE, "obstacle", (40, 40, 40, 255))]),
+        static=True,
+    )
 
 
 def log_map(rr, free: np.ndarray, path: str = "world/map") -> None:
@@ -114,8 +139,18 @@ def log_path(rr, path: str, cells: np.ndarray, label: str, color) -> None:
 
 def log_endpoints(rr, start, goal) -> None:
     # labels on hover only: at a map's corner they would be cut by the view's edge
-    rr.log("world/start", rr.Points2D([[start[1] + 0.5, start[0] + 0.5]], colors=[(0, 200, 0)], radii=2.5, labels=["start"], show_labels=False))
-    rr.log("world/goal", rr.Points2D([[goal[1] + 0.5, goal[0] + 0.5]], colors=[(220, 0, 0)], radii=2.5, labels=["goal"], show_labels=False))
+    rr.log(
+        "world/start",
+        rr.Points2D(
+            [[start[1] + 0.5, start[0] + 0.5]], colors=[(0, 200, 0)], radii=2.5, labels=["start"], show_labels=False
+        ),
+    )
+    rr.log(
+        "world/goal",
+        rr.Points2D(
+            [[goal[1] + 0.5, goal[0] + 0.5]], colors=[(220, 0, 0)], radii=2.5, labels=["goal"], show_labels=False
+        ),
+    )
 
 
 def map_axis(n_maps=None):
@@ -127,8 +162,11 @@ def map_axis(n_maps=None):
     if n_maps is None:
         return None
     end = max(int(n_maps) - 1, MIN_MAP_AXIS)
-    return rrb.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.absolute(seq=0),
-                                                 end=rrb.TimeRangeBoundary.absolute(seq=end)))
+    return rrb.TimeAxis(
+        view_range=rrb.TimeRange(
+            start=rrb.TimeRangeBoundary.absolute(seq=0), end=rrb.TimeRangeBoundary.absolute(seq=end)
+        )
+    )
 
 
 MIN_MAP_AXIS = 20
@@ -143,14 +181,30 @@ def eval_blueprint(shape=None, n_maps=None):
     return rrb.Blueprint(
         rrb.Vertical(
             rrb.Horizontal(
-                rrb.Spatial2DView(name="map, paths, expanded", origin="world", visual_bounds=vb,
-                                  contents=["world/map", "world/expanded/**", "world/path/**", "world/start", "world/goal"]),
-                rrb.Spatial2DView(name="learned heuristic", origin="world", visual_bounds=vb,
-                                  contents=["world/heuristic/learned", "world/obstacles", "world/path/**"]),
-                rrb.Spatial2DView(name="optimal heuristic (BD)", origin="world", visual_bounds=vb,
-                                  contents=["world/heuristic/optimal", "world/obstacles", "world/path/**"]),
-                rrb.Spatial2DView(name="search, step by step", origin="world", visual_bounds=vb,
-                                  contents=["world/map", "world/search/**", "world/start", "world/goal"]),
+                rrb.Spatial2DView(
+                    name="map, paths, expanded",
+                    origin="world",
+                    visual_bounds=vb,
+                    contents=["world/map", "world/expanded/**", "world/path/**", "world/start", "world/goal"],
+                ),
+                rrb.Spatial2DView(
+                    name="learned heuristic",
+                    origin="world",
+                    visual_bounds=vb,
+                    contents=["world/heuristic/learned", "world/obstacles", "world/path/**"],
+                ),
+                rrb.Spatial2DView(
+                    name="optimal heuristic (BD)",
+                    origin="world",
+                    visual_bounds=vb,
+                    contents=["world/heuristic/optimal", "world/obstacles", "world/path/**"],
+                ),
+                rrb.Spatial2DView(
+                    name="search, step by step",
+                    origin="world",
+                    visual_bounds=vb,
+                    contents=["world/map", "world/search/**", "world/start", "world/goal"],
+                ),
             ),
             rrb.TimeSeriesView(name="search cost per map", origin="eval", axis_x=map_axis(n_maps)),
         ),
@@ -192,14 +246,27 @@ def log_training_map(rr, free, heuristic, target, mask, path, label: str, start,
     scale = shared_range({"heuristic": heuristic, "target": tgt}, free)
     log_field(rr, "world/heuristic", heuristic, value_range=scale)
     log_field(rr, "world/target", tgt, colormap="turbo", value_range=scale)
-    rr.log("world/mask", rr.AnnotationContext([(0, "no target", (0, 0, 0, 0)), (1, "target", (214, 39, 40))]), static=True)
+    rr.log(
+        "world/mask", rr.AnnotationContext([(0, "no target", (0, 0, 0, 0)), (1, "target", (214, 39, 40))]), static=True
+    )
     rr.log("world/mask", rr.SegmentationImage(np.asarray(mask).astype(np.uint8)))
     log_path(rr, "world/path/target", path, label, METHOD_COLORS["target"])
     log_endpoints(rr, start, goal)
 
 
-def log_eval_map(rr, index: int, env: str, name: str, free, start, goal, heuristics: dict, results: dict, expanded: dict,
-                 style_series: bool = True) -> None:
+def log_eval_map(
+    rr,
+    index: int,
+    env: str,
+    name: str,
+    free,
+    start,
+    goal,
+    heuristics: dict,
+    results: dict,
+    expanded: dict,
+    style_series: bool = True,
+) -> None:
     """Everything about one evaluated map at ``map`` = index; ``style_series`` also logs each
     method's curve colour and name (once per env is enough).
 

@@ -3,12 +3,14 @@
 Library functions call :func:`ensure_init`, which initialises Taichi on the CPU only when nothing
 has initialised it yet, so the library also works when imported on its own.
 """
+
 import contextlib
 import sys
 
-import kernels  # noqa: F401  (banner off)
 import taichi as ti
 from taichi.lang import impl
+
+import kernels  # noqa: F401  (banner off)
 
 DEVICES = ("auto", "cpu", "cuda")
 
@@ -83,5 +85,9 @@ def machine_info() -> dict:
 def describe_machine(info: dict) -> str:
     """One line for a :func:`machine_info` dict, e.g. ``CPU, 2 cores (Intel ...), Linux x86_64, torch 2.13.0``."""
     dev = info.get("torch_device", "cpu")
-    head = f"CPU, {info.get('cores')} cores" if str(dev).startswith("cpu") else f"torch on {dev}, host CPU {info.get('cores')} cores"
+    head = (
+        f"CPU, {info.get('cores')} cores"
+        if str(dev).startswith("cpu")
+        else f"torch on {dev}, host CPU {info.get('cores')} cores"
+    )
     return f"{head} ({info.get('cpu')}), {info.get('system')}, torch {info.get('torch')}"

@@ -11,12 +11,14 @@ For each size, generated maps of one environment (geometry scaled up) with the q
 
 Medians over maps; the CNN warms up on each new shape before it is timed (``tkheur.learning.heuristic``).
 """
+
 import math
 import statistics
 import time
 from typing import Dict, List, NamedTuple, Optional, Sequence
 
 import numpy as np
+
 from tkheur.core.progress import LOG
 
 PLANNERS = ("learned-greedy", "learned-td-greedy", "euclid-astar", "octile-astar", "bd-optimal-greedy", "pyastar2d")
@@ -39,17 +41,17 @@ def _ms(t0: float) -> float:
     return (time.perf_counter() - t0) * 1e3
 
 
-def measure(sizes: Sequence[int], env: str, heuristic, maps: int = 3, seed: int = 0, td_sweeps: int = 100,
-            say=LOG.info) -> List[CrossoverRow]:
+def measure(
+    sizes: Sequence[int], env: str, heuristic, maps: int = 3, seed: int = 0, td_sweeps: int = 100, say=LOG.info
+) -> List[CrossoverRow]:
     """Time every planner of :data:`PLANNERS` on ``maps`` generated ``env`` maps of each size.
 
     ``heuristic`` is a :class:`tkheur.learning.heuristic.LearnedHeuristic`. Every planner runs on the same maps
     and queries, map by map in turns, so that a slow moment of the machine hits them alike.
     """
     from tkheur.grid.fields import cost_to_go
-    from tkheur.grid.planning import path_cost
     from tkheur.grid.generators import generate_maps
-    from tkheur.grid.planning import MODE_ASTAR, MODE_GREEDY, refine_heuristic, run_search
+    from tkheur.grid.planning import MODE_ASTAR, MODE_GREEDY, path_cost, refine_heuristic, run_search
 
     try:
         import pyastar2d
@@ -78,14 +80,21 @@ def measure(sizes: Sequence[int], env: str, heuristic, maps: int = 3, seed: int 
             h, timing = heuristic(free, s, g)
             t0 = time.perf_counter()
             res = run_search(free, s, g, MODE_GREEDY, h)
-            out["learned-greedy"] = ({"features": timing.features_ms, "cnn": timing.cnn_ms, "search": _ms(t0)}, res.expanded, res.cost / opt)
+            out["learned-greedy"] = (
+                {"features": timing.features_ms, "cnn": timing.cnn_ms, "search": _ms(t0)},
+                res.expanded,
+                res.cost / opt,
+            )
             t0 = time.perf_counter()
             hr = refine_heuristic(h, free, g, td_sweeps)
             r_ms = _ms(t0)
             t0 = time.perf_counter()
             res = run_search(free, s, g, MODE_GREEDY, hr)
-            out["learned-td-greedy"] = ({"features": timing.features_ms, "cnn": timing.cnn_ms, "refine": r_ms, "search": _ms(t0)},
-                                        res.expanded, res.cost / opt)
+            out["learned-td-greedy"] = (
+                {"features": timing.features_ms, "cnn": timing.cnn_ms, "refine": r_ms, "search": _ms(t0)},
+                res.expanded,
+                res.cost / opt,
+            )
             for name, hname in (("euclid-astar", "euclid"), ("octile-astar", "octile")):
                 t0 = time.perf_counter()
                 res = run_search(free, s, g, MODE_ASTAR, hname)
@@ -94,7 +103,11 @@ def measure(sizes: Sequence[int], env: str, heuristic, maps: int = 3, seed: int 
                 w = np.where(free, 1.0, np.inf).astype(np.float32)
                 t0 = time.perf_counter()
                 path = pyastar2d.astar_path(w, s, g, allow_diagonal=True)
-                out["pyastar2d"] = ({"search": _ms(t0)}, math.nan, path_cost(path) / opt if path is not None else math.inf)
+                out["pyastar2d"] = (
+                    {"search": _ms(t0)},
+                    math.nan,
+                    path_cost(path) / opt if path is not None else math.inf,
+                )
             return out
 
         warm = free_maps[0].copy()
@@ -112,18 +125,25 @@ def measure(sizes: Sequence[int], env: str, heuristic, maps: int = 3, seed: int 
                 continue
             stages = {k: statistics.median(t[k] for t in times[p]) for k in times[p][0]}
             total = statistics.median(sum(t.values()) for t in times[p])
-            rows.append(CrossoverRow(int(n), p, len(times[p]), total, stages, float(np.mean(exp[p])), float(np.mean(ratio[p]))))
+            rows.append(
+                CrossoverRow(int(n), p, len(times[p]), total, stages, float(np.mean(exp[p])), float(np.mean(ratio[p])))
+            )
         say(f"crossover: size {n} done ({len(times['learned-greedy'])} maps)")
     return rows
 
 
 def format_rows(rows: Sequence[CrossoverRow]) -> str:
     """A Markdown table: one line per (size, planner), total and stage times, search cost, path."""
-    lines = ["| size | planner | maps | total ms | stages (ms) | search cost | path / optimal |", "|---|---|---|---|---|---|---|"]
+    lines = [
+        "| size | planner | maps | total ms | stages (ms) | search cost | path / optimal |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         stages = ", ".join(f"{k} {v:.1f}" for k, v in r.stages_ms.items())
         exp = "-" if math.isnan(r.expanded) else f"{r.expanded:,.0f}"
-        lines.append(f"| {r.size} | {r.planner} | {r.maps} | {r.total_ms:.1f} | {stages} | {exp} | {r.path_ratio:.3f} |")
+        lines.append(
+            f"| {r.size} | {r.planner} | {r.maps} | {r.total_ms:.1f} | {stages} | {exp} | {r.path_ratio:.3f} |"
+        )
     return "\n".join(lines)
 
 

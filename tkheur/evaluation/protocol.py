@@ -3,6 +3,7 @@
 map -> (cost_to_go for solvability and the optimal heuristic) -> heuristic -> search -> metrics.
 See docs/protocol.md for the rules every number here follows.
 """
+
 import math
 import time
 from dataclasses import dataclass
@@ -11,10 +12,10 @@ from typing import Callable, Dict, List, NamedTuple, Optional, Sequence
 import numpy as np
 
 from tkheur.core.errors import FieldError
-from tkheur.grid.fields import cost_to_go_batch
-from tkheur.grid.planning import PLANNERS, heuristic_map, refine_heuristic, run_search, trace_search
-from tkheur.grid.maps import default_query
 from tkheur.core.progress import Progress
+from tkheur.grid.fields import cost_to_go_batch
+from tkheur.grid.maps import default_query
+from tkheur.grid.planning import PLANNERS, heuristic_map, refine_heuristic, run_search, trace_search
 
 
 @dataclass(frozen=True)
@@ -109,8 +110,20 @@ def warm_up_kernels(corner_cutting: bool = True) -> None:
         refine_heuristic(ctg, free, g, 1, corner_cutting, kind)
 
 
-def method_heuristic(m: Method, env: str, free: np.ndarray, s, g, ctg: np.ndarray, ctg_ms: float, providers: Dict[str, Callable],
-                     corner_cutting: bool, td_sweeps: int, td_kind: str, weight: float):
+def method_heuristic(
+    m: Method,
+    env: str,
+    free: np.ndarray,
+    s,
+    g,
+    ctg: np.ndarray,
+    ctg_ms: float,
+    providers: Dict[str, Callable],
+    corner_cutting: bool,
+    td_sweeps: int,
+    td_kind: str,
+    weight: float,
+):
     """The heuristic that method ``m`` searches with on one map, and its times: (h, heuristic ms,
     features ms, CNN ms, refinement ms); nan where a part does not apply. ``ctg`` is the map's BD
     cost-to-go (optimal-greedy's heuristic, computed in ``ctg_ms``)."""
@@ -123,7 +136,9 @@ def method_heuristic(m: Method, env: str, free: np.ndarray, s, g, ctg: np.ndarra
         f_ms, c_ms = timing.features_ms, timing.cnn_ms
         h_ms = f_ms + c_ms
     elif m.heuristic.startswith("learned"):
-        what = "a model" if m.heuristic == "learned" else f"a model trained with target {m.heuristic[len('learned-'):]}"
+        what = (
+            "a model" if m.heuristic == "learned" else f"a model trained with target {m.heuristic[len('learned-') :]}"
+        )
         raise FieldError("model", f"no model for env {env} ({m.name} needs {what})", "target")
     elif m.heuristic in ("euclid", "octile", "zero"):
         h, h_ms = m.heuristic, 0.0  # computed on the fly inside the search kernel
@@ -167,7 +182,8 @@ def evaluate_maps(
     where timing has ``features_ms`` and ``cnn_ms`` (see ``tkheur.learning.heuristic``).
     ``on_map(MapOutcome)``, if given, receives each map's heuristics, results and (with
     ``trace_limit`` > 0) expansion orders, e.g. for a recording; searches are timed without it.
-    ``td_sweeps`` (of kind ``td_kind``) is the refinement of the ``refine`` methods, ``weight`` the w of the ``weighted`` ones,
+    ``td_sweeps`` (of kind ``td_kind``) is the refinement of the ``refine`` methods, ``weight`` the w of
+    the ``weighted`` ones,
     ``focal_w`` the bound of the focal ones (path cost at most ``focal_w`` x optimal).
     """
     providers = providers or {}
@@ -184,7 +200,11 @@ def evaluate_maps(
                 raise FieldError(label, f"{cell} is outside the {free.shape[0]}x{free.shape[1]} map {name}")
         ends_free = bool(free[s] and free[g])
         t0 = time.perf_counter()
-        ctg = cost_to_go_batch(free[None], np.array([g]), corner_cutting)[0] if free[g] else np.full(free.shape, np.inf, np.float32)
+        ctg = (
+            cost_to_go_batch(free[None], np.array([g]), corner_cutting)[0]
+            if free[g]
+            else np.full(free.shape, np.inf, np.float32)
+        )
         ctg_ms = (time.perf_counter() - t0) * 1e3
         opt = float(ctg[s])
         solvable = ends_free and math.isfinite(opt)
@@ -194,20 +214,57 @@ def evaluate_maps(
             if not solvable:  # counted, left out of the means, not searched (see plan())
                 rows.append(MapRow(env, name, m.name, False, False, 0, 0, math.inf, math.nan, math.nan, opt))
                 continue
-            h, h_ms, f_ms, c_ms, r_ms = method_heuristic(m, env, free, s, g, ctg, ctg_ms, providers, corner_cutting, td_sweeps, td_kind,
-                                                       weight)
+            h, h_ms, f_ms, c_ms, r_ms = method_heuristic(
+                m, env, free, s, g, ctg, ctg_ms, providers, corner_cutting, td_sweeps, td_kind, weight
+            )
             t1 = time.perf_counter()
             if trace_limit and on_map is not None:  # the same search, also writing its expansion order
-                res, outcome.orders[m.name] = trace_search(free, s, g, PLANNERS[m.planner], h, reopen=m.reopen, corner_cutting=corner_cutting,
-                                                           max_expansions=max_expansions, limit=trace_limit, w=focal_w)
+                res, outcome.orders[m.name] = trace_search(
+                    free,
+                    s,
+                    g,
+                    PLANNERS[m.planner],
+                    h,
+                    reopen=m.reopen,
+                    corner_cutting=corner_cutting,
+                    max_expansions=max_expansions,
+                    limit=trace_limit,
+                    w=focal_w,
+                )
             else:
-                res = run_search(free, s, g, PLANNERS[m.planner], h, reopen=m.reopen, corner_cutting=corner_cutting,
-                                 max_expansions=max_expansions, w=focal_w)
+                res = run_search(
+                    free,
+                    s,
+                    g,
+                    PLANNERS[m.planner],
+                    h,
+                    reopen=m.reopen,
+                    corner_cutting=corner_cutting,
+                    max_expansions=max_expansions,
+                    w=focal_w,
+                )
             t_ms = (time.perf_counter() - t1) * 1e3
             if m.heuristic in providers and not (m.refine or m.weighted):
                 outcome.heuristics[m.heuristic] = h
             outcome.results[m.name] = res
-            rows.append(MapRow(env, name, m.name, solvable, res.found, res.expanded, res.evaluated, res.cost, t_ms, h_ms, opt, f_ms, c_ms, r_ms))
+            rows.append(
+                MapRow(
+                    env,
+                    name,
+                    m.name,
+                    solvable,
+                    res.found,
+                    res.expanded,
+                    res.evaluated,
+                    res.cost,
+                    t_ms,
+                    h_ms,
+                    opt,
+                    f_ms,
+                    c_ms,
+                    r_ms,
+                )
+            )
         if on_map is not None:
             on_map(outcome)
         prog.update()

@@ -4,28 +4,42 @@ results.json -> tables in the paper's layout (ours, the paper's, ratios to optim
 figures (the paper's Fig. 4 best/worst maps, learning curves, search cost per map) -> report.md.
 Every file is written atomically. Needs matplotlib (``pip install -e .[report]``).
 """
+
 import io
 import math
 import platform
 import shlex
 from pathlib import Path
-
 from typing import Optional
 
 import numpy as np
 
-from tkheur.evaluation.protocol import METHODS
-from tkheur.evaluation.tables import fmt_grouped, format_timing, paper_tables
 from tkheur.core.files import atomic_write_bytes, atomic_write_text
 from tkheur.core.runtime import describe_machine, machine_info
+from tkheur.evaluation.protocol import METHODS
+from tkheur.evaluation.tables import fmt_grouped, format_timing, paper_tables
 from tkheur.learning.runstate import read_metrics
 
 ENV_TITLES = {
-    "shifting_gaps": "Shifting gap", "bugtrap_forest": "Bugtrap and Forest", "forest": "Forest",
-    "gaps_and_forest": "Gaps and Forest", "single_bugtrap": "Single Bugtrap", "mazes": "Mazes",
-    "multiple_bugtraps": "Multiple Bugtraps", "alternating_gaps": "Alternating gaps",
+    "shifting_gaps": "Shifting gap",
+    "bugtrap_forest": "Bugtrap and Forest",
+    "forest": "Forest",
+    "gaps_and_forest": "Gaps and Forest",
+    "single_bugtrap": "Single Bugtrap",
+    "mazes": "Mazes",
+    "multiple_bugtraps": "Multiple Bugtraps",
+    "alternating_gaps": "Alternating gaps",
 }
-PAPER_ENV_ORDER = ["shifting_gaps", "bugtrap_forest", "forest", "gaps_and_forest", "single_bugtrap", "mazes", "multiple_bugtraps", "alternating_gaps"]
+PAPER_ENV_ORDER = [
+    "shifting_gaps",
+    "bugtrap_forest",
+    "forest",
+    "gaps_and_forest",
+    "single_bugtrap",
+    "mazes",
+    "multiple_bugtraps",
+    "alternating_gaps",
+]
 
 
 _fmt = fmt_grouped  # the report's number format (tkheur.evaluation.tables)
@@ -48,8 +62,13 @@ def table_rows(results: dict, learned_targets: dict):
         for col, method in (("optimal", "optimal-greedy"), ("euclid", "euclid-greedy"), ("astar", "euclid-astar")):
             r = by.get((env, method))
             p = paper.get((env, METHODS[method].paper_column), (math.nan, math.nan))
-            cols[col] = (r["search_cost_mean"] if r else math.nan, r["path_quality_mean"] if r else math.nan,
-                         r["evaluated_mean"] if r else math.nan, p[0], p[1])
+            cols[col] = (
+                r["search_cost_mean"] if r else math.nan,
+                r["path_quality_mean"] if r else math.nan,
+                r["evaluated_mean"] if r else math.nan,
+                p[0],
+                p[1],
+            )
         r = by.get((env, "learned-greedy"))
         target = learned_targets.get(env)
         for t in ("bd", "sparse", "sparse_td"):
@@ -57,22 +76,35 @@ def table_rows(results: dict, learned_targets: dict):
             own = by.get((env, f"learned-{t.replace('_', '-')}-greedy"))  # a method run for this target
             if own is None and r is not None and target is not None and target.replace("-", "_") == t:
                 own = r  # learned-greedy's model has this target
-            cols[f"learned_{t}"] = (own["search_cost_mean"] if own else math.nan, own["path_quality_mean"] if own else math.nan,
-                                    math.nan, p[0], p[1])
+            cols[f"learned_{t}"] = (
+                own["search_cost_mean"] if own else math.nan,
+                own["path_quality_mean"] if own else math.nan,
+                math.nan,
+                p[0],
+                p[1],
+            )
         # Table 2's Learned: learned-greedy itself (whichever model serves it), beside the paper's figure
         # for its model's target
         t = (target or "sparse").replace("-", "_")
         p = paper.get((env, f"learned_{t}_greedy"), (math.nan, math.nan))
-        cols["learned"] = (r["search_cost_mean"] if r else math.nan, r["path_quality_mean"] if r else math.nan, math.nan, p[0], p[1])
+        cols["learned"] = (
+            r["search_cost_mean"] if r else math.nan,
+            r["path_quality_mean"] if r else math.nan,
+            math.nan,
+            p[0],
+            p[1],
+        )
         cols["learned_target"] = target
         out[env] = cols
     return out
 
 
 def format_table2(rows) -> str:
-    head = ("| env | Optimal | Euclid | Learned (paper: same target) | A* Euclid (exp / eval) | SaIL (paper only) "
-            "| path: Optimal | Euclid | Learned | SaIL (paper) |\n"
-            "|---|---|---|---|---|---|---|---|---|---|")
+    head = (
+        "| env | Optimal | Euclid | Learned (paper: same target) | A* Euclid (exp / eval) | SaIL (paper only) "
+        "| path: Optimal | Euclid | Learned | SaIL (paper) |\n"
+        "|---|---|---|---|---|---|---|---|---|---|"
+    )
     paper = paper_tables()
     lines = [head]
     for env, c in rows.items():
@@ -82,20 +114,27 @@ def format_table2(rows) -> str:
         cell = lambda v, ref, paper: f"{_fmt(v)} ({_fmt(paper)}) {_ratio(v, ref)}"  # noqa: E731
         which = f" [{c['learned_target']}]" if c.get("learned_target") else ""
         lines.append(
-            f"| {ENV_TITLES.get(env, env)} | {_fmt(o[0])} ({_fmt(o[3])}) | {cell(e[0], o[0], e[3])} | {cell(lr[0], o[0], lr[3])}{which} "
-            f"| {_fmt(a[0])} / {_fmt(a[2])} ({_fmt(a[3])}) | {_fmt(sail[0])} | {_fmt(o[1], 1)} ({_fmt(o[4])}) | {_fmt(e[1], 1)} ({_fmt(e[4])}) "
+            f"| {ENV_TITLES.get(env, env)} | {_fmt(o[0])} ({_fmt(o[3])}) | {cell(e[0], o[0], e[3])} | "
+            f"{cell(lr[0], o[0], lr[3])}{which} "
+            f"| {_fmt(a[0])} / {_fmt(a[2])} ({_fmt(a[3])}) | {_fmt(sail[0])} | {_fmt(o[1], 1)} ({_fmt(o[4])}) | "
+            f"{_fmt(e[1], 1)} ({_fmt(e[4])}) "
             f"| {_fmt(lr[1], 1)} ({_fmt(lr[4])}) | {_fmt(sail[1])} |"
         )
     return "\n".join(lines)
 
 
 def format_table1(rows) -> str:
-    head = ("| env | Learned(BD) | Learned(Sparse) | Learned(Sparse+TD) | path: BD | Sparse | Sparse+TD |\n"
-            "|---|---|---|---|---|---|---|")
+    head = (
+        "| env | Learned(BD) | Learned(Sparse) | Learned(Sparse+TD) | path: BD | Sparse | Sparse+TD |\n"
+        "|---|---|---|---|---|---|---|"
+    )
     lines = [head]
     for env, c in rows.items():
         o = c["optimal"][0]
-        cells = [f"{_fmt(c[k][0])} ({_fmt(c[k][3])}) {_ratio(c[k][0], o)}" for k in ("learned_bd", "learned_sparse", "learned_sparse_td")]
+        cells = [
+            f"{_fmt(c[k][0])} ({_fmt(c[k][3])}) {_ratio(c[k][0], o)}"
+            for k in ("learned_bd", "learned_sparse", "learned_sparse_td")
+        ]
         paths = [f"{_fmt(c[k][1], 1)} ({_fmt(c[k][4])})" for k in ("learned_bd", "learned_sparse", "learned_sparse_td")]
         lines.append(f"| {ENV_TITLES.get(env, env)} | " + " | ".join(cells + paths) + " |")
     return "\n".join(lines)
@@ -120,14 +159,23 @@ def fig_search_cost_per_map(results: dict, out: Path):
             methods.append(r["method"])
     n = len(envs)
     cols = 2 if n > 1 else 1
-    fig, axes = plt.subplots((n + cols - 1) // cols, cols, figsize=(6 * cols, 3.2 * ((n + cols - 1) // cols)), squeeze=False)
+    fig, axes = plt.subplots(
+        (n + cols - 1) // cols, cols, figsize=(6 * cols, 3.2 * ((n + cols - 1) // cols)), squeeze=False
+    )
     from tkheur.core.recording import method_color
 
     for ax, env in zip(axes.flat, envs):
         for m in methods:
             rs = [r for r in results["maps"] if r["env"] == env and r["method"] == m and r["solvable"] and r["found"]]
             if rs:
-                ax.plot(range(len(rs)), [r["expanded"] for r in rs], ".", ms=4, label=m, color=np.array(method_color(m)) / 255)
+                ax.plot(
+                    range(len(rs)),
+                    [r["expanded"] for r in rs],
+                    ".",
+                    ms=4,
+                    label=m,
+                    color=np.array(method_color(m)) / 255,
+                )
         ax.set_yscale("log")
         ax.set_title(ENV_TITLES.get(env, env))
         ax.set_xlabel("map (solved, in order)")
@@ -165,8 +213,14 @@ def pareto_points(results: dict) -> dict:
         methods = list(dict.fromkeys(m for v in maps for m in v))
         pts = []
         for m in methods:
-            pairs = [(v[m]["expanded"] / max(v["optimal-greedy"]["expanded"], 1), v[m]["path_quality"] / v[m]["optimal_cost"])
-                     for v in maps if m in v and v[m]["found"]]
+            pairs = [
+                (
+                    v[m]["expanded"] / max(v["optimal-greedy"]["expanded"], 1),
+                    v[m]["path_quality"] / v[m]["optimal_cost"],
+                )
+                for v in maps
+                if m in v and v[m]["found"]
+            ]
             if pairs:
                 pts.append((m, float(np.mean([a for a, _ in pairs])), float(np.mean([b for _, b in pairs]))))
         out[env] = pts
@@ -197,7 +251,7 @@ def fig_pareto(results: dict, out: Path):
         ax.set_title(ENV_TITLES.get(env, env))
         ax.set_xlabel("path / optimal (mean)")
         ax.set_ylabel("search cost / optimal-greedy's (mean)")
-    for ax in list(axes.flat)[len(envs):]:
+    for ax in list(axes.flat)[len(envs) :]:
         ax.axis("off")
     fig.tight_layout()
     path = out / "pareto.png"
@@ -249,7 +303,14 @@ def fig_best_worst(env, picks, out: Path):
         ax_p.imshow(free, cmap="gray", vmin=0, vmax=1)
         for method, (path, cost) in paths.items():
             if len(path):
-                ax_p.plot(path[:, 1], path[:, 0], "-", lw=1.5, color=np.array(method_color(method)) / 255, label=f"{method}: {cost}")
+                ax_p.plot(
+                    path[:, 1],
+                    path[:, 0],
+                    "-",
+                    lw=1.5,
+                    color=np.array(method_color(method)) / 255,
+                    label=f"{method}: {cost}",
+                )
         ax_p.legend(fontsize=7, loc="lower left")
         ax_p.set_title(f"{kind}: paths (legend: search cost)")
         for ax in (ax_h, ax_p):
@@ -275,8 +336,11 @@ def report_paths(target):
 def format_targets(rows) -> str:
     """The issue's targets per env: learned(sparse) / optimal-greedy search cost against the paper's
     ratio and 1.3, and path length against 1.1x optimal."""
-    head = ("| env | ours: Sparse / Optimal | paper: Sparse / Optimal | at most the paper's | at most 1.3 | path / optimal path | within 1.1x |\n"
-            "|---|---|---|---|---|---|---|")
+    head = (
+        "| env | ours: Sparse / Optimal | paper: Sparse / Optimal | at most the paper's | at most 1.3 | path / "
+        "optimal path | within 1.1x |\n"
+        "|---|---|---|---|---|---|---|"
+    )
     lines = [head]
     ok = lambda b: "yes" if b else "no"  # noqa: E731
     for env, c in rows.items():
@@ -286,7 +350,10 @@ def format_targets(rows) -> str:
         ours, paper = lr[0] / o[0], lr[3] / o[3] if o[3] else math.nan
         pq = lr[1] / o[1]
         vs_paper = "-" if math.isnan(paper) else ok(ours <= paper)
-        lines.append(f"| {ENV_TITLES.get(env, env)} | {ours:.2f} | {_fmt(paper, 2)} | {vs_paper} | {ok(ours <= 1.3)} | {pq:.3f} | {ok(pq <= 1.1)} |")
+        lines.append(
+            f"| {ENV_TITLES.get(env, env)} | {ours:.2f} | {_fmt(paper, 2)} | {vs_paper} | {ok(ours <= 1.3)} | "
+            f"{pq:.3f} | {ok(pq <= 1.1)} |"
+        )
     return "\n".join(lines)
 
 
@@ -296,21 +363,30 @@ def format_spread(results: dict) -> str:
     for r in results["maps"]:
         by.setdefault((r["env"], r["map"]), {})[r["method"]] = r
     methods = [m for m in dict.fromkeys(r["method"] for r in results["maps"]) if m.startswith("learned")]
-    lines = ["| env | method | maps | median ratio | 90th percentile | max | within 1.3x | share of expansions on the worst 10% |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| env | method | maps | median ratio | 90th percentile | max | within 1.3x | share of expansions on the "
+        "worst 10% |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     envs = [e for e in PAPER_ENV_ORDER if any(k[0] == e for k in by)]
     for env in envs:
         for m in methods:
-            pairs = [(v[m]["expanded"], v["optimal-greedy"]["expanded"]) for (e, _), v in by.items()
-                     if e == env and m in v and "optimal-greedy" in v and v[m]["solvable"] and v[m]["found"]]
+            pairs = [
+                (v[m]["expanded"], v["optimal-greedy"]["expanded"])
+                for (e, _), v in by.items()
+                if e == env and m in v and "optimal-greedy" in v and v[m]["solvable"] and v[m]["found"]
+            ]
             if not pairs:
                 continue
             cost = np.array([a for a, _ in pairs], float)
             ratio = cost / np.maximum([b for _, b in pairs], 1)
             k = max(1, len(cost) // 10)
             worst = np.sort(cost)[-k:].sum() / cost.sum()
-            lines.append(f"| {ENV_TITLES.get(env, env)} | {m} | {len(cost)} | {np.median(ratio):.2f} | {np.percentile(ratio, 90):.2f} "
-                         f"| {ratio.max():.1f} | {100 * (ratio <= 1.3).mean():.0f}% | {100 * worst:.0f}% |")
+            lines.append(
+                f"| {ENV_TITLES.get(env, env)} | {m} | {len(cost)} | {np.median(ratio):.2f} | "
+                f"{np.percentile(ratio, 90):.2f} "
+                f"| {ratio.max():.1f} | {100 * (ratio <= 1.3).mean():.0f}% | {100 * worst:.0f}% |"
+            )
     return "\n".join(lines)
 
 
@@ -327,17 +403,26 @@ def format_robust(results: dict) -> str:
     if not methods:
         return ""
     proto = results.get("protocol", {})
-    lines = ["| env | method | maps | search cost / optimal-greedy (mean) | worst map | path / optimal (mean) |", "|---|---|---|---|---|---|"]
+    lines = [
+        "| env | method | maps | search cost / optimal-greedy (mean) | worst map | path / optimal (mean) |",
+        "|---|---|---|---|---|---|",
+    ]
     for env in [e for e in PAPER_ENV_ORDER if any(k[0] == e for k in by)]:
         for m in methods:
-            rs = [v for (e, _), v in by.items() if e == env and m in v and "optimal-greedy" in v and v[m]["solvable"] and v[m]["found"]]
+            rs = [
+                v
+                for (e, _), v in by.items()
+                if e == env and m in v and "optimal-greedy" in v and v[m]["solvable"] and v[m]["found"]
+            ]
             if not rs:
                 continue
             cost = np.array([v[m]["expanded"] for v in rs], float)
             opt = np.array([max(v["optimal-greedy"]["expanded"], 1) for v in rs], float)
             path = np.array([v[m]["path_quality"] / v[m]["optimal_cost"] for v in rs])
-            lines.append(f"| {ENV_TITLES.get(env, env)} | {m}{_setting(m, proto)} | {len(rs)} | {cost.mean() / opt.mean():.2f}x "
-                         f"| {(cost / opt).max():.2f}x | {path.mean():.3f}x |")
+            lines.append(
+                f"| {ENV_TITLES.get(env, env)} | {m}{_setting(m, proto)} | {len(rs)} | {cost.mean() / opt.mean():.2f}x "
+                f"| {(cost / opt).max():.2f}x | {path.mean():.3f}x |"
+            )
     return "\n".join(lines)
 
 
@@ -365,7 +450,9 @@ class ExtremeMaps:
         if "learned-greedy" not in res or "euclid-greedy" not in res or "learned" not in o.heuristics:
             return
         ratio = res["learned-greedy"].expanded / max(res["euclid-greedy"].expanded, 1)
-        paths = {m: (res[m].path, res[m].expanded) for m in ("euclid-greedy", "learned-greedy", "optimal-greedy") if m in res}
+        paths = {
+            m: (res[m].path, res[m].expanded) for m in ("euclid-greedy", "learned-greedy", "optimal-greedy") if m in res
+        }
         entry = (ratio, o.name, o.free, o.heuristics["learned"], paths)
         if o.env not in self.best or ratio < self.best[o.env][0]:
             self.best[o.env] = entry
@@ -374,8 +461,13 @@ class ExtremeMaps:
 
     def picks(self) -> dict:
         """{env: [(title, free, learned h, paths)]}: the best map, then the worst."""
-        return {env: [(f"{kind} ({e[1]})", e[2], e[3], e[4]) for kind, e in (("best", self.best[env]), ("worst", self.worst[env]))]
-                for env in self.best}
+        return {
+            env: [
+                (f"{kind} ({e[1]})", e[2], e[3], e[4])
+                for kind, e in (("best", self.best[env]), ("worst", self.worst[env]))
+            ]
+            for env in self.best
+        }
 
 
 def draw_figures(results: dict, out: Path, extra_csvs, extremes: Optional[ExtremeMaps]) -> list:
@@ -394,8 +486,16 @@ def draw_figures(results: dict, out: Path, extra_csvs, extremes: Optional[Extrem
     return figures
 
 
-def write_report(target, results: dict, learned: dict, extra_csvs, argv, extremes: Optional[ExtremeMaps] = None, notes=None,
-                 multi_env: Optional[str] = None) -> Path:
+def write_report(
+    target,
+    results: dict,
+    learned: dict,
+    extra_csvs,
+    argv,
+    extremes: Optional[ExtremeMaps] = None,
+    notes=None,
+    multi_env: Optional[str] = None,
+) -> Path:
     """Write the report (DIR/report.md, or FILE.md) and its PNGs; return the report's path.
 
     ``multi_env``: the shipped multi-environment models beside the per-environment ones
@@ -409,14 +509,17 @@ def write_report(target, results: dict, learned: dict, extra_csvs, argv, extreme
     rows = table_rows(results, learned_targets)
     figures = draw_figures(results, out, extra_csvs, extremes)
     proto = results["protocol"]
-    rel = lambda f: Path(f).relative_to(report_file.parent).as_posix() if report_file.parent in Path(f).parents else Path(f).name  # noqa: E731
+    rel = lambda f: (
+        Path(f).relative_to(report_file.parent).as_posix() if report_file.parent in Path(f).parents else Path(f).name
+    )  # noqa: E731
     md = [
         "# tkheur results" if report_file.name != "report.md" else "# tkheur results report",
         "",
         f"Command: `{' '.join(shlex.quote(a) for a in ['python', '-m', 'eval', *argv[1:]])}`",
         "",
         f"Machine: {describe_machine(machine_info())}, Python {platform.python_version()}, "
-        f"tkheur {proto.get('tkheur_version')}, device {proto.get('device')}; data: {proto.get('data')}, split {proto.get('split')}, "
+        f"tkheur {proto.get('tkheur_version')}, device {proto.get('device')}; data: {proto.get('data')}, split "
+        f"{proto.get('split')}, "
         f"limit {proto.get('limit')}.",
         "",
         _versions(),
@@ -435,10 +538,21 @@ def write_report(target, results: dict, learned: dict, extra_csvs, argv, extreme
         "",
         format_targets(rows),
         "",
-        *(["## One model for several environments", "",
-            "Each shipped multi-environment model's learned-greedy search cost / optimal-greedy's on each env's whole validation "
-            "split, from its figures in `models/` (`python -m train.ship`, the same protocol), beside the env's own models.", "",
-            multi_env, ""] if multi_env else []),
+        *(
+            [
+                "## One model for several environments",
+                "",
+                "Each shipped multi-environment model's learned-greedy search cost / optimal-greedy's on each env's "
+                "whole validation "
+                "split, from its figures in `models/` (`python -m train.ship`, the same protocol), beside the env's "
+                "own models.",
+                "",
+                multi_env,
+                "",
+            ]
+            if multi_env
+            else []
+        ),
         "## Per-map spread: learned search cost / optimal-greedy's, map by map",
         "",
         "A mean is pulled up by a few maps where greedy search falls into a basin of the learned heuristic; "
@@ -446,10 +560,20 @@ def write_report(target, results: dict, learned: dict, extra_csvs, argv, extreme
         "",
         format_spread(results),
         "",
-        *(["## Repaired heuristics: TD refinement, focal search, weighted A*", "",
-            "Not the paper's method: the CNN's heuristic refined by TD sweeps before Algorithm 1, or searched with a bound "
-            "(docs/planning.md). Ratios to optimal-greedy on the same maps.", "", format_robust(results), ""]
-          if format_robust(results) else []),
+        *(
+            [
+                "## Repaired heuristics: TD refinement, focal search, weighted A*",
+                "",
+                "Not the paper's method: the CNN's heuristic refined by TD sweeps before Algorithm 1, or searched "
+                "with a bound "
+                "(docs/planning.md). Ratios to optimal-greedy on the same maps.",
+                "",
+                format_robust(results),
+                "",
+            ]
+            if format_robust(results)
+            else []
+        ),
         "## Timing (medians per map, this machine)",
         "",
         "features and CNN: the learned heuristic's cost before the search; search: the search itself. "

@@ -3,6 +3,7 @@
 Number formats: :func:`fmt` (plain, for the console tables) and :func:`fmt_grouped` (thousands
 separated, for the report and the model cards).
 """
+
 import csv
 import math
 from importlib import resources
@@ -53,6 +54,7 @@ def format_table(summary: Sequence[dict], methods: Sequence, paper_columns: Opti
     for env in envs:
         first = by.get((env, methods[0].name))
         cells = [env, f"{first['n_solvable']}/{first['n_maps']}" if first else "-"]
+
         def paper_of(m):
             col = paper_columns.get((env, m.name), m.paper_column)
             return paper.get((env, col), (math.nan, math.nan)) if col else (math.nan, math.nan)
@@ -82,6 +84,8 @@ def format_timing(summary: Sequence[dict]) -> str:
     """The paper's timing breakdown: features, CNN and search ms (medians), per env and method."""
     lines = ["| env | method | features ms | CNN ms | refine ms | search ms |", "|---|---|---|---|---|---|"]
     for s in summary:
-        lines.append(f"| {s['env']} | {s['method']} | {fmt(s['features_ms_median'], 2)} | {fmt(s['cnn_ms_median'], 2)} | "
-                     f"{fmt(s.get('refine_ms_median', math.nan), 2)} | {fmt(s['search_ms_median'], 2)} |")
+        lines.append(
+            f"| {s['env']} | {s['method']} | {fmt(s['features_ms_median'], 2)} | {fmt(s['cnn_ms_median'], 2)} | "
+            f"{fmt(s.get('refine_ms_median', math.nan), 2)} | {fmt(s['search_ms_median'], 2)} |"
+        )
     return "\n".join(lines)

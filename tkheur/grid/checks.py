@@ -1,4 +1,5 @@
 """Argument checks shared by the public API. Every failure is a ``ValueError`` naming the input."""
+
 import numbers
 
 import numpy as np

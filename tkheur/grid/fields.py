@@ -3,6 +3,7 @@
 Thin, checked wrappers over the Taichi kernels in ``kernels/``: they validate the input, allocate
 the outputs and call the kernel.
 """
+
 import numpy as np
 
 from kernels.common import GridConfig

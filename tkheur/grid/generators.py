@@ -20,6 +20,7 @@ as every real map of those types is; gaps_and_forest keeps its unsolvable draws 
 the real ones is unsolvable); mazes are redrawn until the mirrored query (H-1, 0) -> (0, W-1) of the
 protocol is connected (it is on every real one), and (0, 0) is never connected to (H-1, W-1).
 """
+
 from typing import Callable, Dict, List
 
 import numpy as np
@@ -58,7 +59,12 @@ def _wall_with_gap(cv: _Canvas, c0, c1, gap_start, gap_len=19):
 def _bugtrap(cv: _Canvas, r, c, length, width, t, opening):
     """A C-shaped trap with outer box rows [r, r+length) x cols [c, c+width), open on one side."""
     r1, c1 = r + length, c + width
-    sides = {"top": (r, r + t, c, c1), "bottom": (r1 - t, r1, c, c1), "left": (r, r1, c, c + t), "right": (r, r1, c1 - t, c1)}
+    sides = {
+        "top": (r, r + t, c, c1),
+        "bottom": (r1 - t, r1, c, c1),
+        "left": (r, r1, c, c + t),
+        "right": (r, r1, c1 - t, c1),
+    }
     for name, box in sides.items():
         if name != opening:
             cv.rect(*box)

@@ -1,12 +1,13 @@
 """Maps: PNG occupancy grids, dataset folders, and Moving AI benchmark files."""
+
 import os
 import re
 from pathlib import Path
 from typing import List, NamedTuple, Optional, Tuple
 
-from tkheur.core.errors import FieldError
-
 import numpy as np
+
+from tkheur.core.errors import FieldError
 
 ENVS = (
     "alternating_gaps",
@@ -100,7 +101,9 @@ def parse_envs(text, field: str = "env") -> List[str]:
         raise MapError("empty environment list", field)
     for x in items:
         if x not in ENVS:
-            raise MapError(f"unknown environment {x!r}; choose from {', '.join(ENVS)}, a comma list of them, or all", field)
+            raise MapError(
+                f"unknown environment {x!r}; choose from {', '.join(ENVS)}, a comma list of them, or all", field
+            )
     return list(dict.fromkeys(items))
 
 

@@ -1,4 +1,5 @@
 """Planning on grids: the paper's Algorithm 1 (compiled) behind :func:`plan`, and its heuristics."""
+
 import math
 from typing import NamedTuple
 
@@ -6,11 +7,22 @@ import numpy as np
 
 from kernels.common import COSTS, OFFSETS, GridConfig
 from kernels.focal import MODE_FOCAL, focal_kernel, focal_work_sizes
-from kernels.search import (H_ARRAY, H_EUCLID, H_OCTILE, H_ZERO, MODE_ASTAR, MODE_DIJKSTRA, MODE_GREEDY, SearchIO, SearchOutput,
-                            search_kernel, work_sizes)
+from kernels.search import (
+    H_ARRAY,
+    H_EUCLID,
+    H_OCTILE,
+    H_ZERO,
+    MODE_ASTAR,
+    MODE_DIJKSTRA,
+    MODE_GREEDY,
+    SearchIO,
+    SearchOutput,
+    search_kernel,
+    work_sizes,
+)
 from tkheur.core import runtime
-from tkheur.grid.fields import cost_to_go
 from tkheur.grid.checks import as_free, as_free_cell
+from tkheur.grid.fields import cost_to_go
 
 PLANNERS = {"dijkstra": MODE_DIJKSTRA, "astar": MODE_ASTAR, "greedy": MODE_GREEDY, "focal": MODE_FOCAL}
 HEURISTICS = ("euclid", "octile", "optimal", "zero")
@@ -63,7 +75,9 @@ def heuristic_map(free: np.ndarray, goal, heuristic, corner_cutting: bool = True
             return np.zeros(free.shape, np.float64)
         if heuristic == "optimal":
             return cost_to_go(free, goal, corner_cutting).astype(np.float64)
-        raise ValueError(f"heuristic: unknown heuristic {heuristic!r}; choose one of {', '.join(HEURISTICS)} or pass an array")
+        raise ValueError(
+            f"heuristic: unknown heuristic {heuristic!r}; choose one of {', '.join(HEURISTICS)} or pass an array"
+        )
     h = np.asarray(heuristic)
     if h.shape != free.shape:
         raise ValueError(f"heuristic: expected shape {free.shape} (the map's), got {h.shape}")
@@ -140,9 +154,15 @@ def plan(
     g = as_free_cell(goal, fr, "goal")
     if max_expansions is not None and (not isinstance(max_expansions, (int, np.integer)) or max_expansions < 1):
         raise ValueError(f"max_expansions: must be a positive integer or None, got {max_expansions!r}")
-    if planner == "focal" and not (isinstance(w, (int, float, np.integer, np.floating)) and math.isfinite(w) and w >= 1):
+    if planner == "focal" and not (
+        isinstance(w, (int, float, np.integer, np.floating)) and math.isfinite(w) and w >= 1
+    ):
         raise ValueError(f"w: focal search needs a finite bound >= 1, got {w!r}")
-    if reopen and (planner in ("greedy", "focal") or not isinstance(heuristic, str)) and not connected(fr, s, g, corner_cutting):
+    if (
+        reopen
+        and (planner in ("greedy", "focal") or not isinstance(heuristic, str))
+        and not connected(fr, s, g, corner_cutting)
+    ):
         # Re-opening makes an exhaustive search label-correcting: on a large map whose goal cannot
         # be reached it may re-expand for hours. Answer from the connected components instead.
         return SearchResult(False, np.zeros((0, 2), np.int64), math.inf, 0, 0)
@@ -152,8 +172,17 @@ def plan(
         h = heuristic  # computed on the fly inside the kernel
     else:
         h = heuristic_map(fr, g, heuristic, corner_cutting)
-    return run_search(fr, s, g, PLANNERS[planner], h, reopen=reopen, corner_cutting=corner_cutting, max_expansions=max_expansions,
-                      w=float(w))
+    return run_search(
+        fr,
+        s,
+        g,
+        PLANNERS[planner],
+        h,
+        reopen=reopen,
+        corner_cutting=corner_cutting,
+        max_expansions=max_expansions,
+        w=float(w),
+    )
 
 
 def connected(free: np.ndarray, a, b, corner_cutting: bool = True) -> bool:
@@ -166,8 +195,19 @@ def connected(free: np.ndarray, a, b, corner_cutting: bool = True) -> bool:
     return bool(lab[a] == lab[b] and lab[a] != 0)
 
 
-def run_search(free, start, goal, mode, h, *, reopen: bool = True, corner_cutting: bool = True, max_expansions=None,
-               trace=None, w: float = 1.1) -> SearchResult:
+def run_search(
+    free,
+    start,
+    goal,
+    mode,
+    h,
+    *,
+    reopen: bool = True,
+    corner_cutting: bool = True,
+    max_expansions=None,
+    trace=None,
+    w: float = 1.1,
+) -> SearchResult:
     """Run the compiled search on checked inputs (see :func:`plan`).
 
     ``h`` is a float64 (H, W) array, or one of "euclid", "octile", "zero", computed in the kernel
@@ -181,8 +221,10 @@ def run_search(free, start, goal, mode, h, *, reopen: bool = True, corner_cuttin
 def _search(free, start, goal, mode, h, reopen, corner_cutting, max_expansions, trace, w=1.1):
     """The kernel call behind :func:`run_search`: (SearchResult, g float64 (n,), closed uint8 (n,))."""
     if isinstance(mode, bool) or not isinstance(mode, (int, np.integer)) or int(mode) not in PLANNERS.values():
-        raise ValueError(f"mode: expected one of {', '.join(f'{v} ({k})' for k, v in PLANNERS.items())}, "
-                         f"got {mode!r} (plan() takes the names)")
+        raise ValueError(
+            f"mode: expected one of {', '.join(f'{v} ({k})' for k, v in PLANNERS.items())}, "
+            f"got {mode!r} (plan() takes the names)"
+        )
     runtime.ensure_init()
     H, W = free.shape
     n = H * W
@@ -234,13 +276,34 @@ _DUMMY_H = np.zeros((1, 1), np.float64)  # read-only placeholder when the kernel
 _NO_TRACE = np.zeros(0, np.int32)
 
 
-def trace_search(free, start, goal, mode, h, *, reopen: bool = True, corner_cutting: bool = True, max_expansions=None,
-                 limit: int = 1_000_000, w: float = 1.1):
+def trace_search(
+    free,
+    start,
+    goal,
+    mode,
+    h,
+    *,
+    reopen: bool = True,
+    corner_cutting: bool = True,
+    max_expansions=None,
+    limit: int = 1_000_000,
+    w: float = 1.1,
+):
     """Like :func:`run_search`, also returning the first ``limit`` expanded cells in order, int (K, 2)."""
     H, W = free.shape
     buf = np.empty(max(1, int(limit)), np.int32)
-    res = run_search(free, start, goal, mode, h, reopen=reopen, corner_cutting=corner_cutting, max_expansions=max_expansions,
-                     trace=buf, w=w)
+    res = run_search(
+        free,
+        start,
+        goal,
+        mode,
+        h,
+        reopen=reopen,
+        corner_cutting=corner_cutting,
+        max_expansions=max_expansions,
+        trace=buf,
+        w=w,
+    )
     k = min(res.expanded, len(buf))
     flat = buf[:k].astype(np.int64)
     return res, np.stack([flat // W, flat % W], axis=1)
@@ -271,4 +334,14 @@ def is_valid_path(free, path, start, goal, corner_cutting: bool = True) -> bool:
     return True
 
 
-__all__ = ["SearchResult", "plan", "run_search", "closed_cost_to_go", "heuristic_map", "path_cost", "is_valid_path", "OFFSETS", "COSTS"]
+__all__ = [
+    "SearchResult",
+    "plan",
+    "run_search",
+    "closed_cost_to_go",
+    "heuristic_map",
+    "path_cost",
+    "is_valid_path",
+    "OFFSETS",
+    "COSTS",
+]

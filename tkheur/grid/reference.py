@@ -2,6 +2,7 @@
 
 They are slow and simple on purpose: each mirrors one compiled kernel line for line where it can.
 """
+
 import heapq
 import math
 
@@ -234,7 +235,7 @@ def td_gauss_seidel(h, free, goal, passes, corner_cutting=True) -> np.ndarray:
     for p in range(passes):
         rows = range(H) if p % 4 < 2 else range(H - 1, -1, -1)
         for r in rows:
-            for c in (range(W) if p % 2 == 0 else range(W - 1, -1, -1)):
+            for c in range(W) if p % 2 == 0 else range(W - 1, -1, -1):
                 if not free[r, c] or (r, c) == tuple(goal):
                     continue
                 cur[r, c] = _bellman(free, cur, r, c, corner_cutting)

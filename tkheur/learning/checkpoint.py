@@ -10,6 +10,7 @@ casts them into the float32 model. An *eval-only* checkpoint (a run's ``best.pt`
 ``eval_only`` set and no optimizer or rng state either; it ships (``python -m train.ship``) and
 evaluates, but does not resume.
 """
+
 import hashlib
 import io
 import warnings
@@ -81,8 +82,12 @@ def _load(p: Path, digest) -> dict:
         raise CheckpointError(f"{p}: not a tkheur checkpoint")
     v = ckpt.get("format_version")
     if not isinstance(v, int) or v > FORMAT_VERSION:
-        raise CheckpointError(f"{p}: checkpoint format version {v} is newer than this tkheur reads ({FORMAT_VERSION}); upgrade tkheur")
-    missing = [k for k in (REQUIRED_SHIPPED if ckpt.get("shipped") or ckpt.get("eval_only") else REQUIRED) if k not in ckpt]
+        raise CheckpointError(
+            f"{p}: checkpoint format version {v} is newer than this tkheur reads ({FORMAT_VERSION}); upgrade tkheur"
+        )
+    missing = [
+        k for k in (REQUIRED_SHIPPED if ckpt.get("shipped") or ckpt.get("eval_only") else REQUIRED) if k not in ckpt
+    ]
     if missing:
         raise CheckpointError(f"{p}: checkpoint lacks {', '.join(missing)}")
     return ckpt

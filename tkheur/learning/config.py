@@ -3,6 +3,7 @@ from it alone (device, mixed precision, the optimiser, the learning-rate schedul
 
 Saved in every checkpoint (``config``), so that eval and ``--resume`` rebuild a run from it.
 """
+
 import math
 import shlex
 from dataclasses import dataclass, fields
@@ -10,8 +11,8 @@ from typing import List, Optional
 
 import torch
 
-from tkheur.core.errors import FieldError
 from tkheur.core import runtime
+from tkheur.core.errors import FieldError
 from tkheur.grid.maps import parse_envs
 from tkheur.learning.targets import SPARSE_LABELS, TARGETS
 
@@ -181,71 +182,91 @@ def check_config(cfg: TrainConfig) -> None:
     """Raise ValueError naming the first bad field."""
     parse_envs(cfg.env)  # raises the one-line --env error
     if cfg.target not in TARGETS:
-        raise FieldError('target', f"unknown target {cfg.target!r}; choose from {', '.join(TARGETS)}")
-    for name in ("steps", "batch_size", "sparse_paths", "eval_every", "ckpt_every", "log_every", "val_maps", "generated_maps"):
+        raise FieldError("target", f"unknown target {cfg.target!r}; choose from {', '.join(TARGETS)}")
+    for name in (
+        "steps",
+        "batch_size",
+        "sparse_paths",
+        "eval_every",
+        "ckpt_every",
+        "log_every",
+        "val_maps",
+        "generated_maps",
+    ):
         v = getattr(cfg, name)
         if not isinstance(v, int) or v < 1:
             raise ValueError(f"--{name.replace('_', '-')}: must be a positive integer, got {v!r}")
     if not (cfg.lr > 0 and math.isfinite(cfg.lr)):
-        raise FieldError('lr', f"must be a positive number, got {cfg.lr}")
+        raise FieldError("lr", f"must be a positive number, got {cfg.lr}")
     if not isinstance(cfg.warmup, int) or not (0 <= cfg.warmup < cfg.steps):
-        raise FieldError('warmup', f"must be an integer in [0, steps) (0 = off), got {cfg.warmup!r}", 'steps')
+        raise FieldError("warmup", f"must be an integer in [0, steps) (0 = off), got {cfg.warmup!r}", "steps")
     if cfg.lr_schedule not in ("constant", "cosine"):
-        raise FieldError('lr_schedule', f"unknown schedule {cfg.lr_schedule!r}; choose constant or cosine")
+        raise FieldError("lr_schedule", f"unknown schedule {cfg.lr_schedule!r}; choose constant or cosine")
     if cfg.device not in runtime.DEVICES:
-        raise FieldError('device', f"unknown device {cfg.device!r}; choose from {', '.join(runtime.DEVICES)}")
+        raise FieldError("device", f"unknown device {cfg.device!r}; choose from {', '.join(runtime.DEVICES)}")
     if cfg.preset not in PRESETS:
-        raise FieldError('preset', f"unknown preset {cfg.preset!r}; choose from {', '.join(PRESETS)}")
+        raise FieldError("preset", f"unknown preset {cfg.preset!r}; choose from {', '.join(PRESETS)}")
     if cfg.canvas < 8 or cfg.canvas % 8:
-        raise FieldError('canvas', f"must be a positive multiple of 8, got {cfg.canvas}")
+        raise FieldError("canvas", f"must be a positive multiple of 8, got {cfg.canvas}")
     if not (0.0 <= cfg.ema < 1.0):
-        raise FieldError('ema', f"must be in [0, 1), got {cfg.ema}")
+        raise FieldError("ema", f"must be in [0, 1), got {cfg.ema}")
     if cfg.sparse_labels not in SPARSE_LABELS:
-        raise FieldError('sparse_labels', f"unknown value {cfg.sparse_labels!r}; choose from {', '.join(SPARSE_LABELS)}")
+        raise FieldError(
+            "sparse_labels", f"unknown value {cfg.sparse_labels!r}; choose from {', '.join(SPARSE_LABELS)}"
+        )
     if cfg.amp not in ("auto", "on", "off"):
-        raise FieldError('amp', f"expected auto, on or off, got {cfg.amp!r}")
+        raise FieldError("amp", f"expected auto, on or off, got {cfg.amp!r}")
     if cfg.loss not in LOSSES:
-        raise FieldError('loss', f"unknown loss {cfg.loss!r}; choose from {', '.join(LOSSES)}")
+        raise FieldError("loss", f"unknown loss {cfg.loss!r}; choose from {', '.join(LOSSES)}")
     if not (cfg.huber_delta > 0 and math.isfinite(cfg.huber_delta)):
-        raise FieldError('huber_delta', f"must be a positive number of cells, got {cfg.huber_delta}")
+        raise FieldError("huber_delta", f"must be a positive number of cells, got {cfg.huber_delta}")
     if not (cfg.grad_loss >= 0 and math.isfinite(cfg.grad_loss)):
-        raise FieldError('grad_loss', f"must be a finite weight >= 0, got {cfg.grad_loss}")
+        raise FieldError("grad_loss", f"must be a finite weight >= 0, got {cfg.grad_loss}")
     if cfg.td_steps < 0 or cfg.td_lambda < 0:
-        raise FieldError("td_steps", f"td_steps and td_lambda must be >= 0, got {cfg.td_steps} and {cfg.td_lambda}", "td_steps", "td_lambda")
+        raise FieldError(
+            "td_steps",
+            f"td_steps and td_lambda must be >= 0, got {cfg.td_steps} and {cfg.td_lambda}",
+            "td_steps",
+            "td_lambda",
+        )
     if cfg.compile not in ("auto", "on", "off"):
-        raise FieldError('compile', f"expected auto, on or off, got {cfg.compile!r}")
+        raise FieldError("compile", f"expected auto, on or off, got {cfg.compile!r}")
     if cfg.ema_bn not in EMA_BN:
-        raise FieldError('ema_bn', f"expected {' or '.join(EMA_BN)}, got {cfg.ema_bn!r}")
+        raise FieldError("ema_bn", f"expected {' or '.join(EMA_BN)}, got {cfg.ema_bn!r}")
     if not isinstance(cfg.ema_bn_batches, int) or cfg.ema_bn_batches < 1:
-        raise FieldError('ema_bn_batches', f"must be a positive integer, got {cfg.ema_bn_batches!r}")
+        raise FieldError("ema_bn_batches", f"must be a positive integer, got {cfg.ema_bn_batches!r}")
     if cfg.augment not in AUGMENTS:
-        raise FieldError('augment', f"expected {' or '.join(AUGMENTS)}, got {cfg.augment!r}")
+        raise FieldError("augment", f"expected {' or '.join(AUGMENTS)}, got {cfg.augment!r}")
     if not (0.0 <= cfg.corner_goals <= 1.0):
-        raise FieldError('corner_goals', f"must be a share in [0, 1], got {cfg.corner_goals}")
+        raise FieldError("corner_goals", f"must be a share in [0, 1], got {cfg.corner_goals}")
     if not (0.0 <= cfg.hard_maps <= 1.0):
-        raise FieldError('hard_maps', f"must be a share in [0, 1], got {cfg.hard_maps}")
+        raise FieldError("hard_maps", f"must be a share in [0, 1], got {cfg.hard_maps}")
     if not isinstance(cfg.hard_every, int) or cfg.hard_every < 1:
-        raise FieldError('hard_every', f"must be a positive integer, got {cfg.hard_every!r}")
+        raise FieldError("hard_every", f"must be a positive integer, got {cfg.hard_every!r}")
     if not (0.0 < cfg.hard_top <= 1.0):
-        raise FieldError('hard_top', f"must be a share in (0, 1], got {cfg.hard_top}")
+        raise FieldError("hard_top", f"must be a share in (0, 1], got {cfg.hard_top}")
     if cfg.hard_starts and cfg.hard_maps <= 0:
-        raise FieldError('hard_starts', "needs hard_maps (the hard maps are where its starts come from)", 'hard_maps')
+        raise FieldError("hard_starts", "needs hard_maps (the hard maps are where its starts come from)", "hard_maps")
     if not (math.isfinite(cfg.visit_weight) and cfg.visit_weight >= 0):
-        raise FieldError('visit_weight', f"must be a finite weight >= 0 (0 = off), got {cfg.visit_weight}")
+        raise FieldError("visit_weight", f"must be a finite weight >= 0 (0 = off), got {cfg.visit_weight}")
     if cfg.visit_weight > 0 and not cfg.hard_starts:
-        raise FieldError('visit_weight', "needs hard_starts true (the hard maps' searches are the visited cells)", 'hard_starts')
+        raise FieldError(
+            "visit_weight", "needs hard_starts true (the hard maps' searches are the visited cells)", "hard_starts"
+        )
     if cfg.hard_maps > 0 and len(parse_envs(cfg.env)) > 1:
-        raise FieldError('hard_maps', f"needs one environment, got env {cfg.env}", 'env')
+        raise FieldError("hard_maps", f"needs one environment, got env {cfg.env}", "env")
     if not isinstance(cfg.curriculum, int) or cfg.curriculum < 0:
-        raise FieldError('curriculum', f"must be an integer >= 0 (0 = off), got {cfg.curriculum!r}")
+        raise FieldError("curriculum", f"must be an integer >= 0 (0 = off), got {cfg.curriculum!r}")
     if not (0.0 < cfg.curriculum_start <= 1.0):
-        raise FieldError('curriculum_start', f"must be a share in (0, 1], got {cfg.curriculum_start}")
+        raise FieldError("curriculum_start", f"must be a share in (0, 1], got {cfg.curriculum_start}")
     if cfg.curriculum > 0 and cfg.sparse_labels != "path" and cfg.target != "bd":
-        raise FieldError('curriculum', f"draws the starts of path labels; sparse_labels is {cfg.sparse_labels}", 'sparse_labels')
+        raise FieldError(
+            "curriculum", f"draws the starts of path labels; sparse_labels is {cfg.sparse_labels}", "sparse_labels"
+        )
     if not isinstance(cfg.monitor_cap, int) or cfg.monitor_cap < 0:
-        raise FieldError('monitor_cap', f"must be an integer >= 0 (0 = no cap), got {cfg.monitor_cap!r}")
+        raise FieldError("monitor_cap", f"must be an integer >= 0 (0 = no cap), got {cfg.monitor_cap!r}")
     if not isinstance(cfg.corner_box, int) or cfg.corner_box < 1:
-        raise FieldError('corner_box', f"must be a positive integer, got {cfg.corner_box!r}")
+        raise FieldError("corner_box", f"must be a positive integer, got {cfg.corner_box!r}")
 
 
 def make_adam(params, cfg: "TrainConfig") -> torch.optim.Optimizer:
@@ -277,7 +298,7 @@ def config_from_dict(d: dict) -> TrainConfig:
 
 def torch_device(device: str) -> torch.device:
     if device == "cuda" and not torch.cuda.is_available():
-        raise FieldError('device', "'cuda' was asked for but torch sees no CUDA device on this machine")
+        raise FieldError("device", "'cuda' was asked for but torch sees no CUDA device on this machine")
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     return torch.device(device)
@@ -302,7 +323,9 @@ def lr_at(schedule: List[dict], step: int) -> float:
     return seg["lr"] * ramp * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * t)))
 
 
-def extend_schedule(schedule: List[dict], step: int, steps: int, extend: Optional[str], cfg: "TrainConfig") -> List[dict]:
+def extend_schedule(
+    schedule: List[dict], step: int, steps: int, extend: Optional[str], cfg: "TrainConfig"
+) -> List[dict]:
     """The schedule of a run resumed at ``step`` towards ``steps``: unchanged when ``steps`` is within
     it; past its end, "hold" keeps its last lr and "restart" starts a new ``cfg.lr_schedule`` segment
     from ``cfg.lr`` at ``step``. "anneal" (before or past the end) replaces the rest of the schedule
@@ -312,19 +335,27 @@ def extend_schedule(schedule: List[dict], step: int, steps: int, extend: Optiona
     end = schedule[-1]["to"]
     if extend == "anneal":  # a cosine from the lr in force at ``step`` to ``steps``, before or past ``end``
         if steps <= step:
-            raise FieldError('steps', f"anneal needs a steps after the run's step {step}, got {steps}", 'steps')
-        return [seg for seg in schedule if seg["from"] < step] + [schedule_segment(step, steps, "cosine", lr_at(schedule, step))]
+            raise FieldError("steps", f"anneal needs a steps after the run's step {step}, got {steps}", "steps")
+        return [seg for seg in schedule if seg["from"] < step] + [
+            schedule_segment(step, steps, "cosine", lr_at(schedule, step))
+        ]
     if steps <= end:
         return schedule
     if extend is None:
-        raise FieldError('steps', f"{steps} runs past the end of the run's learning-rate schedule "
-                         f"(step {end}); pass extend_schedule hold (keep its last lr) or restart (a new "
-                         f"{cfg.lr_schedule} segment from lr {cfg.lr:g})", 'extend_schedule')
+        raise FieldError(
+            "steps",
+            f"{steps} runs past the end of the run's learning-rate schedule "
+            f"(step {end}); pass extend_schedule hold (keep its last lr) or restart (a new "
+            f"{cfg.lr_schedule} segment from lr {cfg.lr:g})",
+            "extend_schedule",
+        )
     if extend == "hold":
         return schedule + [schedule_segment(end, steps, "constant", lr_at(schedule, end))]
     if extend == "restart":  # earlier segments keep their shape; the new one takes over at ``step``
-        return [seg for seg in schedule if seg["from"] < step] + [schedule_segment(step, steps, cfg.lr_schedule, cfg.lr)]
-    raise FieldError('extend_schedule', f"expected {' or '.join(EXTEND)}, got {extend!r}")
+        return [seg for seg in schedule if seg["from"] < step] + [
+            schedule_segment(step, steps, cfg.lr_schedule, cfg.lr)
+        ]
+    raise FieldError("extend_schedule", f"expected {' or '.join(EXTEND)}, got {extend!r}")
 
 
 def train_command(config: dict, sessions=None) -> str:

@@ -1,21 +1,21 @@
 """A training run's maps: the train pools and validation sets of its environments, and the draw of
 each step's maps (with the ``--augment`` symmetries, the ``--corner-goals`` masks and the
 ``--hard-starts`` queries)."""
+
 from typing import Dict, List, NamedTuple, Optional
 
 import numpy as np
 import torch
 
-from tkheur.core.progress import LOG
 from tkheur.core.errors import FieldError
-from tkheur.grid.maps import default_query
-from tkheur.learning.features import canvas_shape, centred_features, features, random_offsets
+from tkheur.core.progress import LOG
 from tkheur.grid.generators import generate_maps
-from tkheur.learning.hardmaps import draw_indices, hard_count
-from tkheur.grid.maps import data_dir, load_dataset, parse_envs
-from tkheur.learning.targets import _goal_cells, corner_mask, symmetry
+from tkheur.grid.maps import data_dir, default_query, load_dataset, parse_envs
 from tkheur.learning.config import TrainConfig
+from tkheur.learning.features import canvas_shape, centred_features, features, random_offsets
+from tkheur.learning.hardmaps import draw_indices, hard_count
 from tkheur.learning.monitor import ValSet
+from tkheur.learning.targets import _goal_cells, corner_mask, symmetry
 
 
 class Draw(NamedTuple):
@@ -42,11 +42,15 @@ class TrainingData:
         self.pool = self.pools[self.envs[0]] if len(self.envs) == 1 else None  # one env: its maps
         self.shape = self.pools[self.envs[0]][0].shape
         if cfg.augment == "d8" and self.shape[0] != self.shape[1]:
-            raise FieldError('augment', f"d8 needs square maps, the {cfg.env} maps are {self.shape[0]}x{self.shape[1]}")
+            raise FieldError("augment", f"d8 needs square maps, the {cfg.env} maps are {self.shape[0]}x{self.shape[1]}")
         self.corners = corner_mask(self.shape, cfg.corner_box)
         self.canvas = canvas_shape(self.shape, cfg.canvas)
-        self.hard: Optional[np.ndarray] = None  # --hard-maps: indices into pool of the hard maps (tkheur.learning.hardmaps)
-        self.visited: Optional[np.ndarray] = None  # --hard-starts: bool (len(hard), H, W), what each one's search closed
+        self.hard: Optional[np.ndarray] = (
+            None  # --hard-maps: indices into pool of the hard maps (tkheur.learning.hardmaps)
+        )
+        self.visited: Optional[np.ndarray] = (
+            None  # --hard-starts: bool (len(hard), H, W), what each one's search closed
+        )
 
     def _load(self, say, with_validation: bool):
         cfg = self.cfg
@@ -61,16 +65,23 @@ class TrainingData:
             else:
                 pool = generate_maps(env, cfg.generated_maps, seed=cfg.seed)
                 val = generate_maps(env, cfg.val_maps, seed=cfg.seed + 10_007)
-                say(f"train: no --data-dir or $TKHEUR_DATA: training on {len(pool)} generated {env} maps (seed {cfg.seed}); "
-                    f"validation on {len(val)} other generated maps")
+                say(
+                    f"train: no --data-dir or $TKHEUR_DATA: training on {len(pool)} generated {env} maps (seed "
+                    f"{cfg.seed}); "
+                    f"validation on {len(val)} other generated maps"
+                )
             shapes = {m.shape for m in pool + val}
             if len(shapes) != 1:
-                raise FieldError('data_dir', f"the {env} maps have different sizes {sorted(shapes)}; one size per run")
+                raise FieldError("data_dir", f"the {env} maps have different sizes {sorted(shapes)}; one size per run")
             pools[env], val_maps[env] = pool, val
         sizes = {env: pools[env][0].shape for env in self.envs}
         if len(set(sizes.values())) != 1:
-            raise FieldError('env', "the environments' maps differ in size (" + ", ".join(f"{e} {h}x{w}" for e, (h, w) in sizes.items())
-                             + "); a multi-environment run needs one map size")
+            raise FieldError(
+                "env",
+                "the environments' maps differ in size ("
+                + ", ".join(f"{e} {h}x{w}" for e, (h, w) in sizes.items())
+                + "); a multi-environment run needs one map size",
+            )
         if not with_validation:  # validation runs on rank 0 alone
             return pools, {}
         return pools, {env: ValSet(val_maps[env], env, cfg) for env in self.envs}
@@ -101,7 +112,9 @@ class TrainingData:
             for b in range(n_hard):
                 goal_masks[b] = False
                 goal_masks[b][goal] = True
-            if self.visited is not None:  # the scoring kept the cells each search closed (tkheur.learning.hardmaps.keep_visited)
+            if (
+                self.visited is not None
+            ):  # the scoring kept the cells each search closed (tkheur.learning.hardmaps.keep_visited)
                 row = {int(m): j for j, m in enumerate(self.hard)}
                 seen = np.zeros(free.shape, bool)
                 for b in range(n_hard):
@@ -113,7 +126,12 @@ class TrainingData:
                     visit_masks = seen
         if ks is not None:
             turn = lambda a: None if a is None else np.stack([symmetry(x, int(k)) for x, k in zip(a, ks)])  # noqa: E731
-            free, goal_masks, start_masks, visit_masks = turn(free), turn(goal_masks), turn(start_masks), turn(visit_masks)
+            free, goal_masks, start_masks, visit_masks = (
+                turn(free),
+                turn(goal_masks),
+                turn(start_masks),
+                turn(visit_masks),
+            )
         return Draw(free, goal_masks, start_masks, visit_masks)
 
     def bn_batches(self, rng: np.random.Generator, n: int) -> List[torch.Tensor]:

@@ -5,6 +5,7 @@ trainer needs (a stop flag, a barrier), all with a timeout so that no rank waits
 Under ``torchrun --nproc-per-node N -m train ...`` each process reads RANK, LOCAL_RANK and
 WORLD_SIZE from its environment; gloo runs on the CPU and nccl on CUDA.
 """
+
 import datetime
 import gc
 import os
@@ -12,6 +13,7 @@ from typing import NamedTuple
 
 import torch
 import torch.distributed as dist
+
 from tkheur.core.errors import FieldError
 
 DEFAULT_TIMEOUT_S = 1800
@@ -58,12 +60,16 @@ def torch_device_for(world: World, device: str) -> torch.device:
     """
     cuda = torch.cuda.is_available()
     if device == "cuda" and not cuda:
-        raise FieldError('device', "'cuda' was asked for but torch sees no CUDA device on this machine")
+        raise FieldError("device", "'cuda' was asked for but torch sees no CUDA device on this machine")
     if device == "cuda" or (device == "auto" and cuda):
         n = torch.cuda.device_count()
         if world.local_rank >= n:
-            raise FieldError('device', f"cuda with local rank {world.local_rank}, but this machine has {n} GPU(s); "
-                             f"start at most {n} processes per node (nproc_per_node)", 'nproc_per_node')
+            raise FieldError(
+                "device",
+                f"cuda with local rank {world.local_rank}, but this machine has {n} GPU(s); "
+                f"start at most {n} processes per node (nproc_per_node)",
+                "nproc_per_node",
+            )
         return torch.device("cuda", world.local_rank)
     return torch.device("cpu")
 
@@ -97,8 +103,6 @@ def shutdown(world: World, clean: bool = True) -> None:
     dist.destroy_process_group()
 
 
-
-
 def any_rank(world: World, flag: bool) -> bool:
     """True on every rank when ``flag`` is true on any rank (one small all-reduce)."""
     if not world.distributed:
@@ -125,5 +129,14 @@ def rank_seed(seed: int, world: World, step: int = 0):
     return [int(seed), int(world.rank), int(step)]
 
 
-__all__ = ["World", "world_from_env", "torch_device_for", "init", "shutdown", "any_rank", "barrier", "rank_seed",
-           "DEFAULT_TIMEOUT_S"]
+__all__ = [
+    "World",
+    "world_from_env",
+    "torch_device_for",
+    "init",
+    "shutdown",
+    "any_rank",
+    "barrier",
+    "rank_seed",
+    "DEFAULT_TIMEOUT_S",
+]

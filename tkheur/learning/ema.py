@@ -5,6 +5,7 @@ checkpoints and eval use. Its BatchNorm statistics are re-estimated for its own 
 use (``--ema-bn recompute``, as ``torch.optim.swa_utils.update_bn`` does: a cumulative average over
 training-like batches), or copied from the training model (``copy``).
 """
+
 import copy
 from typing import Callable, Iterable
 
@@ -33,7 +34,9 @@ class EMA:
         self.bn_step = -1
 
     @torch.no_grad()
-    def refresh_bn(self, step: int, inputs: Callable[[], Iterable[torch.Tensor]], device: torch.device, amp: bool) -> None:
+    def refresh_bn(
+        self, step: int, inputs: Callable[[], Iterable[torch.Tensor]], device: torch.device, amp: bool
+    ) -> None:
         """Re-estimate the BatchNorm statistics on ``inputs()`` (B, 3, S, S) batches, once per step,
         with ``bn="recompute"``; a no-op otherwise."""
         if self.bn != "recompute" or self.bn_step == step:

@@ -16,6 +16,7 @@ map (bool (H, W)) + goal -> placed on a canvas -> (3, S, S) float32 features.
 The CNN predicts the cost-to-go divided by ``target_scale`` (100 cells by default, the same unit as
 channel 2), so targets are about 0-4 on 201x201 maps.
 """
+
 import numpy as np
 
 from tkheur.grid.fields import feature_channels

@@ -13,17 +13,18 @@ take the protocol's goal with their A* paths started from those cells (``tkheur.
 
 train map + protocol query -> features -> model -> heuristic -> greedy search -> score -> hard pool
 """
+
 import math
 from typing import List, NamedTuple, Optional
 
 import numpy as np
 import torch
 
-from tkheur.grid.maps import default_query
-from tkheur.learning.features import canvas_shape, centred_features
 from tkheur.grid.fields import cost_to_go_batch
+from tkheur.grid.maps import default_query
 from tkheur.grid.planning import MODE_GREEDY, run_search
 from tkheur.learning.config import TrainConfig
+from tkheur.learning.features import canvas_shape, centred_features
 from tkheur.learning.monitor import monitor_search, predict
 
 CHUNK = 32
@@ -123,7 +124,9 @@ def visited_cells(m: np.ndarray, query, h, cfg: TrainConfig):
     return out.reshape(m.shape), res.expanded
 
 
-def draw_indices(rng: np.random.Generator, n_pool: int, batch_size: int, share: float, hard: Optional[np.ndarray]) -> np.ndarray:
+def draw_indices(
+    rng: np.random.Generator, n_pool: int, batch_size: int, share: float, hard: Optional[np.ndarray]
+) -> np.ndarray:
     """``batch_size`` map indices: without a hard pool (or with ``share`` 0), uniform over ``n_pool``
     maps, the draw of a run without ``--hard-maps``; with one, the first ``round(share *
     batch_size)`` uniformly from ``hard`` and the rest uniformly from all maps."""
@@ -141,4 +144,13 @@ def hard_count(share: float, batch_size: int) -> int:
     return int(round(share * batch_size))
 
 
-__all__ = ["CHUNK", "HardMaps", "HardPool", "draw_indices", "hard_count", "hard_indices", "keep_visited", "visited_cells"]
+__all__ = [
+    "CHUNK",
+    "HardMaps",
+    "HardPool",
+    "draw_indices",
+    "hard_count",
+    "hard_indices",
+    "keep_visited",
+    "visited_cells",
+]

@@ -8,7 +8,8 @@ single-channel output convolution as a matrix product plus shifted sums (it took
 of compile-bf16's time as a oneDNN convolution). It matches eager to float32 rounding. They compile
 with Inductor's ``freezing`` on (weights as constants: each convolution and its LeakyReLU become one
 prepacked oneDNN call), after the fold: with no BatchNorm left for freezing to fold, its heuristics are
-the unfrozen graph's to float32 rounding, and under bfloat16 to bfloat16's (tests/test_learning.py). Letting freezing fold BatchNorm
+the unfrozen graph's to float32 rounding, and under bfloat16 to bfloat16's (tests/test_learning.py).
+Letting freezing fold BatchNorm
 itself is what failed: on torch 2.13, under bfloat16, that returned heuristics off by 57-108 cells
 for shipped models, where the fold done here in float32 stays within bfloat16's rounding.
 ``aot`` and ``aot-bf16`` run the same inference form compiled ahead of time by AOTInductor (one
@@ -24,6 +25,7 @@ environment, so it needs no data. It is a measured candidate, not a recommendati
 Every backend warms up on a new input shape before it is timed: compilation and first-call set-up
 never count as inference.
 """
+
 import time
 from typing import List, NamedTuple, Sequence
 
@@ -31,9 +33,9 @@ import numpy as np
 import torch
 
 from tkheur.core.errors import FieldError
+from tkheur.grid.maps import parse_envs
 from tkheur.learning.checkpoint import build_model, load_checkpoint
 from tkheur.learning.features import canvas_shape, centred_features
-from tkheur.grid.maps import parse_envs
 from tkheur.learning.model import inference_form
 
 
@@ -79,7 +81,7 @@ def make_forward(model: torch.nn.Module, backend: str, device: torch.device, cal
     ``calibration``: for ``onnx-int8``, a callable returning the float32 (1, 3, S_r, S_c) feature
     images to calibrate the activation ranges on."""
     if backend not in BACKENDS:
-        raise FieldError('backend', f"unknown backend {backend!r}; choose from {AUTO}, {', '.join(BACKENDS)}")
+        raise FieldError("backend", f"unknown backend {backend!r}; choose from {AUTO}, {', '.join(BACKENDS)}")
     if backend.startswith("onnx"):
         return _onnx_forward(model, device, calibration if backend == "onnx-int8" else None)
     bf16 = backend.endswith("bf16")
@@ -100,8 +102,10 @@ def compiled_forward(net: torch.nn.Module, device: torch.device, bf16: bool, fre
     compiled = torch.compile(net)
 
     def forward(x):
-        with inductor_config.patch(freezing=freezing), \
-                torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=bf16):
+        with (
+            inductor_config.patch(freezing=freezing),
+            torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=bf16),
+        ):
             return compiled(x).float()
 
     return forward
@@ -158,15 +162,23 @@ def _onnx_forward(model: torch.nn.Module, device: torch.device, calibration=None
     try:
         import onnxruntime as ort
     except ImportError:
-        raise FieldError('backend', "onnx needs onnxruntime; pip install -e .[onnx]") from None
+        raise FieldError("backend", "onnx needs onnxruntime; pip install -e .[onnx]") from None
     if device.type != "cpu":
-        raise FieldError('backend', "onnx runs on the CPU; use device cpu", 'device')
+        raise FieldError("backend", "onnx runs on the CPU; use device cpu", "device")
     buf = io.BytesIO()
     x = torch.zeros(1, 3, 224, 224)
     model.eval()
     with torch.inference_mode():
-        torch.onnx.export(model, (x,), buf, input_names=["x"], output_names=["y"], dynamo=False, opset_version=17,
-                          dynamic_axes={"x": {0: "B", 2: "H", 3: "W"}, "y": {0: "B", 1: "H", 2: "W"}})
+        torch.onnx.export(
+            model,
+            (x,),
+            buf,
+            input_names=["x"],
+            output_names=["y"],
+            dynamo=False,
+            opset_version=17,
+            dynamic_axes={"x": {0: "B", 2: "H", 3: "W"}, "y": {0: "B", 1: "H", 2: "W"}},
+        )
     graph = buf.getvalue()
     if calibration is not None:
         graph = _quantize_int8(graph, calibration())
@@ -202,8 +214,16 @@ def _quantize_int8(graph: bytes, inputs: List[np.ndarray]) -> bytes:
         src, dst = os.path.join(tmp, "fp32.onnx"), os.path.join(tmp, "int8.onnx")
         with open(src, "wb") as f:
             f.write(graph)
-        quantize_static(src, dst, Reader(), quant_format=QuantFormat.QDQ, activation_type=QuantType.QUInt8,
-                        weight_type=QuantType.QInt8, per_channel=True, nodes_to_exclude=convs[-1:])
+        quantize_static(
+            src,
+            dst,
+            Reader(),
+            quant_format=QuantFormat.QDQ,
+            activation_type=QuantType.QUInt8,
+            weight_type=QuantType.QInt8,
+            per_channel=True,
+            nodes_to_exclude=convs[-1:],
+        )
         with open(dst, "rb") as f:
             return f.read()
 
@@ -241,9 +261,8 @@ class LearnedHeuristic:
     def _calibration_inputs(self) -> List[np.ndarray]:
         """Feature images of ``INT8_CALIBRATION_MAPS`` seeded generated maps of the model's (first)
         environment with the protocol's query: what ``onnx-int8`` calibrates on."""
-        from tkheur.grid.maps import default_query
         from tkheur.grid.generators import generate_maps
-        from tkheur.grid.maps import ENVS
+        from tkheur.grid.maps import ENVS, default_query
 
         env = self.envs[0] if self.envs else ENVS[0]
         out = []

@@ -12,10 +12,10 @@ Optionally (``goal_residual``) the goal-distance input channel is added to that 
 network predicts only the detour over the straight line; see docs/learning.md for why the default
 training recipe uses it.
 """
-from dataclasses import asdict, dataclass
-from typing import Tuple
 
 import copy
+from dataclasses import asdict, dataclass
+from typing import Tuple
 
 import torch
 import torch.nn.functional as F
@@ -92,9 +92,15 @@ class DecoderModule(nn.Module):
     def __init__(self, cin: int, cout: int, cfg: ModelConfig, last: bool = False):
         super().__init__()
         _, d2, d3 = cfg.dilations
-        self.body = nn.Sequential(deconv_bn_act(cin, cout, cfg.negative_slope), conv_bn_act(cout, cout, d2, 1, cfg.negative_slope))
+        self.body = nn.Sequential(
+            deconv_bn_act(cin, cout, cfg.negative_slope), conv_bn_act(cout, cout, d2, 1, cfg.negative_slope)
+        )
         # the last module ends in the heuristic map: a plain convolution to one channel
-        self.head = nn.Conv2d(cout, 1, 3, padding=d3, dilation=d3) if last else conv_bn_act(cout, cout, d3, 1, cfg.negative_slope)
+        self.head = (
+            nn.Conv2d(cout, 1, 3, padding=d3, dilation=d3)
+            if last
+            else conv_bn_act(cout, cout, d3, 1, cfg.negative_slope)
+        )
         self.last = last
 
     def forward(self, x):
@@ -144,7 +150,15 @@ class TapSumHead(nn.Module):
     def __init__(self, conv: nn.Conv2d):
         super().__init__()
         (k, k2), (d, d2), (p, p2) = conv.kernel_size, conv.dilation, conv.padding
-        if conv.out_channels != 1 or k != k2 or d != d2 or p != p2 or p != d * (k // 2) or conv.stride != (1, 1) or conv.groups != 1:
+        if (
+            conv.out_channels != 1
+            or k != k2
+            or d != d2
+            or p != p2
+            or p != d * (k // 2)
+            or conv.stride != (1, 1)
+            or conv.groups != 1
+        ):
             raise ValueError(f"TapSumHead: needs a C -> 1 'same' convolution, got {conv}")
         self.k, self.d = k, d
         w = conv.weight.detach()[0].reshape(conv.in_channels, k * k)  # (C, k*k): tap t = i*k + j
@@ -169,12 +183,27 @@ def _fold(conv: nn.Module, bn: nn.BatchNorm2d) -> nn.Module:
     """``conv`` followed by eval-mode ``bn`` as one convolution with a bias (float32)."""
     s = bn.weight.detach().float() / torch.sqrt(bn.running_var.float() + bn.eps)  # (cout,)
     if isinstance(conv, nn.ConvTranspose2d):  # weight (cin, cout, k, k)
-        out = nn.ConvTranspose2d(conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride, conv.padding,
-                                 output_padding=conv.output_padding, dilation=conv.dilation, bias=True)
+        out = nn.ConvTranspose2d(
+            conv.in_channels,
+            conv.out_channels,
+            conv.kernel_size,
+            conv.stride,
+            conv.padding,
+            output_padding=conv.output_padding,
+            dilation=conv.dilation,
+            bias=True,
+        )
         w = conv.weight.detach().float() * s.view(1, -1, 1, 1)
     else:  # weight (cout, cin, k, k)
-        out = nn.Conv2d(conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride, conv.padding,
-                        dilation=conv.dilation, bias=True)
+        out = nn.Conv2d(
+            conv.in_channels,
+            conv.out_channels,
+            conv.kernel_size,
+            conv.stride,
+            conv.padding,
+            dilation=conv.dilation,
+            bias=True,
+        )
         w = conv.weight.detach().float() * s.view(-1, 1, 1, 1)
     b0 = conv.bias.detach().float() if conv.bias is not None else torch.zeros_like(s)
     with torch.no_grad():

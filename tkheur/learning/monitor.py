@@ -1,6 +1,7 @@
 """Validation of a training run (the paper's Fig. 3): the mean absolute error against the BD
 cost-to-go on fixed validation maps, under the protocol's query, and the learned-greedy search cost
 there, beside optimal-greedy's and euclid-greedy's on the same maps."""
+
 import contextlib
 import math
 import time
@@ -9,11 +10,11 @@ from typing import Dict, List, Optional
 import numpy as np
 import torch
 
-from tkheur.grid.maps import default_query
-from tkheur.learning.features import canvas_shape, centred_features
 from tkheur.grid.fields import cost_to_go_batch
+from tkheur.grid.maps import default_query
 from tkheur.grid.planning import MODE_GREEDY, run_search
 from tkheur.learning.config import TrainConfig
+from tkheur.learning.features import canvas_shape, centred_features
 from tkheur.learning.model import HeuristicNet
 
 
@@ -56,7 +57,9 @@ def mean_cost(results) -> float:
 
 
 @torch.inference_mode()
-def predict(model: torch.nn.Module, x: np.ndarray, offsets: np.ndarray, shape, cfg: TrainConfig, device: torch.device) -> List[np.ndarray]:
+def predict(
+    model: torch.nn.Module, x: np.ndarray, offsets: np.ndarray, shape, cfg: TrainConfig, device: torch.device
+) -> List[np.ndarray]:
     """Heuristics of ``model`` (in eval mode) from feature images ``x`` (N, 3, S_r, S_c), cropped at
     ``offsets`` (N, 2) to maps of ``shape``: N float64 (H, W) arrays in cells, 8 maps per call."""
     H, W = shape
@@ -74,14 +77,18 @@ def predict(model: torch.nn.Module, x: np.ndarray, offsets: np.ndarray, shape, c
 def validate_env(model: torch.nn.Module, val: ValSet, cfg: TrainConfig, device: torch.device) -> dict:
     """MAE against BD and learned-greedy search cost of ``model`` (in eval mode) on one env's maps."""
     preds = predict(model, val.x, val.offsets, val.maps[0].shape, cfg, device)
-    maes = [float(np.abs(h[fin] - ctg[fin]).mean()) for h, ctg in zip(preds, val.ctg) if (fin := np.isfinite(ctg)).any()]
+    maes = [
+        float(np.abs(h[fin] - ctg[fin]).mean()) for h, ctg in zip(preds, val.ctg) if (fin := np.isfinite(ctg)).any()
+    ]
     results = val.searches(preds, cfg)
     return {
         "val_mae": float(np.mean(maes)) if maes else math.nan,
         "val_search_cost": mean_cost(results),
         "val_optimal_cost": val.optimal_cost,
         "val_euclid_cost": val.euclid_cost,
-        "val_capped": sum(not r.found for r in results),  # searches stopped at cfg.monitor_cap (every monitored query is reachable)
+        "val_capped": sum(
+            not r.found for r in results
+        ),  # searches stopped at cfg.monitor_cap (every monitored query is reachable)
     }
 
 
@@ -156,6 +163,9 @@ class EvalWeights:
         self.timing["hard"] += time.perf_counter() - t0
         fin = pool.scores[np.isfinite(pool.scores)]
         row = {"hard_cut": pool.cut, "train_ratio_mean": float(fin.mean()) if len(fin) else float("nan")}
-        self.say(f"step {self.step}: hard maps: {len(pool.indices)} of {len(fin)} train maps at {pool.cut:.2f}x optimal-greedy "
-                 f"or more (mean over all {row['train_ratio_mean']:.2f}x), scored in {time.perf_counter() - t0:.1f} s")
+        self.say(
+            f"step {self.step}: hard maps: {len(pool.indices)} of {len(fin)} train maps at {pool.cut:.2f}x "
+            "optimal-greedy "
+            f"or more (mean over all {row['train_ratio_mean']:.2f}x), scored in {time.perf_counter() - t0:.1f} s"
+        )
         return row

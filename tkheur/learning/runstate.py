@@ -1,5 +1,6 @@
 """A training run's files beside its checkpoint: ``metrics.csv`` (one row per validation),
 ``best.pt`` (eval weights of the lowest validation search cost) and the clean-up of killed writes."""
+
 import csv
 import io
 from dataclasses import asdict
@@ -9,10 +10,10 @@ from typing import List, Optional
 import numpy as np
 import torch
 
+from tkheur.core.files import atomic_write_text
 from tkheur.learning.checkpoint import save_checkpoint
 from tkheur.learning.config import MONITOR_FIELDS, RESUMABLE_FIELDS, config_from_dict, extend_schedule, schedule_segment
 from tkheur.learning.distributed import rank_seed
-from tkheur.core.files import atomic_write_text
 
 TEMP_PREFIXES = (".model.pt.", ".metrics.csv.", ".best.pt.")
 BEST_KEYS = ("model", "model_config", "step", "config", "metrics", "machine", "sessions", "schedule", "best", "init")
@@ -51,7 +52,9 @@ def write_best(path: Path, state: dict, metrics_row: dict) -> None:
     """``best.pt``: the eval weights of ``state`` (a full training state) with the validation row that
     chose them; no optimizer or rng, marked ``eval_only`` (it ships, it does not resume)."""
     keep = {k: state[k] for k in BEST_KEYS}
-    save_checkpoint(path, {**keep, "metrics": metrics_row, "sessions": [dict(x) for x in state["sessions"]], "eval_only": True})
+    save_checkpoint(
+        path, {**keep, "metrics": metrics_row, "sessions": [dict(x) for x in state["sessions"]], "eval_only": True}
+    )
 
 
 __all__ = ["remove_stale_temp_files", "read_metrics", "write_metrics", "write_best"]
@@ -79,7 +82,11 @@ class RunState:
             "best": self.best,
             "init": self.init,
             "hard": None if self.data.hard is None else [int(i) for i in self.data.hard],
-            **({"hard_visited": torch.from_numpy(np.packbits(self.data.visited, axis=-1))} if self.data.visited is not None else {}),
+            **(
+                {"hard_visited": torch.from_numpy(np.packbits(self.data.visited, axis=-1))}
+                if self.data.visited is not None
+                else {}
+            ),
         }
 
     def save(self) -> Path:
@@ -95,7 +102,11 @@ class RunState:
         """Write ``best.pt`` (the eval weights just validated, no optimizer) when ``m``'s
         learned-greedy search cost is the lowest of the run; True if it was."""
         cost = m.get("val_search_cost", float("nan"))
-        if not self.world.is_writer or not np.isfinite(cost) or (self.best is not None and cost >= self.best["val_search_cost"]):
+        if (
+            not self.world.is_writer
+            or not np.isfinite(cost)
+            or (self.best is not None and cost >= self.best["val_search_cost"])
+        ):
             return False
         self.best = {"step": self.step, "val_search_cost": float(cost)}
         write_best(self.out / "best.pt", self.state(), m)

@@ -12,6 +12,7 @@
 
 All values are in cells; the trainer divides them by ``target_scale``.
 """
+
 import math
 from typing import List, NamedTuple, Optional
 
@@ -91,8 +92,15 @@ def _goal_cells(free: np.ndarray, goal_mask):
     return cells if len(cells) else None
 
 
-def sample_path(free: np.ndarray, rng: np.random.Generator, corner_cutting=True, tries: int = 100, goal_mask=None,
-                start_mask=None, reach=None):
+def sample_path(
+    free: np.ndarray,
+    rng: np.random.Generator,
+    corner_cutting=True,
+    tries: int = 100,
+    goal_mask=None,
+    start_mask=None,
+    reach=None,
+):
     """Random (start, goal, path) with start != goal, resampled until A* (octile) finds a path.
 
     ``goal_mask`` (H, W) bool, optional, restricts the goal to its free cells (the start stays
@@ -135,8 +143,16 @@ def bd_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=True, 
     return Batch(free, starts, goals, np.where(mask, ctg, 0.0).astype(np.float32), mask, [])
 
 
-def sparse_targets(free: np.ndarray, rng: np.random.Generator, corner_cutting=True, paths: int = 1, labels: str = "path",
-                   goal_masks=None, start_masks=None, reach=None) -> Batch:
+def sparse_targets(
+    free: np.ndarray,
+    rng: np.random.Generator,
+    corner_cutting=True,
+    paths: int = 1,
+    labels: str = "path",
+    goal_masks=None,
+    start_masks=None,
+    reach=None,
+) -> Batch:
     """Sparse targets from A* searches; the mask is the labelled cells.
 
     The first search of each map joins a random start and goal (the paper's one path per map);
@@ -227,8 +243,17 @@ def corner_mask(shape, box: int) -> np.ndarray:
     return (r < box) & (c < box)
 
 
-def make_targets(kind: str, free: np.ndarray, rng: np.random.Generator, corner_cutting=True, paths: int = 1,
-                 labels: str = "path", goal_masks=None, start_masks=None, reach=None) -> Batch:
+def make_targets(
+    kind: str,
+    free: np.ndarray,
+    rng: np.random.Generator,
+    corner_cutting=True,
+    paths: int = 1,
+    labels: str = "path",
+    goal_masks=None,
+    start_masks=None,
+    reach=None,
+) -> Batch:
     """Targets of ``kind`` ("bd", "sparse" or "sparse-td") for B maps; ``paths``, ``labels``,
     ``goal_masks``, ``start_masks`` and ``reach`` as in :func:`sparse_targets` (BD has no starts to
     restrict; its ``reach`` keeps the labels near the goal, as in :func:`bd_targets`)."""
@@ -275,4 +300,17 @@ def td_targets(pred_cells: np.ndarray, batch: Batch, steps: int = 3, corner_cutt
     return np.where(m, h, 0.0).astype(np.float32), m
 
 
-__all__ = ["Batch", "TARGETS", "SPARSE_LABELS", "bd_targets", "sparse_targets", "make_targets", "td_targets", "goal_region", "symmetry", "corner_mask", "path_cost_to_go", "sample_path"]
+__all__ = [
+    "Batch",
+    "TARGETS",
+    "SPARSE_LABELS",
+    "bd_targets",
+    "sparse_targets",
+    "make_targets",
+    "td_targets",
+    "goal_region",
+    "symmetry",
+    "corner_mask",
+    "path_cost_to_go",
+    "sample_path",
+]

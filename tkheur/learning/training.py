@@ -7,6 +7,7 @@ search cost there. Checkpoints are written atomically every ``ckpt_every`` steps
 SIGINT/SIGTERM. ``best.pt`` beside ``model.pt`` holds the eval weights of the validation with the
 lowest learned-greedy search cost so far (no optimizer; ``python -m train.ship RUN/best.pt`` ships it).
 """
+
 import math
 import signal
 import time
@@ -16,23 +17,21 @@ from typing import List, Optional
 import numpy as np
 import torch
 
+from tkheur.core import recording, runtime
 from tkheur.core.errors import FieldError
-from tkheur.core import recording
-from tkheur.core import runtime
+from tkheur.core.progress import LOG, format_seconds
+from tkheur.grid.planning import MODE_GREEDY, run_search
 from tkheur.learning.checkpoint import CheckpointError, build_model, load_checkpoint_digest
+from tkheur.learning.config import TrainConfig, check_config, lr_at, make_adam, schedule_segment, torch_device, use_amp
+from tkheur.learning.data import TrainingData
 from tkheur.learning.distributed import World, any_rank, rank_seed, torch_device_for
 from tkheur.learning.ema import EMA
 from tkheur.learning.features import GOAL_SCALE, crop, features, random_offsets
 from tkheur.learning.hardmaps import HardMaps
 from tkheur.learning.model import HeuristicNet, ModelConfig, count_parameters
-from tkheur.grid.planning import MODE_GREEDY, run_search
-from tkheur.core.progress import LOG, format_seconds
+from tkheur.learning.monitor import EvalWeights
 from tkheur.learning.runstate import RunState, remove_stale_temp_files
 from tkheur.learning.targets import Batch, make_targets, td_targets
-from tkheur.learning.config import (TrainConfig, check_config, lr_at, make_adam, schedule_segment, torch_device, use_amp)
-from tkheur.learning.data import TrainingData
-from tkheur.learning.monitor import EvalWeights
-
 
 NEIGHBOURS = ((0, 1), (1, 0), (1, 1), (1, -1))
 """Half of the 8-neighbourhood: every neighbour pair once."""
@@ -48,7 +47,7 @@ def cell_loss(d: torch.Tensor, kind: str, delta: float) -> torch.Tensor:
     if kind == "huber":
         a = d.abs()
         return torch.where(a <= delta, 0.5 * d * d, delta * (a - 0.5 * delta))
-    raise FieldError('loss', f"unknown loss {kind!r}")
+    raise FieldError("loss", f"unknown loss {kind!r}")
 
 
 def neighbour_loss(pred: torch.Tensor, tgt: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -62,7 +61,7 @@ def neighbour_loss(pred: torch.Tensor, tgt: torch.Tensor, mask: torch.Tensor) ->
         v = (slice(None), slice(dr, H), slice(c0 + dc, c1 + dc))
         both = mask[u] * mask[v]
         diff = torch.where(both > 0, (pred[v] - pred[u]) - (tgt[v] - tgt[u]), torch.zeros_like(pred[u]))
-        total = total + (diff ** 2 * both).sum()
+        total = total + (diff**2 * both).sum()
     return total
 
 
@@ -75,18 +74,29 @@ def warm_start(model: HeuristicNet, path) -> dict:
         ckpt, sha256 = load_checkpoint_digest(path)
         donor = build_model(ckpt, path)  # its weights against its own architecture (float16 cast to float32)
     except CheckpointError as e:
-        raise CheckpointError(f"{e}", 'init') from None
+        raise CheckpointError(f"{e}", "init") from None
     theirs, ours = donor.cfg.to_dict(), model.cfg.to_dict()
     if theirs != ours:
         diff = sorted(k for k in ours if theirs[k] != ours[k])
-        raise CheckpointError(f"{path} has another architecture than this run builds (differs in {', '.join(diff)}; "
-                              f"match its residual and target_scale)", 'init', 'residual', 'target_scale')
+        raise CheckpointError(
+            f"{path} has another architecture than this run builds (differs in {', '.join(diff)}; "
+            f"match its residual and target_scale)",
+            "init",
+            "residual",
+            "target_scale",
+        )
     model.load_state_dict(donor.state_dict())  # copies into the model's own tensors (its channels_last layout stays)
     from tkheur.learning.config import train_command
 
     cfg = ckpt["config"]
-    return {"path": str(path), "sha256": sha256, "step": int(ckpt["step"]),
-            "env": cfg.get("env"), "target": cfg.get("target"), "command": train_command(cfg, ckpt.get("sessions"))}
+    return {
+        "path": str(path),
+        "sha256": sha256,
+        "step": int(ckpt["step"]),
+        "env": cfg.get("env"),
+        "target": cfg.get("target"),
+        "command": train_command(cfg, ckpt.get("sessions")),
+    }
 
 
 class Trainer(RunState, EvalWeights):
@@ -119,8 +129,10 @@ class Trainer(RunState, EvalWeights):
         self.init: Optional[dict] = None  # --init: where the starting weights came from (saved, for the card)
         if cfg.init and load_init:
             self.init = warm_start(self.model, cfg.init)
-            self.say(f"init: weights of {cfg.init} (step {self.init['step']}, {self.init['env']} {self.init['target']}, "
-                     f"sha256 {self.init['sha256'][:12]})")
+            self.say(
+                f"init: weights of {cfg.init} (step {self.init['step']}, {self.init['env']} {self.init['target']}, "
+                f"sha256 {self.init['sha256'][:12]})"
+            )
         if world.distributed and self.device.type == "cuda":  # BatchNorm statistics over the global batch
             self.model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(self.model)
         self.ema = EMA(self.model, cfg.ema, cfg.ema_bn) if cfg.ema > 0 else None
@@ -132,7 +144,9 @@ class Trainer(RunState, EvalWeights):
         if world.distributed:
             from torch.nn.parallel import DistributedDataParallel
 
-            self.net = DistributedDataParallel(self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None)
+            self.net = DistributedDataParallel(
+                self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None
+            )
         self.compiled = cfg.compile == "on" or (cfg.compile == "auto" and cfg.steps >= 1000)
         if self.compiled:  # the training forward only; validation and export use the module itself
             self.net = torch.compile(self.net)
@@ -142,19 +156,29 @@ class Trainer(RunState, EvalWeights):
         if world.is_writer:
             remove_stale_temp_files(self.out)
         self.data = TrainingData(cfg, self.say, with_validation=world.is_writer)
-        self.envs, self.pools, self.vals, self.shape, self.canvas = self.data.envs, self.data.pools, self.data.vals, self.data.shape, self.data.canvas
+        self.envs, self.pools, self.vals, self.shape, self.canvas = (
+            self.data.envs,
+            self.data.pools,
+            self.data.vals,
+            self.data.shape,
+            self.data.canvas,
+        )
         self.timing = {"targets": 0.0, "features": 0.0, "model": 0.0, "td": 0.0}
         self.hardmaps: Optional[HardMaps] = None  # --hard-maps: the train maps' scoring (tkheur.learning.hardmaps)
         self.hard_row: dict = {}  # the last scoring's figures, for the next metrics row
         if cfg.hard_maps > 0:
             self.timing["hard"] = 0.0
             if world.distributed:
-                raise FieldError('hard_maps', "runs in one process (the scoring of the train maps is not shared between ranks)")
+                raise FieldError(
+                    "hard_maps", "runs in one process (the scoring of the train maps is not shared between ranks)"
+                )
             t0 = time.perf_counter()
             self.hardmaps = HardMaps(self.data.pool, self.envs[0], cfg)
-            self.say(f"hard maps: optimal-greedy on {len(self.data.pool)} train maps in {time.perf_counter() - t0:.1f} s; "
-                     f"{100 * cfg.hard_maps:.0f}% of each batch from the hardest {100 * cfg.hard_top:.0f}% every {cfg.hard_every} steps")
-
+            self.say(
+                f"hard maps: optimal-greedy on {len(self.data.pool)} train maps in {time.perf_counter() - t0:.1f} s; "
+                f"{100 * cfg.hard_maps:.0f}% of each batch from the hardest {100 * cfg.hard_top:.0f}% every "
+                f"{cfg.hard_every} steps"
+            )
 
     # ---- one step
     def lr_at(self, step: int) -> float:
@@ -177,8 +201,17 @@ class Trainer(RunState, EvalWeights):
         cfg = self.cfg
         t0 = time.perf_counter()
         free, goal_masks, start_masks, visit_masks = self.draw_maps(self.rng)
-        batch = make_targets(cfg.target, free, self.rng, cfg.corner_cutting, cfg.sparse_paths, cfg.sparse_labels, goal_masks,
-                             start_masks, self.reach_at(self.step))
+        batch = make_targets(
+            cfg.target,
+            free,
+            self.rng,
+            cfg.corner_cutting,
+            cfg.sparse_paths,
+            cfg.sparse_labels,
+            goal_masks,
+            start_masks,
+            self.reach_at(self.step),
+        )
         if visit_masks is not None:  # --visit-weight: the cells the learned search closed weigh more
             batch = batch._replace(weight=(1.0 + cfg.visit_weight * visit_masks).astype(np.float32))
         t1 = time.perf_counter()
@@ -199,7 +232,9 @@ class Trainer(RunState, EvalWeights):
         mask = torch.from_numpy(batch.mask).to(self.device)
         n = mask.sum().clamp(min=1)
         weight = mask if batch.weight is None else mask * torch.from_numpy(batch.weight).to(self.device)  # (B, H, W)
-        main = (cell_loss(pred - tgt, cfg.loss, cfg.huber_delta / cfg.target_scale) * weight).sum() / n  # eq. 4 (mse), / target cells
+        main = (
+            cell_loss(pred - tgt, cfg.loss, cfg.huber_delta / cfg.target_scale) * weight
+        ).sum() / n  # eq. 4 (mse), / target cells
         if cfg.grad_loss > 0:
             main = main + cfg.grad_loss * neighbour_loss(pred, tgt, mask) / n
         td = torch.zeros((), device=self.device)
@@ -235,7 +270,6 @@ class Trainer(RunState, EvalWeights):
         self._last = (batch, offsets, pred.detach())
         return out
 
-
     def log_images(self) -> None:
         rr = self.rr
         if rr is None:
@@ -246,10 +280,18 @@ class Trainer(RunState, EvalWeights):
             path, label = batch.paths[0], f"{self.cfg.target} path"
         else:  # bd searches no path per step; the recording shows the optimal greedy path on its target
             h = np.where(batch.mask[0], batch.target[0], np.inf).astype(np.float64)
-            path = run_search(batch.free[0], tuple(batch.starts[0]), tuple(batch.goals[0]), MODE_GREEDY, h,
-                              corner_cutting=self.cfg.corner_cutting).path
+            path = run_search(
+                batch.free[0],
+                tuple(batch.starts[0]),
+                tuple(batch.goals[0]),
+                MODE_GREEDY,
+                h,
+                corner_cutting=self.cfg.corner_cutting,
+            ).path
             label = "optimal path to the bd goal"
-        recording.log_training_map(rr, batch.free[0], h, batch.target[0], batch.mask[0], path, label, batch.starts[0], batch.goals[0])
+        recording.log_training_map(
+            rr, batch.free[0], h, batch.target[0], batch.mask[0], path, label, batch.starts[0], batch.goals[0]
+        )
 
     # ---- the loop
     def request_stop(self, signum: int = int(signal.SIGTERM)) -> None:
@@ -263,12 +305,19 @@ class Trainer(RunState, EvalWeights):
         A sitting that ends early records its last step as ``stopped`` in its ``sessions`` entry."""
         cfg = self.cfg
         end = cfg.steps if stop_at is None else min(int(stop_at), cfg.steps)
-        self.say(f"model: HeuristicNet, {count_parameters(self.model):,} parameters, device {self.device}, "
-                 f"{'bfloat16 autocast' if self.amp else 'float32'}{', torch.compile (the first step compiles)' if self.compiled else ''}")
+        self.say(
+            f"model: HeuristicNet, {count_parameters(self.model):,} parameters, device {self.device}, "
+            f"{'bfloat16 autocast' if self.amp else 'float32'}"
+            f"{', torch.compile (the first step compiles)' if self.compiled else ''}"
+        )
         start_step = self.step
-        if self.step == 0 and self.init is not None and self.hardmaps is not None:  # trained weights: hard maps from the start
+        if (
+            self.step == 0 and self.init is not None and self.hardmaps is not None
+        ):  # trained weights: hard maps from the start
             self.hard_row = self.rescore_hard_maps()
-        t_start = time.perf_counter() - (self.metrics[-1]["elapsed_s"] if self.metrics else 0.0)  # cumulative over resumes
+        t_start = time.perf_counter() - (
+            self.metrics[-1]["elapsed_s"] if self.metrics else 0.0
+        )  # cumulative over resumes
         recent = []
         while self.step < end:
             t0 = time.perf_counter()
@@ -276,31 +325,51 @@ class Trainer(RunState, EvalWeights):
             recent.append(time.perf_counter() - t0)
             recent = recent[-20:]
             done = self.step == end
-            if self.hardmaps is not None and self.step % cfg.hard_every == 0 and self.step < cfg.steps:  # (none after the last step)
+            if (
+                self.hardmaps is not None and self.step % cfg.hard_every == 0 and self.step < cfg.steps
+            ):  # (none after the last step)
                 self.hard_row = self.rescore_hard_maps()
             if (self.step % cfg.eval_every == 0 or done) and self.world.is_writer:  # the other ranks go on and
-                m = {"step": self.step, **out, **self.validate(), **self.hard_row, "elapsed_s": time.perf_counter() - t_start}
+                m = {
+                    "step": self.step,
+                    **out,
+                    **self.validate(),
+                    **self.hard_row,
+                    "elapsed_s": time.perf_counter() - t_start,
+                }
                 self.metrics.append(m)
                 self.keep_if_best(m)
                 if self.rr is not None:
                     self.rr.log("train/val_mae", self.rr.Scalars(m["val_mae"]))
                     self.rr.log("train/val_search_cost", self.rr.Scalars(m["val_search_cost"]))
                     self.log_images()
-                for env in (self.envs if len(self.envs) > 1 else [None]):
+                for env in self.envs if len(self.envs) > 1 else [None]:
                     k = "" if env is None else f"_{env}"
                     capped = int(m.get("val_capped" + k, 0))
-                    self.say(f"step {self.step}: {'' if env is None else env + ' '}validation MAE {m['val_mae' + k]:.2f} cells, "
-                             f"learned-greedy search cost {m['val_search_cost' + k]:.0f} (optimal {m['val_optimal_cost' + k]:.0f}, "
-                             f"euclid {m['val_euclid_cost' + k]:.0f})"
-                             + (f"; {capped} search{'' if capped == 1 else 'es'} stopped at {cfg.monitor_cap:,} expansions, so it reads low"
-                                if capped else ""))
+                    self.say(
+                        f"step {self.step}: {'' if env is None else env + ' '}validation MAE {m['val_mae' + k]:.2f} "
+                        "cells, "
+                        f"learned-greedy search cost {m['val_search_cost' + k]:.0f} (optimal "
+                        f"{m['val_optimal_cost' + k]:.0f}, "
+                        f"euclid {m['val_euclid_cost' + k]:.0f})"
+                        + (
+                            f"; {capped} search{'' if capped == 1 else 'es'} stopped at {cfg.monitor_cap:,} "
+                            "expansions, so it reads low"
+                            if capped
+                            else ""
+                        )
+                    )
             if self.step % cfg.log_every == 0 or done:
                 sps = len(recent) / sum(recent)
                 eta = (cfg.steps - self.step) / sps
                 total = sum(self.timing.values())
                 share = (self.timing["targets"] + self.timing["features"] + self.timing["td"]) / total if total else 0
-                self.say(f"step {self.step}/{cfg.steps} loss {out['loss']:.5f}" + (f" td {out['loss_td']:.5f}" if cfg.target == "sparse-td" else "")
-                         + f" | {sps:.2f} steps/s | ETA {format_seconds(eta)} | targets+features {100 * share:.0f}% of step time")
+                self.say(
+                    f"step {self.step}/{cfg.steps} loss {out['loss']:.5f}"
+                    + (f" td {out['loss_td']:.5f}" if cfg.target == "sparse-td" else "")
+                    + f" | {sps:.2f} steps/s | ETA {format_seconds(eta)} | targets+features {100 * share:.0f}% of "
+                    "step time"
+                )
             if self.step % cfg.ckpt_every == 0 or done:
                 self.save()
             if any_rank(self.world, self.stop_signal is not None):  # every rank stops at the same step
@@ -313,6 +382,8 @@ class Trainer(RunState, EvalWeights):
             self.sessions[-1]["stopped"] = self.step
         path = self.save()
         n = max(self.step - start_step, 1)
-        self.say(f"train: done, {self.step} steps; checkpoint {path}; per step: "
-                 + ", ".join(f"{k} {1e3 * v / n:.0f} ms" for k, v in self.timing.items()))
+        self.say(
+            f"train: done, {self.step} steps; checkpoint {path}; per step: "
+            + ", ".join(f"{k} {1e3 * v / n:.0f} ms" for k, v in self.timing.items())
+        )
         return 0

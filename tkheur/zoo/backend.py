@@ -1,5 +1,6 @@
 """The numeric forms a shipped model is measured under before it ships: float16 weights, and the CNN
 backend it runs under ``--cnn-backend auto``."""
+
 from pathlib import Path
 from typing import Dict, NamedTuple, Optional
 
@@ -7,7 +8,6 @@ from tkheur.core.progress import LOG
 from tkheur.evaluation.protocol import Method, evaluate_maps, summarize, summary_value
 from tkheur.grid.maps import load_map
 from tkheur.learning.checkpoint import load_checkpoint, save_checkpoint
-
 
 FP16_TOLERANCE = 0.01
 """float16 weights ship only when their mean search cost is at most this much worse (relative) than
@@ -24,7 +24,9 @@ class BackendChoice(NamedTuple):
     """The bfloat16 backend measured (``compile-bf16`` in records made before ``aot-bf16``)."""
 
 
-def pick_backend(model: Path, files: Dict[str, list], eager_cost: Optional[float] = None, say=LOG.info) -> BackendChoice:
+def pick_backend(
+    model: Path, files: Dict[str, list], eager_cost: Optional[float] = None, say=LOG.info
+) -> BackendChoice:
     """Measure the shipped ``model`` under ``BF16_CANDIDATE`` (``aot-bf16``) on the validation maps
     ``files`` ({env: [map files]}) against eager (``eager_cost``: its mean search cost there, if
     already known), and record the fastest backend within ``BACKEND_TOLERANCE`` of eager in the
@@ -37,17 +39,28 @@ def pick_backend(model: Path, files: Dict[str, list], eager_cost: Optional[float
     if eager_cost is None:
         providers["eager"] = LearnedHeuristic(model, backend="eager")
         methods.append(Method("eager", "greedy", "eager"))
-    say(f"backend {model.name}: {BF16_CANDIDATE} against eager on {sum(len(f) for f in files.values())} validation maps")
+    say(
+        f"backend {model.name}: {BF16_CANDIDATE} against eager on {sum(len(f) for f in files.values())} validation maps"
+    )
     rows = []
     for e, fs in files.items():
-        rows += evaluate_maps(e, [load_map(f) for f in fs], [f.name for f in fs], methods, providers=providers, progress=False)
+        rows += evaluate_maps(
+            e, [load_map(f) for f in fs], [f.name for f in fs], methods, providers=providers, progress=False
+        )
     sm = summarize([r._replace(env="all") for r in rows])
     bf16 = summary_value(sm, "bf16", "search_cost_mean")
     eager = eager_cost if eager_cost is not None else summary_value(sm, "eager", "search_cost_mean")
     choice = BF16_CANDIDATE if bf16 <= eager * (1 + BACKEND_TOLERANCE) else AUTO_FALLBACK
     ckpt = load_checkpoint(model)
-    ckpt["shipped"] = {**(ckpt.get("shipped") or {}), "cnn_backend": choice,
-                       "backend_evidence": {"eager_search_cost": eager, "bf16_search_cost": bf16, "tolerance": BACKEND_TOLERANCE,
-                                            "candidate": BF16_CANDIDATE}}
+    ckpt["shipped"] = {
+        **(ckpt.get("shipped") or {}),
+        "cnn_backend": choice,
+        "backend_evidence": {
+            "eager_search_cost": eager,
+            "bf16_search_cost": bf16,
+            "tolerance": BACKEND_TOLERANCE,
+            "candidate": BF16_CANDIDATE,
+        },
+    }
     save_checkpoint(model, ckpt)
     return BackendChoice(choice, eager, bf16, BF16_CANDIDATE)

@@ -1,4 +1,5 @@
 """Model cards (``models/<name>.md``) and the index ``models/README.md``, from the figures files."""
+
 import json
 import math
 from pathlib import Path
@@ -25,9 +26,12 @@ def backend_line(c: dict) -> str:
     from tkheur.learning.heuristic import BACKEND_TOLERANCE
 
     pct = 100 * (c["bf16_search_cost"] / c["eager_search_cost"] - 1) if c["eager_search_cost"] else math.nan
-    return (f"- CNN backend under `--cnn-backend auto`: **{c['backend']}**. {c.get('candidate', BackendChoice._field_defaults['candidate'])}'s search cost is "
-            f"{_f(c['bf16_search_cost'], 1)} against eager's {_f(c['eager_search_cost'], 1)} ({pct:+.2f}%); it is chosen "
-            f"when at most {100 * BACKEND_TOLERANCE:.0f}% above eager's, else compile (exact).")
+    return (
+        f"- CNN backend under `--cnn-backend auto`: **{c['backend']}**. "
+        f"{c.get('candidate', BackendChoice._field_defaults['candidate'])}'s search cost is "
+        f"{_f(c['bf16_search_cost'], 1)} against eager's {_f(c['eager_search_cost'], 1)} ({pct:+.2f}%); it is chosen "
+        f"when at most {100 * BACKEND_TOLERANCE:.0f}% above eager's, else compile (exact)."
+    )
 
 
 def write_index(root: Path) -> Path:
@@ -42,21 +46,32 @@ def write_index(root: Path) -> Path:
         e, t = fig["eval"], fig["train"]
         r = e["learned_search_cost"] / e["optimal_search_cost"] if e["optimal_search_cost"] else math.nan
         pq = e["learned_path_quality"] / e["optimal_path_quality"] if e["optimal_path_quality"] else math.nan
-        rows.append(f"| [{fig['name']}]({fig['name']}.md) | {fig['step']} | {format_seconds(t['wall_s'])} | {_f(t['val_mae'], 2)} "
-                    f"| {_f(e['learned_search_cost'], 1)} | {r:.2f}x | {pq:.3f}x | {_f(e['euclid_search_cost'], 0)} | {fig['dtype']} |")
-    text = "\n".join([
-        "# Shipped models",
-        "",
-        "One heuristic CNN per environment and training target, trained with `python -m train` on the real train split",
-        "and evaluated on the whole validation split by `python -m train.ship` (which wrote this file, the cards, the",
-        "`.json` figures, the `.csv` learning curves and `gate.json`, the CI thresholds). `python -m eval` uses these",
-        "when no `--model` is given. Search cost: mean expanded vertices of learned-greedy; ratios to optimal-greedy.",
-        "",
-        "| model | steps | wall time | val MAE (cells) | search cost | / optimal | path / optimal | euclid-greedy | weights |",
-        "|---|---|---|---|---|---|---|---|---|",
-        *rows,
-        "",
-    ])
+        rows.append(
+            f"| [{fig['name']}]({fig['name']}.md) | {fig['step']} | {format_seconds(t['wall_s'])} | "
+            f"{_f(t['val_mae'], 2)} "
+            f"| {_f(e['learned_search_cost'], 1)} | {r:.2f}x | {pq:.3f}x | {_f(e['euclid_search_cost'], 0)} | "
+            f"{fig['dtype']} |"
+        )
+    text = "\n".join(
+        [
+            "# Shipped models",
+            "",
+            "One heuristic CNN per environment and training target, trained with `python -m train` on the real train "
+            "split",
+            "and evaluated on the whole validation split by `python -m train.ship` (which wrote this file, the "
+            "cards, the",
+            "`.json` figures, the `.csv` learning curves and `gate.json`, the CI thresholds). `python -m eval` uses "
+            "these",
+            "when no `--model` is given. Search cost: mean expanded vertices of learned-greedy; ratios to "
+            "optimal-greedy.",
+            "",
+            "| model | steps | wall time | val MAE (cells) | search cost | / optimal | path / optimal | "
+            "euclid-greedy | weights |",
+            "|---|---|---|---|---|---|---|---|---|",
+            *rows,
+            "",
+        ]
+    )
     path = Path(root) / "README.md"
     atomic_write_text(path, text)
     return path
@@ -64,30 +79,41 @@ def write_index(root: Path) -> Path:
 
 def init_line(init: dict) -> str:
     """The card's line for a run started from another checkpoint's weights (``--init``)."""
-    return (f"- Started from the weights of `{init['path']}` (sha256 {init['sha256'][:12]}, step {init['step']} of a "
-            f"{init['env']} {init['target']} run), trained by: `{init['command']}`")
+    return (
+        f"- Started from the weights of `{init['path']}` (sha256 {init['sha256'][:12]}, step {init['step']} of a "
+        f"{init['env']} {init['target']} run), trained by: `{init['command']}`"
+    )
 
 
 def model_card(fig: dict) -> str:
     """The Markdown model card of one shipped model, from its figures."""
-    from tkheur.evaluation.tables import paper_tables
     from tkheur.core.progress import format_seconds
     from tkheur.core.runtime import describe_machine
+    from tkheur.evaluation.tables import paper_tables
 
     t, e = fig["train"], fig["eval"]
+    lq, oq = e["learned_path_quality"], e["optimal_path_quality"]
+    path_ratio = lq / oq if lq and oq else None
     paper = paper_tables()
     col = f"learned_{fig['target'].replace('-', '_')}_greedy"
     p_cost, p_path = paper.get((fig["env"], col), (math.nan, math.nan))
     p_opt = paper.get((fig["env"], "optimal_greedy"), (math.nan, math.nan))[0]
     ratio = lambda a, b: "-" if not a or not b or math.isnan(a) or math.isnan(b) else f"{a / b:.2f}x"  # noqa: E731
-    machine = (describe_machine(t["machine"]) if t.get("machine") else
-               f"not recorded in the checkpoint; shipped on {describe_machine(fig.get('shipped_on') or {})}")
+    machine = (
+        describe_machine(t["machine"])
+        if t.get("machine")
+        else f"not recorded in the checkpoint; shipped on {describe_machine(fig.get('shipped_on') or {})}"
+    )
     lines = [
         f"# Model card: {fig['name']}",
         "",
         f"The `{fig['target']}` heuristic CNN of the `{fig['env']}` environment, {fig['step']} steps, "
         f"{fig['dtype']} weights ({fig['weights_bytes'] / 1024:.0f} KiB). `python -m eval` uses it by default"
-        + (" for `learned-greedy` and `learned-sparse-greedy`." if fig["target"] == "sparse" else f" for `learned-{fig['target']}-greedy`."),
+        + (
+            " for `learned-greedy` and `learned-sparse-greedy`."
+            if fig["target"] == "sparse"
+            else f" for `learned-{fig['target']}-greedy`."
+        ),
         "",
         "## Training",
         "",
@@ -97,13 +123,15 @@ def model_card(fig: dict) -> str:
         f"- Steps: {fig['step']}; wall time {format_seconds(t['wall_s']) if t['wall_s'] == t['wall_s'] else '-'}",
         f"- Learning-rate schedule: {describe_schedule(t.get('schedule'))}",
         f"- Machine: {machine}",
-        f"- Final validation MAE against the BD cost-to-go (first {t['val_maps_monitor']} validation maps): {_f(t['val_mae'], 2)} cells",
+        f"- Final validation MAE against the BD cost-to-go (first {t['val_maps_monitor']} validation maps): "
+        f"{_f(t['val_mae'], 2)} cells",
         "",
         f"## Evaluation: validation split, {e['n_maps']} maps ({e['n_solvable']} solvable)",
         "",
         "| method | search cost | path quality | search cost / optimal-greedy |",
         "|---|---|---|---|",
-        f"| learned-greedy (this model, {fig['dtype']}) | {_f(e['learned_search_cost'], 1)} | {_f(e['learned_path_quality'], 1)} "
+        f"| learned-greedy (this model, {fig['dtype']}) | {_f(e['learned_search_cost'], 1)} | "
+        f"{_f(e['learned_path_quality'], 1)} "
         f"| {ratio(e['learned_search_cost'], e['optimal_search_cost'])} |",
         f"| optimal-greedy | {_f(e['optimal_search_cost'], 1)} | {_f(e['optimal_path_quality'], 1)} | 1.00x |",
         f"| euclid-greedy | {_f(e['euclid_search_cost'], 1)} | {_f(e['euclid_path_quality'], 1)} "
@@ -112,31 +140,49 @@ def model_card(fig: dict) -> str:
         "",
         f"- float32 weights: search cost {_f(e['fp32_search_cost'], 1)}, path {_f(e['fp32_path_quality'], 1)}; "
         f"float16: {_f(e['fp16_search_cost'], 1)}, path {_f(e['fp16_path_quality'], 1)}. "
-        + (f"float16 ships (it ships when at most {100 * FP16_TOLERANCE:.0f}% above float32's search cost)." if fig["dtype"] == "float16"
-           else f"float32 ships: float16 raised the search cost by more than {100 * FP16_TOLERANCE:.0f}%."),
+        + (
+            f"float16 ships (it ships when at most {100 * FP16_TOLERANCE:.0f}% above float32's search cost)."
+            if fig["dtype"] == "float16"
+            else f"float32 ships: float16 raised the search cost by more than {100 * FP16_TOLERANCE:.0f}%."
+        ),
         *([backend_line(fig["cnn_backend"])] if fig.get("cnn_backend") else []),
         f"- Path quality is the path length in cells; this model's paths are "
-        f"{_f(e['learned_path_quality'] / e['optimal_path_quality'] if e['learned_path_quality'] and e['optimal_path_quality'] else None, 3)}x "
+        f"{_f(path_ratio, 3)}x "
         f"the optimal length. It solved {e['learned_solved']} of {e['n_solvable']} solvable maps.",
         "- Timings are in RESULTS.md, measured on an otherwise idle machine.",
-        f"- First {e['first_maps']} maps (the CI gate's sample): learned {_f(e['first_learned'], 1)}, euclid {_f(e['first_euclid'], 1)}, "
+        f"- First {e['first_maps']} maps (the CI gate's sample): learned {_f(e['first_learned'], 1)}, euclid "
+        f"{_f(e['first_euclid'], 1)}, "
         f"optimal {_f(e['first_optimal'], 1)}.",
         "",
-        f"Regenerate this card: `python -m train.ship {fig.get('run', 'runs/' + fig['name'])}` (evaluates the run's checkpoint again).",
+        f"Regenerate this card: `python -m train.ship {fig.get('run', 'runs/' + fig['name'])}` (evaluates the run's "
+        "checkpoint again).",
         "",
     ]
     if fig.get("eval_by_env"):  # a multi-environment model: every env it serves, beside the paper's ratio
         lines[lines.index(f"## Evaluation: validation split, {e['n_maps']} maps ({e['n_solvable']} solvable)")] = (
-            f"## Evaluation: validation split of {len(fig['envs'])} environments, {e['n_maps']} maps ({e['n_solvable']} solvable)")
-        lines += ["## Per environment", "",
-                  f"`python -m eval --model models/{fig['name']}.pt` serves each of these envs with this one model.", "",
-                  "| env | maps | learned-greedy | optimal-greedy | / optimal | path / optimal | the paper's Learned "
-                  f"({fig['target']}) / optimal |", "|---|---|---|---|---|---|---|"]
+            f"## Evaluation: validation split of {len(fig['envs'])} environments, {e['n_maps']} maps "
+            f"({e['n_solvable']} solvable)"
+        )
+        lines += [
+            "## Per environment",
+            "",
+            f"`python -m eval --model models/{fig['name']}.pt` serves each of these envs with this one model.",
+            "",
+            "| env | maps | learned-greedy | optimal-greedy | / optimal | path / optimal | the paper's Learned "
+            f"({fig['target']}) / optimal |",
+            "|---|---|---|---|---|---|---|",
+        ]
         for env, x in fig["eval_by_env"].items():
             pc = paper.get((env, col), (math.nan,))[0]
             po = paper.get((env, "optimal_greedy"), (math.nan,))[0]
-            pq = x["learned_path_quality"] / x["optimal_path_quality"] if x["learned_path_quality"] and x["optimal_path_quality"] else None
-            lines.append(f"| {env} | {x['n_maps']} | {_f(x['learned_search_cost'], 1)} | {_f(x['optimal_search_cost'], 1)} "
-                         f"| {ratio(x['learned_search_cost'], x['optimal_search_cost'])} | {_f(pq, 3)}x | {ratio(pc, po)} |")
+            pq = (
+                x["learned_path_quality"] / x["optimal_path_quality"]
+                if x["learned_path_quality"] and x["optimal_path_quality"]
+                else None
+            )
+            lines.append(
+                f"| {env} | {x['n_maps']} | {_f(x['learned_search_cost'], 1)} | {_f(x['optimal_search_cost'], 1)} "
+                f"| {ratio(x['learned_search_cost'], x['optimal_search_cost'])} | {_f(pq, 3)}x | {ratio(pc, po)} |"
+            )
         lines.append("")
     return "\n".join(lines)

@@ -1,11 +1,11 @@
 """The CI gate: per env, the search-cost ceiling that ``tests/test_gate.py`` holds the shipped sparse
 model to on the first validation maps (``models/gate.json``)."""
+
 import json
 import math
 from pathlib import Path
 
 from tkheur.core.files import atomic_write_json
-
 
 GATE_MAPS = 10
 """The CI gate evaluates this many validation maps per env (the first ones)."""
@@ -28,8 +28,11 @@ def update_gate(root: Path, fig: dict) -> Path:
     e = fig["eval"]
     threshold = gate_threshold(e["first_learned"], e["first_euclid"])
     gate["envs"][fig["env"]] = {
-        "model": f"{fig['name']}.pt", "threshold": threshold,
-        "measured": e["first_learned"], "euclid": e["first_euclid"], "optimal": e["first_optimal"],
+        "model": f"{fig['name']}.pt",
+        "threshold": threshold,
+        "measured": e["first_learned"],
+        "euclid": e["first_euclid"],
+        "optimal": e["first_optimal"],
         "meets_floor": bool(e["first_learned"] <= threshold),  # False: the model itself is above euclid / 3
     }
     gate["envs"] = dict(sorted(gate["envs"].items()))

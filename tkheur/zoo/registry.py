@@ -4,6 +4,7 @@
 ``<env>+<env>-<target>.pt``) for models of several environments. :func:`resolve_models` is what every
 command calls to get the heuristics of the learned methods it runs.
 """
+
 import json
 import math
 import os
@@ -15,11 +16,15 @@ from tkheur.core.files import absolute
 from tkheur.core.progress import LOG
 from tkheur.grid.maps import ENVS, parse_envs
 
-
 MODELS_ENV = "TKHEUR_MODELS"
 
 
-TARGET_OF_PROVIDER = {"learned": "sparse", "learned-sparse": "sparse", "learned-bd": "bd", "learned-sparse-td": "sparse-td"}
+TARGET_OF_PROVIDER = {
+    "learned": "sparse",
+    "learned-sparse": "sparse",
+    "learned-bd": "bd",
+    "learned-sparse-td": "sparse-td",
+}
 """Which shipped model serves each learned heuristic. learned-greedy ("learned") takes the env's best
 shipped model on the validation split (:func:`best_shipped`), the sparse one when none has figures."""
 
@@ -88,7 +93,9 @@ def load_shipped(root, envs, providers_needed, device="cpu", backend=None) -> Di
             path = best_shipped(root, env) if prov == "learned" else None
             path = path or shipped_path(root, env, TARGET_OF_PROVIDER[prov])
             if not path.exists():  # a multi-environment model of that target that covers env
-                path = next((p for p in multi_env_models(root, TARGET_OF_PROVIDER[prov]) if env in p[1]), (path, None))[0]
+                path = next((p for p in multi_env_models(root, TARGET_OF_PROVIDER[prov]) if env in p[1]), (path, None))[
+                    0
+                ]
             if path.exists():
                 if path not in cache:
                     cache[path] = LearnedHeuristic(path, device, **({"backend": backend} if backend else {}))
@@ -142,7 +149,8 @@ def load_model_files(specs, envs, device="cpu", backend=None) -> Dict[str, list]
 
 
 def providers_of(models) -> dict:
-    """Heuristic providers of one env's models: ``learned`` is the first, ``learned-<target>`` the first of each target."""
+    """Heuristic providers of one env's models: ``learned`` is the first, ``learned-<target>`` the first
+    of each target."""
     providers = {}
     for h in reversed(models):  # the first model given wins
         providers["learned"] = h
@@ -150,9 +158,12 @@ def providers_of(models) -> dict:
     return providers
 
 
-def resolve_models(envs, wanted, model_files=(), models_root=None, device="cpu", backend=None, say=LOG.info) -> ModelSet:
+def resolve_models(
+    envs, wanted, model_files=(), models_root=None, device="cpu", backend=None, say=LOG.info
+) -> ModelSet:
     """The learned heuristics that the learned methods ``wanted`` ({method name: provider}, e.g.
-    ``{"learned-greedy": "learned", "learned-bd-greedy": "learned-bd"}``) search with on ``envs``: from ``model_files`` (see :func:`load_model_files`) when given, else the
+    ``{"learned-greedy": "learned", "learned-bd-greedy": "learned-bd"}``) search with on ``envs``:
+    from ``model_files`` (see :func:`load_model_files`) when given, else the
     shipped models under ``models_root`` (:func:`models_dir`). FieldError ``model`` when a wanted
     provider has no model in any env; ``say`` names the envs a provider leaves out."""
     models = load_model_files(model_files, envs, device, backend) if model_files else {}
@@ -163,8 +174,12 @@ def resolve_models(envs, wanted, model_files=(), models_root=None, device="cpu",
         for method, prov in wanted.items():
             have = [e for e in envs if prov in providers.get(e, {})]
             if not have:
-                raise FieldError("model", f"no shipped model in {root} for {method} (target {TARGET_OF_PROVIDER[prov]}); "
-                                 "train one or pass model PATH", "model")
+                raise FieldError(
+                    "model",
+                    f"no shipped model in {root} for {method} (target {TARGET_OF_PROVIDER[prov]}); "
+                    "train one or pass model PATH",
+                    "model",
+                )
             if len(have) < len(envs):
                 say(f"{method}: no shipped model for {', '.join(e for e in envs if e not in have)}; left out there")
         models = {env: list(dict.fromkeys(p.values())) for env, p in providers.items()}

@@ -7,6 +7,7 @@ split beside optimal-greedy and euclid-greedy, checks that float16 costs nothing
 writes ``<env>-<target>.json`` (the figures) and ``<env>-<target>.md`` (the model card). Sparse
 models also get their entry in ``gate.json``.
 """
+
 import json
 import math
 import os
@@ -15,9 +16,9 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
-from tkheur.core.progress import LOG
 from tkheur.core.errors import FieldError
 from tkheur.core.files import atomic_write_json, atomic_write_text
+from tkheur.core.progress import LOG
 from tkheur.core.runtime import machine_info
 from tkheur.evaluation.protocol import METHODS, Method, evaluate_maps, summarize, summary_value
 from tkheur.grid.maps import data_dir, dataset_files, load_map, parse_envs
@@ -28,8 +29,6 @@ from tkheur.zoo.backend import FP16_TOLERANCE, pick_backend
 from tkheur.zoo.cards import model_card, write_index
 from tkheur.zoo.gate import GATE_MAPS, update_gate
 from tkheur.zoo.registry import multi_env_name
-
-
 
 
 def export(ckpt: dict, fp16: bool = True) -> dict:
@@ -48,13 +47,11 @@ class Shipped(NamedTuple):
     figures: dict
 
 
-
-
 def with_raw_batchnorm(ckpt: dict) -> dict:
     """``ckpt`` with its EMA weights' BatchNorm statistics replaced by the raw model's (what
     ``--ema-bn copy`` trains with): the comparison of the two choices on one run."""
     if "model_train" not in ckpt:
-        raise CheckpointError("the checkpoint has no raw model (it trained without ema)", 'raw_bn', 'ema')
+        raise CheckpointError("the checkpoint has no raw model (it trained without ema)", "raw_bn", "ema")
     model = dict(ckpt["model"])
     for k, v in ckpt["model_train"].items():
         if k.endswith(("running_mean", "running_var", "num_batches_tracked")):
@@ -76,16 +73,24 @@ def eval_figures(rows, name: str, shipped: str, summary=None) -> dict:
         return summary_value(sm, method, key)
 
     return {
-        "split": "validation", "n_maps": sum(1 for r in rows if r.method == "optimal-greedy"),
+        "split": "validation",
+        "n_maps": sum(1 for r in rows if r.method == "optimal-greedy"),
         "n_solvable": int(mean("optimal-greedy", "n_solvable")),
-        "learned_search_cost": mean(shipped), "learned_path_quality": mean(shipped, "path_quality_mean"),
+        "learned_search_cost": mean(shipped),
+        "learned_path_quality": mean(shipped, "path_quality_mean"),
         "learned_solved": mean(shipped, "n_solved"),
-        "fp32_search_cost": mean("fp32"), "fp16_search_cost": mean("fp16"),
-        "fp32_path_quality": mean("fp32", "path_quality_mean"), "fp16_path_quality": mean("fp16", "path_quality_mean"),
-        "optimal_search_cost": mean("optimal-greedy"), "optimal_path_quality": mean("optimal-greedy", "path_quality_mean"),
-        "euclid_search_cost": mean("euclid-greedy"), "euclid_path_quality": mean("euclid-greedy", "path_quality_mean"),
+        "fp32_search_cost": mean("fp32"),
+        "fp16_search_cost": mean("fp16"),
+        "fp32_path_quality": mean("fp32", "path_quality_mean"),
+        "fp16_path_quality": mean("fp16", "path_quality_mean"),
+        "optimal_search_cost": mean("optimal-greedy"),
+        "optimal_path_quality": mean("optimal-greedy", "path_quality_mean"),
+        "euclid_search_cost": mean("euclid-greedy"),
+        "euclid_path_quality": mean("euclid-greedy", "path_quality_mean"),
         "cnn_ms_median": mean(shipped, "cnn_ms_median"),
-        "first_maps": GATE_MAPS, "first_learned": first(shipped), "first_euclid": first("euclid-greedy"),
+        "first_maps": GATE_MAPS,
+        "first_learned": first(shipped),
+        "first_euclid": first("euclid-greedy"),
         "first_optimal": first("optimal-greedy"),
     }
 
@@ -99,11 +104,16 @@ def train_figures(run: Path, ckpt: dict) -> dict:
     at_step = [r for r in metrics if int(r["step"]) == int(ckpt["step"])]  # best.pt: its own row, not the run's last
     last = at_step[-1] if at_step else metrics[-1] if metrics else dict(ckpt.get("metrics") or {})
     return {
-        "command": train_command(cfg, ckpt.get("sessions")), "sessions": ckpt.get("sessions"),
-        "schedule": ckpt.get("schedule"), "data": "the real train split ($TKHEUR_DATA)" if cfg.get("data_dir") is None else cfg["data_dir"],
-        "wall_s": float(last.get("elapsed_s", math.nan)), "val_mae": float(last.get("val_mae", math.nan)),
-        "val_search_cost_monitor": float(last.get("val_search_cost", math.nan)), "val_maps_monitor": int(cfg.get("val_maps", 0)),
-        "machine": ckpt.get("machine"), "init": ckpt.get("init"),
+        "command": train_command(cfg, ckpt.get("sessions")),
+        "sessions": ckpt.get("sessions"),
+        "schedule": ckpt.get("schedule"),
+        "data": "the real train split ($TKHEUR_DATA)" if cfg.get("data_dir") is None else cfg["data_dir"],
+        "wall_s": float(last.get("elapsed_s", math.nan)),
+        "val_mae": float(last.get("val_mae", math.nan)),
+        "val_search_cost_monitor": float(last.get("val_search_cost", math.nan)),
+        "val_maps_monitor": int(cfg.get("val_maps", 0)),
+        "machine": ckpt.get("machine"),
+        "init": ckpt.get("init"),
     }
 
 
@@ -127,16 +137,30 @@ def _evaluate_precisions(name: str, src: Path, fp16_file: Path, files: dict, say
     from tkheur.learning.heuristic import LearnedHeuristic
 
     providers = {"fp32": LearnedHeuristic(src, backend="eager"), "fp16": LearnedHeuristic(fp16_file, backend="eager")}
-    methods = [METHODS["optimal-greedy"], METHODS["euclid-greedy"], Method("fp32", "greedy", "fp32"), Method("fp16", "greedy", "fp16")]
+    methods = [
+        METHODS["optimal-greedy"],
+        METHODS["euclid-greedy"],
+        Method("fp32", "greedy", "fp32"),
+        Method("fp16", "greedy", "fp16"),
+    ]
     say(f"ship {name}: evaluating float32 and float16 weights on {sum(len(f) for f in files.values())} validation maps")
     rows = []
     for e, fs in files.items():
-        rows += evaluate_maps(e, [load_map(f) for f in fs], [f.name for f in fs], methods, providers=providers, progress=False)
+        rows += evaluate_maps(
+            e, [load_map(f) for f in fs], [f.name for f in fs], methods, providers=providers, progress=False
+        )
     return rows
 
 
-def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int] = None, say=LOG.info, raw_bn: bool = False,
-         force: bool = False) -> Shipped:
+def ship(
+    run: Path,
+    root: Path,
+    data: Optional[str] = None,
+    limit: Optional[int] = None,
+    say=LOG.info,
+    raw_bn: bool = False,
+    force: bool = False,
+) -> Shipped:
     """Export ``run``/model.pt into ``root``, evaluate it on the validation split, write its card.
 
     Nothing under ``root`` changes until the new model is known to be no worse than the one it
@@ -149,7 +173,9 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
     root.mkdir(parents=True, exist_ok=True)
     dataset = data_dir(data)
     if dataset is None:
-        raise FieldError("data_dir", "shipping evaluates on the real validation split; pass data_dir or set $TKHEUR_DATA", "data_dir")
+        raise FieldError(
+            "data_dir", "shipping evaluates on the real validation split; pass data_dir or set $TKHEUR_DATA", "data_dir"
+        )
     src, ckpt = _source(run, root, raw_bn)
     env, target = ckpt["config"]["env"], ckpt["config"]["target"]
     envs = parse_envs(env)
@@ -176,23 +202,45 @@ def ship(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int]
         staged = root / f".{name}.fp32.pt"
         save_checkpoint(staged, export(ckpt, fp16=False))
     try:
-        refuse_if_worse(root, name, n_maps, summary_value(summary, shipped, "search_cost_mean"), src, int(ckpt["step"]), force)
+        refuse_if_worse(
+            root, name, n_maps, summary_value(summary, shipped, "search_cost_mean"), src, int(ckpt["step"]), force
+        )
         choice = pick_backend(staged, files, eager_cost=c16 if fp16 else c32, say=say)
     except BaseException:
         staged.unlink(missing_ok=True)
         raise
     figures = {
-        "name": name, "run": str(run), "env": env, "target": target, "step": int(ckpt["step"]), "dtype": "float16" if fp16 else "float32",
-        "selected": "best.pt: the lowest monitoring search cost so far" if ckpt.get("eval_only") else "model.pt: the run's latest step",
-        "weights_bytes": staged.stat().st_size, "shipped_on": machine_info(), "cnn_backend": choice._asdict(),
+        "name": name,
+        "run": str(run),
+        "env": env,
+        "target": target,
+        "step": int(ckpt["step"]),
+        "dtype": "float16" if fp16 else "float32",
+        "selected": "best.pt: the lowest monitoring search cost so far"
+        if ckpt.get("eval_only")
+        else "model.pt: the run's latest step",
+        "weights_bytes": staged.stat().st_size,
+        "shipped_on": machine_info(),
+        "cnn_backend": choice._asdict(),
         "train": train_figures(run, ckpt),
-        "eval": eval_figures(rows, name, shipped, summary),  # the summary over every map, already made for the fp16 choice
-        **({"envs": envs, "eval_by_env": {e: eval_figures([r for r in rows if r.env == e], name, shipped) for e in envs}}
-           if len(envs) > 1 else {}),
+        "eval": eval_figures(
+            rows, name, shipped, summary
+        ),  # the summary over every map, already made for the fp16 choice
+        **(
+            {
+                "envs": envs,
+                "eval_by_env": {e: eval_figures([r for r in rows if r.env == e], name, shipped) for e in envs},
+            }
+            if len(envs) > 1
+            else {}
+        ),
     }
     os.replace(staged, dst)
     write_shipped_files(root, figures, run)
-    say(f"ship {name}: {figures['dtype']} weights {dst} ({figures['weights_bytes'] / 1024:.0f} KiB), card {root / (name + '.md')}")
+    say(
+        f"ship {name}: {figures['dtype']} weights {dst} ({figures['weights_bytes'] / 1024:.0f} KiB), card "
+        f"{root / (name + '.md')}"
+    )
     return Shipped(name, dst, root / f"{name}.md", figures)
 
 
@@ -231,4 +279,5 @@ def refuse_if_worse(root: Path, name: str, n_maps: int, cost: float, src: Path, 
             None,
             f"{src}: step {step} has search cost {cost:.1f} on the {n_maps} validation maps, worse than the shipped "
             f"{name} ({old_cost:.1f}, {path}); nothing was replaced (force ships it anyway)",
-            "force")
+            "force",
+        )

@@ -1,5 +1,6 @@
 """The README's tables from the shipped models' figures: the glance table, the 32 learned cells
 against the paper's ratios, and the multi-environment models beside the per-env ones."""
+
 import json
 import math
 from typing import Optional, Tuple
@@ -15,19 +16,29 @@ def glance_table(root) -> str:
     from tkheur.evaluation.tables import paper_tables
 
     paper = paper_tables()
-    lines = ["| env | optimal-greedy | euclid-greedy | **learned-greedy (ours)** | ours / optimal | paper's Learned(Sparse) / optimal "
-             "| model (steps) |", "|---|---|---|---|---|---|---|"]
+    lines = [
+        "| env | optimal-greedy | euclid-greedy | **learned-greedy (ours)** | ours / optimal | paper's "
+        "Learned(Sparse) / optimal "
+        "| model (steps) |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for env in ENVS:
         path = best_shipped(root, env)
         if path is None:
             continue
         fig = json.loads(path.with_suffix(".json").read_text())
         e = fig["eval"]
-        ps, po = paper.get((env, "learned_sparse_greedy"), (math.nan,))[0], paper.get((env, "optimal_greedy"), (math.nan,))[0]
+        ps, po = (
+            paper.get((env, "learned_sparse_greedy"), (math.nan,))[0],
+            paper.get((env, "optimal_greedy"), (math.nan,))[0],
+        )
         pr = "-" if math.isnan(ps) or math.isnan(po) else f"{ps / po:.2f}x"
-        lines.append(f"| {env} | {e['optimal_search_cost']:,.0f} | {e['euclid_search_cost']:,.0f} | **{e['learned_search_cost']:,.0f}** "
-                     f"| {e['learned_search_cost'] / e['optimal_search_cost']:.2f}x | {pr} "
-                     f"| [{fig['name']}](models/{fig['name']}.md) ({fig['step']}) |")
+        lines.append(
+            f"| {env} | {e['optimal_search_cost']:,.0f} | {e['euclid_search_cost']:,.0f} | "
+            f"**{e['learned_search_cost']:,.0f}** "
+            f"| {e['learned_search_cost'] / e['optimal_search_cost']:.2f}x | {pr} "
+            f"| [{fig['name']}](models/{fig['name']}.md) ({fig['step']}) |"
+        )
     return "\n".join(lines)
 
 
@@ -35,9 +46,12 @@ ALTERNATING_GAPS_BAR = 1.5
 """The bar of alternating_gaps, which the paper's tables lack (issue 10)."""
 
 
-CELL_COLUMNS = (("learned-greedy", None, "learned_sparse_greedy"), ("learned-bd-greedy", "bd", "learned_bd_greedy"),
-                ("learned-sparse-greedy", "sparse", "learned_sparse_greedy"),
-                ("learned-sparse-td-greedy", "sparse-td", "learned_sparse_td_greedy"))
+CELL_COLUMNS = (
+    ("learned-greedy", None, "learned_sparse_greedy"),
+    ("learned-bd-greedy", "bd", "learned_bd_greedy"),
+    ("learned-sparse-greedy", "sparse", "learned_sparse_greedy"),
+    ("learned-sparse-td-greedy", "sparse-td", "learned_sparse_td_greedy"),
+)
 """The learned cells of Tables 1 and 2: (method, target (None: the env's best model), paper column)."""
 
 
@@ -96,8 +110,11 @@ def multi_env_table(root) -> Optional[str]:
             f = json.loads(fig.read_text())
             by_env = f.get("eval_by_env") or {}
             if not lines:
-                lines = ["| model | steps | env | this model | the env's own model (same target) | the env's learned-greedy | paper (alternating_gaps: the 1.5x bar) |",
-                         "|---|---|---|---|---|---|---|"]
+                lines = [
+                    "| model | steps | env | this model | the env's own model (same target) | the env's "
+                    "learned-greedy | paper (alternating_gaps: the 1.5x bar) |",
+                    "|---|---|---|---|---|---|---|",
+                ]
             for env in envs:
                 if env not in by_env:
                     continue
@@ -105,10 +122,15 @@ def multi_env_table(root) -> Optional[str]:
                 own = shipped_path(root, env, target).with_suffix(".json")
                 best = best_shipped(root, env)
                 own_r = _ratio_of(json.loads(own.read_text())["eval"]) if own.exists() else None
-                best_r = _ratio_of(json.loads(best.with_suffix(".json").read_text())["eval"]) if best is not None else None
+                best_r = (
+                    _ratio_of(json.loads(best.with_suffix(".json").read_text())["eval"]) if best is not None else None
+                )
                 bar = _cell_bar(paper, env, column[target])
                 cell = lambda r: "-" if r is None else f"{r:.2f}x"  # noqa: E731
-                lines.append(f"| {path.stem} | {f.get('step', '-')} | {env} | {cell(mine)} | {cell(own_r)} | {cell(best_r)} | {bar:.2f}x |")
+                lines.append(
+                    f"| {path.stem} | {f.get('step', '-')} | {env} | {cell(mine)} | {cell(own_r)} | {cell(best_r)} | "
+                    f"{bar:.2f}x |"
+                )
     return "\n".join(lines) if lines else None
 
 
