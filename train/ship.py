@@ -48,7 +48,14 @@ def main(argv=None) -> int:
         "aot-bf16 against eager on their validation split and record the --cnn-backend auto choice "
         "in each model, its figures and its card (shipping does this itself)",
     )
+    p.add_argument("--cards", action="store_true", help="only render every model card again from its figures file")
     args = p.parse_args(argv)
+    if args.cards:
+        from tkheur.zoo.cards import rewrite_cards
+
+        cards = rewrite_cards(models_dir(args.models_dir))
+        print(f"{len(cards)} cards written under {models_dir(args.models_dir)}")
+        return 0
     if args.glance:
         from tkheur.zoo.tables import glance_table
 

@@ -85,6 +85,12 @@ def init_line(init: dict) -> str:
     )
 
 
+def run_name(fig: dict) -> str:
+    """The run folder's name of a shipped model (its ledger row), from the ``run`` it was shipped from."""
+    run = Path(str(fig.get("run", fig["name"])))
+    return run.parent.name if run.suffix == ".pt" else run.name
+
+
 def model_card(fig: dict) -> str:
     """The Markdown model card of one shipped model, from its figures."""
     from tkheur.core.progress import format_seconds
@@ -154,8 +160,14 @@ def model_card(fig: dict) -> str:
         f"{_f(e['first_euclid'], 1)}, "
         f"optimal {_f(e['first_optimal'], 1)}.",
         "",
-        f"Regenerate this card: `python -m train.ship {fig.get('run', 'runs/' + fig['name'])}` (evaluates the run's "
-        "checkpoint again).",
+        "Reproduce the evaluation figures from the shipped file alone (with `TKHEUR_DATA` set to the dataset):",
+        "",
+        "```bash",
+        f"python -m eval --envs {','.join(fig.get('envs') or [fig['env']])} --methods optimal-greedy,euclid-greedy,"
+        f"learned-greedy --model models/{fig['name']}.pt --cnn-backend eager",
+        "```",
+        "",
+        f"The run behind it is the row `{run_name(fig)}` of `checkpoints/LEDGER.md`.",
         "",
     ]
     if fig.get("eval_by_env"):  # a multi-environment model: every env it serves, beside the paper's ratio
@@ -186,3 +198,16 @@ def model_card(fig: dict) -> str:
             )
         lines.append("")
     return "\n".join(lines)
+
+
+def rewrite_cards(root: Path) -> list:
+    """Render every card under ``root`` again from its figures file (``<name>.json``), and the index."""
+    cards = []
+    for f in sorted(Path(root).glob("*.json")):
+        if f.name == "gate.json":
+            continue
+        card = f.with_suffix(".md")
+        atomic_write_text(card, model_card(json.loads(f.read_text())))
+        cards.append(card)
+    write_index(root)
+    return cards
