@@ -67,6 +67,7 @@ def screenshot(browser: str, url: str, out: Path, size=(1600, 1000), wait_s: flo
                 "--use-angle=swiftshader",
                 "--enable-unsafe-swiftshader",
                 f"--remote-debugging-port={port}",
+                f"--remote-allow-origins=http://127.0.0.1:{port}",  # Chromium 111+ checks the client's Origin
                 f"--user-data-dir={profile}",
                 f"--window-size={size[0]},{size[1]}",
                 "--hide-scrollbars",
@@ -78,7 +79,8 @@ def screenshot(browser: str, url: str, out: Path, size=(1600, 1000), wait_s: flo
         try:
             pages = json.loads(_wait_http(f"http://127.0.0.1:{port}/json", 30))
             page = next(p for p in pages if p.get("type") == "page")
-            ws = websocket.create_connection(page["webSocketDebuggerUrl"], timeout=120)
+            # no Origin header at all: current Chromium rejects a DevTools client whose origin it was not told of
+            ws = websocket.create_connection(page["webSocketDebuggerUrl"], timeout=120, suppress_origin=True)
             ids = iter(range(1, 1_000_000))
 
             def call(method, **params):

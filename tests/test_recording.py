@@ -389,11 +389,11 @@ def test_pareto_points_are_means_of_per_map_ratios():
     assert pts["learned-focal"] == pytest.approx(((3.0 + 1.0) / 2, (1.1 + 1.0) / 2))
 
 
-def test_map_axis_spans_every_recorded_map_and_at_least_twenty():
-    """The per-map curves' x range: [0, n - 1] maps, never shorter than 20, so ticks are whole maps."""
+def test_map_axis_spans_exactly_the_recorded_maps():
+    """The per-map curves' x range: [0, n - 1] maps, fitted to the recording (one map: [0, 1])."""
     from tkheur.core.recording import eval_blueprint, map_axis
 
-    for n, end in ((3, 20), (20, 20), (57, 56)):
+    for n, end in ((1, 1), (3, 2), (20, 19), (57, 56)):
         ax = map_axis(n)
         assert ax.view_range.as_arrow_array().to_pylist() == [{"start": 0, "end": end}]
     assert map_axis(None) is None

@@ -154,22 +154,18 @@ def log_endpoints(rr, start, goal) -> None:
 
 
 def map_axis(n_maps=None):
-    """The x axis of the per-map curves: the ``map`` timeline from 0 to at least ``MIN_MAP_AXIS``
-    maps. A sequence timeline of a few maps would be zoomed in so far that its fractional ticks all
-    read "#0 #0 #1 #1"; on a range of that many maps each tick is a whole map."""
+    """The x axis of the per-map curves: the ``map`` timeline from the first recorded map to the last,
+    0 to ``n_maps - 1`` (0 to 1 for one map, so the range is never empty)."""
     import rerun.blueprint as rrb
 
     if n_maps is None:
         return None
-    end = max(int(n_maps) - 1, MIN_MAP_AXIS)
+    end = max(int(n_maps) - 1, 1)
     return rrb.TimeAxis(
         view_range=rrb.TimeRange(
             start=rrb.TimeRangeBoundary.absolute(seq=0), end=rrb.TimeRangeBoundary.absolute(seq=end)
         )
     )
-
-
-MIN_MAP_AXIS = 20
 
 
 def eval_blueprint(shape=None, n_maps=None):
