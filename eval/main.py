@@ -266,7 +266,11 @@ def main(argv=None) -> int:
         )
     summary = summarize(rows)
     protocol = protocol_of(args, start, goal, root, arch, torch_dev, backend, time.perf_counter() - t0, models)
-    results = {"protocol": protocol, "results": summary, "maps": [r._asdict() for r in rows]}
+    results = {
+        "protocol": protocol,
+        "results": summary,
+        "maps": [{**r._asdict(), "total_ms": r.total_ms} for r in rows],
+    }
     atomic_write_json(out, results)
     cli.teardown(rec)
     print_summary(summary, methods, learned, out)

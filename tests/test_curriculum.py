@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from tests.test_learning import TINY, _tiny_cfg, run_module
+from tkheur.core.errors import FieldError
 from tkheur.grid.generators import generate_maps
 from tkheur.grid.reference import cost_to_go as reference_cost_to_go
 from tkheur.learning.config import TrainConfig, check_config
@@ -95,9 +96,9 @@ def test_reach_grows_to_the_whole_map_and_a_run_uses_it(tmp_path, monkeypatch):
     ],
 )
 def test_curriculum_bad_config(kw, needle):
-    with pytest.raises(ValueError) as e:
+    with pytest.raises(FieldError) as e:
         check_config(TrainConfig(**kw))
-    assert needle in str(e.value)
+    assert needle in e.value.as_flags()  # the library names the field; the command line prints its flag
 
 
 def test_curriculum_bad_flag_one_line_error(tmp_path):

@@ -21,7 +21,8 @@ ROW_KEYS = {
     "search_cost_mean",
     "evaluated_mean",
     "path_quality_mean",
-    "time_ms_median",
+    "search_ms_median",
+    "total_ms_median",
 }
 
 
@@ -58,6 +59,15 @@ def test_eval_generated_maps(tmp_path):
     assert (
         by[("forest", "euclid-greedy")]["search_cost_mean"] > 2 * by[("forest", "optimal-greedy")]["search_cost_mean"]
     )
+    # the total per map is the heuristic and the search: a map's parts add up, and the median follows the rows
+    for m in res["maps"]:
+        assert m["total_ms"] == pytest.approx(m["heuristic_ms"] + m["search_ms"])
+        if m["method"] == "optimal-greedy":
+            assert m["heuristic_ms"] > 0  # the exact BD field is part of optimal-greedy's plan
+    for (env, method), row in by.items():
+        totals = [m["heuristic_ms"] + m["search_ms"] for m in res["maps"] if m["env"] == env and m["method"] == method]
+        assert row["total_ms_median"] == pytest.approx(float(np.median(totals)))
+        assert row["total_ms_median"] >= row["search_ms_median"]
 
 
 def test_eval_real_validation(tmp_path, data_dir):

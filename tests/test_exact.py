@@ -129,8 +129,9 @@ def test_warmup_ramps_the_first_steps_and_the_step_uses_it(tmp_path, monkeypatch
     assert [g["lr"] for g in c.opt.param_groups] == pytest.approx([0.002] * len(c.opt.param_groups))
     assert "linear warmup over its first 5 steps" in describe_schedule(c.schedule)
     assert "warmup" not in _trainer(tmp_path, monkeypatch, steps=10).schedule[0]  # off: the old schedule record
-    with pytest.raises(ValueError, match="^--warmup: must be an integer in"):
+    with pytest.raises(ValueError, match=r"^warmup: must be an integer in \[0, steps\)") as e:
         check_config(TrainConfig(steps=10, warmup=10))
+    assert e.value.as_flags().startswith("--warmup: must be an integer in [0, --steps)")
 
 
 def _row(method, solvable, found, expanded, path=100.0):

@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from tests.test_learning import TINY, _tiny_cfg, run_module
+from tkheur.core.errors import FieldError
 from tkheur.grid.maps import default_query
 from tkheur.grid.planning import MODE_GREEDY, run_search
 from tkheur.grid.reference import cost_to_go as reference_cost_to_go
@@ -143,9 +144,9 @@ def test_hard_maps_run_scores_draws_and_resumes(tmp_path, monkeypatch):
     ],
 )
 def test_hard_maps_bad_config(kw, needle):
-    with pytest.raises(ValueError, match=None) as e:
+    with pytest.raises(FieldError) as e:
         check_config(TrainConfig(**kw))
-    assert needle in str(e.value)
+    assert needle in e.value.as_flags()  # the library names the field; the command line prints its flag
 
 
 def test_hard_maps_bad_flag_one_line_error(tmp_path):

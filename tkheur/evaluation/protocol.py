@@ -86,12 +86,18 @@ class MapRow(NamedTuple):
     expanded: int
     evaluated: int
     path_quality: float
-    time_ms: float
+    search_ms: float
     heuristic_ms: float
     optimal_cost: float
     features_ms: float = math.nan
     cnn_ms: float = math.nan
     refine_ms: float = math.nan
+
+    @property
+    def total_ms(self) -> float:
+        """The whole plan of this map: the heuristic (features + CNN + refinement for a learned one,
+        the exact BD field for optimal-greedy, 0 for one computed inside the search) and the search."""
+        return self.heuristic_ms + self.search_ms
 
 
 def warm_up_kernels(corner_cutting: bool = True) -> None:
@@ -283,7 +289,7 @@ def summarize(rows: Sequence[MapRow]) -> List[dict]:
         rs = [r for r in rows if r.env == env and r.method == method]
         solved = [r for r in rs if r.solvable and r.found]
         failed = [r for r in rs if r.solvable and not r.found]
-        ran = [r for r in rs if not math.isnan(r.time_ms)]  # timings of the heuristic: every map it ran on
+        ran = [r for r in rs if not math.isnan(r.search_ms)]  # timings: every map the method ran on
         mean = lambda xs: float(np.mean(xs)) if len(xs) else math.nan  # noqa: E731
         med = lambda xs: float(np.median(xs)) if len(xs) and not np.isnan(xs).all() else math.nan  # noqa: E731
         out.append(
@@ -298,9 +304,9 @@ def summarize(rows: Sequence[MapRow]) -> List[dict]:
                 evaluated_mean=mean([r.evaluated for r in solved]),
                 path_quality_mean=mean([r.path_quality for r in solved]),
                 optimal_cost_mean=mean([r.optimal_cost for r in solved]),
-                time_ms_median=med([r.time_ms for r in ran]),
-                search_ms_median=med([r.time_ms for r in ran]),
+                search_ms_median=med([r.search_ms for r in ran]),
                 heuristic_ms_median=med([r.heuristic_ms for r in ran]),
+                total_ms_median=med([r.total_ms for r in ran]),
                 features_ms_median=med([r.features_ms for r in ran]),
                 cnn_ms_median=med([r.cnn_ms for r in ran]),
                 refine_ms_median=med([r.refine_ms for r in ran]),

@@ -81,11 +81,16 @@ def format_table(summary: Sequence[dict], methods: Sequence, paper_columns: Opti
 
 
 def format_timing(summary: Sequence[dict]) -> str:
-    """The paper's timing breakdown: features, CNN and search ms (medians), per env and method."""
-    lines = ["| env | method | features ms | CNN ms | refine ms | search ms |", "|---|---|---|---|---|---|"]
+    """The paper's timing breakdown: features, CNN and search ms (medians), per env and method, and
+    the total per map (the heuristic and the search: what a plan costs end to end)."""
+    lines = [
+        "| env | method | features ms | CNN ms | refine ms | search ms | total ms |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for s in summary:
         lines.append(
             f"| {s['env']} | {s['method']} | {fmt(s['features_ms_median'], 2)} | {fmt(s['cnn_ms_median'], 2)} | "
-            f"{fmt(s.get('refine_ms_median', math.nan), 2)} | {fmt(s['search_ms_median'], 2)} |"
+            f"{fmt(s.get('refine_ms_median', math.nan), 2)} | {fmt(s['search_ms_median'], 2)} | "
+            f"{fmt(s.get('total_ms_median', math.nan), 2)} |"
         )
     return "\n".join(lines)
