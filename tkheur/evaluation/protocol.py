@@ -224,31 +224,13 @@ def evaluate_maps(
                 m, env, free, s, g, ctg, ctg_ms, providers, corner_cutting, td_sweeps, td_kind, weight
             )
             t1 = time.perf_counter()
+            search = dict(reopen=m.reopen, corner_cutting=corner_cutting, max_expansions=max_expansions, w=focal_w)
             if trace_limit and on_map is not None:  # the same search, also writing its expansion order
                 res, outcome.orders[m.name] = trace_search(
-                    free,
-                    s,
-                    g,
-                    PLANNERS[m.planner],
-                    h,
-                    reopen=m.reopen,
-                    corner_cutting=corner_cutting,
-                    max_expansions=max_expansions,
-                    limit=trace_limit,
-                    w=focal_w,
+                    free, s, g, PLANNERS[m.planner], h, limit=trace_limit, **search
                 )
             else:
-                res = run_search(
-                    free,
-                    s,
-                    g,
-                    PLANNERS[m.planner],
-                    h,
-                    reopen=m.reopen,
-                    corner_cutting=corner_cutting,
-                    max_expansions=max_expansions,
-                    w=focal_w,
-                )
+                res = run_search(free, s, g, PLANNERS[m.planner], h, **search)
             t_ms = (time.perf_counter() - t1) * 1e3
             if m.heuristic in providers and not (m.refine or m.weighted):
                 outcome.heuristics[m.heuristic] = h

@@ -276,34 +276,12 @@ _DUMMY_H = np.zeros((1, 1), np.float64)  # read-only placeholder when the kernel
 _NO_TRACE = np.zeros(0, np.int32)
 
 
-def trace_search(
-    free,
-    start,
-    goal,
-    mode,
-    h,
-    *,
-    reopen: bool = True,
-    corner_cutting: bool = True,
-    max_expansions=None,
-    limit: int = 1_000_000,
-    w: float = 1.1,
-):
-    """Like :func:`run_search`, also returning the first ``limit`` expanded cells in order, int (K, 2)."""
+def trace_search(free, start, goal, mode, h, *, limit: int = 1_000_000, **search):
+    """:func:`run_search` (``search``: its keywords ``reopen``, ``corner_cutting``, ``max_expansions``,
+    ``w``), also returning the first ``limit`` expanded cells in order, int (K, 2)."""
     H, W = free.shape
     buf = np.empty(max(1, int(limit)), np.int32)
-    res = run_search(
-        free,
-        start,
-        goal,
-        mode,
-        h,
-        reopen=reopen,
-        corner_cutting=corner_cutting,
-        max_expansions=max_expansions,
-        trace=buf,
-        w=w,
-    )
+    res = run_search(free, start, goal, mode, h, trace=buf, **search)
     k = min(res.expanded, len(buf))
     flat = buf[:k].astype(np.int64)
     return res, np.stack([flat // W, flat % W], axis=1)

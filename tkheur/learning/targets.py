@@ -19,6 +19,7 @@ from typing import List, NamedTuple, Optional
 import numpy as np
 from scipy import ndimage
 
+from tkheur.core.errors import FieldError
 from tkheur.grid.fields import cost_to_go_batch, td_sweep
 from tkheur.grid.planning import MODE_ASTAR, closed_cost_to_go, euclid_heuristic, run_search
 
@@ -243,27 +244,21 @@ def corner_mask(shape, box: int) -> np.ndarray:
     return (r < box) & (c < box)
 
 
-def make_targets(
-    kind: str,
-    free: np.ndarray,
-    rng: np.random.Generator,
-    corner_cutting=True,
-    paths: int = 1,
-    labels: str = "path",
-    goal_masks=None,
-    start_masks=None,
-    reach=None,
-) -> Batch:
-    """Targets of ``kind`` ("bd", "sparse" or "sparse-td") for B maps; ``paths``, ``labels``,
-    ``goal_masks``, ``start_masks`` and ``reach`` as in :func:`sparse_targets` (BD has no starts to
-    restrict; its ``reach`` keeps the labels near the goal, as in :func:`bd_targets`)."""
-    if kind == "bd":
-        if start_masks is not None:
-            raise ValueError("start_masks: BD targets have no path starts to restrict")
-        return bd_targets(free, rng, corner_cutting, goal_masks, reach)
+def make_targets(kind: str, free: np.ndarray, rng: np.random.Generator, *args, **options) -> Batch:
+    """Targets of ``kind`` ("bd", "sparse" or "sparse-td") for B maps. ``args`` and ``options`` are
+    :func:`sparse_targets`' after ``rng`` (``corner_cutting``, ``paths``, ``labels``, ``goal_masks``,
+    ``start_masks``, ``reach``, in that order); BD takes ``corner_cutting``, ``goal_masks`` and ``reach``
+    alone (it has no starts to restrict; its ``reach`` keeps the labels near the goal, as in
+    :func:`bd_targets`)."""
     if kind in ("sparse", "sparse-td"):
-        return sparse_targets(free, rng, corner_cutting, paths, labels, goal_masks, start_masks, reach)
-    raise ValueError(f"target: unknown target {kind!r}; choose from {', '.join(TARGETS)}")
+        return sparse_targets(free, rng, *args, **options)
+    if kind != "bd":
+        raise FieldError("target", f"unknown target {kind!r}; choose from {', '.join(TARGETS)}")
+    names = ("corner_cutting", "paths", "labels", "goal_masks", "start_masks", "reach")
+    given = {**dict(zip(names, args)), **options}
+    if given.get("start_masks") is not None:
+        raise FieldError("start_masks", "BD targets have no path starts to restrict")
+    return bd_targets(free, rng, given.get("corner_cutting", True), given.get("goal_masks"), given.get("reach"))
 
 
 def goal_region(free: np.ndarray, goals: np.ndarray, corner_cutting=True) -> np.ndarray:
