@@ -157,20 +157,23 @@ def kernels_bench(args) -> int:
         f"features (3 channels)   : ours {statistics.median(feats):7.2f} ms  scipy EDT alone "
         f"{statistics.median(theirs):7.2f} ms  ratio {statistics.median(ratios):5.2f}x  (target >= 1x)"
     )
+    search_bench(maps, queries, args.repeats)
+    return 0
 
+
+def search_bench(maps, queries, repeats: int) -> None:
+    """plan() end to end against pyastar2d on the same queries, and the search kernel alone per expansion."""
     # the search: plan() end to end (heuristic map included), and the kernel alone per expansion
     t_plan, per_exp = [], {}
     for m, (s, g) in zip(maps, queries):
-        t_plan.append(_time(lambda m=m, s=s, g=g: tkheur.plan(m, s, g, "astar", "octile"), args.repeats))
+        t_plan.append(_time(lambda m=m, s=s, g=g: tkheur.plan(m, s, g, "astar", "octile"), repeats))
     for planner, hname, mode in (("astar", "octile", 1), ("greedy", "euclid", 2)):
         ns = []
         for m, (s, g) in zip(maps, queries):
             h = heuristic_map(m, g, hname)
             res = run_search(m, s, g, mode, h)
             ns.append(
-                _time(lambda m=m, s=s, g=g, h=h: run_search(m, s, g, mode, h), args.repeats)
-                * 1e6
-                / max(res.expanded, 1)
+                _time(lambda m=m, s=s, g=g, h=h: run_search(m, s, g, mode, h), repeats) * 1e6 / max(res.expanded, 1)
             )
         per_exp[f"{planner}-{hname}"] = statistics.median(ns)
     total_ours = sum(t_plan)
@@ -185,7 +188,7 @@ def kernels_bench(args) -> int:
         t_py = []
         for m, (s, g) in zip(maps, queries):
             w = np.where(m, 1.0, np.inf).astype(np.float32)
-            t_py.append(_time(lambda w=w, s=s, g=g: pyastar2d.astar_path(w, s, g, allow_diagonal=True), args.repeats))
+            t_py.append(_time(lambda w=w, s=s, g=g: pyastar2d.astar_path(w, s, g, allow_diagonal=True), repeats))
         total_py = sum(t_py)
         print(
             f"astar octile, {len(maps)} queries: ours {total_ours:8.1f} ms total  pyastar2d {total_py:8.1f} ms total "
@@ -193,7 +196,6 @@ def kernels_bench(args) -> int:
         )
     for k, v in per_exp.items():
         print(f"search kernel {k:14s}: {v:6.1f} ns per expanded vertex")
-    return 0
 
 
 def backends(args) -> int:

@@ -21,6 +21,60 @@ from tkheur.grid.maps import ENVS, data_dir, dataset_files, load_map
 from tkheur.zoo.registry import resolve_models
 
 
+def add_model_args(p: argparse.ArgumentParser) -> None:
+    """The search cap and the learned heuristics' flags: which models, where, and how the CNN runs."""
+    p.add_argument("--max-expansions", type=int, help="cap on expansions per search; a capped search counts as failed")
+    p.add_argument(
+        "--model",
+        action="append",
+        default=[],
+        metavar="[ENV=]PATH",
+        help="checkpoint for learned-greedy; repeat for several envs. A bare PATH serves the env in its "
+        "config (or every env when it is the only one given)",
+    )
+    p.add_argument(
+        "--models-dir", help="shipped models used when no --model is given (default: $TKHEUR_MODELS or models/)"
+    )
+    p.add_argument(
+        "--cnn-backend",
+        default=None,
+        metavar="NAME",
+        help="how the CNN runs: auto (default: each shipped model's recorded choice, the fastest at most 1%% above "
+        "eager's search cost on validation, else compile), eager (float32 torch, the baseline), bf16, compile, "
+        "compile-bf16, aot, aot-bf16, onnx or onnx-int8 (docs/planning.md)",
+    )
+    p.add_argument(
+        "--device", default="cpu", help="the CNN's device: auto, cpu or cuda (default cpu); Taichi runs on the CPU"
+    )
+
+
+def add_output_args(p: argparse.ArgumentParser) -> None:
+    """Where the results go: the JSON file, progress, the animation and the report."""
+    p.add_argument("--out", default="results.json", help="where to write results (default results.json)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument(
+        "--animate",
+        type=int,
+        default=0,
+        metavar="N",
+        help="record the search step by step (search_step timeline) for the first N maps of each env",
+    )
+    p.add_argument(
+        "--report",
+        metavar="DIR|FILE.md",
+        help="write DIR/report.md (or FILE.md, figures in <file>_figures/) with PNG figures; needs matplotlib (pip "
+        "install -e .[report])",
+    )
+    p.add_argument("--notes", metavar="FILE", help="Markdown appended to the report as its discussion")
+    p.add_argument(
+        "--train-csv",
+        action="append",
+        default=[],
+        metavar="[LABEL=]PATH",
+        help="extra training metrics.csv files for the report's learning curves (the models' own are found)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m eval", description=__doc__)
     p.add_argument(
@@ -59,52 +113,8 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="W",
         help="bound of learned-focal: its paths cost at most W x optimal (default 1.1; >= 1)",
     )
-    p.add_argument("--max-expansions", type=int, help="cap on expansions per search; a capped search counts as failed")
-    p.add_argument(
-        "--model",
-        action="append",
-        default=[],
-        metavar="[ENV=]PATH",
-        help="checkpoint for learned-greedy; repeat for several envs. A bare PATH serves the env in its "
-        "config (or every env when it is the only one given)",
-    )
-    p.add_argument(
-        "--models-dir", help="shipped models used when no --model is given (default: $TKHEUR_MODELS or models/)"
-    )
-    p.add_argument(
-        "--cnn-backend",
-        default=None,
-        metavar="NAME",
-        help="how the CNN runs: auto (default: each shipped model's recorded choice, the fastest at most 1%% above "
-        "eager's search cost on validation, else compile), eager (float32 torch, the baseline), bf16, compile, "
-        "compile-bf16, aot, aot-bf16, onnx or onnx-int8 (docs/planning.md)",
-    )
-    p.add_argument(
-        "--device", default="cpu", help="the CNN's device: auto, cpu or cuda (default cpu); Taichi runs on the CPU"
-    )
-    p.add_argument("--out", default="results.json", help="where to write results (default results.json)")
-    p.add_argument("--quiet", action="store_true", help="no progress lines")
-    p.add_argument(
-        "--animate",
-        type=int,
-        default=0,
-        metavar="N",
-        help="record the search step by step (search_step timeline) for the first N maps of each env",
-    )
-    p.add_argument(
-        "--report",
-        metavar="DIR|FILE.md",
-        help="write DIR/report.md (or FILE.md, figures in <file>_figures/) with PNG figures; needs matplotlib (pip "
-        "install -e .[report])",
-    )
-    p.add_argument("--notes", metavar="FILE", help="Markdown appended to the report as its discussion")
-    p.add_argument(
-        "--train-csv",
-        action="append",
-        default=[],
-        metavar="[LABEL=]PATH",
-        help="extra training metrics.csv files for the report's learning curves (the models' own are found)",
-    )
+    add_model_args(p)
+    add_output_args(p)
     cli.add_args(p)
     return p
 
@@ -177,17 +187,71 @@ def start_recording(args, envs, files, n_gen: int):
     return cli.setup(args, "tkheur_eval", blueprint=recording.eval_blueprint(shape, n_maps))
 
 
+class MapRecorder:
+    """The ``on_map`` of an eval: each evaluated map into the recording (its heuristics, paths and
+    expanded cells; the first ``animate`` searches of each env step by step) and into ``extremes``."""
+
+    def __init__(self, rr, animate: int, extremes=None):
+        self.rr, self.animate, self.extremes = rr, animate, extremes
+        self.map = self.search_step = 0
+
+    def __call__(self, o) -> None:
+        if self.extremes is not None:
+            self.extremes.update(o)
+        if self.rr is None:
+            return
+        expanded = {k: np.unique(v, axis=0) for k, v in o.orders.items()}
+        recording.log_eval_map(self.rr, self.map, o.env, o.name, o.free, o.start, o.goal, o.heuristics, o.results,
+                               expanded, style_series=o.index == 0)  # fmt: skip
+        if o.index < self.animate and o.orders:
+            self.rr.set_time("map", sequence=self.map)
+            for method, order in o.orders.items():
+                self.search_step = recording.log_search_animation(self.rr, self.search_step, method, order)
+        self.map += 1
+
+
+def evaluate_envs(args, envs, methods, files, n_gen, env_providers, start, goal, recorder) -> list:
+    """The rows of every env: its maps (dataset ``files``, else ``n_gen`` generated ones) under every
+    method that has what it needs there."""
+    rows = []
+    for env in envs:
+        maps, names = env_maps(env, files.get(env) if files is not None else None, n_gen, args.seed)
+        providers = env_providers.get(env, {})
+        learned_ok = lambda m: not m.heuristic.startswith("learned") or m.heuristic in providers or args.model
+        rows += evaluate_maps(
+            env, maps, names, [m for m in methods if learned_ok(m)], start, goal, not args.no_corner_cutting,
+            args.max_expansions, providers, progress=not args.quiet,
+            trace_limit=1_000_000 if recorder.rr is not None else 0, td_sweeps=args.td_sweeps, td_kind=args.td_kind,
+            weight=args.weight, focal_w=args.focal_w,
+            on_map=recorder if recorder.rr is not None or recorder.extremes is not None else None,
+        )  # fmt: skip
+    return rows
+
+
+def report_of(args, results: dict, models: dict, learned: dict, extremes) -> Path:
+    """``--report``: the report of this run, with each model's learning curve and the shipped
+    multi-environment models beside (when no ``--model`` was given)."""
+    from tkheur.evaluation.report import write_report
+    from tkheur.zoo.registry import models_dir
+    from tkheur.zoo.tables import multi_env_table
+
+    curves = [f"{h.env} {h.target}={c}" for hs in models.values() for h in hs for c in [metrics_csv_of(h.path)] if c]
+    multi = multi_env_table(models_dir(args.models_dir)) if not args.model else None
+    notes = Path(args.notes).read_text() if args.notes else None
+    extra = list(dict.fromkeys(curves)) + args.train_csv
+    return write_report(args.report, results, learned, extra, sys.argv, extremes=extremes, notes=notes, multi_env=multi)
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     envs, methods, start, goal, out = check_args(args)
     root = data_dir(args.data_dir)
     from tkheur.learning.config import torch_device
+    from tkheur.learning.heuristic import AUTO, BACKENDS, DEFAULT_BACKEND
 
     torch_dev = str(torch_device(args.device))  # raises the one-line --device error
     arch = runtime.init("cpu")  # the search and the BD sweeps are serial per map: the CPU is their device
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
-    from tkheur.learning.heuristic import AUTO, BACKENDS, DEFAULT_BACKEND
-
     backend = args.cnn_backend or DEFAULT_BACKEND
     if backend not in BACKENDS + (AUTO,):
         raise UsageError(f"--cnn-backend: unknown backend {backend!r}; choose from {AUTO}, {', '.join(BACKENDS)}")
@@ -200,101 +264,26 @@ def main(argv=None) -> int:
         say(f"eval: no --data-dir or $TKHEUR_DATA: evaluating {n_gen} generated maps per env (seed {args.seed})")
     else:
         say(f"eval: dataset {root}, split {args.split}")
-    files = {}
-    if root is not None:
-        for env in envs:  # check every env before the long work starts
-            files[env] = dataset_files(root, env, args.split)[: args.limit]
-    rec = start_recording(args, envs, files if root is not None else None, n_gen)
-    rr = rec.rr if rec is not None else None
-    counter = {"map": 0, "search_step": 0}
-
+    # every env's files are checked before the long work starts
+    files = {env: dataset_files(root, env, args.split)[: args.limit] for env in envs} if root is not None else None
+    rec = start_recording(args, envs, files, n_gen)
     extremes = None
     if args.report:
         from tkheur.evaluation.report import ExtremeMaps
 
         extremes = ExtremeMaps()  # Fig. 4's maps, kept as evaluation produces them
-
-    def on_map(o):
-        if extremes is not None:
-            extremes.update(o)
-        if rr is None:
-            return
-        recording.log_eval_map(
-            rr,
-            counter["map"],
-            o.env,
-            o.name,
-            o.free,
-            o.start,
-            o.goal,
-            o.heuristics,
-            o.results,
-            {k: np.unique(v, axis=0) for k, v in o.orders.items()},
-            style_series=o.index == 0,
-        )
-        if o.index < args.animate and o.orders:
-            rr.set_time("map", sequence=counter["map"])
-            for method, order in o.orders.items():
-                counter["search_step"] = recording.log_search_animation(rr, counter["search_step"], method, order)
-        counter["map"] += 1
-
-    rows = []
+    recorder = MapRecorder(rec.rr if rec is not None else None, args.animate, extremes)
     t0 = time.perf_counter()
-    for env in envs:
-        maps, names = env_maps(env, files.get(env) if root is not None else None, n_gen, args.seed)
-        providers = env_providers.get(env, {})
-        env_methods = [
-            m for m in methods if not m.heuristic.startswith("learned") or m.heuristic in providers or args.model
-        ]
-        rows += evaluate_maps(
-            env,
-            maps,
-            names,
-            env_methods,
-            start,
-            goal,
-            not args.no_corner_cutting,
-            args.max_expansions,
-            providers,
-            progress=not args.quiet,
-            trace_limit=1_000_000 if rr is not None else 0,
-            td_sweeps=args.td_sweeps,
-            td_kind=args.td_kind,
-            weight=args.weight,
-            focal_w=args.focal_w,
-            on_map=on_map if rr is not None or extremes is not None else None,
-        )
+    rows = evaluate_envs(args, envs, methods, files, n_gen, env_providers, start, goal, recorder)
     summary = summarize(rows)
     protocol = protocol_of(args, start, goal, root, arch, torch_dev, backend, time.perf_counter() - t0, models)
-    results = {
-        "protocol": protocol,
-        "results": summary,
-        "maps": [{**r._asdict(), "total_ms": r.total_ms} for r in rows],
-    }
+    maps = [{**r._asdict(), "total_ms": r.total_ms} for r in rows]
+    results = {"protocol": protocol, "results": summary, "maps": maps}
     atomic_write_json(out, results)
     cli.teardown(rec)
     print_summary(summary, methods, learned, out)
     if args.report:
-        from tkheur.evaluation.report import write_report
-
-        curves = [
-            f"{h.env} {h.target}={c}" for hs in models.values() for h in hs for c in [metrics_csv_of(h.path)] if c
-        ]
-        from tkheur.zoo.registry import models_dir
-        from tkheur.zoo.tables import multi_env_table
-
-        multi = multi_env_table(models_dir(args.models_dir)) if not args.model else None
-        path = write_report(
-            args.report,
-            results,
-            learned,
-            list(dict.fromkeys(curves)) + args.train_csv,
-            sys.argv,
-            extremes=extremes,
-            notes=Path(args.notes).read_text() if args.notes else None,
-            multi_env=multi,
-        )
-        print(f"report written to {path}")
+        print(f"report written to {report_of(args, results, models, learned, extremes)}")
     return 0
 
 

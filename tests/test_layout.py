@@ -64,6 +64,15 @@ def layer_violations(source: str, module: str):
             for c in ast.walk(n.exc):
                 if isinstance(c, ast.Constant) and isinstance(c.value, str) and FLAG.search(c.value):
                     out.append(f"{module}:{n.lineno} raises a message with the flag {FLAG.search(c.value).group(0)}")
+                if isinstance(c, ast.JoinedStr):  # f"--{name}: ...": a flag made from a field's name
+                    parts = c.values
+                    for a, b in zip(parts, parts[1:]):
+                        if (
+                            isinstance(a, ast.Constant)
+                            and re.search(r"(?<![\w-])--$", a.value)
+                            and not isinstance(b, ast.Constant)
+                        ):
+                            out.append(f"{module}:{n.lineno} raises a message with a flag built from a name")
     return out
 
 
@@ -100,6 +109,7 @@ def test_no_import_runs_upward_and_no_command_line_code_in_the_library():
         ("import sys\nsys.exit(2)\n", "tkheur.core.files", "calls sys.exit"),
         ("raise ValueError('--lr: must be positive')\n", "tkheur.learning.config", "flag --lr"),
         ("import argparse\n", "tkheur.grid.fields", "imports argparse"),
+        ('def f(name):\n    raise ValueError(f"--{name}: bad")\n', "tkheur.learning.config", "flag built from a name"),
     ],
 )
 def test_the_checker_catches_each_rule(source, module, broken):
@@ -142,3 +152,29 @@ def test_every_planted_bug_still_finds_its_code():
         if not (REPO / m.path).exists() or m.old not in (REPO / m.path).read_text()
     ]
     assert stale == []
+
+
+def long_units(source: str, name: str, max_function: int = 80, max_class: int = 250):
+    """The functions over ``max_function`` lines and the classes over ``max_class`` in ``source``."""
+    out = []
+    for n in ast.walk(ast.parse(source)):
+        size = getattr(n, "end_lineno", 0) - getattr(n, "lineno", 0) + 1
+        if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef)) and size > max_function:
+            out.append(f"{name}:{n.lineno} def {n.name}: {size} lines")
+        elif isinstance(n, ast.ClassDef) and size > max_class:
+            out.append(f"{name}:{n.lineno} class {n.name}: {size} lines")
+    return out
+
+
+def test_no_long_functions_or_classes_outside_the_kernels():
+    too_long = []
+    for folder in ("tkheur", "train", "eval"):
+        for path in sorted((REPO / folder).rglob("*.py")):
+            too_long += long_units(path.read_text(), str(path.relative_to(REPO)))
+    assert too_long == [], "\n".join(too_long)
+
+
+def test_the_size_check_counts_lines():
+    body = "\n".join(f"    x{i} = {i}" for i in range(81))
+    assert long_units(f"def f():\n{body}\n", "m") == ["m:1 def f: 82 lines"]
+    assert long_units("def f():\n    return 1\n", "m") == []

@@ -11,8 +11,8 @@ from tkheur.zoo.registry import MODELS_ENV, models_dir
 from tkheur.zoo.ship import WorseThanShipped, ship
 
 
-def main(argv=None) -> int:
-    """``python -m train.ship RUN [RUN ...]``: ship training runs into the models folder."""
+def build_parser() -> argparse.ArgumentParser:
+    """The flags of ``python -m train.ship``."""
     p = argparse.ArgumentParser(
         prog="python -m train.ship", description="Export trained runs as shipped models with cards."
     )
@@ -49,7 +49,11 @@ def main(argv=None) -> int:
         "in each model, its figures and its card (shipping does this itself)",
     )
     p.add_argument("--cards", action="store_true", help="only render every model card again from its figures file")
-    args = p.parse_args(argv)
+    return p
+
+
+def print_tables(args) -> int:
+    """``--cards``, ``--glance`` or ``--cells``: render or print from the shipped figures alone."""
     if args.cards:
         from tkheur.zoo.cards import rewrite_cards
 
@@ -75,6 +79,14 @@ def main(argv=None) -> int:
             print("\nMulti-environment models, env by env (search cost / optimal-greedy's, whole validation split):\n")
             print(multi)
         return 0
+    return 0
+
+
+def main(argv=None) -> int:
+    """``python -m train.ship RUN [RUN ...]``: ship training runs into the models folder."""
+    args = build_parser().parse_args(argv)
+    if args.cards or args.glance or args.cells:
+        return print_tables(args)
     if not args.runs:
         raise UsageError("runs: give at least one run folder or checkpoint to ship (or --glance)")
     if args.limit is not None and args.limit < 1:

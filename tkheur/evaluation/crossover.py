@@ -41,6 +41,43 @@ def _ms(t0: float) -> float:
     return (time.perf_counter() - t0) * 1e3
 
 
+def time_planners(free: np.ndarray, s, g, heuristic, td_sweeps: int, pyastar2d=None) -> Dict[str, tuple]:
+    """{planner: (stage times ms, expansions, path / optimal)} of every planner on one map, from the
+    bare map to the path; {} when the map is unsolvable."""
+    from tkheur.grid.fields import cost_to_go
+    from tkheur.grid.planning import MODE_ASTAR, MODE_GREEDY, path_cost, refine_heuristic, run_search
+
+    out = {}
+    t0 = time.perf_counter()
+    ctg = cost_to_go(free, g).astype(np.float64)
+    ctg_ms = _ms(t0)
+    opt = float(ctg[s])
+    if not math.isfinite(opt):
+        return out
+
+    def greedy(h, **stages):
+        t0 = time.perf_counter()
+        res = run_search(free, s, g, MODE_GREEDY, h)
+        return {**stages, "search": _ms(t0)}, res.expanded, res.cost / opt
+
+    out["bd-optimal-greedy"] = greedy(ctg, cost_to_go=ctg_ms)
+    h, timing = heuristic(free, s, g)
+    out["learned-greedy"] = greedy(h, features=timing.features_ms, cnn=timing.cnn_ms)
+    t0 = time.perf_counter()
+    hr = refine_heuristic(h, free, g, td_sweeps)
+    out["learned-td-greedy"] = greedy(hr, features=timing.features_ms, cnn=timing.cnn_ms, refine=_ms(t0))
+    for name, hname in (("euclid-astar", "euclid"), ("octile-astar", "octile")):
+        t0 = time.perf_counter()
+        res = run_search(free, s, g, MODE_ASTAR, hname)
+        out[name] = ({"search": _ms(t0)}, res.expanded, res.cost / opt)
+    if pyastar2d is not None:
+        w = np.where(free, 1.0, np.inf).astype(np.float32)
+        t0 = time.perf_counter()
+        path = pyastar2d.astar_path(w, s, g, allow_diagonal=True)
+        out["pyastar2d"] = ({"search": _ms(t0)}, math.nan, path_cost(path) / opt if path is not None else math.inf)
+    return out
+
+
 def measure(
     sizes: Sequence[int], env: str, heuristic, maps: int = 3, seed: int = 0, td_sweeps: int = 100, say=LOG.info
 ) -> List[CrossoverRow]:
@@ -49,9 +86,7 @@ def measure(
     ``heuristic`` is a :class:`tkheur.learning.heuristic.LearnedHeuristic`. Every planner runs on the same maps
     and queries, map by map in turns, so that a slow moment of the machine hits them alike.
     """
-    from tkheur.grid.fields import cost_to_go
     from tkheur.grid.generators import generate_maps
-    from tkheur.grid.planning import MODE_ASTAR, MODE_GREEDY, path_cost, refine_heuristic, run_search
 
     try:
         import pyastar2d
@@ -59,76 +94,23 @@ def measure(
         pyastar2d = None
     rows = []
     for n in sizes:
-        free_maps = generate_maps(env, maps, seed=seed, size=int(n))
         s, g = (0, 0), (n - 1, n - 1)
-        times: Dict[str, List[Dict[str, float]]] = {p: [] for p in PLANNERS}
-        exp: Dict[str, List[float]] = {p: [] for p in PLANNERS}
-        ratio: Dict[str, List[float]] = {p: [] for p in PLANNERS}
-
-        def one_map(free) -> Dict[str, tuple]:
-            """{planner: (stage times, expansions, path / optimal)} on one map; {} if unsolvable."""
-            out = {}
-            t0 = time.perf_counter()
-            ctg = cost_to_go(free, g).astype(np.float64)
-            ctg_ms = _ms(t0)
-            opt = float(ctg[s])
-            if not math.isfinite(opt):
-                return out
-            t0 = time.perf_counter()
-            res = run_search(free, s, g, MODE_GREEDY, ctg)
-            out["bd-optimal-greedy"] = ({"cost_to_go": ctg_ms, "search": _ms(t0)}, res.expanded, res.cost / opt)
-            h, timing = heuristic(free, s, g)
-            t0 = time.perf_counter()
-            res = run_search(free, s, g, MODE_GREEDY, h)
-            out["learned-greedy"] = (
-                {"features": timing.features_ms, "cnn": timing.cnn_ms, "search": _ms(t0)},
-                res.expanded,
-                res.cost / opt,
-            )
-            t0 = time.perf_counter()
-            hr = refine_heuristic(h, free, g, td_sweeps)
-            r_ms = _ms(t0)
-            t0 = time.perf_counter()
-            res = run_search(free, s, g, MODE_GREEDY, hr)
-            out["learned-td-greedy"] = (
-                {"features": timing.features_ms, "cnn": timing.cnn_ms, "refine": r_ms, "search": _ms(t0)},
-                res.expanded,
-                res.cost / opt,
-            )
-            for name, hname in (("euclid-astar", "euclid"), ("octile-astar", "octile")):
-                t0 = time.perf_counter()
-                res = run_search(free, s, g, MODE_ASTAR, hname)
-                out[name] = ({"search": _ms(t0)}, res.expanded, res.cost / opt)
-            if pyastar2d is not None:
-                w = np.where(free, 1.0, np.inf).astype(np.float32)
-                t0 = time.perf_counter()
-                path = pyastar2d.astar_path(w, s, g, allow_diagonal=True)
-                out["pyastar2d"] = (
-                    {"search": _ms(t0)},
-                    math.nan,
-                    path_cost(path) / opt if path is not None else math.inf,
-                )
-            return out
-
-        warm = free_maps[0].copy()
-        warm[s] = warm[g] = True
-        one_map(warm)  # warm-up outside the timings: every kernel for this size, the CNN for this shape
-        for free in free_maps:
+        runs: Dict[str, list] = {p: [] for p in PLANNERS}  # per planner: (stage times, expansions, path ratio)
+        for k, free in enumerate(generate_maps(env, maps, seed=seed, size=int(n))):
             free = free.copy()
             free[s] = free[g] = True
-            for p, (t, e, q) in one_map(free).items():
-                times[p].append(t)
-                exp[p].append(e)
-                ratio[p].append(q)
-        for p in PLANNERS:
-            if not times[p]:
+            if k == 0:  # warm-up outside the timings: every kernel for this size, the CNN for this shape
+                time_planners(free, s, g, heuristic, td_sweeps, pyastar2d)
+            for p, result in time_planners(free, s, g, heuristic, td_sweeps, pyastar2d).items():
+                runs[p].append(result)
+        for p, rs in runs.items():
+            if not rs:
                 continue
-            stages = {k: statistics.median(t[k] for t in times[p]) for k in times[p][0]}
-            total = statistics.median(sum(t.values()) for t in times[p])
-            rows.append(
-                CrossoverRow(int(n), p, len(times[p]), total, stages, float(np.mean(exp[p])), float(np.mean(ratio[p])))
-            )
-        say(f"crossover: size {n} done ({len(times['learned-greedy'])} maps)")
+            stages = {k: statistics.median(t[k] for t, _, _ in rs) for k in rs[0][0]}
+            total = statistics.median(sum(t.values()) for t, _, _ in rs)
+            exp, q = float(np.mean([e for _, e, _ in rs])), float(np.mean([x for _, _, x in rs]))
+            rows.append(CrossoverRow(int(n), p, len(rs), total, stages, exp, q))
+        say(f"crossover: size {n} done ({len(runs['learned-greedy'])} maps)")
     return rows
 
 

@@ -162,6 +162,28 @@ def method_heuristic(
     return h, h_ms, f_ms, c_ms, r_ms
 
 
+def map_query(env: str, free: np.ndarray, name: str, start=None, goal=None):
+    """The (start, goal) of one map: the given cells, else the protocol's query of ``env``;
+    FieldError ``start``/``goal`` for a cell outside the map."""
+    s0, g0 = default_query(env, free.shape)
+    s = tuple(start) if start is not None else s0
+    g = tuple(goal) if goal is not None else g0
+    for label, cell in (("start", s), ("goal", g)):
+        if not (0 <= cell[0] < free.shape[0] and 0 <= cell[1] < free.shape[1]):
+            raise FieldError(label, f"{cell} is outside the {free.shape[0]}x{free.shape[1]} map {name}")
+    return s, g
+
+
+def exact_field(free: np.ndarray, goal, corner_cutting: bool):
+    """(the BD cost-to-go to ``goal``, inf everywhere when the goal is blocked; ms it took)."""
+    t0 = time.perf_counter()
+    if free[goal]:
+        ctg = cost_to_go_batch(free[None], np.array([goal]), corner_cutting)[0]
+    else:
+        ctg = np.full(free.shape, np.inf, np.float32)
+    return ctg, (time.perf_counter() - t0) * 1e3
+
+
 def evaluate_maps(
     env: str,
     maps: Sequence[np.ndarray],
@@ -189,33 +211,18 @@ def evaluate_maps(
     ``on_map(MapOutcome)``, if given, receives each map's heuristics, results and (with
     ``trace_limit`` > 0) expansion orders, e.g. for a recording; searches are timed without it.
     ``td_sweeps`` (of kind ``td_kind``) is the refinement of the ``refine`` methods, ``weight`` the w of
-    the ``weighted`` ones,
-    ``focal_w`` the bound of the focal ones (path cost at most ``focal_w`` x optimal).
+    the ``weighted`` ones, ``focal_w`` the bound of the focal ones (path cost at most ``focal_w`` x optimal).
     """
     providers = providers or {}
     warm_up_kernels(corner_cutting)  # compilation and first launches stay out of every timing
     rows: List[MapRow] = []
     prog = Progress(len(maps), env, enabled=progress)
     for index, (free, name) in enumerate(zip(maps, names)):
-        outcome = MapOutcome(env, index, name, free, None, None, {}, {}, {})
-        s0, g0 = default_query(env, free.shape)
-        s = tuple(start) if start is not None else s0
-        g = tuple(goal) if goal is not None else g0
-        for label, cell in (("start", s), ("goal", g)):
-            if not (0 <= cell[0] < free.shape[0] and 0 <= cell[1] < free.shape[1]):
-                raise FieldError(label, f"{cell} is outside the {free.shape[0]}x{free.shape[1]} map {name}")
-        ends_free = bool(free[s] and free[g])
-        t0 = time.perf_counter()
-        ctg = (
-            cost_to_go_batch(free[None], np.array([g]), corner_cutting)[0]
-            if free[g]
-            else np.full(free.shape, np.inf, np.float32)
-        )
-        ctg_ms = (time.perf_counter() - t0) * 1e3
+        s, g = map_query(env, free, name, start, goal)
+        ctg, ctg_ms = exact_field(free, g, corner_cutting)
         opt = float(ctg[s])
-        solvable = ends_free and math.isfinite(opt)
-        outcome = outcome._replace(start=s, goal=g)
-        outcome.heuristics["optimal"] = ctg
+        solvable = bool(free[s] and free[g]) and math.isfinite(opt)
+        outcome = MapOutcome(env, index, name, free, s, g, {"optimal": ctg}, {}, {})
         for m in methods:
             if not solvable:  # counted, left out of the means, not searched (see plan())
                 rows.append(MapRow(env, name, m.name, False, False, 0, 0, math.inf, math.nan, math.nan, opt))
@@ -235,24 +242,8 @@ def evaluate_maps(
             if m.heuristic in providers and not (m.refine or m.weighted):
                 outcome.heuristics[m.heuristic] = h
             outcome.results[m.name] = res
-            rows.append(
-                MapRow(
-                    env,
-                    name,
-                    m.name,
-                    solvable,
-                    res.found,
-                    res.expanded,
-                    res.evaluated,
-                    res.cost,
-                    t_ms,
-                    h_ms,
-                    opt,
-                    f_ms,
-                    c_ms,
-                    r_ms,
-                )
-            )
+            timing = (t_ms, h_ms, opt, f_ms, c_ms, r_ms)
+            rows.append(MapRow(env, name, m.name, solvable, res.found, res.expanded, res.evaluated, res.cost, *timing))
         if on_map is not None:
             on_map(outcome)
         prog.update()

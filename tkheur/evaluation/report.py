@@ -10,7 +10,7 @@ import math
 import platform
 import shlex
 from pathlib import Path
-from typing import Optional
+from typing import List, Optional
 
 import numpy as np
 
@@ -486,6 +486,47 @@ def draw_figures(results: dict, out: Path, extra_csvs, extremes: Optional[Extrem
     return figures
 
 
+def section(title: str, intro: str, body: str) -> List[str]:
+    """A report section's lines: its heading, an intro paragraph (none when empty) and its table."""
+    return [f"## {title}", "", *([intro, ""] if intro else []), body, ""]
+
+
+def table_sections(rows, results: dict, proto: dict, multi_env: Optional[str] = None) -> List[str]:
+    """The report's tables, in order: Tables 2 and 1, the targets, the multi-environment models (when
+    given), the per-map spread, the repaired heuristics (when run) and the timing."""
+    robust = format_robust(results)
+    multi_intro = (
+        "Each shipped multi-environment model's learned-greedy search cost / optimal-greedy's on each env's whole "
+        "validation split, from its figures in `models/` (`python -m train.ship`, the same protocol), beside the "
+        "env's own models."
+    )
+    spread_intro = (
+        "A mean is pulled up by a few maps where greedy search falls into a basin of the learned heuristic; this "
+        "table shows how many maps that is."
+    )
+    robust_intro = (
+        "Not the paper's method: the CNN's heuristic refined by TD sweeps before Algorithm 1, or searched with a "
+        "bound (docs/planning.md). Ratios to optimal-greedy on the same maps."
+    )
+    timing_intro = (
+        "features and CNN: the learned heuristic's cost before the search; search: the search itself; total: the "
+        "heuristic and the search, a whole plan per map (for optimal-greedy, the exact BD field and its search). "
+        "Compare totals. "
+        f"CNN backend: `--cnn-backend {proto.get('cnn_backend', 'auto')}` (each model's, in the Models table below)."
+    )
+    return [
+        *section("Table 2: search cost and path quality by heuristic", "", format_table2(rows)),
+        *section("Table 1: learned heuristics by training target", "", format_table1(rows)),
+        *section("Targets: Learned (Sparse) against optimal-greedy", "", format_targets(rows)),
+        *(section("One model for several environments", multi_intro, multi_env) if multi_env else []),
+        *section("Per-map spread: learned search cost / optimal-greedy's, map by map", spread_intro,
+                 format_spread(results)),
+        *(section("Repaired heuristics: TD refinement, focal search, weighted A*", robust_intro, robust)
+          if robust else []),
+        *section("Timing (medians per map, this machine)", timing_intro, format_timing(results["results"])),
+    ]  # fmt: skip
+
+
 def write_report(
     target,
     results: dict,
@@ -499,89 +540,35 @@ def write_report(
     """Write the report (DIR/report.md, or FILE.md) and its PNGs; return the report's path.
 
     ``multi_env``: the shipped multi-environment models beside the per-environment ones
-    (:func:`tkheur.zoo.registry.multi_env_table`), shown as its own section when given.
+    (:func:`tkheur.zoo.tables.multi_env_table`), shown as its own section when given.
 
     ``extremes`` holds the best and worst maps that evaluation produced (Fig. 4); nothing is searched here.
     """
     report_file, out = report_paths(target)
     out.mkdir(parents=True, exist_ok=True)
-    learned_targets = {env: h.target for env, h in learned.items()}
-    rows = table_rows(results, learned_targets)
+    rows = table_rows(results, {env: h.target for env, h in learned.items()})
     figures = draw_figures(results, out, extra_csvs, extremes)
     proto = results["protocol"]
-    rel = lambda f: (
-        Path(f).relative_to(report_file.parent).as_posix() if report_file.parent in Path(f).parents else Path(f).name
-    )  # noqa: E731
+
+    def rel(f):
+        f = Path(f)
+        return f.relative_to(report_file.parent).as_posix() if report_file.parent in f.parents else f.name
+
+    command = " ".join(shlex.quote(a) for a in ["python", "-m", "eval", *argv[1:]])
     md = [
         "# tkheur results" if report_file.name != "report.md" else "# tkheur results report",
         "",
-        f"Command: `{' '.join(shlex.quote(a) for a in ['python', '-m', 'eval', *argv[1:]])}`",
+        f"Command: `{command}`",
         "",
-        f"Machine: {describe_machine(machine_info())}, Python {platform.python_version()}, "
-        f"tkheur {proto.get('tkheur_version')}, device {proto.get('device')}; data: {proto.get('data')}, split "
-        f"{proto.get('split')}, "
-        f"limit {proto.get('limit')}.",
+        f"Machine: {describe_machine(machine_info())}, Python {platform.python_version()}, tkheur "
+        f"{proto.get('tkheur_version')}, device {proto.get('device')}; data: {proto.get('data')}, split "
+        f"{proto.get('split')}, limit {proto.get('limit')}.",
         "",
         _versions(),
         "",
         "Cells: ours (the paper's test-split figure) and the ratio to our optimal-greedy search cost.",
         "",
-        "## Table 2: search cost and path quality by heuristic",
-        "",
-        format_table2(rows),
-        "",
-        "## Table 1: learned heuristics by training target",
-        "",
-        format_table1(rows),
-        "",
-        "## Targets: Learned (Sparse) against optimal-greedy",
-        "",
-        format_targets(rows),
-        "",
-        *(
-            [
-                "## One model for several environments",
-                "",
-                "Each shipped multi-environment model's learned-greedy search cost / optimal-greedy's on each env's "
-                "whole validation "
-                "split, from its figures in `models/` (`python -m train.ship`, the same protocol), beside the env's "
-                "own models.",
-                "",
-                multi_env,
-                "",
-            ]
-            if multi_env
-            else []
-        ),
-        "## Per-map spread: learned search cost / optimal-greedy's, map by map",
-        "",
-        "A mean is pulled up by a few maps where greedy search falls into a basin of the learned heuristic; "
-        "this table shows how many maps that is.",
-        "",
-        format_spread(results),
-        "",
-        *(
-            [
-                "## Repaired heuristics: TD refinement, focal search, weighted A*",
-                "",
-                "Not the paper's method: the CNN's heuristic refined by TD sweeps before Algorithm 1, or searched "
-                "with a bound "
-                "(docs/planning.md). Ratios to optimal-greedy on the same maps.",
-                "",
-                format_robust(results),
-                "",
-            ]
-            if format_robust(results)
-            else []
-        ),
-        "## Timing (medians per map, this machine)",
-        "",
-        "features and CNN: the learned heuristic's cost before the search; search: the search itself. "
-        "Compare the learned rows' CNN + search with euclid-astar's search. "
-        f"CNN backend: `--cnn-backend {proto.get('cnn_backend', 'auto')}` (each model's, in the Models table below).",
-        "",
-        format_timing(results["results"]),
-        "",
+        *table_sections(rows, results, proto, multi_env),
     ]
     if proto.get("models"):
         md += ["## Models", "", format_models(proto["models"]), ""]

@@ -178,95 +178,84 @@ PRESETS = {
 }
 
 
+POSITIVE_INTS = ("steps", "batch_size", "sparse_paths", "eval_every", "ckpt_every", "log_every", "val_maps")
+POSITIVE_INTS += ("generated_maps", "ema_bn_batches", "hard_every", "corner_box")
+"""Fields that must be integers >= 1."""
+SHARES = {
+    "corner_goals": (0.0, True),
+    "hard_maps": (0.0, True),
+    "hard_top": (0.0, False),
+    "curriculum_start": (0.0, False),
+}
+"""Fields that must be a share in [0, 1] (True: 0 allowed) or (0, 1]."""
+
+
+def choices() -> dict:
+    """{field: (the noun of its error, the values it accepts)} for the fields that take one of a set."""
+    auto = ("auto", "on", "off")
+    return {
+        "target": ("target", TARGETS), "lr_schedule": ("schedule", ("constant", "cosine")),
+        "device": ("device", runtime.DEVICES), "preset": ("preset", PRESETS), "loss": ("loss", LOSSES),
+        "sparse_labels": ("value", SPARSE_LABELS), "amp": ("value", auto), "compile": ("value", auto),
+        "ema_bn": ("value", EMA_BN), "augment": ("value", AUGMENTS),
+    }  # fmt: skip
+
+
 def check_config(cfg: TrainConfig) -> None:
-    """Raise ValueError naming the first bad field."""
-    parse_envs(cfg.env)  # raises the one-line --env error
-    if cfg.target not in TARGETS:
-        raise FieldError("target", f"unknown target {cfg.target!r}; choose from {', '.join(TARGETS)}")
-    for name in (
-        "steps",
-        "batch_size",
-        "sparse_paths",
-        "eval_every",
-        "ckpt_every",
-        "log_every",
-        "val_maps",
-        "generated_maps",
-    ):
+    """Raise FieldError naming the first bad field: values out of range, then options that need others."""
+    parse_envs(cfg.env)  # the one-line env error
+    for name, (noun, allowed) in choices().items():
+        if getattr(cfg, name) not in allowed:
+            raise FieldError(name, f"unknown {noun} {getattr(cfg, name)!r}; choose from {', '.join(allowed)}")
+    for name in POSITIVE_INTS:
         v = getattr(cfg, name)
         if not isinstance(v, int) or v < 1:
-            raise ValueError(f"--{name.replace('_', '-')}: must be a positive integer, got {v!r}")
+            raise FieldError(name, f"must be a positive integer, got {v!r}")
+    for name, (low, closed) in SHARES.items():
+        v = getattr(cfg, name)
+        if not ((low <= v if closed else low < v) and v <= 1.0):
+            raise FieldError(name, f"must be a share in {'[' if closed else '('}0, 1], got {v}")
+    _check_numbers(cfg)
+    _check_needs(cfg)
+
+
+def _check_numbers(cfg: TrainConfig) -> None:
+    """The numeric fields that are no count, choice or share."""
     if not (cfg.lr > 0 and math.isfinite(cfg.lr)):
         raise FieldError("lr", f"must be a positive number, got {cfg.lr}")
     if not isinstance(cfg.warmup, int) or not (0 <= cfg.warmup < cfg.steps):
         raise FieldError("warmup", f"must be an integer in [0, steps) (0 = off), got {cfg.warmup!r}", "steps")
-    if cfg.lr_schedule not in ("constant", "cosine"):
-        raise FieldError("lr_schedule", f"unknown schedule {cfg.lr_schedule!r}; choose constant or cosine")
-    if cfg.device not in runtime.DEVICES:
-        raise FieldError("device", f"unknown device {cfg.device!r}; choose from {', '.join(runtime.DEVICES)}")
-    if cfg.preset not in PRESETS:
-        raise FieldError("preset", f"unknown preset {cfg.preset!r}; choose from {', '.join(PRESETS)}")
     if cfg.canvas < 8 or cfg.canvas % 8:
         raise FieldError("canvas", f"must be a positive multiple of 8, got {cfg.canvas}")
     if not (0.0 <= cfg.ema < 1.0):
         raise FieldError("ema", f"must be in [0, 1), got {cfg.ema}")
-    if cfg.sparse_labels not in SPARSE_LABELS:
-        raise FieldError(
-            "sparse_labels", f"unknown value {cfg.sparse_labels!r}; choose from {', '.join(SPARSE_LABELS)}"
-        )
-    if cfg.amp not in ("auto", "on", "off"):
-        raise FieldError("amp", f"expected auto, on or off, got {cfg.amp!r}")
-    if cfg.loss not in LOSSES:
-        raise FieldError("loss", f"unknown loss {cfg.loss!r}; choose from {', '.join(LOSSES)}")
     if not (cfg.huber_delta > 0 and math.isfinite(cfg.huber_delta)):
         raise FieldError("huber_delta", f"must be a positive number of cells, got {cfg.huber_delta}")
-    if not (cfg.grad_loss >= 0 and math.isfinite(cfg.grad_loss)):
-        raise FieldError("grad_loss", f"must be a finite weight >= 0, got {cfg.grad_loss}")
+    for name in ("grad_loss", "visit_weight"):
+        v = getattr(cfg, name)
+        if not (math.isfinite(v) and v >= 0):
+            raise FieldError(name, f"must be a finite weight >= 0 (0 = off), got {v}")
     if cfg.td_steps < 0 or cfg.td_lambda < 0:
-        raise FieldError(
-            "td_steps",
-            f"td_steps and td_lambda must be >= 0, got {cfg.td_steps} and {cfg.td_lambda}",
-            "td_steps",
-            "td_lambda",
-        )
-    if cfg.compile not in ("auto", "on", "off"):
-        raise FieldError("compile", f"expected auto, on or off, got {cfg.compile!r}")
-    if cfg.ema_bn not in EMA_BN:
-        raise FieldError("ema_bn", f"expected {' or '.join(EMA_BN)}, got {cfg.ema_bn!r}")
-    if not isinstance(cfg.ema_bn_batches, int) or cfg.ema_bn_batches < 1:
-        raise FieldError("ema_bn_batches", f"must be a positive integer, got {cfg.ema_bn_batches!r}")
-    if cfg.augment not in AUGMENTS:
-        raise FieldError("augment", f"expected {' or '.join(AUGMENTS)}, got {cfg.augment!r}")
-    if not (0.0 <= cfg.corner_goals <= 1.0):
-        raise FieldError("corner_goals", f"must be a share in [0, 1], got {cfg.corner_goals}")
-    if not (0.0 <= cfg.hard_maps <= 1.0):
-        raise FieldError("hard_maps", f"must be a share in [0, 1], got {cfg.hard_maps}")
-    if not isinstance(cfg.hard_every, int) or cfg.hard_every < 1:
-        raise FieldError("hard_every", f"must be a positive integer, got {cfg.hard_every!r}")
-    if not (0.0 < cfg.hard_top <= 1.0):
-        raise FieldError("hard_top", f"must be a share in (0, 1], got {cfg.hard_top}")
+        why = f"td_steps and td_lambda must be >= 0, got {cfg.td_steps} and {cfg.td_lambda}"
+        raise FieldError("td_steps", why, "td_steps", "td_lambda")
+    for name, off in (("curriculum", "off"), ("monitor_cap", "no cap")):
+        v = getattr(cfg, name)
+        if not isinstance(v, int) or v < 0:
+            raise FieldError(name, f"must be an integer >= 0 (0 = {off}), got {v!r}")
+
+
+def _check_needs(cfg: TrainConfig) -> None:
+    """The options that need another one, or rule one out."""
     if cfg.hard_starts and cfg.hard_maps <= 0:
         raise FieldError("hard_starts", "needs hard_maps (the hard maps are where its starts come from)", "hard_maps")
-    if not (math.isfinite(cfg.visit_weight) and cfg.visit_weight >= 0):
-        raise FieldError("visit_weight", f"must be a finite weight >= 0 (0 = off), got {cfg.visit_weight}")
     if cfg.visit_weight > 0 and not cfg.hard_starts:
-        raise FieldError(
-            "visit_weight", "needs hard_starts true (the hard maps' searches are the visited cells)", "hard_starts"
-        )
+        why = "needs hard_starts true (the hard maps' searches are the visited cells)"
+        raise FieldError("visit_weight", why, "hard_starts")
     if cfg.hard_maps > 0 and len(parse_envs(cfg.env)) > 1:
         raise FieldError("hard_maps", f"needs one environment, got env {cfg.env}", "env")
-    if not isinstance(cfg.curriculum, int) or cfg.curriculum < 0:
-        raise FieldError("curriculum", f"must be an integer >= 0 (0 = off), got {cfg.curriculum!r}")
-    if not (0.0 < cfg.curriculum_start <= 1.0):
-        raise FieldError("curriculum_start", f"must be a share in (0, 1], got {cfg.curriculum_start}")
     if cfg.curriculum > 0 and cfg.sparse_labels != "path" and cfg.target != "bd":
-        raise FieldError(
-            "curriculum", f"draws the starts of path labels; sparse_labels is {cfg.sparse_labels}", "sparse_labels"
-        )
-    if not isinstance(cfg.monitor_cap, int) or cfg.monitor_cap < 0:
-        raise FieldError("monitor_cap", f"must be an integer >= 0 (0 = no cap), got {cfg.monitor_cap!r}")
-    if not isinstance(cfg.corner_box, int) or cfg.corner_box < 1:
-        raise FieldError("corner_box", f"must be a positive integer, got {cfg.corner_box!r}")
+        why = f"draws the starts of path labels; sparse_labels is {cfg.sparse_labels}"
+        raise FieldError("curriculum", why, "sparse_labels")
 
 
 def make_adam(params, cfg: "TrainConfig") -> torch.optim.Optimizer:

@@ -138,47 +138,21 @@ class Trainer(RunState, EvalWeights):
         self.ema = EMA(self.model, cfg.ema, cfg.ema_bn) if cfg.ema > 0 else None
         self.amp = use_amp(cfg, self.device)
         self.opt = make_adam(self.model.parameters(), cfg)
-        # the module the loss runs: DDP averages the gradients over the ranks (and broadcasts rank 0's
-        # BatchNorm buffers at each forward); one process runs the model itself
-        self.net = self.model
-        if world.distributed:
-            from torch.nn.parallel import DistributedDataParallel
-
-            self.net = DistributedDataParallel(
-                self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None
-            )
-        self.compiled = cfg.compile == "on" or (cfg.compile == "auto" and cfg.steps >= 1000)
-        if self.compiled:  # the training forward only; validation and export use the module itself
-            self.net = torch.compile(self.net)
+        self.net, self.compiled = training_module(self.model, cfg, world, self.device)
         self.step = 0
         self.metrics: List[dict] = []
         self.stop_signal: Optional[int] = None
         if world.is_writer:
             remove_stale_temp_files(self.out)
         self.data = TrainingData(cfg, self.say, with_validation=world.is_writer)
-        self.envs, self.pools, self.vals, self.shape, self.canvas = (
-            self.data.envs,
-            self.data.pools,
-            self.data.vals,
-            self.data.shape,
-            self.data.canvas,
-        )
+        for name in ("envs", "pools", "vals", "shape", "canvas"):  # the run's maps, as the data drew them
+            setattr(self, name, getattr(self.data, name))
         self.timing = {"targets": 0.0, "features": 0.0, "model": 0.0, "td": 0.0}
         self.hardmaps: Optional[HardMaps] = None  # --hard-maps: the train maps' scoring (tkheur.learning.hardmaps)
         self.hard_row: dict = {}  # the last scoring's figures, for the next metrics row
         if cfg.hard_maps > 0:
             self.timing["hard"] = 0.0
-            if world.distributed:
-                raise FieldError(
-                    "hard_maps", "runs in one process (the scoring of the train maps is not shared between ranks)"
-                )
-            t0 = time.perf_counter()
-            self.hardmaps = HardMaps(self.data.pool, self.envs[0], cfg)
-            self.say(
-                f"hard maps: optimal-greedy on {len(self.data.pool)} train maps in {time.perf_counter() - t0:.1f} s; "
-                f"{100 * cfg.hard_maps:.0f}% of each batch from the hardest {100 * cfg.hard_top:.0f}% every "
-                f"{cfg.hard_every} steps"
-            )
+            self.hardmaps = start_hard_maps(self.data, cfg, world, self.say)
 
     # ---- one step
     def lr_at(self, step: int) -> float:
@@ -270,29 +244,6 @@ class Trainer(RunState, EvalWeights):
         self._last = (batch, offsets, pred.detach())
         return out
 
-    def log_images(self) -> None:
-        rr = self.rr
-        if rr is None:
-            return
-        batch, offsets, pred = self._last
-        h = pred[0].float().cpu().numpy() * self.cfg.target_scale
-        if batch.paths:
-            path, label = batch.paths[0], f"{self.cfg.target} path"
-        else:  # bd searches no path per step; the recording shows the optimal greedy path on its target
-            h = np.where(batch.mask[0], batch.target[0], np.inf).astype(np.float64)
-            path = run_search(
-                batch.free[0],
-                tuple(batch.starts[0]),
-                tuple(batch.goals[0]),
-                MODE_GREEDY,
-                h,
-                corner_cutting=self.cfg.corner_cutting,
-            ).path
-            label = "optimal path to the bd goal"
-        recording.log_training_map(
-            rr, batch.free[0], h, batch.target[0], batch.mask[0], path, label, batch.starts[0], batch.goals[0]
-        )
-
     # ---- the loop
     def request_stop(self, signum: int = int(signal.SIGTERM)) -> None:
         """Ask the loop to stop after the current step, write its checkpoint and return ``128 + signum``
@@ -305,71 +256,28 @@ class Trainer(RunState, EvalWeights):
         A sitting that ends early records its last step as ``stopped`` in its ``sessions`` entry."""
         cfg = self.cfg
         end = cfg.steps if stop_at is None else min(int(stop_at), cfg.steps)
+        precision = "bfloat16 autocast" if self.amp else "float32"
+        compiled = ", torch.compile (the first step compiles)" if self.compiled else ""
         self.say(
             f"model: HeuristicNet, {count_parameters(self.model):,} parameters, device {self.device}, "
-            f"{'bfloat16 autocast' if self.amp else 'float32'}"
-            f"{', torch.compile (the first step compiles)' if self.compiled else ''}"
+            f"{precision}{compiled}"
         )
         start_step = self.step
-        if (
-            self.step == 0 and self.init is not None and self.hardmaps is not None
-        ):  # trained weights: hard maps from the start
+        if self.step == 0 and self.init is not None and self.hardmaps is not None:  # trained weights: score now
             self.hard_row = self.rescore_hard_maps()
-        t_start = time.perf_counter() - (
-            self.metrics[-1]["elapsed_s"] if self.metrics else 0.0
-        )  # cumulative over resumes
+        t_start = time.perf_counter() - (self.metrics[-1]["elapsed_s"] if self.metrics else 0.0)  # over resumes
         recent = []
         while self.step < end:
             t0 = time.perf_counter()
             out = self.train_step()
-            recent.append(time.perf_counter() - t0)
-            recent = recent[-20:]
+            recent = (recent + [time.perf_counter() - t0])[-20:]
             done = self.step == end
-            if (
-                self.hardmaps is not None and self.step % cfg.hard_every == 0 and self.step < cfg.steps
-            ):  # (none after the last step)
-                self.hard_row = self.rescore_hard_maps()
-            if (self.step % cfg.eval_every == 0 or done) and self.world.is_writer:  # the other ranks go on and
-                m = {
-                    "step": self.step,
-                    **out,
-                    **self.validate(),
-                    **self.hard_row,
-                    "elapsed_s": time.perf_counter() - t_start,
-                }
-                self.metrics.append(m)
-                self.keep_if_best(m)
-                if self.rr is not None:
-                    self.rr.log("train/val_mae", self.rr.Scalars(m["val_mae"]))
-                    self.rr.log("train/val_search_cost", self.rr.Scalars(m["val_search_cost"]))
-                    self.log_images()
-                for env in self.envs if len(self.envs) > 1 else [None]:
-                    k = "" if env is None else f"_{env}"
-                    capped = int(m.get("val_capped" + k, 0))
-                    self.say(
-                        f"step {self.step}: {'' if env is None else env + ' '}validation MAE {m['val_mae' + k]:.2f} "
-                        "cells, "
-                        f"learned-greedy search cost {m['val_search_cost' + k]:.0f} (optimal "
-                        f"{m['val_optimal_cost' + k]:.0f}, "
-                        f"euclid {m['val_euclid_cost' + k]:.0f})"
-                        + (
-                            f"; {capped} search{'' if capped == 1 else 'es'} stopped at {cfg.monitor_cap:,} "
-                            "expansions, so it reads low"
-                            if capped
-                            else ""
-                        )
-                    )
+            if self.hardmaps is not None and self.step % cfg.hard_every == 0 and self.step < cfg.steps:
+                self.hard_row = self.rescore_hard_maps()  # (none after the last step)
+            if (self.step % cfg.eval_every == 0 or done) and self.world.is_writer:  # the other ranks go on
+                self.validate_and_report(out, time.perf_counter() - t_start)
             if self.step % cfg.log_every == 0 or done:
-                sps = len(recent) / sum(recent)
-                eta = (cfg.steps - self.step) / sps
-                total = sum(self.timing.values())
-                share = (self.timing["targets"] + self.timing["features"] + self.timing["td"]) / total if total else 0
-                self.say(
-                    f"step {self.step}/{cfg.steps} loss {out['loss']:.5f}"
-                    + (f" td {out['loss_td']:.5f}" if cfg.target == "sparse-td" else "")
-                    + f" | {sps:.2f} steps/s | ETA {format_seconds(eta)} | targets+features {100 * share:.0f}% of "
-                    "step time"
-                )
+                self.say(progress_line(self.step, cfg, out, recent, self.timing))
             if self.step % cfg.ckpt_every == 0 or done:
                 self.save()
             if any_rank(self.world, self.stop_signal is not None):  # every rank stops at the same step
@@ -381,9 +289,91 @@ class Trainer(RunState, EvalWeights):
         if self.step < cfg.steps:
             self.sessions[-1]["stopped"] = self.step
         path = self.save()
-        n = max(self.step - start_step, 1)
-        self.say(
-            f"train: done, {self.step} steps; checkpoint {path}; per step: "
-            + ", ".join(f"{k} {1e3 * v / n:.0f} ms" for k, v in self.timing.items())
-        )
+        per_step = ", ".join(f"{k} {1e3 * v / max(self.step - start_step, 1):.0f} ms" for k, v in self.timing.items())
+        self.say(f"train: done, {self.step} steps; checkpoint {path}; per step: {per_step}")
         return 0
+
+    def validate_and_report(self, out: dict, elapsed_s: float) -> dict:
+        """Validate this step's eval weights, keep ``best.pt`` if they are the best so far, and log the
+        metrics row (``metrics.csv``, the recording, the progress lines); return the row."""
+        m = {"step": self.step, **out, **self.validate(), **self.hard_row, "elapsed_s": elapsed_s}
+        self.metrics.append(m)
+        self.keep_if_best(m)
+        if self.rr is not None:
+            self.rr.log("train/val_mae", self.rr.Scalars(m["val_mae"]))
+            self.rr.log("train/val_search_cost", self.rr.Scalars(m["val_search_cost"]))
+            log_training_images(self.rr, self._last, self.cfg)
+        for line in validation_lines(m, self.step, self.envs, self.cfg.monitor_cap):
+            self.say(line)
+        return m
+
+
+def training_module(model: HeuristicNet, cfg: TrainConfig, world: World, device: torch.device):
+    """(the module the loss runs, whether it is compiled): DDP over the ranks (it averages the
+    gradients and broadcasts rank 0's BatchNorm buffers at each forward), or the model itself in one
+    process; ``torch.compile`` of it for long runs (the training forward only: validation and export
+    use the model)."""
+    net = model
+    if world.distributed:
+        from torch.nn.parallel import DistributedDataParallel
+
+        net = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+    compiled = cfg.compile == "on" or (cfg.compile == "auto" and cfg.steps >= 1000)
+    return (torch.compile(net) if compiled else net), compiled
+
+
+def start_hard_maps(data: TrainingData, cfg: TrainConfig, world: World, say) -> HardMaps:
+    """The train maps' scoring of ``--hard-maps`` (one process only), after optimal-greedy on each."""
+    if world.distributed:
+        raise FieldError("hard_maps", "runs in one process (the scoring of the train maps is not shared between ranks)")
+    t0 = time.perf_counter()
+    hardmaps = HardMaps(data.pool, data.envs[0], cfg)
+    say(
+        f"hard maps: optimal-greedy on {len(data.pool)} train maps in {time.perf_counter() - t0:.1f} s; "
+        f"{100 * cfg.hard_maps:.0f}% of each batch from the hardest {100 * cfg.hard_top:.0f}% every "
+        f"{cfg.hard_every} steps"
+    )
+    return hardmaps
+
+
+def validation_lines(m: dict, step: int, envs, monitor_cap: int) -> List[str]:
+    """The progress lines of one validation row ``m``: one per env of a multi-environment run."""
+    lines = []
+    for env in envs if len(envs) > 1 else [None]:
+        k, name = ("", "") if env is None else (f"_{env}", env + " ")
+        capped = int(m.get("val_capped" + k, 0))
+        note = f"; {capped} search{'' if capped == 1 else 'es'} stopped at {monitor_cap:,} expansions, so it reads low"
+        lines.append(
+            f"step {step}: {name}validation MAE {m['val_mae' + k]:.2f} cells, learned-greedy search cost "
+            f"{m['val_search_cost' + k]:.0f} (optimal {m['val_optimal_cost' + k]:.0f}, euclid "
+            f"{m['val_euclid_cost' + k]:.0f})" + (note if capped else "")
+        )
+    return lines
+
+
+def progress_line(step: int, cfg: TrainConfig, out: dict, recent: List[float], timing: dict) -> str:
+    """The progress line of a step: loss, steps per second over ``recent`` steps, ETA, target share."""
+    sps = len(recent) / sum(recent)
+    total = sum(timing.values())
+    share = (timing["targets"] + timing["features"] + timing["td"]) / total if total else 0
+    td = f" td {out['loss_td']:.5f}" if cfg.target == "sparse-td" else ""
+    return (
+        f"step {step}/{cfg.steps} loss {out['loss']:.5f}{td} | {sps:.2f} steps/s | "
+        f"ETA {format_seconds((cfg.steps - step) / sps)} | targets+features {100 * share:.0f}% of step time"
+    )
+
+
+def log_training_images(rr, last, cfg: TrainConfig) -> None:
+    """The recording's view of the last step's first map: its heuristic, target and a path on it."""
+    batch, offsets, pred = last
+    h = pred[0].float().cpu().numpy() * cfg.target_scale
+    if batch.paths:
+        path, label = batch.paths[0], f"{cfg.target} path"
+    else:  # bd searches no path per step; the recording shows the optimal greedy path on its target
+        h = np.where(batch.mask[0], batch.target[0], np.inf).astype(np.float64)
+        start, goal = tuple(batch.starts[0]), tuple(batch.goals[0])
+        path = run_search(batch.free[0], start, goal, MODE_GREEDY, h, corner_cutting=cfg.corner_cutting).path
+        label = "optimal path to the bd goal"
+    recording.log_training_map(
+        rr, batch.free[0], h, batch.target[0], batch.mask[0], path, label, batch.starts[0], batch.goals[0]
+    )

@@ -91,75 +91,129 @@ def run_name(fig: dict) -> str:
     return run.parent.name if run.suffix == ".pt" else run.name
 
 
-def model_card(fig: dict) -> str:
-    """The Markdown model card of one shipped model, from its figures."""
+def _ratio(a, b) -> str:
+    """``a / b`` as ``1.23x``; "-" when either is missing."""
+    return "-" if not a or not b or math.isnan(a) or math.isnan(b) else f"{a / b:.2f}x"
+
+
+def _path_ratio(e: dict):
+    """Learned path length / optimal path length of an ``eval`` figures block (None when missing)."""
+    lq, oq = e["learned_path_quality"], e["optimal_path_quality"]
+    return lq / oq if lq and oq else None
+
+
+def training_lines(fig: dict) -> list:
+    """The card's Training section."""
     from tkheur.core.progress import format_seconds
     from tkheur.core.runtime import describe_machine
-    from tkheur.evaluation.tables import paper_tables
 
-    t, e = fig["train"], fig["eval"]
-    lq, oq = e["learned_path_quality"], e["optimal_path_quality"]
-    path_ratio = lq / oq if lq and oq else None
-    paper = paper_tables()
-    col = f"learned_{fig['target'].replace('-', '_')}_greedy"
-    p_cost, p_path = paper.get((fig["env"], col), (math.nan, math.nan))
-    p_opt = paper.get((fig["env"], "optimal_greedy"), (math.nan, math.nan))[0]
-    ratio = lambda a, b: "-" if not a or not b or math.isnan(a) or math.isnan(b) else f"{a / b:.2f}x"  # noqa: E731
+    t = fig["train"]
     machine = (
         describe_machine(t["machine"])
         if t.get("machine")
         else f"not recorded in the checkpoint; shipped on {describe_machine(fig.get('shipped_on') or {})}"
     )
-    lines = [
-        f"# Model card: {fig['name']}",
-        "",
-        f"The `{fig['target']}` heuristic CNN of the `{fig['env']}` environment, {fig['step']} steps, "
-        f"{fig['dtype']} weights ({fig['weights_bytes'] / 1024:.0f} KiB). `python -m eval` uses it by default"
-        + (
-            " for `learned-greedy` and `learned-sparse-greedy`."
-            if fig["target"] == "sparse"
-            else f" for `learned-{fig['target']}-greedy`."
-        ),
-        "",
+    wall = format_seconds(t["wall_s"]) if t["wall_s"] == t["wall_s"] else "-"
+    return [
         "## Training",
         "",
         f"- Command (with `TKHEUR_DATA` set to the dataset): `{t['command']}`",
         *([init_line(t["init"])] if t.get("init") else []),
         f"- Data: {t['data']}",
-        f"- Steps: {fig['step']}; wall time {format_seconds(t['wall_s']) if t['wall_s'] == t['wall_s'] else '-'}",
+        f"- Steps: {fig['step']}; wall time {wall}",
         f"- Learning-rate schedule: {describe_schedule(t.get('schedule'))}",
         f"- Machine: {machine}",
         f"- Final validation MAE against the BD cost-to-go (first {t['val_maps_monitor']} validation maps): "
         f"{_f(t['val_mae'], 2)} cells",
         "",
-        f"## Evaluation: validation split, {e['n_maps']} maps ({e['n_solvable']} solvable)",
+    ]
+
+
+def evaluation_lines(fig: dict, paper: dict) -> list:
+    """The card's Evaluation section: the table beside optimal-greedy, euclid-greedy and the paper."""
+    e = fig["eval"]
+    p_cost, p_path = paper.get((fig["env"], _paper_column(fig)), (math.nan, math.nan))
+    p_opt = paper.get((fig["env"], "optimal_greedy"), (math.nan, math.nan))[0]
+    tol = f"{100 * FP16_TOLERANCE:.0f}%"
+    shipped = (
+        f"float16 ships (it ships when at most {tol} above float32's search cost)."
+        if fig["dtype"] == "float16"
+        else f"float32 ships: float16 raised the search cost by more than {tol}."
+    )
+    if fig.get("eval_by_env"):
+        title = (f"## Evaluation: validation split of {len(fig['envs'])} environments, {e['n_maps']} maps "
+                 f"({e['n_solvable']} solvable)")  # fmt: skip
+    else:
+        title = f"## Evaluation: validation split, {e['n_maps']} maps ({e['n_solvable']} solvable)"
+    return [
+        title,
         "",
         "| method | search cost | path quality | search cost / optimal-greedy |",
         "|---|---|---|---|",
         f"| learned-greedy (this model, {fig['dtype']}) | {_f(e['learned_search_cost'], 1)} | "
-        f"{_f(e['learned_path_quality'], 1)} "
-        f"| {ratio(e['learned_search_cost'], e['optimal_search_cost'])} |",
+        f"{_f(e['learned_path_quality'], 1)} | {_ratio(e['learned_search_cost'], e['optimal_search_cost'])} |",
         f"| optimal-greedy | {_f(e['optimal_search_cost'], 1)} | {_f(e['optimal_path_quality'], 1)} | 1.00x |",
         f"| euclid-greedy | {_f(e['euclid_search_cost'], 1)} | {_f(e['euclid_path_quality'], 1)} "
-        f"| {ratio(e['euclid_search_cost'], e['optimal_search_cost'])} |",
-        f"| the paper's Learned ({fig['target']}), test split | {_f(p_cost)} | {_f(p_path)} | {ratio(p_cost, p_opt)} |",
+        f"| {_ratio(e['euclid_search_cost'], e['optimal_search_cost'])} |",
+        f"| the paper's Learned ({fig['target']}), test split | {_f(p_cost)} | {_f(p_path)} "
+        f"| {_ratio(p_cost, p_opt)} |",
         "",
         f"- float32 weights: search cost {_f(e['fp32_search_cost'], 1)}, path {_f(e['fp32_path_quality'], 1)}; "
-        f"float16: {_f(e['fp16_search_cost'], 1)}, path {_f(e['fp16_path_quality'], 1)}. "
-        + (
-            f"float16 ships (it ships when at most {100 * FP16_TOLERANCE:.0f}% above float32's search cost)."
-            if fig["dtype"] == "float16"
-            else f"float32 ships: float16 raised the search cost by more than {100 * FP16_TOLERANCE:.0f}%."
-        ),
+        f"float16: {_f(e['fp16_search_cost'], 1)}, path {_f(e['fp16_path_quality'], 1)}. " + shipped,
         *([backend_line(fig["cnn_backend"])] if fig.get("cnn_backend") else []),
-        f"- Path quality is the path length in cells; this model's paths are "
-        f"{_f(path_ratio, 3)}x "
-        f"the optimal length. It solved {e['learned_solved']} of {e['n_solvable']} solvable maps.",
+        f"- Path quality is the path length in cells; this model's paths are {_f(_path_ratio(e), 3)}x the optimal "
+        f"length. It solved {e['learned_solved']} of {e['n_solvable']} solvable maps.",
         "- Timings are in RESULTS.md, measured on an otherwise idle machine.",
         f"- First {e['first_maps']} maps (the CI gate's sample): learned {_f(e['first_learned'], 1)}, euclid "
-        f"{_f(e['first_euclid'], 1)}, "
-        f"optimal {_f(e['first_optimal'], 1)}.",
+        f"{_f(e['first_euclid'], 1)}, optimal {_f(e['first_optimal'], 1)}.",
         "",
+    ]
+
+
+def _paper_column(fig: dict) -> str:
+    return f"learned_{fig['target'].replace('-', '_')}_greedy"
+
+
+def per_env_lines(fig: dict, paper: dict) -> list:
+    """A multi-environment model's section: every env it serves, beside the paper's ratio."""
+    lines = [
+        "## Per environment",
+        "",
+        f"`python -m eval --model models/{fig['name']}.pt` serves each of these envs with this one model.",
+        "",
+        "| env | maps | learned-greedy | optimal-greedy | / optimal | path / optimal | the paper's Learned "
+        f"({fig['target']}) / optimal |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for env, x in fig["eval_by_env"].items():
+        pc = paper.get((env, _paper_column(fig)), (math.nan,))[0]
+        po = paper.get((env, "optimal_greedy"), (math.nan,))[0]
+        lines.append(
+            f"| {env} | {x['n_maps']} | {_f(x['learned_search_cost'], 1)} | {_f(x['optimal_search_cost'], 1)} "
+            f"| {_ratio(x['learned_search_cost'], x['optimal_search_cost'])} | {_f(_path_ratio(x), 3)}x "
+            f"| {_ratio(pc, po)} |"
+        )
+    return lines + [""]
+
+
+def model_card(fig: dict) -> str:
+    """The Markdown model card of one shipped model, from its figures."""
+    from tkheur.evaluation.tables import paper_tables
+
+    paper = paper_tables()
+    uses = (
+        " for `learned-greedy` and `learned-sparse-greedy`."
+        if fig["target"] == "sparse"
+        else f" for `learned-{fig['target']}-greedy`."
+    )
+    lines = [
+        f"# Model card: {fig['name']}",
+        "",
+        f"The `{fig['target']}` heuristic CNN of the `{fig['env']}` environment, {fig['step']} steps, "
+        f"{fig['dtype']} weights ({fig['weights_bytes'] / 1024:.0f} KiB). `python -m eval` uses it by default" + uses,
+        "",
+        *training_lines(fig),
+        *evaluation_lines(fig, paper),
         "Reproduce the evaluation figures from the shipped file alone (with `TKHEUR_DATA` set to the dataset):",
         "",
         "```bash",
@@ -170,33 +224,8 @@ def model_card(fig: dict) -> str:
         f"The run behind it is the row `{run_name(fig)}` of `checkpoints/LEDGER.md`.",
         "",
     ]
-    if fig.get("eval_by_env"):  # a multi-environment model: every env it serves, beside the paper's ratio
-        lines[lines.index(f"## Evaluation: validation split, {e['n_maps']} maps ({e['n_solvable']} solvable)")] = (
-            f"## Evaluation: validation split of {len(fig['envs'])} environments, {e['n_maps']} maps "
-            f"({e['n_solvable']} solvable)"
-        )
-        lines += [
-            "## Per environment",
-            "",
-            f"`python -m eval --model models/{fig['name']}.pt` serves each of these envs with this one model.",
-            "",
-            "| env | maps | learned-greedy | optimal-greedy | / optimal | path / optimal | the paper's Learned "
-            f"({fig['target']}) / optimal |",
-            "|---|---|---|---|---|---|---|",
-        ]
-        for env, x in fig["eval_by_env"].items():
-            pc = paper.get((env, col), (math.nan,))[0]
-            po = paper.get((env, "optimal_greedy"), (math.nan,))[0]
-            pq = (
-                x["learned_path_quality"] / x["optimal_path_quality"]
-                if x["learned_path_quality"] and x["optimal_path_quality"]
-                else None
-            )
-            lines.append(
-                f"| {env} | {x['n_maps']} | {_f(x['learned_search_cost'], 1)} | {_f(x['optimal_search_cost'], 1)} "
-                f"| {ratio(x['learned_search_cost'], x['optimal_search_cost'])} | {_f(pq, 3)}x | {ratio(pc, po)} |"
-            )
-        lines.append("")
+    if fig.get("eval_by_env"):
+        lines += per_env_lines(fig, paper)
     return "\n".join(lines)
 
 

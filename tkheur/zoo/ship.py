@@ -152,6 +152,31 @@ def _evaluate_precisions(name: str, src: Path, fp16_file: Path, files: dict, say
     return rows
 
 
+def shipped_figures(name: str, run: Path, ckpt: dict, envs, rows, summary, shipped: str, staged: Path, choice) -> dict:
+    """The ``.json`` figures of a shipped model: what it is, how it trained, how it evaluated (over every
+    map, and per env for a multi-environment model) and the backend choice."""
+    cfg = ckpt["config"]
+    selected = (
+        "best.pt: the lowest monitoring search cost so far"
+        if ckpt.get("eval_only")
+        else "model.pt: the run's latest step"
+    )
+    by_env = {}
+    if len(envs) > 1:
+        by_env = {
+            "envs": envs,
+            "eval_by_env": {e: eval_figures([r for r in rows if r.env == e], name, shipped) for e in envs},
+        }
+    return {
+        "name": name, "run": str(run), "env": cfg["env"], "target": cfg["target"], "step": int(ckpt["step"]),
+        "dtype": "float16" if shipped == "fp16" else "float32", "selected": selected,
+        "weights_bytes": staged.stat().st_size, "shipped_on": machine_info(), "cnn_backend": choice._asdict(),
+        "train": train_figures(run, ckpt),
+        "eval": eval_figures(rows, name, shipped, summary),  # the summary over every map, made for the fp16 choice
+        **by_env,
+    }  # fmt: skip
+
+
 def ship(
     run: Path,
     root: Path,
@@ -209,32 +234,7 @@ def ship(
     except BaseException:
         staged.unlink(missing_ok=True)
         raise
-    figures = {
-        "name": name,
-        "run": str(run),
-        "env": env,
-        "target": target,
-        "step": int(ckpt["step"]),
-        "dtype": "float16" if fp16 else "float32",
-        "selected": "best.pt: the lowest monitoring search cost so far"
-        if ckpt.get("eval_only")
-        else "model.pt: the run's latest step",
-        "weights_bytes": staged.stat().st_size,
-        "shipped_on": machine_info(),
-        "cnn_backend": choice._asdict(),
-        "train": train_figures(run, ckpt),
-        "eval": eval_figures(
-            rows, name, shipped, summary
-        ),  # the summary over every map, already made for the fp16 choice
-        **(
-            {
-                "envs": envs,
-                "eval_by_env": {e: eval_figures([r for r in rows if r.env == e], name, shipped) for e in envs},
-            }
-            if len(envs) > 1
-            else {}
-        ),
-    }
+    figures = shipped_figures(name, run, ckpt, envs, rows, summary, shipped, staged, choice)
     os.replace(staged, dst)
     write_shipped_files(root, figures, run)
     say(
