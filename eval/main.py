@@ -17,7 +17,7 @@ from tkheur.core.files import absolute, atomic_write_json, check_writable
 from tkheur.evaluation.protocol import DEFAULT_METHODS, METHODS, evaluate_maps, summarize
 from tkheur.evaluation.tables import format_table, format_timing
 from tkheur.grid.generators import generate_maps
-from tkheur.grid.maps import ENVS, data_dir, dataset_files, load_map
+from tkheur.grid.maps import ENVS, SPLITS, data_dir, dataset_files, load_map
 from tkheur.zoo.registry import resolve_models
 
 
@@ -80,7 +80,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--data-dir", help="dataset folder <env>/<split>/<n>.png (default: $TKHEUR_DATA; none: generated maps)"
     )
-    p.add_argument("--split", default="validation", help="dataset split (default: validation)")
+    p.add_argument(
+        "--split",
+        default="validation",
+        help="dataset split: validation (default), train, selection (the last tenth of train/, never trained on) or "
+        "train-fit (the rest of train/)",
+    )
+    p.add_argument(
+        "--no-train-copies",
+        action="store_true",
+        help="leave out the maps of the split whose grid equals a train map's (python -m eval.copies lists them)",
+    )
     p.add_argument("--envs", default=",".join(ENVS), help="comma-separated environments (default: all 8)")
     p.add_argument("--methods", default=",".join(DEFAULT_METHODS), help=f"comma-separated, from {', '.join(METHODS)}")
     p.add_argument("--limit", type=int, help="only the first N maps of each env")
@@ -157,6 +167,10 @@ def check_args(args):
     out = check_writable(args.out, "--out")
     if args.animate < 0:
         raise UsageError(f"--animate: must be >= 0, got {args.animate}")
+    if args.split not in SPLITS:
+        raise UsageError(f"--split: unknown split {args.split!r}; choose from {', '.join(SPLITS)}")
+    if args.no_train_copies and args.split in ("train", "selection", "train-fit"):
+        raise UsageError(f"--no-train-copies: the {args.split} split is part of train/; it applies to validation")
     if args.report:
         from tkheur.evaluation.report import report_paths
 
@@ -242,6 +256,19 @@ def report_of(args, results: dict, models: dict, learned: dict, extremes) -> Pat
     return write_report(args.report, results, learned, extra, sys.argv, extremes=extremes, notes=notes, multi_env=multi)
 
 
+def without_train_copies(root, files: dict, say) -> dict:
+    """``files`` {env: [map files]} without the maps whose grid equals a train map's."""
+    from tkheur.grid.maps import train_copies
+
+    out = {}
+    for env, fs in files.items():
+        copies = train_copies(root, env)
+        out[env] = [f for f in fs if f.name not in copies]
+        say(f"eval: {env}: {len(fs) - len(out[env])} of {len(fs)} maps are copies of train maps, left out"
+            + ("; nothing left to evaluate" if not out[env] else ""))  # fmt: skip
+    return out
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     envs, methods, start, goal, out = check_args(args)
@@ -266,6 +293,9 @@ def main(argv=None) -> int:
         say(f"eval: dataset {root}, split {args.split}")
     # every env's files are checked before the long work starts
     files = {env: dataset_files(root, env, args.split)[: args.limit] for env in envs} if root is not None else None
+    if args.no_train_copies and files is not None:
+        files = without_train_copies(root, files, say)
+        envs = [env for env in envs if files[env]]
     rec = start_recording(args, envs, files, n_gen)
     extremes = None
     if args.report:

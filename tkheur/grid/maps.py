@@ -68,8 +68,21 @@ def _numeric_key(p: Path):
     return (0, int(m.group(1)), p.name) if m else (1, 0, p.name)
 
 
+SELECTION_SHARE = 0.1
+"""The selection split: the last tenth of each env's train maps in numeric order (train/720.png to
+799.png of the real dataset). Training never draws them; checkpoints and recipes are picked on them,
+so the validation split stays for the report."""
+SPLITS = ("train", "validation", "selection", "train-fit")
+"""``selection`` and ``train-fit`` (the train maps without the selection split) are parts of ``train/``."""
+
+
 def dataset_files(root, env: str, split: str) -> List[Path]:
-    """The map PNGs of ``root/env/split/`` in numeric order (0.png, 1.png, ..., 10.png, ...)."""
+    """The map PNGs of ``root/env/split/`` in numeric order (0.png, 1.png, ..., 10.png, ...); the
+    ``selection`` split is the last :data:`SELECTION_SHARE` of ``train/``, ``train-fit`` the rest of it."""
+    if split in ("selection", "train-fit"):
+        files = dataset_files(root, env, "train")
+        cut = len(files) - max(1, int(round(SELECTION_SHARE * len(files))))
+        return files[cut:] if split == "selection" else files[:cut]
     if env not in ENVS:
         raise MapError(f"env: unknown environment {env!r}; choose from {', '.join(ENVS)}")
     root = Path(root)
@@ -172,3 +185,23 @@ def default_query(env: str, shape) -> Tuple[tuple, tuple]:
     if env == "mazes":
         return (H - 1, 0), (0, W - 1)
     return (0, 0), (H - 1, W - 1)
+
+
+def grid_digest(free: np.ndarray) -> str:
+    """A digest of a grid's cells (its shape and which cells are free), equal for equal maps whatever
+    their files' bytes."""
+    import hashlib
+
+    return hashlib.sha256(np.asarray(free.shape, np.int64).tobytes() + np.packbits(free).tobytes()).hexdigest()
+
+
+def train_copies(root, env: str) -> dict:
+    """{validation file name: train file name} of the validation maps of ``env`` whose grid equals a
+    train map's: the dataset repeats some layouts across its splits."""
+    train = {grid_digest(load_map(f)): f.name for f in dataset_files(root, env, "train")}
+    out = {}
+    for f in dataset_files(root, env, "validation"):
+        twin = train.get(grid_digest(load_map(f)))
+        if twin is not None:
+            out[f.name] = twin
+    return out

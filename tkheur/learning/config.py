@@ -85,7 +85,13 @@ class TrainConfig:
     log_every: int = 10
     """Progress line every this many steps."""
     val_maps: int = 20
-    """Fixed validation maps (the first ones of the validation split, or generated)."""
+    """Fixed monitoring maps: the first ones of the selection split (or of the validation split without
+    it), or generated."""
+    selection: bool = True
+    """Hold out the selection split (the last tenth of each env's train maps, train/720-799.png) from
+    training and monitor on it, so best.pt is picked on maps no run trains on and the validation split
+    stays for the report; false: train on all the train maps and monitor on validation (runs before
+    the split)."""
     monitor_cap: int = 200_000
     """Expansions at which a monitoring search (validation, and the scoring of --hard-maps) stops and
     counts this many; 0 = no cap. A capped map reads low, so where maps hit it (val_capped) best.pt
@@ -280,9 +286,15 @@ def use_amp(cfg: TrainConfig, device: torch.device) -> bool:
     return cfg.amp == "on"
 
 
+LEGACY = {"selection": False}
+"""What a field meant in a config saved before it existed, where that is not its default."""
+
+
 def config_from_dict(d: dict) -> TrainConfig:
+    """The config of a saved dict (a checkpoint's); a field it lacks takes its :data:`LEGACY` value,
+    else its default."""
     known = {f.name for f in fields(TrainConfig)}
-    return TrainConfig(**{k: v for k, v in d.items() if k in known})
+    return TrainConfig(**{**LEGACY, **{k: v for k, v in d.items() if k in known}})
 
 
 def torch_device(device: str) -> torch.device:
@@ -357,7 +369,7 @@ def train_command(config: dict, sessions=None) -> str:
     with, and that resume its flag.
     """
     defaults = TrainConfig()
-    first = dict(config)
+    first = {**LEGACY, **config}
     if sessions and len(sessions) > 1:
         first["steps"] = sessions[0]["to"]
         for k in RESUMABLE_FIELDS:

@@ -10,7 +10,7 @@ import torch
 from tkheur.core.errors import FieldError
 from tkheur.core.progress import LOG
 from tkheur.grid.generators import generate_maps
-from tkheur.grid.maps import data_dir, default_query, load_dataset, parse_envs
+from tkheur.grid.maps import data_dir, dataset_files, default_query, load_map, parse_envs
 from tkheur.learning.config import TrainConfig
 from tkheur.learning.features import canvas_shape, centred_features, features, random_offsets
 from tkheur.learning.hardmaps import draw_indices, hard_count
@@ -45,12 +45,8 @@ class TrainingData:
             raise FieldError("augment", f"d8 needs square maps, the {cfg.env} maps are {self.shape[0]}x{self.shape[1]}")
         self.corners = corner_mask(self.shape, cfg.corner_box)
         self.canvas = canvas_shape(self.shape, cfg.canvas)
-        self.hard: Optional[np.ndarray] = (
-            None  # --hard-maps: indices into pool of the hard maps (tkheur.learning.hardmaps)
-        )
-        self.visited: Optional[np.ndarray] = (
-            None  # --hard-starts: bool (len(hard), H, W), what each one's search closed
-        )
+        self.hard: Optional[np.ndarray] = None  # --hard-maps: indices into pool of the hard maps
+        self.visited: Optional[np.ndarray] = None  # --hard-starts: bool (len(hard), H, W), what each closed
 
     def _load(self, say, with_validation: bool):
         cfg = self.cfg
@@ -59,16 +55,13 @@ class TrainingData:
         val_maps: Dict[str, list] = {}
         for env in self.envs:
             if root is not None:
-                pool = load_dataset(root, env, "train")
-                val = load_dataset(root, env, "validation", limit=cfg.val_maps)
-                say(f"train: {len(pool)} maps of {root}/{env}/train; validation: first {len(val)} of {env}/validation")
+                pool, val = self._real_maps(root, env, say)
             else:
                 pool = generate_maps(env, cfg.generated_maps, seed=cfg.seed)
-                val = generate_maps(env, cfg.val_maps, seed=cfg.seed + 10_007)
+                val = generate_maps(env, cfg.val_maps, seed=cfg.seed + (20_011 if cfg.selection else 10_007))
                 say(
                     f"train: no --data-dir or $TKHEUR_DATA: training on {len(pool)} generated {env} maps (seed "
-                    f"{cfg.seed}); "
-                    f"validation on {len(val)} other generated maps"
+                    f"{cfg.seed}); monitoring on {len(val)} other generated maps"
                 )
             shapes = {m.shape for m in pool + val}
             if len(shapes) != 1:
@@ -85,6 +78,17 @@ class TrainingData:
         if not with_validation:  # validation runs on rank 0 alone
             return pools, {}
         return pools, {env: ValSet(val_maps[env], env, cfg) for env in self.envs}
+
+    def _real_maps(self, root, env: str, say):
+        """(train pool, monitoring maps) of ``env`` from the dataset: with ``selection``, the train maps
+        less the selection split, monitored on the selection split; without, all of them, monitored on
+        the validation split."""
+        cfg = self.cfg
+        train, monitor = ("train-fit", "selection") if cfg.selection else ("train", "validation")
+        pool = [load_map(f) for f in dataset_files(root, env, train)]
+        val = [load_map(f) for f in dataset_files(root, env, monitor)[: cfg.val_maps]]
+        say(f"train: {len(pool)} maps of {root}/{env}/train ({train}); monitoring: first {len(val)} of {env} {monitor}")
+        return pool, val
 
     def draw_maps(self, rng: np.random.Generator) -> Draw:
         """``batch_size`` training maps turned by ``augment``, with the goal masks of
@@ -112,9 +116,7 @@ class TrainingData:
             for b in range(n_hard):
                 goal_masks[b] = False
                 goal_masks[b][goal] = True
-            if (
-                self.visited is not None
-            ):  # the scoring kept the cells each search closed (tkheur.learning.hardmaps.keep_visited)
+            if self.visited is not None:  # the cells each search closed (tkheur.learning.hardmaps.keep_visited)
                 row = {int(m): j for j, m in enumerate(self.hard)}
                 seen = np.zeros(free.shape, bool)
                 for b in range(n_hard):
