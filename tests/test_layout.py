@@ -178,3 +178,11 @@ def test_the_size_check_counts_lines():
     body = "\n".join(f"    x{i} = {i}" for i in range(81))
     assert long_units(f"def f():\n{body}\n", "m") == ["m:1 def f: 82 lines"]
     assert long_units("def f():\n    return 1\n", "m") == []
+
+
+def test_a_field_written_in_braces_is_the_only_one_made_a_flag():
+    from tkheur.core.errors import FieldError
+
+    braced = FieldError("model", "no shipped model for x; pass {model} PATH", "model")
+    assert str(braced) == "model: no shipped model for x; pass model PATH"
+    assert braced.as_flags() == "--model: no shipped model for x; pass --model PATH"

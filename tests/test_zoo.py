@@ -10,7 +10,10 @@ import numpy as np
 import pytest
 import torch
 
+from tkheur.grid.fields import cost_to_go
 from tkheur.grid.generators import generate_maps
+from tkheur.grid.maps import dataset_files, default_query, load_map
+from tkheur.grid.planning import MODE_GREEDY, run_search
 from tkheur.learning.checkpoint import load_checkpoint, save_checkpoint
 from tkheur.learning.config import TrainConfig, train_command
 from tkheur.learning.heuristic import LearnedHeuristic
@@ -168,16 +171,16 @@ def test_ship_writes_weights_card_figures_and_gate(tmp_path, data_dir):
     g = gate["envs"]["forest"]
     assert g["threshold"] == gate_threshold(fig["eval"]["first_learned"], fig["eval"]["first_euclid"])
     assert (tmp_path / "models" / "forest-sparse.csv").exists()
-    # --cnn-backend auto: aot-bf16 only at most 1% above eager's search cost, measured here again
+    # --cnn-backend auto: aot-bf16 only at most 1% above eager's search cost on the selection maps, measured again
     c = fig["cnn_backend"]
-    assert c["eager_search_cost"] == pytest.approx(e["learned_search_cost"])
+    assert c["eager_search_cost"] == pytest.approx(fig["selection"]["learned_search_cost"])  # chosen on selection
     from tkheur.grid.maps import dataset_files, default_query, load_map
     from tkheur.grid.planning import MODE_GREEDY, run_search
 
     assert c["candidate"] == "aot-bf16"
     h = LearnedHeuristic(shipped.weights, backend="aot-bf16")
     costs = []
-    for f in dataset_files(data_dir, "forest", "validation")[:3]:
+    for f in dataset_files(data_dir, "forest", "selection")[:3]:
         m = load_map(f)
         s, g = default_query("forest", m.shape)
         res = run_search(m, s, g, MODE_GREEDY, h(m, s, g)[0])
@@ -491,22 +494,33 @@ def test_compare_prints_curves_at_common_steps(tmp_path):
 
 
 def test_ship_refuses_to_replace_a_better_shipped_model(tmp_path, data_dir):
-    """A run whose search cost on the same validation maps is worse than the shipped model's leaves
-    every shipped file as it was (exit code 1 from the command); figures on other maps do not block;
-    --force replaces."""
+    """A run whose search cost on the same selection maps is worse than the shipped model's leaves
+    every shipped file as it was (exit code 1 from the command); figures on other maps, or a shipped
+    model with validation figures alone (shipped before the selection split), do not block; --force
+    replaces. Every choice reads the selection split; the validation figures are reported beside."""
     run = tmp_path / "runs" / "forest-sparse"
     run.mkdir(parents=True)
     save_checkpoint(run / "model.pt", _training_ckpt("forest", "sparse", steps=7))
     models = tmp_path / "models"
     models.mkdir()
-    # a shipped model with figures on other maps (99): not comparable, so it is replaced
-    (models / "forest-sparse.json").write_text(json.dumps({"eval": {"learned_search_cost": 1.0, "n_maps": 99}}))
+    # a shipped model far better on validation, with no selection figures: not comparable, so it is replaced
+    (models / "forest-sparse.json").write_text(json.dumps({"eval": {"learned_search_cost": 1.0, "n_maps": 2}}))
     first = ship(run, models, str(data_dir), limit=2, say=lambda m: None)
-    cost = first.figures["eval"]["learned_search_cost"]
-    assert first.figures["eval"]["n_maps"] == 2 and cost > 2.0
-    # now pretend the shipped one is twice as good on the same 2 maps
+    cost = first.figures["selection"]["learned_search_cost"]
+    assert first.figures["selection"]["n_maps"] == 2 and first.figures["selection"]["split"] == "selection"
+    assert first.figures["eval"]["n_maps"] == 2 and first.figures["eval"]["split"] == "validation"
+    assert cost > 2.0 and "Selection split (2 maps" in (models / "forest-sparse.md").read_text()
+    # the selection figure is that of the first two selection maps: train/720.png and 721.png of the real data
+    sel = [load_map(f) for f in dataset_files(data_dir, "forest", "selection")[:2]]
+    assert [f.name for f in dataset_files(data_dir, "forest", "selection")[:2]] == ["720.png", "721.png"]
+    expected = []
+    for m in sel:  # optimal-greedy written out: greedy search on the exact cost-to-go of the protocol's goal
+        s, g = default_query("forest", m.shape)
+        expected.append(run_search(m, s, g, MODE_GREEDY, cost_to_go(m, g).astype(np.float64)).expanded)
+    assert first.figures["selection"]["optimal_search_cost"] == pytest.approx(np.mean(expected))
+    # now pretend the shipped one is twice as good on the same 2 selection maps
     fig = json.loads((models / "forest-sparse.json").read_text())
-    fig["eval"]["learned_search_cost"] = cost / 2
+    fig["selection"]["learned_search_cost"] = cost / 2
     (models / "forest-sparse.json").write_text(json.dumps(fig))
     before = {p.name: p.read_bytes() for p in models.iterdir()}
     env = {k: v for k, v in os.environ.items() if k != "TKHEUR_MODELS"}
@@ -535,8 +549,9 @@ def test_ship_refuses_to_replace_a_better_shipped_model(tmp_path, data_dir):
     with pytest.raises(WorseThanShipped):
         ship(run, models, str(data_dir), limit=2, say=lambda m: None)
     forced = ship(run, models, str(data_dir), limit=2, say=lambda m: None, force=True)
-    assert json.loads((models / "forest-sparse.json").read_text())["eval"]["learned_search_cost"] == pytest.approx(cost)
-    assert forced.figures["eval"]["learned_search_cost"] == pytest.approx(cost)
+    shipped = json.loads((models / "forest-sparse.json").read_text())
+    assert shipped["selection"]["learned_search_cost"] == pytest.approx(cost)
+    assert forced.figures["selection"]["learned_search_cost"] == pytest.approx(cost)
     assert not [q for q in models.iterdir() if q.name.startswith(".")]
 
 

@@ -27,7 +27,7 @@ class BackendChoice(NamedTuple):
 def pick_backend(
     model: Path, files: Dict[str, list], eager_cost: Optional[float] = None, say=LOG.info
 ) -> BackendChoice:
-    """Measure the shipped ``model`` under ``BF16_CANDIDATE`` (``aot-bf16``) on the validation maps
+    """Measure the shipped ``model`` under ``BF16_CANDIDATE`` (``aot-bf16``) on the maps
     ``files`` ({env: [map files]}) against eager (``eager_cost``: its mean search cost there, if
     already known), and record the fastest backend within ``BACKEND_TOLERANCE`` of eager in the
     model file (``shipped.cnn_backend``): ``aot-bf16``, else ``compile``."""
@@ -39,9 +39,7 @@ def pick_backend(
     if eager_cost is None:
         providers["eager"] = LearnedHeuristic(model, backend="eager")
         methods.append(Method("eager", "greedy", "eager"))
-    say(
-        f"backend {model.name}: {BF16_CANDIDATE} against eager on {sum(len(f) for f in files.values())} validation maps"
-    )
+    say(f"backend {model.name}: {BF16_CANDIDATE} against eager on {sum(len(f) for f in files.values())} maps")
     rows = []
     for e, fs in files.items():
         rows += evaluate_maps(

@@ -161,6 +161,7 @@ def evaluation_lines(fig: dict, paper: dict) -> list:
         f"- float32 weights: search cost {_f(e['fp32_search_cost'], 1)}, path {_f(e['fp32_path_quality'], 1)}; "
         f"float16: {_f(e['fp16_search_cost'], 1)}, path {_f(e['fp16_path_quality'], 1)}. " + shipped,
         *([backend_line(fig["cnn_backend"])] if fig.get("cnn_backend") else []),
+        *([selection_line(fig["selection"])] if fig.get("selection") else []),
         f"- Path quality is the path length in cells; this model's paths are {_f(_path_ratio(e), 3)}x the optimal "
         f"length. It solved {e['learned_solved']} of {e['n_solvable']} solvable maps.",
         "- Timings are in RESULTS.md, measured on an otherwise idle machine.",
@@ -168,6 +169,17 @@ def evaluation_lines(fig: dict, paper: dict) -> list:
         f"{_f(e['first_euclid'], 1)}, optimal {_f(e['first_optimal'], 1)}.",
         "",
     ]
+
+
+def selection_line(sel: dict) -> str:
+    """The card's line on the selection split, where float16, the backend and the ship were decided."""
+    return (
+        f"- Selection split ({sel['n_maps']} maps, the last tenth of the train maps, never trained on), where "
+        f"float16, the backend and the ship were decided: learned-greedy {_f(sel['learned_search_cost'], 1)} against "
+        f"optimal-greedy's {_f(sel['optimal_search_cost'], 1)} "
+        f"({_ratio(sel['learned_search_cost'], sel['optimal_search_cost'])}). The validation figures above were "
+        "read once, after."
+    )
 
 
 def _paper_column(fig: dict) -> str:

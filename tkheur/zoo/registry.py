@@ -177,7 +177,7 @@ def resolve_models(
                 raise FieldError(
                     "model",
                     f"no shipped model in {root} for {method} (target {TARGET_OF_PROVIDER[prov]}); "
-                    "train one or pass model PATH",
+                    "train one or pass {model} PATH",
                     "model",
                 )
             if len(have) < len(envs):

@@ -59,10 +59,10 @@ def with_raw_batchnorm(ckpt: dict) -> dict:
     return {**ckpt, "model": model}
 
 
-def eval_figures(rows, name: str, shipped: str, summary=None) -> dict:
-    """The ``eval`` figures of one shipped model from its evaluation ``rows`` (one env's, or every
-    env's; ``summary`` their summary if already made); ``shipped`` is the method of the weights that
-    ship ("fp16" or "fp32")."""
+def eval_figures(rows, name: str, shipped: str, summary=None, split: str = "validation") -> dict:
+    """The ``eval`` (or ``selection``) figures of one shipped model from its evaluation ``rows`` on
+    ``split`` (one env's, or every env's; ``summary`` their summary if already made); ``shipped`` is the
+    method of the weights that ship ("fp16" or "fp32")."""
     sm = summary if summary is not None else summarize([r._replace(env=name) for r in rows])
 
     def first(method, n=GATE_MAPS):
@@ -73,7 +73,7 @@ def eval_figures(rows, name: str, shipped: str, summary=None) -> dict:
         return summary_value(sm, method, key)
 
     return {
-        "split": "validation",
+        "split": split,
         "n_maps": sum(1 for r in rows if r.method == "optimal-greedy"),
         "n_solvable": int(mean("optimal-greedy", "n_solvable")),
         "learned_search_cost": mean(shipped),
@@ -131,7 +131,7 @@ def _source(run: Path, root: Path, raw_bn: bool):
     return src, ckpt
 
 
-def _evaluate_precisions(name: str, src: Path, fp16_file: Path, files: dict, say) -> list:
+def _evaluate_precisions(name: str, src: Path, fp16_file: Path, files: dict, say, split: str = "validation") -> list:
     """Evaluation rows of optimal-greedy, euclid-greedy and the float32 and float16 weights (eager
     torch for both) on the validation ``files`` ({env: [map files]}), each env under its own query."""
     from tkheur.learning.heuristic import LearnedHeuristic
@@ -143,7 +143,7 @@ def _evaluate_precisions(name: str, src: Path, fp16_file: Path, files: dict, say
         Method("fp32", "greedy", "fp32"),
         Method("fp16", "greedy", "fp16"),
     ]
-    say(f"ship {name}: evaluating float32 and float16 weights on {sum(len(f) for f in files.values())} validation maps")
+    say(f"ship {name}: evaluating float32 and float16 weights on {sum(len(f) for f in files.values())} {split} maps")
     rows = []
     for e, fs in files.items():
         rows += evaluate_maps(
@@ -186,14 +186,17 @@ def ship(
     raw_bn: bool = False,
     force: bool = False,
 ) -> Shipped:
-    """Export ``run``/model.pt into ``root``, evaluate it on the validation split, write its card.
+    """Export ``run``/model.pt into ``root``, evaluate it on the selection and validation splits, write
+    its card.
 
-    Nothing under ``root`` changes until the new model is known to be no worse than the one it
-    would replace: when ``root`` already ships ``<name>`` with figures on the same maps and its
-    search cost is lower, :class:`WorseThanShipped` is raised and every file is left as it was
-    (``force`` replaces it anyway). ``raw_bn`` ships the EMA weights with the raw model's BatchNorm
-    statistics (a measurement of ``--ema-bn copy`` against ``recompute``; ship it into another
-    ``root``)."""
+    Every choice is made on the selection split (the last tenth of the train maps, which no run trains
+    on): float16 or float32, the CNN backend, and whether it replaces the shipped model. The validation
+    split is read once, for the figures it reports. Nothing under ``root`` changes until the new model
+    is known to be no worse than the one it would replace: when ``root`` already ships ``<name>`` with
+    selection figures on the same maps and its search cost is lower, :class:`WorseThanShipped` is
+    raised and every file is left as it was (``force`` replaces it anyway). ``raw_bn`` ships the EMA
+    weights with the raw model's BatchNorm statistics (a measurement of ``--ema-bn copy`` against
+    ``recompute``; ship it into another ``root``)."""
     run, root = Path(run), Path(root)
     root.mkdir(parents=True, exist_ok=True)
     dataset = data_dir(data)
@@ -206,10 +209,12 @@ def ship(
     envs = parse_envs(env)
     name = multi_env_name(envs, target) if len(envs) > 1 else f"{env}-{target}"
     files = {e: dataset_files(dataset, e, "validation")[:limit] for e in envs}
-    n_maps = sum(len(f) for f in files.values())
+    picks = {e: dataset_files(dataset, e, "selection")[:limit] for e in envs}
+    n_picks = sum(len(f) for f in picks.values())
     dst, tmp16 = root / f"{name}.pt", root / f".{name}.fp16.pt"
     save_checkpoint(tmp16, export(ckpt, fp16=True))
     try:
+        rows_sel = _evaluate_precisions(name, src, tmp16, picks, say, "selection")
         rows = _evaluate_precisions(name, src, tmp16, files, say)
     except BaseException:
         tmp16.unlink(missing_ok=True)
@@ -218,7 +223,8 @@ def ship(
         if raw_bn:
             src.unlink(missing_ok=True)
     summary = summarize([r._replace(env=name) for r in rows])  # over every map (of every env)
-    c32, c16 = summary_value(summary, "fp32", "search_cost_mean"), summary_value(summary, "fp16", "search_cost_mean")
+    picked = summarize([r._replace(env=name) for r in rows_sel])
+    c32, c16 = summary_value(picked, "fp32", "search_cost_mean"), summary_value(picked, "fp16", "search_cost_mean")
     fp16 = c16 <= c32 * (1 + FP16_TOLERANCE)
     shipped = "fp16" if fp16 else "fp32"
     staged = tmp16  # the weights to ship, under a temporary name until every check has passed
@@ -227,14 +233,14 @@ def ship(
         staged = root / f".{name}.fp32.pt"
         save_checkpoint(staged, export(ckpt, fp16=False))
     try:
-        refuse_if_worse(
-            root, name, n_maps, summary_value(summary, shipped, "search_cost_mean"), src, int(ckpt["step"]), force
-        )
-        choice = pick_backend(staged, files, eager_cost=c16 if fp16 else c32, say=say)
+        cost = summary_value(picked, shipped, "search_cost_mean")
+        refuse_if_worse(root, name, n_picks, cost, src, int(ckpt["step"]), force)
+        choice = pick_backend(staged, picks, eager_cost=c16 if fp16 else c32, say=say)
     except BaseException:
         staged.unlink(missing_ok=True)
         raise
     figures = shipped_figures(name, run, ckpt, envs, rows, summary, shipped, staged, choice)
+    figures["selection"] = eval_figures(rows_sel, name, shipped, picked, split="selection")
     os.replace(staged, dst)
     write_shipped_files(root, figures, run)
     say(
@@ -264,20 +270,21 @@ class WorseThanShipped(FieldError):
 
 def refuse_if_worse(root: Path, name: str, n_maps: int, cost: float, src: Path, step: int, force: bool = False) -> None:
     """Raise :class:`WorseThanShipped` when ``root`` ships ``name`` with figures on ``n_maps``
-    validation maps and a lower mean search cost than ``cost`` (the new model's on the same maps).
-    Figures on other maps (another ``--limit``) are not comparable and never block; nor does ``force``."""
+    selection maps and a lower mean search cost than ``cost`` (the new model's on the same maps).
+    Figures on other maps (another ``--limit``, or a model shipped before the selection split, which
+    has none) are not comparable and never block; nor does ``force``."""
     path = Path(root) / f"{name}.json"
     if force or not path.exists():
         return
     try:
-        old = json.loads(path.read_text())["eval"]
+        old = json.loads(path.read_text())["selection"]
         old_cost, old_maps = float(old["learned_search_cost"]), int(old["n_maps"])
     except (ValueError, KeyError, TypeError):
         return  # no readable figures: nothing to compare against
     if old_maps == n_maps and cost > old_cost:
         raise WorseThanShipped(
             None,
-            f"{src}: step {step} has search cost {cost:.1f} on the {n_maps} validation maps, worse than the shipped "
+            f"{src}: step {step} has search cost {cost:.1f} on the {n_maps} selection maps, worse than the shipped "
             f"{name} ({old_cost:.1f}, {path}); nothing was replaced (force ships it anyway)",
             "force",
         )
