@@ -297,6 +297,14 @@ def test_learned_greedy_takes_the_best_shipped_model_of_its_env(tmp_path):
     for target in ("bd", "sparse-td"):
         (root / f"forest-{target}.json").write_text(json.dumps({"eval": {"learned_search_cost": 900.0}}))
     assert best_shipped(root, "forest") == zoo.shipped_path(root, "forest", "sparse")  # a tie goes to sparse
+    # with selection figures on every candidate, those decide, whatever validation reads
+    for target, val, sel in (("sparse", 100.0, 700.0), ("bd", 900.0, 400.0), ("sparse-td", 800.0, 600.0)):
+        fig = {"eval": {"learned_search_cost": val}, "selection": {"learned_search_cost": sel}}
+        (root / f"forest-{target}.json").write_text(json.dumps(fig))
+    assert best_shipped(root, "forest") == zoo.shipped_path(root, "forest", "bd")
+    # one candidate without them (shipped before the split): the validation figures compare all three
+    (root / "forest-sparse-td.json").write_text(json.dumps({"eval": {"learned_search_cost": 800.0}}))
+    assert best_shipped(root, "forest") == zoo.shipped_path(root, "forest", "sparse")
 
 
 def test_glance_table_takes_each_envs_best_shipped_model(tmp_path):

@@ -64,18 +64,24 @@ def multi_env_models(root, target: str):
 
 
 def best_shipped(root, env: str) -> Optional[Path]:
-    """The shipped model of ``env`` with the lowest learned-greedy search cost on the validation split
-    (from each model's ``.json`` figures), whatever its target: the model behind ``learned-greedy``.
-    None when no model of ``env`` has figures (then learned-greedy takes the sparse one)."""
-    best = None
+    """The shipped model of ``env`` with the lowest learned-greedy search cost, whatever its target:
+    the model behind ``learned-greedy``. The costs compared are the selection split's when every
+    candidate has them, else the validation split's (models shipped before the split). None when no
+    model of ``env`` has figures (then learned-greedy takes the sparse one)."""
+    figures = {}
     for target in ("sparse", "bd", "sparse-td"):  # ties go to the paper's Table 2 target, sparse
-        path = shipped_path(root, env, target)
-        fig = Path(root) / f"{env}-{target}.json"
-        if not (path.exists() and fig.exists()):
-            continue
+        path, fig = shipped_path(root, env, target), Path(root) / f"{env}-{target}.json"
+        if path.exists() and fig.exists():
+            try:
+                figures[path] = json.loads(fig.read_text())
+            except ValueError:
+                continue
+    split = "selection" if figures and all("selection" in f for f in figures.values()) else "eval"
+    best = None
+    for path, fig in figures.items():
         try:
-            cost = float(json.loads(fig.read_text())["eval"]["learned_search_cost"])
-        except (ValueError, KeyError, TypeError):
+            cost = float(fig[split]["learned_search_cost"])
+        except (KeyError, TypeError, ValueError):
             continue
         if math.isfinite(cost) and (best is None or cost < best[0]):
             best = (cost, path)
