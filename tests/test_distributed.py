@@ -132,6 +132,20 @@ def test_torchrun_trains_writes_once_and_resumes_on_one_process(tmp_path):
     assert ck["step"] == 5 and ck["config"]["world_size"] == 1
 
 
+def test_torchrun_with_an_ema_whose_statistics_rank_0_recomputes(tmp_path):
+    """--ema with --ema-bn recompute under 2 gloo ranks: rank 0 alone re-estimates the EMA copy's
+    BatchNorm statistics at each validation and checkpoint, and no rank waits for it forever."""
+    out = tmp_path / "run"
+    args = ["-m", "train", "--env", "forest", "--steps", "4", "--batch-size", "2", "--val-maps", "1", "--eval-every",
+            "2", "--generated-maps", "6", "--device", "cpu", "--threads", "1", "--ema", "0.9", "--ema-bn",
+            "recompute", "--ema-bn-batches", "1", "--out", str(out)]  # fmt: skip
+    p = torchrun(args, tmp_path, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    ck = load_checkpoint(out / "model.pt")
+    assert ck["step"] == 4 and ck["config"]["world_size"] == 2 and "model_train" in ck
+    assert not any(torch.equal(ck["model"][k], ck["model_train"][k]) for k in ck["model"] if k.endswith("running_mean"))
+
+
 def test_shutdown_frees_the_ddp_wrapper_and_its_process_group_before_exit(tmp_path):
     # with the collector off, a Trainer dropped by its last name stays alive in its reference cycle,
     # and its DDP wrapper keeps the gloo process group to the interpreter's finalization

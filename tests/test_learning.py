@@ -936,3 +936,26 @@ def test_robust_losses_train(tmp_path, loss, monkeypatch):
     if loss == "l1":  # the value logged is the l1 loss of that prediction, computed by hand
         assert losses[-1] == pytest.approx(float(np.abs(d).mean()), rel=1e-3)
     assert losses[-1] < 0.5 * losses[0]
+
+
+def test_the_ema_copy_has_plain_batchnorm_with_the_same_weights():
+    """Under DDP on CUDA the model's BatchNorm becomes SyncBatchNorm; the EMA copy, whose statistics
+    rank 0 re-estimates alone, must not join that collective: it gets plain BatchNorm, same numbers."""
+    from tkheur.learning.ema import EMA
+
+    torch.manual_seed(0)
+    model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(HeuristicNet(ModelConfig()))
+    with torch.no_grad():
+        for m in model.modules():
+            if isinstance(m, torch.nn.SyncBatchNorm):
+                m.running_mean.uniform_(-1, 1)
+                m.running_var.uniform_(0.5, 2)
+    ema = EMA(model, 0.99)
+    kinds = {type(m) for m in ema.model.modules()}
+    assert torch.nn.SyncBatchNorm not in kinds and torch.nn.BatchNorm2d in kinds
+    assert any(isinstance(m, torch.nn.SyncBatchNorm) for m in model.modules())  # the training model keeps its own
+    theirs, ours = model.state_dict(), ema.model.state_dict()
+    assert theirs.keys() == ours.keys() and all(torch.equal(theirs[k], ours[k]) for k in theirs)
+    x = torch.randn(2, 3, 32, 32)
+    model.eval()
+    assert torch.allclose(ema.model(x), model(x), atol=1e-6)  # eval mode: the same function

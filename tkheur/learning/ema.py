@@ -16,7 +16,8 @@ class EMA:
     """An EMA copy of ``model``: ``update`` after each step, ``refresh_bn`` before each use."""
 
     def __init__(self, model: torch.nn.Module, decay: float, bn: str = "recompute"):
-        self.model = copy.deepcopy(model).eval()
+        # plain BatchNorm: the copy's statistics are re-estimated by one rank alone, outside any collective
+        self.model = plain_batchnorm(copy.deepcopy(model)).eval()
         for p in self.model.parameters():
             p.requires_grad_(False)
         self.decay, self.bn = decay, bn
@@ -66,3 +67,17 @@ def recompute_bn(model: torch.nn.Module, inputs: Iterable[torch.Tensor], device:
 
 
 __all__ = ["EMA", "recompute_bn"]
+
+
+def plain_batchnorm(module: torch.nn.Module) -> torch.nn.Module:
+    """``module`` with every ``SyncBatchNorm`` replaced by a ``BatchNorm2d`` holding the same weights,
+    statistics and settings. A SyncBatchNorm in train mode joins a collective of every rank; the EMA
+    copy is re-estimated on rank 0 alone, so under DDP on CUDA it would wait for ranks that never come."""
+    if isinstance(module, torch.nn.SyncBatchNorm):
+        bn = torch.nn.BatchNorm2d(module.num_features, module.eps, module.momentum, module.affine,
+                                  module.track_running_stats)  # fmt: skip
+        bn.load_state_dict(module.state_dict())
+        return bn.to(next(module.buffers()).device).train(module.training)
+    for name, child in module.named_children():
+        setattr(module, name, plain_batchnorm(child))
+    return module
