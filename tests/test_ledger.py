@@ -91,3 +91,15 @@ def test_weights_live_only_in_models_and_at_most_five_resumable_runs():
     assert len(listed) <= 5
     for run in listed:
         assert (REPO / "checkpoints" / run / "model.pt").exists(), f"listed resumable run {run} has no model.pt"
+
+
+def test_a_sitting_killed_without_its_stop_stops_where_the_next_began():
+    """A sitting that died before recording ``stopped`` must not read as one that trained its whole
+    schedule: the next sitting's first step is where the last checkpoint, and so the stop, was."""
+    cfg = TrainConfig(env="forest", target="bd", steps=3000, out="checkpoints/x").__dict__
+    sessions = [{"from": 0, "to": 3000}, {"from": 1631, "to": 3000, "stopped": 2400}, {"from": 2400, "to": 3000}]
+    chain = train_command(cfg, sessions).split(" && ")
+    assert chain[0].endswith("--stop-at 1631") and "--steps 3000" in chain[0]
+    assert chain[1].endswith("--stop-at 2400 --out checkpoints/x") and "--resume" in chain[1]
+    assert chain[2] == "python -m train --resume --out checkpoints/x"  # the last sitting ran to the end
+    assert sessions[0] == {"from": 0, "to": 3000}  # the record itself is left as it was

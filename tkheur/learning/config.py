@@ -359,6 +359,18 @@ def extend_schedule(
     raise FieldError("extend_schedule", f"expected {' or '.join(EXTEND)}, got {extend!r}")
 
 
+def session_stops(sessions):
+    """``sessions`` with each sitting's stop made explicit: a sitting killed before it could record
+    ``stopped`` (a lost session, a crash) stopped where the next sitting began, at its last checkpoint."""
+    if not sessions:
+        return sessions
+    out = [dict(x) for x in sessions]
+    for s, nxt in zip(out, out[1:]):
+        if s.get("stopped") is None and nxt["from"] < s["to"]:
+            s["stopped"] = nxt["from"]
+    return out
+
+
 def train_command(config: dict, sessions=None) -> str:
     """The ``python -m train`` command line that reproduces ``config`` (non-default flags only).
 
@@ -370,6 +382,7 @@ def train_command(config: dict, sessions=None) -> str:
     """
     defaults = TrainConfig()
     first = {**LEGACY, **config}
+    sessions = session_stops(sessions)
     if sessions and len(sessions) > 1:
         first["steps"] = sessions[0]["to"]
         for k in RESUMABLE_FIELDS:

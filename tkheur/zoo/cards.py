@@ -242,13 +242,26 @@ def model_card(fig: dict) -> str:
 
 
 def rewrite_cards(root: Path) -> list:
-    """Render every card under ``root`` again from its figures file (``<name>.json``), and the index."""
+    """Render every card under ``root`` again from its figures file (``<name>.json``), and the index.
+    Each model's training command chain is rebuilt first from the config in its weights file and the
+    sittings in its figures (:func:`tkheur.learning.config.train_command`), and written back to both."""
+    from tkheur.core.files import atomic_write_json
+    from tkheur.learning.checkpoint import load_checkpoint
+    from tkheur.learning.config import train_command
+
     cards = []
     for f in sorted(Path(root).glob("*.json")):
         if f.name == "gate.json":
             continue
+        fig = json.loads(f.read_text())
+        weights = f.with_suffix(".pt")
+        if weights.exists() and "train" in fig:
+            command = train_command(load_checkpoint(weights)["config"], fig["train"].get("sessions"))
+            if command != fig["train"].get("command"):
+                fig["train"]["command"] = command
+                atomic_write_json(f, fig)
         card = f.with_suffix(".md")
-        atomic_write_text(card, model_card(json.loads(f.read_text())))
+        atomic_write_text(card, model_card(fig))
         cards.append(card)
     write_index(root)
     return cards
