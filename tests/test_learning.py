@@ -959,3 +959,23 @@ def test_the_ema_copy_has_plain_batchnorm_with_the_same_weights():
     x = torch.randn(2, 3, 32, 32)
     model.eval()
     assert torch.allclose(ema.model(x), model(x), atol=1e-6)  # eval mode: the same function
+
+
+def test_a_resume_keeps_a_newer_better_best_pt(tmp_path, monkeypatch):
+    """A run killed after it wrote best.pt but before its next model.pt resumes from an older record:
+    the best.pt on disk, better under the same monitor, must be the bar, never replaced by a worse one."""
+    monkeypatch.delenv("TKHEUR_DATA", raising=False)
+    t = Trainer(_tiny_cfg(tmp_path, steps=2, eval_every=1), say=lambda *a: None)
+    t.run()
+    best = load_checkpoint(tmp_path / "run" / "best.pt")["best"]
+    ck = load_checkpoint(tmp_path / "run" / "model.pt")
+    ck["best"] = {"step": 0, "val_search_cost": best["val_search_cost"] + 1000.0}  # an older, worse record
+    r = Trainer(_tiny_cfg(tmp_path, steps=2, eval_every=1), say=lambda *a: None)
+    r.restore(ck)
+    assert r.best == best
+    before = (tmp_path / "run" / "best.pt").read_bytes()
+    assert not r.keep_if_best({"val_search_cost": best["val_search_cost"] + 1.0})  # worse than best.pt: kept as is
+    assert (tmp_path / "run" / "best.pt").read_bytes() == before
+    other = Trainer(_tiny_cfg(tmp_path, steps=2, eval_every=1, val_maps=1), say=lambda *a: None)
+    other.restore(ck)  # a new monitor: best.pt's figure is of other maps, and best restarts
+    assert other.best is None

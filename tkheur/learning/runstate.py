@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from tkheur.core.files import atomic_write_text
-from tkheur.learning.checkpoint import save_checkpoint
+from tkheur.learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from tkheur.learning.config import MONITOR_FIELDS, RESUMABLE_FIELDS, config_from_dict, extend_schedule, schedule_segment
 from tkheur.learning.distributed import rank_seed
 
@@ -57,7 +57,25 @@ def write_best(path: Path, state: dict, metrics_row: dict) -> None:
     )
 
 
-__all__ = ["remove_stale_temp_files", "read_metrics", "write_metrics", "write_best"]
+def newest_best(record, path: Path, cfg) -> Optional[dict]:
+    """The best figure a resumed run keeps: its checkpoint's ``record``, or the ``best.pt`` at ``path``
+    when that one is better under the same monitor (a run killed after writing best.pt but before its
+    next model.pt), so that a resume never replaces a better best.pt with a worse one."""
+    if not path.exists():
+        return record
+    try:
+        best = load_checkpoint(path)
+    except CheckpointError:
+        return record
+    theirs = config_from_dict(best.get("config") or {})
+    if any(getattr(theirs, k) != getattr(cfg, k) for k in MONITOR_FIELDS) or not best.get("best"):
+        return record
+    if record is None or best["best"]["val_search_cost"] < record["val_search_cost"]:
+        return dict(best["best"])
+    return record
+
+
+__all__ = ["remove_stale_temp_files", "read_metrics", "write_metrics", "write_best", "newest_best"]
 
 
 class RunState:
@@ -130,7 +148,7 @@ class RunState:
         old = config_from_dict(ckpt["config"])
         changed = [k for k in RESUMABLE_FIELDS if getattr(old, k) != getattr(self.cfg, k)]
         monitor = [k for k in changed if k in MONITOR_FIELDS]
-        self.best = None if monitor else ckpt.get("best")  # figures of another monitor do not compare
+        self.best = None if monitor else newest_best(ckpt.get("best"), self.out / "best.pt", self.cfg)
         planned = ckpt.get("schedule") or [schedule_segment(0, old.steps, old.lr_schedule, old.lr)]
         self.schedule = extend_schedule(planned, self.step, self.cfg.steps, extend, self.cfg)
         session = self._session(self.step, self.cfg.steps)
