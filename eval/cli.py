@@ -56,6 +56,20 @@ def run_cli(main, prog: str, argv=None) -> int:
         return 130
 
 
+def show_progress(quiet: bool = False) -> None:
+    """Print the library's progress (the ``tkheur`` logger) on stderr, one line each, unless ``quiet``."""
+    import logging
+
+    log = logging.getLogger("tkheur")
+    if quiet or any(getattr(h, "_tkheur_cli", False) for h in log.handlers):
+        return
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(message)s"))
+    handler._tkheur_cli = True
+    log.addHandler(handler)
+    log.setLevel(logging.INFO)
+
+
 def add_args(parser: argparse.ArgumentParser) -> None:
     """rerun's own flags (--headless, --connect, --serve, --save, ...)."""
     import rerun as rr

@@ -279,6 +279,7 @@ def main(argv=None) -> int:
     torch_dev = str(torch_device(args.device))  # raises the one-line --device error
     arch = runtime.init("cpu")  # the search and the BD sweeps are serial per map: the CPU is their device
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
+    cli.show_progress(args.quiet)  # the library's own lines: an AOT build of the CNN, for one
     backend = args.cnn_backend or DEFAULT_BACKEND
     if backend not in BACKENDS + (AUTO,):
         raise UsageError(f"--cnn-backend: unknown backend {backend!r}; choose from {AUTO}, {', '.join(BACKENDS)}")

@@ -573,3 +573,43 @@ def test_shipped_cards_are_their_figures_rendered():
     assert len(figures) >= 24  # 8 envs x 3 targets, plus the multi-environment models
     stale = [p.stem for p in figures if p.with_suffix(".md").read_text() != model_card(json.loads(p.read_text()))]
     assert not stale, f"cards that differ from their figures: {stale}"
+
+
+def test_aot_packages_are_kept_on_disk_and_read_by_a_later_process(tmp_path):
+    """The first process that runs a model under ``aot`` compiles it and keeps the package in
+    $TKHEUR_CACHE; a second process loads it without compiling and gives the same heuristic, bit for
+    bit. Other weights get another package."""
+    path = tmp_path / "m.pt"
+    save_checkpoint(path, export(_training_ckpt()))
+    script = (
+        "import sys, logging, numpy as np\n"
+        "logging.basicConfig(level=logging.INFO, format='%(message)s')\n"
+        "import tkheur\n"
+        "from tkheur.grid.generators import generate_maps\n"
+        "from tkheur.learning.heuristic import LearnedHeuristic\n"
+        "tkheur.init('cpu')\n"
+        "m = generate_maps('forest', 1, seed=3)[0]; m[0, 0] = m[-1, -1] = True\n"
+        "h, _ = LearnedHeuristic(sys.argv[1], backend='aot')(m, (0, 0), (200, 200))\n"
+        "np.save(sys.argv[2], h)\n"
+    )
+    env = {**os.environ, "TKHEUR_CACHE": str(tmp_path / "cache"), "RERUN": "off"}
+
+    def run(out):
+        return subprocess.run([sys.executable, "-c", script, str(path), str(out)], cwd=tmp_path, env=env,
+                              capture_output=True, text=True, timeout=600)  # fmt: skip
+
+    first = run(tmp_path / "a.npy")
+    assert first.returncode == 0, first.stderr[-2000:]
+    assert "aot: compiling the CNN" in first.stderr
+    packages = list((tmp_path / "cache" / "aot").glob("*.pt2"))
+    assert len(packages) == 1 and not list((tmp_path / "cache" / "aot").glob(".*"))  # no temporary left
+    second = run(tmp_path / "b.npy")
+    assert second.returncode == 0, second.stderr[-2000:]
+    assert "aot: compiling" not in second.stderr
+    assert np.array_equal(np.load(tmp_path / "a.npy"), np.load(tmp_path / "b.npy"))
+    other = export(_training_ckpt())
+    other["model"] = {k: v + 1 if v.is_floating_point() else v for k, v in other["model"].items()}
+    save_checkpoint(path, other)  # new weights in the same file: a new key
+    third = run(tmp_path / "c.npy")
+    assert third.returncode == 0 and "aot: compiling the CNN" in third.stderr
+    assert len(list((tmp_path / "cache" / "aot").glob("*.pt2"))) == 2

@@ -26,15 +26,18 @@ Every backend warms up on a new input shape before it is timed: compilation and 
 never count as inference.
 """
 
+import os
 import time
+from pathlib import Path
 from typing import List, NamedTuple, Sequence
 
 import numpy as np
 import torch
 
 from tkheur.core.errors import FieldError
+from tkheur.core.progress import LOG
 from tkheur.grid.maps import parse_envs
-from tkheur.learning.checkpoint import build_model, load_checkpoint
+from tkheur.learning.checkpoint import build_model, load_checkpoint_digest
 from tkheur.learning.features import canvas_shape, centred_features
 from tkheur.learning.model import inference_form
 
@@ -75,11 +78,12 @@ def resolve_backend(backend: str, ckpt: dict) -> str:
     return choice if choice in BACKENDS else AUTO_FALLBACK
 
 
-def make_forward(model: torch.nn.Module, backend: str, device: torch.device, calibration=None):
+def make_forward(model: torch.nn.Module, backend: str, device: torch.device, calibration=None, model_key=None):
     """``f(x (B, 3, S_r, S_c)) -> (B, S_r, S_c)`` float32 for ``backend`` (see :data:`BACKENDS`).
 
     ``calibration``: for ``onnx-int8``, a callable returning the float32 (1, 3, S_r, S_c) feature
-    images to calibrate the activation ranges on."""
+    images to calibrate the activation ranges on. ``model_key``: the weights' digest, under which the
+    ``aot`` backends keep their packages on disk (:func:`aot_forward`)."""
     if backend not in BACKENDS:
         raise FieldError("backend", f"unknown backend {backend!r}; choose from {AUTO}, {', '.join(BACKENDS)}")
     if backend.startswith("onnx"):
@@ -88,7 +92,9 @@ def make_forward(model: torch.nn.Module, backend: str, device: torch.device, cal
     if backend.startswith(("compile", "aot")):  # the inference form (BatchNorm folded, the output conv as taps)
         net = inference_form(model).to(device).to(memory_format=torch.channels_last)
         # compiled just in time (torch.compile), or ahead of time per input shape (AOTInductor)
-        return (compiled_forward if backend.startswith("compile") else aot_forward)(net, device, bf16)
+        if backend.startswith("compile"):
+            return compiled_forward(net, device, bf16)
+        return aot_forward(net, device, bf16, model_key=model_key)
     return _Autocast(model, device.type, bf16)
 
 
@@ -124,15 +130,40 @@ class _Autocast(torch.nn.Module):
             return self.net(x).float()
 
 
-def aot_forward(net: torch.nn.Module, device: torch.device, bf16: bool):
+CACHE_ENV = "TKHEUR_CACHE"
+"""The folder of tkheur's caches (default ``~/.cache/tkheur``): compiled AOT packages live in ``aot/``."""
+AOT_CACHE_VERSION = 1
+"""Part of every AOT package's cache key: a change of how packages are built bumps it."""
+
+
+def aot_cache_dir() -> Path:
+    """Where compiled AOT packages are kept: ``$TKHEUR_CACHE/aot``, else ``~/.cache/tkheur/aot``."""
+    return Path(os.path.expanduser(os.environ.get(CACHE_ENV) or "~/.cache/tkheur")) / "aot"
+
+
+def aot_cache_path(model_key: str, shape, dtype, bf16: bool, device="cpu") -> Path:
+    """The package file of one model (``model_key``: its weights' digest) for one input shape: the key
+    also covers bfloat16, the device, torch's version, the CPU's instruction set and
+    :data:`AOT_CACHE_VERSION`."""
+    import hashlib
+    import platform
+
+    parts = [model_key, str(tuple(shape)), str(dtype), str(bf16), str(device), torch.__version__, platform.machine(),
+             torch.backends.cpu.get_cpu_capability(), str(AOT_CACHE_VERSION)]  # fmt: skip
+    return aot_cache_dir() / (hashlib.sha256("|".join(parts).encode()).hexdigest()[:32] + ".pt2")
+
+
+def aot_forward(net: torch.nn.Module, device: torch.device, bf16: bool, model_key=None, say=LOG.info):
     """``f(x) -> net(x).float()`` compiled ahead of time by AOTInductor: on the first call with a new
     input shape, ``net`` (under bfloat16 autocast with ``bf16``) is exported with ``torch.export``
     for that shape, compiled by Inductor with its weights frozen into a C++ package (in memory), and
     loaded; later calls of that shape run the package, with no Python wrapper and no guard checks
     between the kernels. The kernels are Inductor's, as in ``compiled_forward``, and the heuristics
     agree with it to float32 rounding, or under bfloat16 to bfloat16's (tests/test_learning.py). A new
-    shape takes seconds to build, which ``LearnedHeuristic.warm_up`` keeps out of every timing. Call
-    it under ``torch.inference_mode()`` or ``torch.no_grad()``."""
+    shape takes seconds to build, which ``LearnedHeuristic.warm_up`` keeps out of every timing. With a
+    ``model_key`` (the weights' digest) each package is also written to :func:`aot_cache_dir` and read
+    from there by later processes, so a model compiles once per machine and shape; ``say`` reports each
+    build. Call it under ``torch.inference_mode()`` or ``torch.no_grad()``."""
     import io
 
     wrapped = _Autocast(net.eval(), device.type, bf16)
@@ -143,15 +174,47 @@ def aot_forward(net: torch.nn.Module, device: torch.device, bf16: bool):
         key = (tuple(x.shape), x.dtype)
         run = packages.get(key)
         if run is None:
+            cached = aot_cache_path(model_key, x.shape, x.dtype, bf16, device) if model_key else None
+            if cached is not None and cached.exists():
+                run = packages[key] = torch._inductor.aoti_load_package(str(cached))
+                return run(x)
+            t0 = time.perf_counter()
+            say(f"aot: compiling the CNN for input {tuple(x.shape)} ({'bfloat16' if bf16 else 'float32'}); "
+                + (f"kept in {cached.parent} for later runs" if cached is not None else "in memory only"))  # fmt: skip
             with torch.no_grad():
                 exported = torch.export.export(wrapped, (x,))
-            buf = io.BytesIO()
-            torch._inductor.aoti_compile_and_package(exported, package_path=buf, inductor_configs={"freezing": True})
-            buf.seek(0)
-            run = packages[key] = torch._inductor.aoti_load_package(buf)
+            if cached is None:
+                buf = io.BytesIO()
+                torch._inductor.aoti_compile_and_package(exported, package_path=buf, inductor_configs=FREEZE)
+                buf.seek(0)
+                run = packages[key] = torch._inductor.aoti_load_package(buf)
+            else:
+                run = packages[key] = _build_cached(exported, cached)
+            say(f"aot: compiled in {time.perf_counter() - t0:.1f} s")
         return run(x)
 
     return forward
+
+
+FREEZE = {"freezing": True}
+"""Inductor's setting for every compiled inference form: the weights become constants."""
+
+
+def _build_cached(exported, path: Path):
+    """Compile ``exported`` into the package file ``path`` (a temporary name, then a rename: a crash
+    or a process beside this one never leaves a torn package) and load it."""
+    import tempfile
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".pt2", dir=path.parent)
+    os.close(fd)
+    try:
+        torch._inductor.aoti_compile_and_package(exported, package_path=tmp, inductor_configs=FREEZE)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return torch._inductor.aoti_load_package(str(path))
 
 
 def _onnx_forward(model: torch.nn.Module, device: torch.device, calibration=None):
@@ -240,7 +303,7 @@ class LearnedHeuristic:
         ``model_config``, ``config``, ``step``), e.g. of an untrained model for a benchmark."""
         in_memory = isinstance(path, dict)
         self.path = "<in memory>" if in_memory else str(path)
-        ckpt = path if in_memory else load_checkpoint(path)
+        ckpt, digest = (path, None) if in_memory else load_checkpoint_digest(path)
         self.config = dict(ckpt["config"])
         self.step = int(ckpt["step"])
         self.metrics = dict(ckpt.get("metrics") or {})
@@ -255,7 +318,9 @@ class LearnedHeuristic:
         except ValueError:
             self.envs = []
         self.backend = resolve_backend(backend, ckpt)  # concrete: auto resolved
-        self._forward = make_forward(self.model, self.backend, self.device, calibration=self._calibration_inputs)
+        self._forward = make_forward(
+            self.model, self.backend, self.device, calibration=self._calibration_inputs, model_key=digest
+        )
         self._warm = set()  # input shapes already run once (compiled, caches set up)
 
     def _calibration_inputs(self) -> List[np.ndarray]:
