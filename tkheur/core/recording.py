@@ -53,6 +53,13 @@ def _bounds(shape):
     return rrb.VisualBounds2D(x_range=[-0.5, W + 0.5], y_range=[-0.5, H + 0.5])
 
 
+def view_2d(name: str, contents, bounds):
+    """A 2D view of the ``world`` entities ``contents``, framed on ``bounds`` (the whole map)."""
+    import rerun.blueprint as rrb
+
+    return rrb.Spatial2DView(name=name, origin="world", visual_bounds=bounds, contents=contents)
+
+
 def train_blueprint(shape=None):
     """Map, heuristic and target side by side above the training curves; 2D views framed on a
     (H, W) map when ``shape`` is given."""
@@ -62,24 +69,9 @@ def train_blueprint(shape=None):
     return rrb.Blueprint(
         rrb.Vertical(
             rrb.Horizontal(
-                rrb.Spatial2DView(
-                    name="map and path",
-                    origin="world",
-                    visual_bounds=vb,
-                    contents=["world/map", "world/path/**", "world/start", "world/goal"],
-                ),
-                rrb.Spatial2DView(
-                    name="predicted heuristic",
-                    origin="world",
-                    visual_bounds=vb,
-                    contents=["world/heuristic", "world/obstacles", "world/path/**"],
-                ),
-                rrb.Spatial2DView(
-                    name="target and mask",
-                    origin="world",
-                    visual_bounds=vb,
-                    contents=["world/target", "world/obstacles", "world/mask"],
-                ),
+                view_2d("map and path", ["world/map", "world/path/**", "world/start", "world/goal"], vb),
+                view_2d("predicted heuristic", ["world/heuristic", "world/obstacles", "world/path/**"], vb),
+                view_2d("target and mask", ["world/target", "world/obstacles", "world/mask"], vb),
             ),
             rrb.Horizontal(
                 rrb.TimeSeriesView(name="loss", origin="train/loss"),
@@ -177,30 +169,14 @@ def eval_blueprint(shape=None, n_maps=None):
     return rrb.Blueprint(
         rrb.Vertical(
             rrb.Horizontal(
-                rrb.Spatial2DView(
-                    name="map, paths, expanded",
-                    origin="world",
-                    visual_bounds=vb,
-                    contents=["world/map", "world/expanded/**", "world/path/**", "world/start", "world/goal"],
+                view_2d(
+                    "map, paths, expanded",
+                    ["world/map", "world/expanded/**", "world/path/**", "world/start", "world/goal"],
+                    vb,
                 ),
-                rrb.Spatial2DView(
-                    name="learned heuristic",
-                    origin="world",
-                    visual_bounds=vb,
-                    contents=["world/heuristic/learned", "world/obstacles", "world/path/**"],
-                ),
-                rrb.Spatial2DView(
-                    name="optimal heuristic (BD)",
-                    origin="world",
-                    visual_bounds=vb,
-                    contents=["world/heuristic/optimal", "world/obstacles", "world/path/**"],
-                ),
-                rrb.Spatial2DView(
-                    name="search, step by step",
-                    origin="world",
-                    visual_bounds=vb,
-                    contents=["world/map", "world/search/**", "world/start", "world/goal"],
-                ),
+                view_2d("learned heuristic", ["world/heuristic/learned", "world/obstacles", "world/path/**"], vb),
+                view_2d("optimal heuristic (BD)", ["world/heuristic/optimal", "world/obstacles", "world/path/**"], vb),
+                view_2d("search, step by step", ["world/map", "world/search/**", "world/start", "world/goal"], vb),
             ),
             rrb.TimeSeriesView(name="search cost per map", origin="eval", axis_x=map_axis(n_maps)),
         ),
