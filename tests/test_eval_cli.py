@@ -204,7 +204,7 @@ def test_relative_paths_mean_the_folder_they_were_typed_in(tmp_path):
         timeout=600,
     )
     assert tr.returncode == 0, tr.stderr
-    assert "3 maps of " + str(work / "data") in tr.stderr
+    assert "2 maps of " + str(work / "data") in tr.stderr  # 3 train maps, the last one held out for selection
     for how in ("variable", "flag"):
         args = [
             "--envs",
