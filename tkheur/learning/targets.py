@@ -244,21 +244,27 @@ def corner_mask(shape, box: int) -> np.ndarray:
     return (r < box) & (c < box)
 
 
-def make_targets(kind: str, free: np.ndarray, rng: np.random.Generator, *args, **options) -> Batch:
-    """Targets of ``kind`` ("bd", "sparse" or "sparse-td") for B maps. ``args`` and ``options`` are
-    :func:`sparse_targets`' after ``rng`` (``corner_cutting``, ``paths``, ``labels``, ``goal_masks``,
-    ``start_masks``, ``reach``, in that order); BD takes ``corner_cutting``, ``goal_masks`` and ``reach``
-    alone (it has no starts to restrict; its ``reach`` keeps the labels near the goal, as in
-    :func:`bd_targets`)."""
+def make_targets(
+    kind: str,
+    free: np.ndarray,
+    rng: np.random.Generator,
+    corner_cutting=True,
+    paths: int = 1,
+    labels: str = "path",
+    goal_masks=None,
+    start_masks=None,
+    reach=None,
+) -> Batch:
+    """Targets of ``kind`` ("bd", "sparse" or "sparse-td") for B maps; ``paths``, ``labels``,
+    ``goal_masks``, ``start_masks`` and ``reach`` as in :func:`sparse_targets` (BD has no starts to
+    restrict; its ``reach`` keeps the labels near the goal, as in :func:`bd_targets`)."""
+    if kind == "bd":
+        if start_masks is not None:
+            raise FieldError("start_masks", "BD targets have no path starts to restrict")
+        return bd_targets(free, rng, corner_cutting, goal_masks, reach)
     if kind in ("sparse", "sparse-td"):
-        return sparse_targets(free, rng, *args, **options)
-    if kind != "bd":
-        raise FieldError("target", f"unknown target {kind!r}; choose from {', '.join(TARGETS)}")
-    names = ("corner_cutting", "paths", "labels", "goal_masks", "start_masks", "reach")
-    given = {**dict(zip(names, args)), **options}
-    if given.get("start_masks") is not None:
-        raise FieldError("start_masks", "BD targets have no path starts to restrict")
-    return bd_targets(free, rng, given.get("corner_cutting", True), given.get("goal_masks"), given.get("reach"))
+        return sparse_targets(free, rng, corner_cutting, paths, labels, goal_masks, start_masks, reach)
+    raise FieldError("target", f"unknown target {kind!r}; choose from {', '.join(TARGETS)}")
 
 
 def goal_region(free: np.ndarray, goals: np.ndarray, corner_cutting=True) -> np.ndarray:
