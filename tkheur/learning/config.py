@@ -14,6 +14,7 @@ import torch
 from tkheur.core import runtime
 from tkheur.core.errors import FieldError
 from tkheur.grid.maps import parse_envs
+from tkheur.learning.model import SIZES
 from tkheur.learning.targets import SPARSE_LABELS, TARGETS
 
 
@@ -138,6 +139,15 @@ class TrainConfig:
     counts 1 + visit_weight times in eq. 4's sum (the normaliser stays the labelled-cell count).
     The states the learned search visits, the pockets it floods, weigh more (as SaIL trains on
     them); with bd targets they are all labelled."""
+    model_size: str = "paper"
+    """The network's size: paper (the paper's channels, 1.1 GFLOP at 224x224) or small (half the
+    channels of every layer, 0.28 GFLOP; a student, trained best with a teacher)."""
+    teacher: str = ""
+    """Checkpoint whose heuristic map is a dense target beside the usual labels ('' = off): a
+    distillation. Every free cell of each map counts, with weight teacher_weight; its units follow
+    the teacher's own target_scale."""
+    teacher_weight: float = 1.0
+    """With teacher: the weight of its term (mean squared error over the free cells, in target units)."""
     init: str = ""
     """Checkpoint whose eval weights start the run ('' = random weights, the paper): a warm start,
     fine-tuning a run's model.pt or best.pt, or a shipped model, e.g. a Sparse model under the
@@ -203,7 +213,7 @@ def choices() -> dict:
         "target": ("target", TARGETS), "lr_schedule": ("schedule", ("constant", "cosine")),
         "device": ("device", runtime.DEVICES), "preset": ("preset", PRESETS), "loss": ("loss", LOSSES),
         "sparse_labels": ("value", SPARSE_LABELS), "amp": ("value", auto), "compile": ("value", auto),
-        "ema_bn": ("value", EMA_BN), "augment": ("value", AUGMENTS),
+        "ema_bn": ("value", EMA_BN), "augment": ("value", AUGMENTS), "model_size": ("size", tuple(SIZES)),
     }  # fmt: skip
 
 
@@ -237,7 +247,7 @@ def _check_numbers(cfg: TrainConfig) -> None:
         raise FieldError("ema", f"must be in [0, 1), got {cfg.ema}")
     if not (cfg.huber_delta > 0 and math.isfinite(cfg.huber_delta)):
         raise FieldError("huber_delta", f"must be a positive number of cells, got {cfg.huber_delta}")
-    for name in ("grad_loss", "visit_weight"):
+    for name in ("grad_loss", "visit_weight", "teacher_weight"):
         v = getattr(cfg, name)
         if not (math.isfinite(v) and v >= 0):
             raise FieldError(name, f"must be a finite weight >= 0 (0 = off), got {v}")

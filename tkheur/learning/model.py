@@ -52,6 +52,22 @@ class ModelConfig:
         return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
 
+SIZES = {
+    "paper": ((16, 32, 64), (32, 16, 16)),
+    "small": ((8, 16, 32), (16, 8, 8)),
+}
+"""(encoder_channels, decoder_channels) of each model size: ``paper`` is the paper's network, ``small``
+the student (half the channels everywhere, about a quarter of the multiply-adds; see :func:`gflops`)."""
+
+
+def sized_config(size: str, **kw) -> ModelConfig:
+    """The :class:`ModelConfig` of model size ``size`` (a key of :data:`SIZES`), other fields from ``kw``."""
+    if size not in SIZES:
+        raise ValueError(f"model size: unknown size {size!r}; choose from {', '.join(SIZES)}")
+    enc, dec = SIZES[size]
+    return ModelConfig(encoder_channels=enc, decoder_channels=dec, **kw)
+
+
 def conv_bn_act(cin: int, cout: int, dilation: int, stride: int, slope: float) -> nn.Sequential:
     """3x3 convolution (padding = dilation keeps the size, stride 2 halves it) + BatchNorm + LeakyReLU."""
     return nn.Sequential(
@@ -230,6 +246,34 @@ def inference_form(model: HeuristicNet) -> HeuristicNet:
     last = m.decoder[-1]
     last.head = TapSumHead(last.head)
     return m
+
+
+def gflops(model: nn.Module, height: int = 224, width: int = 224) -> float:
+    """Floating-point operations (2 per multiply-add) of one forward pass of ``model`` on a
+    (1, C, height, width) input, counted over its convolutions (BatchNorm, activations and the
+    residual add are left out): GFLOP."""
+    macs = []
+
+    def count(mod, inp, out):
+        k = mod.weight.shape[2] * mod.weight.shape[3]
+        cin = mod.in_channels // mod.groups
+        if isinstance(mod, nn.ConvTranspose2d):  # every input pixel scatters into cout * k taps
+            macs.append(inp[0].shape[2] * inp[0].shape[3] * cin * mod.out_channels * k)
+        else:  # every output pixel gathers cin * k taps
+            macs.append(out.shape[2] * out.shape[3] * cin * mod.out_channels * k)
+
+    hooks = [m.register_forward_hook(count) for m in model.modules() if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d))]
+    was = model.training
+    try:
+        model.eval()
+        with torch.no_grad():
+            p = next(model.parameters())
+            model(torch.zeros(1, model.cfg.in_channels, height, width, device=p.device))
+    finally:
+        for h in hooks:
+            h.remove()
+        model.train(was)
+    return 2 * sum(macs) / 1e9
 
 
 def count_parameters(model: nn.Module) -> int:

@@ -28,7 +28,7 @@ from tkheur.learning.distributed import World, any_rank, rank_seed, torch_device
 from tkheur.learning.ema import EMA
 from tkheur.learning.features import GOAL_SCALE, crop, features, random_offsets
 from tkheur.learning.hardmaps import HardMaps
-from tkheur.learning.model import HeuristicNet, ModelConfig, count_parameters
+from tkheur.learning.model import HeuristicNet, count_parameters, gflops, inference_form, sized_config
 from tkheur.learning.monitor import EvalWeights
 from tkheur.learning.runstate import RunState, remove_stale_temp_files
 from tkheur.learning.targets import Batch, make_targets, td_targets
@@ -124,7 +124,7 @@ class Trainer(RunState, EvalWeights):
             torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)  # the same initial weights on every rank
         self.rng = np.random.default_rng(rank_seed(cfg.seed, world))  # each rank draws its own maps and targets
-        mcfg = ModelConfig(goal_residual=GOAL_SCALE / cfg.target_scale if cfg.residual else 0.0)
+        mcfg = sized_config(cfg.model_size, goal_residual=GOAL_SCALE / cfg.target_scale if cfg.residual else 0.0)
         self.model = HeuristicNet(mcfg).to(self.device).to(memory_format=torch.channels_last)
         self.init: Optional[dict] = None  # --init: where the starting weights came from (saved, for the card)
         if cfg.init and load_init:
@@ -133,6 +133,9 @@ class Trainer(RunState, EvalWeights):
                 f"init: weights of {cfg.init} (step {self.init['step']}, {self.init['env']} {self.init['target']}, "
                 f"sha256 {self.init['sha256'][:12]})"
             )
+        self.teacher = load_teacher(cfg, self.device) if cfg.teacher else None  # (module, cells per output unit)
+        if self.teacher is not None:
+            self.say(f"teacher: {cfg.teacher}, its heuristic map a dense target of weight {cfg.teacher_weight}")
         if world.distributed and self.device.type == "cuda":  # BatchNorm statistics over the global batch
             self.model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(self.model)
         self.ema = EMA(self.model, cfg.ema, cfg.ema_bn) if cfg.ema > 0 else None
@@ -211,6 +214,8 @@ class Trainer(RunState, EvalWeights):
         ).sum() / n  # eq. 4 (mse), / target cells
         if cfg.grad_loss > 0:
             main = main + cfg.grad_loss * neighbour_loss(pred, tgt, mask) / n
+        if self.teacher is not None:
+            main = main + cfg.teacher_weight * self.teacher_loss(xt, offsets, pred, batch.free)
         td = torch.zeros((), device=self.device)
         if cfg.target == "sparse-td" and cfg.td_lambda > 0:
             t0 = time.perf_counter()
@@ -221,6 +226,16 @@ class Trainer(RunState, EvalWeights):
             m_td = torch.from_numpy(m_td).to(self.device)
             td = cfg.td_lambda * ((pred - h_td) ** 2 * m_td).sum() / n  # eq. 6, same normaliser
         return main, td, pred
+
+    def teacher_loss(self, xt: torch.Tensor, offsets: np.ndarray, pred: torch.Tensor, free: np.ndarray) -> torch.Tensor:
+        """Mean squared error between ``pred`` (B, H, W) and the teacher's heuristic map on the same
+        features ``xt`` (B, 3, S, S), over the free cells ``free`` (B, H, W), in target units."""
+        net, cells_per_unit = self.teacher
+        with torch.no_grad(), torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=self.amp):
+            t = crop(net(xt), offsets, self.shape).float()  # (B, H, W), teacher's units
+        t = t * (cells_per_unit / self.cfg.target_scale)  # (B, H, W), this run's units
+        m = torch.from_numpy(free).to(self.device).float()  # (B, H, W)
+        return ((pred - t) ** 2 * m).sum() / m.sum().clamp(min=1)
 
     def train_step(self) -> dict:
         batch, offsets, x = self.sample_batch()
@@ -259,7 +274,8 @@ class Trainer(RunState, EvalWeights):
         precision = "bfloat16 autocast" if self.amp else "float32"
         compiled = ", torch.compile (the first step compiles)" if self.compiled else ""
         self.say(
-            f"model: HeuristicNet, {count_parameters(self.model):,} parameters, device {self.device}, "
+            f"model: HeuristicNet ({cfg.model_size}), {count_parameters(self.model):,} parameters, "
+            f"{gflops(self.model, *self.canvas):.2f} GFLOP at {self.canvas[0]}x{self.canvas[1]}, device {self.device}, "
             f"{precision}{compiled}"
         )
         start_step = self.step
@@ -306,6 +322,21 @@ class Trainer(RunState, EvalWeights):
         for line in validation_lines(m, self.step, self.envs, self.cfg.monitor_cap):
             self.say(line)
         return m
+
+
+def load_teacher(cfg: TrainConfig, device: torch.device):
+    """(the eval-mode network of checkpoint ``cfg.teacher``, cells per unit of its output) for a
+    distillation; CheckpointError (field ``teacher``) for a missing or unreadable file."""
+    try:
+        ckpt = load_checkpoint_digest(cfg.teacher)[0]
+        net = build_model(ckpt, cfg.teacher)
+    except CheckpointError as e:
+        raise CheckpointError(f"{e}", "teacher") from None
+    scale = float(ckpt["config"].get("target_scale", 100.0))
+    net = inference_form(net).to(device).to(memory_format=torch.channels_last)
+    for p in net.parameters():
+        p.requires_grad_(False)
+    return net, scale
 
 
 def training_module(model: HeuristicNet, cfg: TrainConfig, world: World, device: torch.device):

@@ -1,0 +1,109 @@
+"""The student network: model sizes, their FLOP count, and distillation from a teacher's heuristic map."""
+
+import pytest
+import torch
+
+from tests.test_learning import TINY, _tiny_cfg, run_module
+from tkheur.learning.checkpoint import CheckpointError, build_model, load_checkpoint
+from tkheur.learning.features import crop
+from tkheur.learning.model import SIZES, HeuristicNet, gflops, sized_config
+from tkheur.learning.training import Trainer
+
+
+def conv_flops(enc, dec, side, cin=3):
+    """GFLOP of the encoder-decoder by hand, layer by layer (2 per multiply-add): every encoder module
+    is a stride-2 3x3 convolution then two 3x3 ones; every decoder module a 4x4 stride-2 transposed
+    convolution (each input pixel scatters into cout * 16 taps) then two 3x3 ones, the very last to 1."""
+    macs, h, w, c = 0, side, side, cin
+    for co in enc:
+        h, w = h // 2, w // 2
+        macs += h * w * (c * co * 9 + 2 * co * co * 9)
+        c = co
+    for i, co in enumerate(dec):
+        macs += h * w * c * co * 16
+        h, w = 2 * h, 2 * w
+        last = 1 if i == len(dec) - 1 else co
+        macs += h * w * (co * co * 9 + co * last * 9)
+        c = co
+    return 2 * macs / 1e9
+
+
+@pytest.mark.parametrize("size", list(SIZES))
+def test_gflops_counts_every_convolution(size):
+    enc, dec = SIZES[size]
+    net = HeuristicNet(sized_config(size))
+    assert gflops(net, 224, 224) == pytest.approx(conv_flops(enc, dec, 224), rel=1e-9)
+    assert gflops(net, 64, 64) == pytest.approx(conv_flops(enc, dec, 64), rel=1e-9)
+
+
+def test_the_small_size_fits_the_budget_and_the_paper_size_is_the_papers():
+    small, paper = (gflops(HeuristicNet(sized_config(s))) for s in ("small", "paper"))
+    assert small <= 0.3 < 1.0 < paper < 1.2  # the paper's network: 1.1 GFLOP at 224x224
+    with pytest.raises(ValueError, match="model size: unknown size 'huge'"):
+        sized_config("huge")
+
+
+def test_teacher_loss_is_the_masked_error_against_the_teachers_map(tmp_path, monkeypatch):
+    monkeypatch.delenv("TKHEUR_DATA", raising=False)
+    teacher = Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "t"), target_scale=50.0), say=lambda *_: None)
+    teacher.train_step()
+    teacher.save()
+    path = tmp_path / "t" / "model.pt"
+    cfg = _tiny_cfg(tmp_path, model_size="small", teacher=str(path), amp="off")
+    t = Trainer(cfg, say=lambda *_: None)
+    assert t.model.cfg.encoder_channels == SIZES["small"][0]
+    batch, offsets, x = t.sample_batch()
+    xt = torch.from_numpy(x)
+    pred = torch.rand(xt.shape[0], *t.shape)
+    got = t.teacher_loss(xt, offsets, pred, batch.free)
+    ref = build_model(load_checkpoint(path), path)  # plain eval mode: no folding
+    with torch.no_grad():
+        want_map = crop(ref(xt), offsets, t.shape) * (50.0 / cfg.target_scale)  # teacher units -> this run's
+    m = torch.from_numpy(batch.free).float()
+    want = ((pred - want_map) ** 2 * m).sum() / m.sum()
+    torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-6)
+    # the term is in the step's loss: with the teacher's weight at 0 the loss drops by exactly it
+    main, _, _ = t.loss(batch, offsets, x)
+    t.cfg.teacher_weight = 0.0
+    plain, _, _ = t.loss(batch, offsets, x)
+    assert float(main.detach()) > float(plain.detach())
+
+
+def test_a_small_student_trains_from_a_teacher_and_evaluates(tmp_path):
+    teacher = tmp_path / "teacher"
+    p = run_module("train", ["--env", "forest", "--out", str(teacher), *TINY], tmp_path)
+    assert p.returncode == 0, p.stderr
+    student = tmp_path / "student"
+    args = ["--env", "forest", "--model-size", "small", "--teacher", str(teacher / "model.pt"), "--out", str(student)]
+    p = run_module("train", [*args, *TINY], tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert "HeuristicNet (small)" in p.stderr and "0.28 GFLOP" in p.stderr and "teacher:" in p.stderr
+    ck = load_checkpoint(student / "model.pt")
+    assert tuple(ck["model_config"]["encoder_channels"]) == SIZES["small"][0]
+    assert ck["config"]["teacher"] == str(teacher / "model.pt")
+    out = tmp_path / "r.json"
+    p = run_module(
+        "eval",
+        ["--methods", "learned-greedy", "--model", str(student / "model.pt"), "--envs", "forest", "--limit", "1",
+         "--out", str(out), "--max-expansions", "20000"],
+        tmp_path,
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr
+
+
+def test_bad_student_options_are_one_line_errors(tmp_path):
+    p = run_module("train", ["--model-size", "huge", "--out", str(tmp_path / "a"), *TINY], tmp_path)
+    assert p.returncode != 0 and "Traceback" not in p.stderr
+    assert "--model-size: unknown size 'huge'; choose from paper, small" in p.stderr
+    p = run_module("train", ["--teacher", str(tmp_path / "none.pt"), "--out", str(tmp_path / "b"), *TINY], tmp_path)
+    assert p.returncode != 0 and "Traceback" not in p.stderr
+    assert "--teacher:" in p.stderr and "none.pt" in p.stderr
+    p = run_module("train", ["--teacher-weight", "-1", "--out", str(tmp_path / "c"), *TINY], tmp_path)
+    assert p.returncode != 0 and "--teacher-weight: must be a finite weight" in p.stderr
+
+
+def test_teacher_errors_name_the_field(tmp_path, monkeypatch):
+    monkeypatch.delenv("TKHEUR_DATA", raising=False)
+    with pytest.raises(CheckpointError) as e:
+        Trainer(_tiny_cfg(tmp_path, teacher=str(tmp_path / "missing.pt")), say=lambda *_: None)
+    assert e.value.field == "teacher"
