@@ -36,6 +36,13 @@ def add_model_args(p: argparse.ArgumentParser) -> None:
         "--models-dir", help="shipped models used when no --model is given (default: $TKHEUR_MODELS or models/)"
     )
     p.add_argument(
+        "--model-size",
+        choices=("paper", "small"),
+        default="paper",
+        help="with shipped models: the paper's network (default) or its student, <env>-<target>-small.pt "
+        "(a quarter of the FLOPs; the paper's network serves where no student ships)",
+    )
+    p.add_argument(
         "--cnn-backend",
         default=None,
         metavar="NAME",
@@ -285,7 +292,7 @@ def main(argv=None) -> int:
         raise UsageError(f"--cnn-backend: unknown backend {backend!r}; choose from {AUTO}, {', '.join(BACKENDS)}")
     wanted = {m.name: m.heuristic for m in methods if m.heuristic.startswith("learned")}
     models, env_providers, learned = resolve_models(
-        envs, wanted, args.model, args.models_dir, torch_dev, backend, lambda msg: say(f"eval: {msg}")
+        envs, wanted, args.model, args.models_dir, torch_dev, backend, lambda msg: say(f"eval: {msg}"), args.model_size
     )
     n_gen = args.generated if args.limit is None else min(args.limit, args.generated)
     if root is None:

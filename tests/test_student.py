@@ -1,5 +1,7 @@
 """The student network: model sizes, their FLOP count, and distillation from a teacher's heuristic map."""
 
+import json
+
 import pytest
 import torch
 
@@ -107,3 +109,39 @@ def test_teacher_errors_name_the_field(tmp_path, monkeypatch):
     with pytest.raises(CheckpointError) as e:
         Trainer(_tiny_cfg(tmp_path, teacher=str(tmp_path / "missing.pt")), say=lambda *_: None)
     assert e.value.field == "teacher"
+
+
+def _shipped_student(root, env, target, size, cost):
+    """A shipped model file of ``size`` with its figures file, whose search cost reads ``cost``."""
+    from tests.test_zoo import _training_ckpt
+    from tkheur.learning.checkpoint import save_checkpoint
+    from tkheur.zoo.registry import shipped_path
+    from tkheur.zoo.ship import export
+
+    ck = _training_ckpt(env, target, model_size=size)
+    net = HeuristicNet(sized_config(size, goal_residual=1.0))
+    ck["model"], ck["model_config"] = net.state_dict(), net.cfg.to_dict()
+    path = shipped_path(root, env, target, size)
+    save_checkpoint(path, export(ck))
+    path.with_suffix(".json").write_text(json.dumps({"eval": {"learned_search_cost": cost}}))
+    return path
+
+
+def test_the_registry_serves_the_small_model_where_one_ships_and_the_paper_size_elsewhere(tmp_path):
+    from tkheur.zoo.registry import resolve_models
+
+    root = tmp_path / "models"
+    root.mkdir()
+    _shipped_student(root, "forest", "sparse", "paper", 300.0)
+    _shipped_student(root, "forest", "bd", "paper", 200.0)
+    small = _shipped_student(root, "forest", "sparse", "small", 310.0)
+    _shipped_student(root, "mazes", "bd", "paper", 400.0)
+    assert small.name == "forest-sparse-small.pt"
+    said = []
+    wanted = {"learned-greedy": "learned"}
+    got = resolve_models(["forest", "mazes"], wanted, models_root=root, say=said.append, size="small")
+    assert got.learned["forest"].path == str(small) and got.learned["forest"].size == "small"
+    assert got.learned["mazes"].size == "paper" and got.learned["mazes"].target == "bd"
+    assert said == ["no small model shipped for mazes; the paper's network serves there"]
+    paper = resolve_models(["forest"], {"learned-greedy": "learned"}, models_root=root, say=said.append)
+    assert paper.learned["forest"].size == "paper" and paper.learned["forest"].target == "bd"  # its best: 200

@@ -312,6 +312,7 @@ class LearnedHeuristic:
         self.scale = float(self.config.get("target_scale", 100.0))
         self.canvas_min = int(self.config.get("canvas", 224))
         self.target = str(self.config.get("target", "sparse"))
+        self.size = str(self.config.get("model_size", "paper"))  # paper, or small (a student)
         self.env = str(self.config.get("env", ""))
         try:  # the environments it was trained on (several for a multi-environment model)
             self.envs = parse_envs(self.env)

@@ -38,9 +38,21 @@ def models_dir(given=None) -> Path:
     return Path(__file__).resolve().parents[2] / "models"
 
 
-def shipped_path(root, env: str, target: str) -> Path:
-    """Where the shipped model of (env, target) lives under ``root``."""
-    return Path(root) / f"{env}-{target}.pt"
+MODEL_SIZES = ("paper", "small")
+"""The shipped model sizes (``tkheur.learning.model.SIZES``): ``<env>-<target>.pt`` is the paper's
+network, ``<env>-<target>-small.pt`` its student."""
+
+
+def size_suffix(size: str) -> str:
+    """The file-name suffix of a model size: '' for the paper's network, ``-small`` for the student."""
+    if size not in MODEL_SIZES:
+        raise FieldError("model_size", f"unknown size {size!r}; choose from {', '.join(MODEL_SIZES)}")
+    return "" if size == "paper" else f"-{size}"
+
+
+def shipped_path(root, env: str, target: str, size: str = "paper") -> Path:
+    """Where the shipped model of (env, target) and model ``size`` lives under ``root``."""
+    return Path(root) / f"{env}-{target}{size_suffix(size)}.pt"
 
 
 def multi_env_name(envs, target: str) -> str:
@@ -63,14 +75,15 @@ def multi_env_models(root, target: str):
     return out
 
 
-def best_shipped(root, env: str) -> Optional[Path]:
+def best_shipped(root, env: str, size: str = "paper") -> Optional[Path]:
     """The shipped model of ``env`` with the lowest learned-greedy search cost, whatever its target:
     the model behind ``learned-greedy``. The costs compared are the selection split's when every
     candidate has them, else the validation split's (models shipped before the split). None when no
     model of ``env`` has figures (then learned-greedy takes the sparse one)."""
     figures = {}
     for target in ("sparse", "bd", "sparse-td"):  # ties go to the paper's Table 2 target, sparse
-        path, fig = shipped_path(root, env, target), Path(root) / f"{env}-{target}.json"
+        path = shipped_path(root, env, target, size)
+        fig = path.with_suffix(".json")
         if path.exists() and fig.exists():
             try:
                 figures[path] = json.loads(fig.read_text())
@@ -88,16 +101,30 @@ def best_shipped(root, env: str) -> Optional[Path]:
     return None if best is None else best[1]
 
 
-def load_shipped(root, envs, providers_needed, device="cpu", backend=None) -> Dict[str, Dict[str, object]]:
-    """{env: {provider name: LearnedHeuristic}} of the shipped models that exist, for the asked providers."""
+def shipped_model(root, env: str, provider: str, size: str = "paper") -> Path:
+    """The file that serves ``provider`` on ``env`` at model ``size``: learned-greedy's pick
+    (:func:`best_shipped`) or the provider's target; where ``size`` ships none, the paper's network.
+    The path may not exist (then a multi-environment model may serve; see :func:`load_shipped`)."""
+    for s in dict.fromkeys((size, "paper")):
+        path = best_shipped(root, env, s) if provider == "learned" else None
+        path = path or shipped_path(root, env, TARGET_OF_PROVIDER[provider], s)
+        if path.exists():
+            return path
+    return path
+
+
+def load_shipped(
+    root, envs, providers_needed, device="cpu", backend=None, size: str = "paper"
+) -> Dict[str, Dict[str, object]]:
+    """{env: {provider name: LearnedHeuristic}} of the shipped models that exist, for the asked
+    providers, at model ``size`` where it ships one (else the paper's network)."""
     from tkheur.learning.heuristic import LearnedHeuristic
 
     out = {}
     cache = {}
     for env in envs:
         for prov in providers_needed:
-            path = best_shipped(root, env) if prov == "learned" else None
-            path = path or shipped_path(root, env, TARGET_OF_PROVIDER[prov])
+            path = shipped_model(root, env, prov, size)
             if not path.exists():  # a multi-environment model of that target that covers env
                 path = next((p for p in multi_env_models(root, TARGET_OF_PROVIDER[prov]) if env in p[1]), (path, None))[
                     0
@@ -165,18 +192,24 @@ def providers_of(models) -> dict:
 
 
 def resolve_models(
-    envs, wanted, model_files=(), models_root=None, device="cpu", backend=None, say=LOG.info
+    envs, wanted, model_files=(), models_root=None, device="cpu", backend=None, say=LOG.info, size: str = "paper"
 ) -> ModelSet:
     """The learned heuristics that the learned methods ``wanted`` ({method name: provider}, e.g.
     ``{"learned-greedy": "learned", "learned-bd-greedy": "learned-bd"}``) search with on ``envs``:
     from ``model_files`` (see :func:`load_model_files`) when given, else the
-    shipped models under ``models_root`` (:func:`models_dir`). FieldError ``model`` when a wanted
-    provider has no model in any env; ``say`` names the envs a provider leaves out."""
+    shipped models under ``models_root`` (:func:`models_dir`) at model ``size`` (the paper's network
+    where that size ships none). FieldError ``model`` when a wanted provider has no model in any env;
+    ``say`` names the envs a provider leaves out, and those where a small model was asked for and the
+    paper's network serves."""
     models = load_model_files(model_files, envs, device, backend) if model_files else {}
     providers = {env: providers_of(hs) for env, hs in models.items()}
     if wanted and not model_files:
         root = models_dir(models_root)
-        providers = load_shipped(root, envs, list(dict.fromkeys(wanted.values())), device, backend)
+        providers = load_shipped(root, envs, list(dict.fromkeys(wanted.values())), device, backend, size)
+        if size != "paper":
+            paper = sorted({e for e, p in providers.items() for h in p.values() if h.size != size})
+            if paper:
+                say(f"no {size} model shipped for {', '.join(paper)}; the paper's network serves there")
         for method, prov in wanted.items():
             have = [e for e in envs if prov in providers.get(e, {})]
             if not have:

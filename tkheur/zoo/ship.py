@@ -28,7 +28,7 @@ from tkheur.learning.runstate import read_metrics
 from tkheur.zoo.backend import FP16_TOLERANCE, pick_backend
 from tkheur.zoo.cards import model_card, write_index
 from tkheur.zoo.gate import GATE_MAPS, update_gate
-from tkheur.zoo.registry import multi_env_name
+from tkheur.zoo.registry import multi_env_name, size_suffix
 
 
 def export(ckpt: dict, fp16: bool = True) -> dict:
@@ -208,6 +208,7 @@ def ship(
     env, target = ckpt["config"]["env"], ckpt["config"]["target"]
     envs = parse_envs(env)
     name = multi_env_name(envs, target) if len(envs) > 1 else f"{env}-{target}"
+    name += size_suffix(ckpt["config"].get("model_size", "paper"))  # a student ships beside its teacher
     files = {e: dataset_files(dataset, e, "validation")[:limit] for e in envs}
     picks = {e: dataset_files(dataset, e, "selection")[:limit] for e in envs}
     n_picks = sum(len(f) for f in picks.values())
