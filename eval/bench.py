@@ -17,6 +17,13 @@ every ``--cnn-backend``, map by map in turns, after each backend's warm-up; prin
 ``cnn_ms`` median, its ratio to eager, its learned-greedy search cost against eager's, and the
 batched throughput (maps per second at batch 1, 8 and 32).
 
+    python -m eval.bench --rapid [--envs forest,mazes,bugtrap_forest] [--maps 30]
+
+instead prints the planning-time table: per env, on the first ``--maps`` validation maps with the
+protocol's query, learned-greedy's median time split (features / CNN / search) with the env's
+learned-greedy model and with its student (``-small``) where one ships, beside octile A*, euclid
+A*, pyastar2d and exact BD + greedy, each total's ratio to octile A*'s, from the same run.
+
     python -m eval.bench --sizes 201,512,1024,2048 [--model PATH] [--maps 3] [--plot crossover.png]
 
 instead times every planner end to end, from the bare map to the path, on generated ``--env`` maps
@@ -70,11 +77,17 @@ def main(argv=None) -> int:
     p.add_argument("--backends", action="store_true", help="time the CNN under every --cnn-backend instead (see above)")
     p.add_argument("--model", help="with --backends: the checkpoint (default: the shipped sparse model of --env)")
     p.add_argument("--threads", type=int, default=0, help="torch threads (default: all cores)")
+    p.add_argument(
+        "--rapid",
+        action="store_true",
+        help="the planning-time table: learned-greedy's time split beside every other planner (see above)",
+    )
+    p.add_argument("--envs", default="forest,mazes,bugtrap_forest", help="with --rapid: the envs (default %(default)s)")
     p.add_argument("--sizes", help="comma-separated map sizes: time every planner end to end instead (see above)")
     p.add_argument("--plot", default="crossover.png", help="with --sizes: where the plot goes (default crossover.png)")
     args = p.parse_args(argv)
     if args.maps is None:
-        args.maps = 3 if args.sizes else 100
+        args.maps = 3 if args.sizes else 30 if args.rapid else 100
     if args.maps < 1 or args.repeats < 1:
         raise ValueError("--maps and --repeats must be >= 1")
     sizes = None
@@ -94,6 +107,8 @@ def main(argv=None) -> int:
         return backends(args)
     if sizes:
         return crossover(args, sizes)
+    if args.rapid:
+        return rapid(args)
     return kernels_bench(args)
 
 
@@ -288,6 +303,43 @@ def crossover(args, sizes) -> int:
         )
     xo.plot(rows, args.plot, title=f"{args.env}, {args.maps} maps per size, CPU {os.cpu_count()} cores")
     print(f"plot written to {args.plot}")
+    return 0
+
+
+def rapid(args) -> int:
+    """``--rapid``: per env, learned-greedy's median time split (features / CNN / search) for the
+    paper's network and its student where one ships, beside octile A*, euclid A*, pyastar2d and exact
+    BD + greedy, on the same maps and queries (tkheur.evaluation.crossover.measure_rapid)."""
+    import torch
+
+    from tkheur.evaluation import crossover as xo
+    from tkheur.grid.maps import parse_envs
+    from tkheur.learning.heuristic import LearnedHeuristic
+    from tkheur.zoo import registry as zoo
+
+    envs = parse_envs(args.envs)
+    root, models = data_dir(args.data_dir), zoo.models_dir()
+    heuristics = {"learned-greedy": {}, "learned-greedy-small": {}}
+    for env in envs:
+        for label, size in (("learned-greedy", "paper"), ("learned-greedy-small", "small")):
+            path = zoo.best_shipped(models, env, size) or zoo.shipped_path(models, env, "sparse", size)
+            if path.exists():
+                heuristics[label][env] = LearnedHeuristic(path)
+        if env not in heuristics["learned-greedy"]:
+            raise ValueError(f"--envs: no shipped model for {env} under {models}")
+    queries = {}
+    for env in envs:
+        maps = load_dataset(root, env, "validation", limit=args.maps) if root else generate_maps(env, args.maps, seed=0)
+        queries[env] = [(m, *default_query(env, m.shape)) for m in maps]
+    src = f"{root} validation, first {args.maps} maps per env" if root else f"{args.maps} generated maps per env"
+    print(
+        f"machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, {torch.get_num_threads()} "
+        f"threads; maps: {src}; models: "
+        + "; ".join(f"{label} {h.path} ({h.backend})" for label, per in heuristics.items() for h in per.values())
+    )
+    rows = xo.measure_rapid(queries, heuristics, say=lambda m: print(m, file=sys.stderr, flush=True))
+    print(xo.format_rapid(rows))
+    print("\nmedians over maps, after one untimed warm-up map per env; total = the sum of the stages per map")
     return 0
 
 

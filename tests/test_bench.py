@@ -160,3 +160,39 @@ def test_bench_backends_cli_times_every_available_backend(tmp_path):
         assert f"cnn {b:13s}:" in p.stdout or f"{b}: skipped" in p.stdout, b
     assert "1.00x eager" in p.stdout.split("cnn eager")[1].splitlines()[0] and "+0.00% against eager" in p.stdout
     assert "--cnn-backend auto runs this model under" in p.stdout and "B=32" in p.stdout
+
+
+def test_rapid_rows_time_every_planner_on_the_same_maps_and_both_model_sizes():
+    from tkheur.evaluation import crossover as xo
+    from tkheur.grid.generators import generate_maps
+    from tkheur.learning.heuristic import LearnedHeuristic
+    from tkheur.learning.model import sized_config
+
+    paper = LearnedHeuristic(_untrained(), backend="eager")
+    net = HeuristicNet(sized_config("small"))
+    small = LearnedHeuristic(
+        {**_untrained(), "model": net.state_dict(), "model_config": net.cfg.to_dict()}, backend="eager"
+    )
+    maps = generate_maps("forest", 2, seed=0, size=32)
+    queries = {"forest": [(m, (0, 0), (31, 31)) for m in maps]}
+    for m in maps:
+        m[0, 0] = m[31, 31] = True
+    heuristics = {"learned-greedy": {"forest": paper}, "learned-greedy-small": {"forest": small}}
+    rows = xo.measure_rapid(queries, heuristics, say=lambda *_: None)
+    by = {r.planner: r for r in rows}
+    assert set(by) == {
+        "learned-greedy",
+        "learned-greedy-small",
+        "euclid-astar",
+        "octile-astar",
+        "bd-optimal-greedy",
+    } | ({"pyastar2d"} if "pyastar2d" in by else set())
+    for p in ("euclid-astar", "octile-astar", "bd-optimal-greedy"):
+        assert by[p].path_ratio == pytest.approx(1.0) and by[p].maps == 2
+    for p in ("learned-greedy", "learned-greedy-small"):
+        assert set(by[p].stages_ms) == {"features", "cnn", "search"} and by[p].path_ratio >= 1.0 - 1e-12
+    text = xo.format_rapid(rows)
+    octile = next(ln for ln in text.splitlines() if "| octile-astar |" in ln)
+    assert "| 1.00x |" in octile and text.count("\n") == len(rows) + 1
+    with pytest.raises(ValueError, match="no learned heuristic for mazes"):
+        xo.measure_rapid({"mazes": queries["forest"]}, heuristics, say=lambda *_: None)

@@ -171,3 +171,88 @@ def crossing(rows: Sequence[CrossoverRow], planner: str, against: str) -> Option
         if (n, planner) in by and (n, against) in by and by[(n, planner)] < by[(n, against)]:
             return n
     return None
+
+
+class RapidRow(NamedTuple):
+    """One (env, planner) of the rapid benchmark: medians over maps of the total and per-stage times
+    (ms), the mean search cost (nan for pyastar2d) and the mean path / the BD optimum."""
+
+    env: str
+    planner: str
+    maps: int
+    total_ms: float
+    stages_ms: Dict[str, float]
+    expanded: float
+    path_ratio: float
+
+
+def time_learned(free: np.ndarray, s, g, heuristic, opt: float) -> tuple:
+    """(stage times ms, expansions, path / ``opt``) of learned-greedy with ``heuristic`` on one map:
+    features + CNN + Algorithm 1."""
+    from tkheur.grid.planning import MODE_GREEDY, run_search
+
+    h, timing = heuristic(free, s, g)
+    t0 = time.perf_counter()
+    res = run_search(free, s, g, MODE_GREEDY, h)
+    return {"features": timing.features_ms, "cnn": timing.cnn_ms, "search": _ms(t0)}, res.expanded, res.cost / opt
+
+
+def measure_rapid(queries, heuristics, say=LOG.info) -> List[RapidRow]:
+    """Every planner of :data:`PLANNERS` but the TD one on each env's maps with the protocol's query.
+
+    ``queries`` {env: [(free, start, goal)]}; ``heuristics`` {label: {env: LearnedHeuristic}}, the
+    first label the one ``time_planners`` runs beside the planners without a model (say
+    ``learned-greedy``, the paper's network), the others (say ``learned-greedy-small``) timed on the
+    same map right after. Every planner runs on the same maps and queries, map by map in turns; the
+    first map of each env also runs once untimed (the kernels and every CNN warm up on its shape)."""
+    from tkheur.grid.fields import cost_to_go
+
+    try:
+        import pyastar2d
+    except ImportError:
+        pyastar2d = None
+    rows = []
+    for env, qs in queries.items():
+        models = [(label, per_env[env]) for label, per_env in heuristics.items() if env in per_env]
+        if not models:
+            raise ValueError(f"rapid: no learned heuristic for {env}")
+        (first, h0), others = models[0], models[1:]
+        runs: Dict[str, list] = {}
+        for k, (free, s, g) in enumerate(qs):
+            for timed in (False, True) if k == 0 else (True,):
+                got = time_planners(free, s, g, h0, 0, pyastar2d)
+                if not got:  # unsolvable
+                    break
+                got.pop("learned-td-greedy")
+                got[first] = got.pop("learned-greedy")
+                opt = float(cost_to_go(free, g)[s]) if others else math.nan  # untimed: the path's yardstick
+                for label, h in others:
+                    got[label] = time_learned(free, s, g, h, opt)
+                if timed:
+                    for p, result in got.items():
+                        runs.setdefault(p, []).append(result)
+        for p, rs in runs.items():
+            stages = {k: statistics.median(t[k] for t, _, _ in rs) for k in rs[0][0]}
+            total = statistics.median(sum(t.values()) for t, _, _ in rs)
+            exp, q = float(np.mean([e for _, e, _ in rs])), float(np.mean([x for _, _, x in rs]))
+            rows.append(RapidRow(env, p, len(rs), total, stages, exp, q))
+        say(f"rapid: {env} done ({len(qs)} maps)")
+    return rows
+
+
+def format_rapid(rows: Sequence[RapidRow], against: str = "octile-astar") -> str:
+    """A Markdown table: one line per (env, planner), its total, the ratio of its total to
+    ``against``'s in the same env, the stage times, the search cost and the path quality."""
+    base = {r.env: r.total_ms for r in rows if r.planner == against}
+    lines = [
+        f"| env | planner | maps | total ms | / {against} | stages (ms) | search cost | path / optimal |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        stages = ", ".join(f"{k} {v:.2f}" for k, v in r.stages_ms.items())
+        exp = "-" if math.isnan(r.expanded) else f"{r.expanded:,.0f}"
+        ratio = f"{r.total_ms / base[r.env]:.2f}x" if r.env in base else "-"
+        lines.append(
+            f"| {r.env} | {r.planner} | {r.maps} | {r.total_ms:.2f} | {ratio} | {stages} | {exp} | {r.path_ratio:.3f} |"
+        )
+    return "\n".join(lines)
