@@ -285,3 +285,32 @@ def test_run_search_names_a_bad_mode(mode):
     with pytest.raises(ValueError) as e:
         run_search(np.ones((4, 4), bool), (0, 0), (3, 3), mode, "octile")
     assert str(e.value).startswith("mode: expected one of 0 (dijkstra)") and repr(mode) in str(e.value)
+
+
+def test_kept_buffers_give_every_query_the_result_of_a_fresh_search(rng):
+    """One SearchBuffers for many queries on maps of one size, the modes mixed: each result equals the
+    heapq reference, and an earlier result is not changed by a later query."""
+    from tkheur.grid.planning import SearchBuffers
+
+    buffers = SearchBuffers(20 * 20)
+    kept = []
+    for trial in range(24):
+        free = random_map(rng, 20, 20, float(rng.uniform(0, 0.4)))
+        s, g = (int(rng.integers(20)), int(rng.integers(20))), (int(rng.integers(20)), int(rng.integers(20)))
+        free[s] = free[g] = True
+        h = _heuristic(rng, free, g, "noise", True)
+        planner = ("greedy", "astar", "focal", "dijkstra")[trial % 4]
+        if planner == "focal":
+            h[s] = h[g] = 0.0
+            got = run_search(free, s, g, PLANNERS["focal"], h, w=1.5, buffers=buffers)
+            want = ref.focal_search(free, s, g, h, 1.5)
+        else:
+            got = run_search(free, s, g, PLANNERS[planner], h, buffers=buffers)
+            want = ref.search(free, s, g, planner, h, True, True)
+        assert (got.found, got.expanded, got.evaluated) == (want.found, want.expanded, want.evaluated)
+        np.testing.assert_array_equal(got.path, want.path)
+        kept.append((got.path.copy(), got))
+    for path, res in kept:
+        np.testing.assert_array_equal(res.path, path)  # no result aliases the buffers
+    with pytest.raises(ValueError, match="buffers: kept for maps of 400 cells, this map has 25"):
+        run_search(np.ones((5, 5), bool), (0, 0), (4, 4), PLANNERS["greedy"], "euclid", buffers=buffers)

@@ -41,12 +41,14 @@ def _ms(t0: float) -> float:
     return (time.perf_counter() - t0) * 1e3
 
 
-def time_planners(free: np.ndarray, s, g, heuristic, td_sweeps: int, pyastar2d=None) -> Dict[str, tuple]:
+def time_planners(free: np.ndarray, s, g, heuristic, td_sweeps: int, pyastar2d=None, buffers=None) -> Dict[str, tuple]:
     """{planner: (stage times ms, expansions, path / optimal)} of every planner on one map, from the
-    bare map to the path; {} when the map is unsolvable."""
+    bare map to the path; {} when the map is unsolvable. ``buffers``: the search's work arrays kept
+    across maps of this size (``tkheur.grid.planning.SearchBuffers``), as a planning service keeps them."""
     from tkheur.grid.fields import cost_to_go
-    from tkheur.grid.planning import MODE_ASTAR, MODE_GREEDY, path_cost, refine_heuristic, run_search
+    from tkheur.grid.planning import MODE_ASTAR, MODE_GREEDY, SearchBuffers, path_cost, refine_heuristic, run_search
 
+    buffers = buffers or SearchBuffers(free.size)
     out = {}
     t0 = time.perf_counter()
     ctg = cost_to_go(free, g).astype(np.float64)
@@ -57,7 +59,7 @@ def time_planners(free: np.ndarray, s, g, heuristic, td_sweeps: int, pyastar2d=N
 
     def greedy(h, **stages):
         t0 = time.perf_counter()
-        res = run_search(free, s, g, MODE_GREEDY, h)
+        res = run_search(free, s, g, MODE_GREEDY, h, buffers=buffers)
         return {**stages, "search": _ms(t0)}, res.expanded, res.cost / opt
 
     out["bd-optimal-greedy"] = greedy(ctg, cost_to_go=ctg_ms)
@@ -68,7 +70,7 @@ def time_planners(free: np.ndarray, s, g, heuristic, td_sweeps: int, pyastar2d=N
     out["learned-td-greedy"] = greedy(hr, features=timing.features_ms, cnn=timing.cnn_ms, refine=_ms(t0))
     for name, hname in (("euclid-astar", "euclid"), ("octile-astar", "octile")):
         t0 = time.perf_counter()
-        res = run_search(free, s, g, MODE_ASTAR, hname)
+        res = run_search(free, s, g, MODE_ASTAR, hname, buffers=buffers)
         out[name] = ({"search": _ms(t0)}, res.expanded, res.cost / opt)
     if pyastar2d is not None:
         w = np.where(free, 1.0, np.inf).astype(np.float32)
@@ -186,14 +188,14 @@ class RapidRow(NamedTuple):
     path_ratio: float
 
 
-def time_learned(free: np.ndarray, s, g, heuristic, opt: float) -> tuple:
+def time_learned(free: np.ndarray, s, g, heuristic, opt: float, buffers=None) -> tuple:
     """(stage times ms, expansions, path / ``opt``) of learned-greedy with ``heuristic`` on one map:
     features + CNN + Algorithm 1."""
     from tkheur.grid.planning import MODE_GREEDY, run_search
 
     h, timing = heuristic(free, s, g)
     t0 = time.perf_counter()
-    res = run_search(free, s, g, MODE_GREEDY, h)
+    res = run_search(free, s, g, MODE_GREEDY, h, buffers=buffers)
     return {"features": timing.features_ms, "cnn": timing.cnn_ms, "search": _ms(t0)}, res.expanded, res.cost / opt
 
 
@@ -206,6 +208,7 @@ def measure_rapid(queries, heuristics, say=LOG.info) -> List[RapidRow]:
     same map right after. Every planner runs on the same maps and queries, map by map in turns; the
     first map of each env also runs once untimed (the kernels and every CNN warm up on its shape)."""
     from tkheur.grid.fields import cost_to_go
+    from tkheur.grid.planning import SearchBuffers
 
     try:
         import pyastar2d
@@ -218,16 +221,18 @@ def measure_rapid(queries, heuristics, say=LOG.info) -> List[RapidRow]:
             raise ValueError(f"rapid: no learned heuristic for {env}")
         (first, h0), others = models[0], models[1:]
         runs: Dict[str, list] = {}
+        buffers = {}  # the search's work arrays per map size, kept across maps
         for k, (free, s, g) in enumerate(qs):
+            kept = buffers.setdefault(free.size, SearchBuffers(free.size))
             for timed in (False, True) if k == 0 else (True,):
-                got = time_planners(free, s, g, h0, 0, pyastar2d)
+                got = time_planners(free, s, g, h0, 0, pyastar2d, kept)
                 if not got:  # unsolvable
                     break
                 got.pop("learned-td-greedy")
                 got[first] = got.pop("learned-greedy")
                 opt = float(cost_to_go(free, g)[s]) if others else math.nan  # untimed: the path's yardstick
                 for label, h in others:
-                    got[label] = time_learned(free, s, g, h, opt)
+                    got[label] = time_learned(free, s, g, h, opt, kept)
                 if timed:
                     for p, result in got.items():
                         runs.setdefault(p, []).append(result)

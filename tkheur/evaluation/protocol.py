@@ -15,7 +15,7 @@ from tkheur.core.errors import FieldError
 from tkheur.core.progress import Progress
 from tkheur.grid.fields import cost_to_go_batch
 from tkheur.grid.maps import default_query
-from tkheur.grid.planning import PLANNERS, heuristic_map, refine_heuristic, run_search, trace_search
+from tkheur.grid.planning import PLANNERS, SearchBuffers, heuristic_map, refine_heuristic, run_search, trace_search
 
 
 @dataclass(frozen=True)
@@ -217,6 +217,7 @@ def evaluate_maps(
     warm_up_kernels(corner_cutting)  # compilation and first launches stay out of every timing
     rows: List[MapRow] = []
     prog = Progress(len(maps), env, enabled=progress)
+    buffers: Dict[int, SearchBuffers] = {}  # the search's work arrays, per map size, kept across maps
     for index, (free, name) in enumerate(zip(maps, names)):
         s, g = map_query(env, free, name, start, goal)
         ctg, ctg_ms = exact_field(free, g, corner_cutting)
@@ -237,7 +238,8 @@ def evaluate_maps(
                     free, s, g, PLANNERS[m.planner], h, limit=trace_limit, **search
                 )
             else:
-                res = run_search(free, s, g, PLANNERS[m.planner], h, **search)
+                kept = buffers.setdefault(free.size, SearchBuffers(free.size))
+                res = run_search(free, s, g, PLANNERS[m.planner], h, buffers=kept, **search)
             t_ms = (time.perf_counter() - t1) * 1e3
             if m.heuristic in providers and not (m.refine or m.weighted):
                 outcome.heuristics[m.heuristic] = h

@@ -1,7 +1,7 @@
 """Planning on grids: the paper's Algorithm 1 (compiled) behind :func:`plan`, and its heuristics."""
 
 import math
-from typing import NamedTuple
+from typing import NamedTuple, Optional
 
 import numpy as np
 
@@ -207,19 +207,48 @@ def run_search(
     max_expansions=None,
     trace=None,
     w: float = 1.1,
+    buffers: Optional["SearchBuffers"] = None,
 ) -> SearchResult:
     """Run the compiled search on checked inputs (see :func:`plan`).
 
     ``h`` is a float64 (H, W) array, or one of "euclid", "octile", "zero", computed in the kernel
     (``MODE_FOCAL`` needs an array). ``trace``: an int32 array that receives the first
     ``len(trace)`` expanded vertices as flat indices (row * W + col), in expansion order; see
-    :func:`trace_search`. ``w``: the bound of ``MODE_FOCAL``.
+    :func:`trace_search`. ``w``: the bound of ``MODE_FOCAL``. ``buffers``: work arrays kept across
+    queries on maps of this size (:class:`SearchBuffers`); fresh ones when None.
     """
-    return _search(free, start, goal, mode, h, reopen, corner_cutting, max_expansions, trace, w)[0]
+    return _search(free, start, goal, mode, h, reopen, corner_cutting, max_expansions, trace, w, buffers)[0]
 
 
-def _search(free, start, goal, mode, h, reopen, corner_cutting, max_expansions, trace, w=1.1):
-    """The kernel call behind :func:`run_search`: (SearchResult, g float64 (n,), closed uint8 (n,))."""
+class SearchBuffers:
+    """The work arrays of the compiled search, kept for many queries on maps of one size.
+
+    A fresh array costs more than the search itself on a short query: the kernel's first writes
+    fault its pages in (about 0.15 ms a query on 201x201, ``python -m eval.bench``). Pass one
+    ``SearchBuffers`` to :func:`run_search` for every query on maps of its cell count; the kernel
+    sets every cell's entries before it reads them, so no query sees another's. A result never
+    aliases the buffers (its path is a copy). Not for two searches at once."""
+
+    def __init__(self, n_cells: int):
+        self.n = int(n_cells)
+        self.closed = np.empty(self.n, np.uint8)
+        self.cap = 0
+        self.arrays = {}
+
+    def work(self, cap: int, focal: bool):
+        """(wf, wp, wi[, wc]) for a heap of ``cap`` entries: the kept arrays when they are large enough."""
+        key = "focal" if focal else "search"
+        sizes = focal_work_sizes(self.n, cap) if focal else work_sizes(self.n, cap)
+        have = self.arrays.get(key)
+        if have is None or any(len(a) < k for a, k in zip(have, sizes)):
+            dtypes = (np.float64, np.int64, np.int32, np.int64)
+            have = self.arrays[key] = tuple(np.empty(k, t) for k, t in zip(sizes, dtypes))
+        return have
+
+
+def _search(free, start, goal, mode, h, reopen, corner_cutting, max_expansions, trace, w=1.1, buffers=None):
+    """The kernel call behind :func:`run_search`: (SearchResult, g float64 (n,), closed uint8 (n,));
+    g and closed are views of ``buffers`` when given (see :class:`SearchBuffers`)."""
     if isinstance(mode, bool) or not isinstance(mode, (int, np.integer)) or int(mode) not in PLANNERS.values():
         raise ValueError(
             f"mode: expected one of {', '.join(f'{v} ({k})' for k, v in PLANNERS.items())}, "
@@ -236,19 +265,21 @@ def _search(free, start, goal, mode, h, reopen, corner_cutting, max_expansions, 
         hkind, harr = _H_KIND[h], _DUMMY_H
     else:
         hkind, harr = H_ARRAY, h
-    closed = np.empty(n, np.uint8)
+    if buffers is None or buffers.n != n:
+        if buffers is not None:
+            raise ValueError(f"buffers: kept for maps of {buffers.n} cells, this map has {n}")
+        buffers = SearchBuffers(n)
+    closed = buffers.closed
     cap = max(1024, 2 * n)
     max_exp = 0 if max_expansions is None else int(max_expansions)
     tr = _NO_TRACE if trace is None else trace
     while True:
         io = SearchIO(tuple(start), tuple(goal), mode, bool(reopen), max_exp, hkind, cap).pack()
         if mode == MODE_FOCAL:
-            nf, npk, ni, nc = focal_work_sizes(n, cap)
-            wf, wp, wi = np.empty(nf, np.float64), np.empty(npk, np.int64), np.empty(ni, np.int32)
-            focal_kernel(cfg)(fu, harr, float(w), io, wf, wp, wi, np.empty(nc, np.int64), closed, tr)
+            wf, wp, wi, wc = buffers.work(cap, True)
+            focal_kernel(cfg)(fu, harr, float(w), io, wf, wp, wi, wc, closed, tr)
         else:
-            nf, npk, ni = work_sizes(n, cap)
-            wf, wp, wi = np.empty(nf, np.float64), np.empty(npk, np.int64), np.empty(ni, np.int32)
+            wf, wp, wi = buffers.work(cap, False)[:3]
             search_kernel(cfg)(fu, harr, io, wf, wp, wi, closed, tr)
         out = SearchOutput.unpack(io, wf, wi, n)
         if not out.overflow:
