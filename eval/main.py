@@ -36,6 +36,14 @@ def add_model_args(p: argparse.ArgumentParser) -> None:
         "--models-dir", help="shipped models used when no --model is given (default: $TKHEUR_MODELS or models/)"
     )
     p.add_argument(
+        "--sail-model",
+        action="append",
+        default=[],
+        metavar="PATH",
+        help="a SaIL checkpoint for sail-greedy (python -m train --method sail), serving the env it was "
+        "trained on; repeat for several (default: the shipped models/<env>-sail.pt)",
+    )
+    p.add_argument(
         "--model-size",
         choices=("paper", "small"),
         default="paper",
@@ -238,7 +246,10 @@ def evaluate_envs(args, envs, methods, files, n_gen, env_providers, start, goal,
     for env in envs:
         maps, names = env_maps(env, files.get(env) if files is not None else None, n_gen, args.seed)
         providers = env_providers.get(env, {})
-        learned_ok = lambda m: not m.heuristic.startswith("learned") or m.heuristic in providers or args.model
+        learned_ok = lambda m: (
+            (not m.heuristic.startswith("learned") or m.heuristic in providers or args.model)
+            and (m.heuristic != "sail" or "sail" in providers)
+        )
         rows += evaluate_maps(
             env, maps, names, [m for m in methods if learned_ok(m)], start, goal, not args.no_corner_cutting,
             args.max_expansions, providers, progress=not args.quiet,
@@ -294,6 +305,12 @@ def main(argv=None) -> int:
     models, env_providers, learned = resolve_models(
         envs, wanted, args.model, args.models_dir, torch_dev, backend, lambda msg: say(f"eval: {msg}"), args.model_size
     )
+    if any(m.planner == "sail" for m in methods):  # sail-greedy: its own models (tkheur.learning.sail)
+        from tkheur.zoo.registry import load_sail_models
+
+        sail = load_sail_models(envs, args.models_dir, args.sail_model, lambda msg: say(f"eval: {msg}"))
+        for env, model in sail.items():
+            env_providers.setdefault(env, {})["sail"] = model
     n_gen = args.generated if args.limit is None else min(args.limit, args.generated)
     if root is None:
         say(f"eval: no --data-dir or $TKHEUR_DATA: evaluating {n_gen} generated maps per env (seed {args.seed})")

@@ -60,8 +60,18 @@ def build_parser() -> argparse.ArgumentParser:
         "--steps after the current step: a cosine from the current lr down to 1%% of it at "
         "--steps (a long run ended early, or run on)",
     )
+    p.add_argument(
+        "--method",
+        choices=METHODS,
+        default="cnn",
+        help="cnn (default: the paper's CNN, with the flags above) or sail (SaIL's imitation-learned "
+        "heuristic by DAgger: python -m train --method sail --help lists its own flags)",
+    )
     cli.add_args(p)
     return p
+
+
+METHODS = ("cnn", "sail")
 
 
 def _parse_bool(text: str) -> bool:
@@ -73,13 +83,13 @@ def _parse_bool(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
 
 
-def _field_docs() -> dict:
-    """Field docstrings of TrainConfig (the string literal under each field), with ``%`` escaped for
-    argparse's help formatting ("1% of lr" would otherwise read as a format)."""
+def _field_docs(cls=TrainConfig) -> dict:
+    """Field docstrings of the config dataclass ``cls`` (the string literal under each field), with
+    ``%`` escaped for argparse's help formatting ("1% of lr" would otherwise read as a format)."""
     import ast
     import inspect
 
-    tree = ast.parse(inspect.getsource(TrainConfig))
+    tree = ast.parse(inspect.getsource(cls))
     body = tree.body[0].body
     docs = {}
     for a, b in zip(body, body[1:]):
@@ -137,9 +147,32 @@ def exit_process(code: int) -> None:
     os._exit(code)
 
 
+def method_of(argv):
+    """(the ``--method`` of ``argv``, the other arguments): the method picks the parser of the rest."""
+    rest, method, i = [], "cnn", 0
+    while i < len(argv):
+        a = argv[i]
+        if a == "--method" and i + 1 < len(argv):
+            method, i = argv[i + 1], i + 2
+            continue
+        if a.startswith("--method="):
+            method = a.split("=", 1)[1]
+        else:
+            rest.append(a)
+        i += 1
+    if method not in METHODS:
+        raise UsageError(f"--method: unknown method {method!r}; choose from {', '.join(METHODS)}")
+    return method, rest
+
+
 def main(argv=None) -> int:
+    method, rest = method_of(sys.argv[1:] if argv is None else list(argv))
+    if method == "sail":
+        from train.sail import main as sail_main
+
+        return sail_main(rest)
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(rest)
     cfg = make_config(args)
     ckpt = None
     if args.resume:

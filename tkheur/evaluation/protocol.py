@@ -55,6 +55,7 @@ METHODS: Dict[str, Method] = {
         Method("euclid-td-greedy", "greedy", "euclid", True, None, refine=True),
         Method("learned-wastar", "astar", "learned", True, None, weighted=True),
         Method("learned-focal", "focal", "learned", True, None),
+        Method("sail-greedy", "sail", "sail", True, "sail"),
     )
 }
 DEFAULT_METHODS = ("optimal-greedy", "euclid-greedy", "euclid-greedy-noreopen", "euclid-astar")
@@ -228,6 +229,11 @@ def evaluate_maps(
             if not solvable:  # counted, left out of the means, not searched (see plan())
                 rows.append(MapRow(env, name, m.name, False, False, 0, 0, math.inf, math.nan, math.nan, opt))
                 continue
+            if m.planner == "sail":  # the heuristic depends on the search state: computed inside the search
+                row, outcome.results[m.name] = sail_row(m, env, name, free, s, g, opt, providers, corner_cutting,
+                                                        max_expansions)  # fmt: skip
+                rows.append(row)
+                continue
             h, h_ms, f_ms, c_ms, r_ms = method_heuristic(
                 m, env, free, s, g, ctg, ctg_ms, providers, corner_cutting, td_sweeps, td_kind, weight
             )
@@ -250,6 +256,26 @@ def evaluate_maps(
             on_map(outcome)
         prog.update()
     return rows
+
+
+def sail_row(m: Method, env, name, free, s, g, opt, providers, corner_cutting, max_expansions):
+    """(MapRow, SearchResult) of ``sail-greedy`` on one map: the map's static features (its feature
+    time, the obstacle distance among them), then Algorithm 1 calling the MLP once per expansion (its
+    search time, the MLP's calls included). FieldError ``sail_model`` when ``env`` has no SaIL model."""
+    if "sail" not in providers:
+        raise FieldError("sail_model", f"no SaIL model for env {env} (sail-greedy needs one)")
+    from tkheur.learning.sail import greedy_search
+
+    t0 = time.perf_counter()
+    scorer = providers["sail"].scorer(free, g)
+    f_ms = (time.perf_counter() - t0) * 1e3
+    t1 = time.perf_counter()
+    res = greedy_search(
+        free, s, g, scorer, reopen=m.reopen, corner_cutting=corner_cutting, max_expansions=max_expansions
+    ).result
+    t_ms = (time.perf_counter() - t1) * 1e3
+    row = MapRow(env, name, m.name, True, res.found, res.expanded, res.evaluated, res.cost, t_ms, f_ms, opt, f_ms)
+    return row, res
 
 
 def summarize(rows: Sequence[MapRow]) -> List[dict]:

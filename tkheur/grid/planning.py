@@ -89,6 +89,21 @@ def heuristic_map(free: np.ndarray, goal, heuristic, corner_cutting: bool = True
     return h
 
 
+def successors(free: np.ndarray, v, corner_cutting: bool = True):
+    """(u, edge cost) for every valid edge from cell ``v``, in the kernels' neighbour order: the
+    edge rule of ``kernels.searchparts`` in Python (a free neighbour inside the map; without corner
+    cutting a diagonal also needs both cardinal cells beside it free)."""
+    H, W = free.shape
+    r, c = v
+    for (dr, dc), cost in zip(OFFSETS, COSTS):
+        nr, nc = r + dr, c + dc
+        if not (0 <= nr < H and 0 <= nc < W) or not free[nr, nc]:
+            continue
+        if not corner_cutting and dr != 0 and dc != 0 and not (free[r + dr, c] and free[r, c + dc]):
+            continue
+        yield (nr, nc), cost
+
+
 def path_cost(path: np.ndarray) -> float:
     """Sum of edge costs (1 cardinal, sqrt(2) diagonal) along a (K, 2) path."""
     if len(path) < 2:

@@ -10,23 +10,7 @@ import numpy as np
 
 from kernels.common import COSTS, OFFSETS
 from tkheur.grid.planning import SearchResult, path_cost
-
-
-def _valid(free, r, c, dr, dc, corner_cutting):
-    H, W = free.shape
-    nr, nc = r + dr, c + dc
-    if not (0 <= nr < H and 0 <= nc < W) or not free[nr, nc]:
-        return False
-    if not corner_cutting and dr != 0 and dc != 0:
-        return bool(free[r + dr, c] and free[r, c + dc])
-    return True
-
-
-def _successors(free, v, corner_cutting):
-    """(u, edge cost) for every valid edge from cell ``v``, in the kernels' neighbour order."""
-    for (dr, dc), cost in zip(OFFSETS, COSTS):
-        if _valid(free, v[0], v[1], dr, dc, corner_cutting):
-            yield (v[0] + dr, v[1] + dc), cost
+from tkheur.grid.planning import successors as _successors
 
 
 def _close(closed: set, v, expanded: int, goal, max_expansions):

@@ -224,3 +224,34 @@ def resolve_models(
         models = {env: list(dict.fromkeys(p.values())) for env, p in providers.items()}
     learned = {env: p["learned"] for env, p in providers.items() if "learned" in p}  # learned-greedy's model
     return ModelSet(models, providers, learned)
+
+
+def sail_path(root, env: str) -> Path:
+    """Where the shipped SaIL model of ``env`` lives under ``root``."""
+    return Path(root) / f"{env}-sail.pt"
+
+
+def load_sail_models(envs, models_root=None, model_files=(), say=LOG.info) -> Dict[str, object]:
+    """{env: SailModel} for ``sail-greedy``: from ``model_files`` (each a checkpoint serving the env it
+    was trained on) when given, else the shipped ``<env>-sail.pt`` under ``models_root``. FieldError
+    ``sail_model`` when no env has one; ``say`` names the envs left out."""
+    from tkheur.learning.sail import SailModel
+
+    out = {}
+    if model_files:
+        for path in model_files:
+            m = SailModel(path)
+            out[m.env] = m
+    else:
+        root = models_dir(models_root)
+        out = {env: SailModel(sail_path(root, env)) for env in envs if sail_path(root, env).exists()}
+    if not any(env in out for env in envs):
+        where = ", ".join(str(p) for p in model_files) if model_files else str(models_dir(models_root))
+        raise FieldError(
+            "sail_model",
+            f"no SaIL model for {', '.join(envs)} in {where}; train one (method sail)",
+        )
+    missing = [e for e in envs if e not in out]
+    if missing:
+        say(f"sail-greedy: no SaIL model for {', '.join(missing)}; left out there")
+    return out
