@@ -95,6 +95,8 @@ def main(argv=None) -> int:
         return _pick_backends(args)
     for r in args.runs:
         src = Path(r) / "model.pt" if Path(r).is_dir() else Path(r)
+        if Path(r).is_dir() and (Path(r) / "best.pt").is_file() and not src.exists():
+            src = Path(r) / "best.pt"
         if not src.exists():
             raise UsageError(f"{r}: no checkpoint (expected {src})")
     if data_dir(args.data_dir) is None:
@@ -106,6 +108,16 @@ def main(argv=None) -> int:
     say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
     refused = 0
     for r in args.runs:
+        if is_sail_run(Path(r)):  # a SaIL run (python -m train --method sail) ships its best round
+            from tkheur.zoo.sailship import ship_sail
+
+            e = ship_sail(Path(r), root, args.data_dir, args.limit, say).figures["eval"]
+            print(
+                f"{Path(r).name}: sail-greedy search cost {e['sail_search_cost']:.1f} (optimal "
+                f"{e['optimal_search_cost']:.1f}, euclid {e['euclid_search_cost']:.1f}), "
+                f"path {e['sail_path_quality']:.1f}"
+            )
+            continue
         try:
             s = ship(Path(r), root, args.data_dir, args.limit, say, raw_bn=args.raw_bn, force=args.force)
         except WorseThanShipped as e:  # the other runs still ship; the exit code says one did not
@@ -119,6 +131,16 @@ def main(argv=None) -> int:
             f"(optimal {e['optimal_path_quality']:.1f}), {s.figures['dtype']}"
         )
     return 1 if refused else 0
+
+
+def is_sail_run(run: Path) -> bool:
+    """True for a SaIL run folder or checkpoint (its config says method sail)."""
+    from tkheur.learning.checkpoint import load_checkpoint
+
+    src = run / "best.pt" if run.is_dir() else run
+    if not src.is_file():
+        return False
+    return load_checkpoint(src)["config"].get("method") == "sail"
 
 
 def _pick_backends(args) -> int:
