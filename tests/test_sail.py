@@ -169,3 +169,17 @@ def test_a_sail_run_ships_with_its_card_and_validation_figures(tmp_path, data_di
     rows = evaluate_maps("forest", [load_map(f) for f in files], [f.name for f in files], [METHODS["sail-greedy"]],
                          providers={"sail": SailModel(shipped.path)}, progress=False)  # fmt: skip
     assert fig["eval"]["sail_search_cost"] == pytest.approx(summarize(rows)[0]["search_cost_mean"])
+
+
+def test_table_2_shows_the_measured_sail_beside_the_papers():
+    from tkheur.evaluation.report import format_table2, table_rows
+
+    def row(method, cost, path):
+        return {"env": "forest", "method": method, "search_cost_mean": cost, "path_quality_mean": path,
+                "evaluated_mean": cost * 2}  # fmt: skip
+
+    results = {"results": [row("optimal-greedy", 250.0, 310.0), row("euclid-greedy", 9000.0, 330.0),
+                           row("euclid-astar", 20000.0, 310.0), row("sail-greedy", 300.0, 320.0)]}  # fmt: skip
+    line = next(ln for ln in format_table2(table_rows(results, {})).splitlines() if ln.startswith("| Forest"))
+    cells = [c.strip() for c in line.split("|")]
+    assert cells[6] == "300 (357) 1.20x" and cells[-2] == "320.0 (327)"  # ours (the paper's) and / optimal-greedy

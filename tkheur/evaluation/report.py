@@ -83,6 +83,14 @@ def table_rows(results: dict, learned_targets: dict):
                 p[0],
                 p[1],
             )
+        sail, ps = by.get((env, "sail-greedy")), paper.get((env, "sail"), (math.nan, math.nan))  # measured SaIL
+        cols["sail"] = (
+            sail["search_cost_mean"] if sail else math.nan,
+            sail["path_quality_mean"] if sail else math.nan,
+            math.nan,
+            ps[0],
+            ps[1],
+        )
         # Table 2's Learned: learned-greedy itself (whichever model serves it), beside the paper's figure
         # for its model's target
         t = (target or "sparse").replace("-", "_")
@@ -101,24 +109,24 @@ def table_rows(results: dict, learned_targets: dict):
 
 def format_table2(rows) -> str:
     head = (
-        "| env | Optimal | Euclid | Learned (paper: same target) | A* Euclid (exp / eval) | SaIL (paper only) "
-        "| path: Optimal | Euclid | Learned | SaIL (paper) |\n"
+        "| env | Optimal | Euclid | Learned (paper: same target) | A* Euclid (exp / eval) | SaIL (sail-greedy) "
+        "| path: Optimal | Euclid | Learned | SaIL |\n"
         "|---|---|---|---|---|---|---|---|---|---|"
     )
-    paper = paper_tables()
     lines = [head]
     for env, c in rows.items():
         o, e, a = c["optimal"], c["euclid"], c["astar"]
         lr = c["learned"]
-        sail = paper.get((env, "sail"), (math.nan, math.nan))
+        sa = c["sail"]
         cell = lambda v, ref, paper: f"{_fmt(v)} ({_fmt(paper)}) {_ratio(v, ref)}"  # noqa: E731
         which = f" [{c['learned_target']}]" if c.get("learned_target") else ""
         lines.append(
             f"| {ENV_TITLES.get(env, env)} | {_fmt(o[0])} ({_fmt(o[3])}) | {cell(e[0], o[0], e[3])} | "
             f"{cell(lr[0], o[0], lr[3])}{which} "
-            f"| {_fmt(a[0])} / {_fmt(a[2])} ({_fmt(a[3])}) | {_fmt(sail[0])} | {_fmt(o[1], 1)} ({_fmt(o[4])}) | "
+            f"| {_fmt(a[0])} / {_fmt(a[2])} ({_fmt(a[3])}) | {cell(sa[0], o[0], sa[3])} "
+            f"| {_fmt(o[1], 1)} ({_fmt(o[4])}) | "
             f"{_fmt(e[1], 1)} ({_fmt(e[4])}) "
-            f"| {_fmt(lr[1], 1)} ({_fmt(lr[4])}) | {_fmt(sail[1])} |"
+            f"| {_fmt(lr[1], 1)} ({_fmt(lr[4])}) | {_fmt(sa[1], 1)} ({_fmt(sa[4])}) |"
         )
     return "\n".join(lines)
 
