@@ -183,3 +183,30 @@ def test_table_2_shows_the_measured_sail_beside_the_papers():
     line = next(ln for ln in format_table2(table_rows(results, {})).splitlines() if ln.startswith("| Forest"))
     cells = [c.strip() for c in line.split("|")]
     assert cells[6] == "300 (357) 1.20x" and cells[-2] == "320.0 (327)"  # ours (the paper's) and / optimal-greedy
+
+
+def test_the_sail_table_names_the_winner_per_env(tmp_path):
+    from tests.test_zoo import _training_ckpt
+    from tkheur.learning.checkpoint import save_checkpoint
+    from tkheur.zoo.registry import shipped_path
+    from tkheur.zoo.ship import export
+    from tkheur.zoo.tables import sail_table
+
+    for env, cnn, sail in (("forest", 274.0, 253.0), ("mazes", 367.0, 900.0)):
+        path = shipped_path(tmp_path, env, "sparse")
+        save_checkpoint(path, export(_training_ckpt(env, "sparse")))
+        path.with_suffix(".json").write_text(
+            json.dumps({"eval": {"learned_search_cost": cnn, "learned_path_quality": 330.0}})
+        )
+        fig = {
+            "sail_search_cost": sail,
+            "optimal_search_cost": 250.0,
+            "sail_path_quality": 320.0,
+            "optimal_path_quality": 310.0,
+        }
+        (tmp_path / f"{env}-sail.json").write_text(json.dumps({"eval": fig}))
+    lines = {
+        ln.split("|")[1].strip(): [c.strip() for c in ln.split("|")] for ln in sail_table(tmp_path).splitlines()[2:]
+    }
+    assert lines["forest"][-2] == "sail-greedy" and lines["mazes"][-2] == "learned-greedy"
+    assert lines["forest"][5] == f"{253 / 250:.2f}x" and lines["mazes"][6] == f"{1035 / 266:.2f}x"  # ours, the paper's

@@ -49,6 +49,11 @@ def build_parser() -> argparse.ArgumentParser:
         "in each model, its figures and its card (shipping does this itself)",
     )
     p.add_argument("--cards", action="store_true", help="only render every model card again from its figures file")
+    p.add_argument(
+        "--sail-glance",
+        action="store_true",
+        help="only print the shipped SaIL models' validation figures beside learned-greedy's, env by env",
+    )
     return p
 
 
@@ -59,6 +64,11 @@ def print_tables(args) -> int:
 
         cards = rewrite_cards(models_dir(args.models_dir))
         print(f"{len(cards)} cards written under {models_dir(args.models_dir)}")
+        return 0
+    if args.sail_glance:
+        from tkheur.zoo.tables import sail_table
+
+        print(sail_table(models_dir(args.models_dir)))
         return 0
     if args.glance:
         from tkheur.zoo.tables import glance_table
@@ -85,7 +95,7 @@ def print_tables(args) -> int:
 def main(argv=None) -> int:
     """``python -m train.ship RUN [RUN ...]``: ship training runs into the models folder."""
     args = build_parser().parse_args(argv)
-    if args.cards or args.glance or args.cells:
+    if args.cards or args.glance or args.cells or args.sail_glance:
         return print_tables(args)
     if not args.runs:
         raise UsageError("runs: give at least one run folder or checkpoint to ship (or --glance)")

@@ -140,3 +140,34 @@ def _ratio_of(e: dict) -> Optional[float]:
         return float(e["learned_search_cost"]) / float(e["optimal_search_cost"])
     except (KeyError, TypeError, ValueError, ZeroDivisionError):
         return None
+
+
+def sail_table(root) -> str:
+    """Per env with a shipped SaIL model: its validation figures beside learned-greedy's (the env's best
+    shipped CNN), both from their ``.json`` files, the paper's SaIL ratio, and which one wins (the lower
+    search cost)."""
+    from tkheur.evaluation.tables import paper_tables
+    from tkheur.zoo.registry import sail_path
+
+    paper = paper_tables()
+    lines = [
+        "| env | optimal-greedy | learned-greedy | sail-greedy | sail / optimal | paper's SaIL / optimal "
+        "| path: learned | sail | optimal | fewer expansions |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for env in ENVS:
+        sp, cnn = sail_path(root, env), best_shipped(root, env)
+        if not sp.with_suffix(".json").exists() or cnn is None:
+            continue
+        s = json.loads(sp.with_suffix(".json").read_text())["eval"]
+        c = json.loads(cnn.with_suffix(".json").read_text())["eval"]
+        ps, po = paper.get((env, "sail"), (math.nan,))[0], paper.get((env, "optimal_greedy"), (math.nan,))[0]
+        pr = "-" if math.isnan(ps) or math.isnan(po) else f"{ps / po:.2f}x"
+        win = "sail-greedy" if s["sail_search_cost"] < c["learned_search_cost"] else "learned-greedy"
+        lines.append(
+            f"| {env} | {s['optimal_search_cost']:,.0f} | {c['learned_search_cost']:,.0f} "
+            f"| {s['sail_search_cost']:,.0f} "
+            f"| {s['sail_search_cost'] / s['optimal_search_cost']:.2f}x | {pr} | {c['learned_path_quality']:.1f} "
+            f"| {s['sail_path_quality']:.1f} | {s['optimal_path_quality']:.1f} | {win} |"
+        )
+    return "\n".join(lines)
