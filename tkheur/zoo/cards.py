@@ -38,11 +38,20 @@ def write_index(root: Path) -> Path:
     """``root``/README.md: one row per shipped model, from the figures files."""
     from tkheur.core.progress import format_seconds
 
-    rows = []
+    rows, sail = [], []
     for f in sorted(Path(root).glob("*.json")):
         if f.name == "gate.json":
             continue
         fig = json.loads(f.read_text())
+        if fig.get("method") == "sail":
+            e = fig["eval"]
+            sail.append(
+                f"| [{fig['name']}]({fig['name']}.md) | {fig['round']} of {fig['rounds']} "
+                f"| {_f(e['sail_search_cost'], 1)} "
+                f"| {e['sail_search_cost'] / e['optimal_search_cost']:.2f}x | "
+                f"{e['sail_path_quality'] / e['optimal_path_quality']:.3f}x | {_f(e['euclid_search_cost'], 0)} |"
+            )
+            continue
         e, t = fig["eval"], fig["train"]
         r = e["learned_search_cost"] / e["optimal_search_cost"] if e["optimal_search_cost"] else math.nan
         pq = e["learned_path_quality"] / e["optimal_path_quality"] if e["optimal_path_quality"] else math.nan
@@ -70,6 +79,19 @@ def write_index(root: Path) -> Path:
             "|---|---|---|---|---|---|---|---|---|",
             *rows,
             "",
+            *(
+                [
+                    "SaIL models (`python -m train --method sail`, shipped by `python -m train.ship`; sail-greedy's "
+                    "search cost on the validation split):",
+                    "",
+                    "| model | round | search cost | / optimal | path / optimal | euclid-greedy |",
+                    "|---|---|---|---|---|---|",
+                    *sail,
+                    "",
+                ]
+                if sail
+                else []
+            ),
         ]
     )
     path = Path(root) / "README.md"
@@ -209,8 +231,14 @@ def per_env_lines(fig: dict, paper: dict) -> list:
 
 
 def model_card(fig: dict) -> str:
-    """The Markdown model card of one shipped model, from its figures."""
+    """The Markdown model card of one shipped model, from its figures (a SaIL model's:
+    :func:`tkheur.zoo.sailship.sail_card`)."""
     from tkheur.evaluation.tables import paper_tables
+
+    if fig.get("method") == "sail":
+        from tkheur.zoo.sailship import sail_card
+
+        return sail_card(fig)
 
     paper = paper_tables()
     uses = (

@@ -126,5 +126,8 @@ def ship_sail(run: Path, root: Path, data: Optional[str] = None, limit: Optional
     tmp.replace(dst)
     atomic_write_json(dst.with_suffix(".json"), fig)
     atomic_write_text(dst.with_suffix(".md"), sail_card(fig))
+    from tkheur.zoo.cards import write_index
+
+    write_index(root)
     say(f"ship {fig['name']}: {dst}, card {dst.with_suffix('.md')}")
     return ShippedSail(fig["name"], dst, dst.with_suffix(".md"), fig)
