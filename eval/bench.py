@@ -340,7 +340,31 @@ def rapid(args) -> int:
     rows = xo.measure_rapid(queries, heuristics, say=lambda m: print(m, file=sys.stderr, flush=True))
     print(xo.format_rapid(rows))
     print("\nmedians over maps, after one untimed warm-up map per env; total = the sum of the stages per map")
+    env = envs[0]
+    batch_line(queries[env][0][0], heuristics["learned-greedy"][env])
     return 0
+
+
+def batch_line(free, h, n: int = 32) -> None:
+    """The batch API's figure: ``n`` queries on one map (random free goals), one CNN call per 32 and
+    the searches on kept buffers, against the same queries one by one (each after one warm-up)."""
+    from tkheur.learning.heuristic import plan_batch
+
+    cells = np.argwhere(free)
+    rng = np.random.default_rng(0)
+    qs = [(tuple(cells[i]), tuple(cells[j])) for i, j in rng.integers(len(cells), size=(n, 2))]
+    plan_batch(free, qs, h)  # warm-up: the batched shape
+    t0 = time.perf_counter()
+    plan_batch(free, qs, h)
+    batched = (time.perf_counter() - t0) * 1e3 / n
+    t0 = time.perf_counter()
+    for q in qs:
+        plan_batch(free, [q], h)
+    single = (time.perf_counter() - t0) * 1e3 / n
+    print(
+        f"batch API (tkheur.learning.heuristic.plan_batch): {n} queries on one map, {batched:.2f} ms per query "
+        f"batched against {single:.2f} ms one by one ({single / batched:.2f}x)"
+    )
 
 
 if __name__ == "__main__":

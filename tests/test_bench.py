@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import torch
 
@@ -196,3 +197,33 @@ def test_rapid_rows_time_every_planner_on_the_same_maps_and_both_model_sizes():
     assert "| 1.00x |" in octile and text.count("\n") == len(rows) + 1
     with pytest.raises(ValueError, match="no learned heuristic for mazes"):
         xo.measure_rapid({"mazes": queries["forest"]}, heuristics, say=lambda *_: None)
+
+
+def test_plan_batch_plans_every_query_as_single_queries_would():
+    """Many queries on one map, and one per map: each result is learned-greedy on that query's heuristic,
+    which is the single-query heuristic up to float32 rounding of the batched CNN."""
+    from tkheur.grid.generators import generate_maps
+    from tkheur.grid.planning import PLANNERS, is_valid_path, run_search
+    from tkheur.learning.heuristic import LearnedHeuristic, plan_batch
+
+    h = LearnedHeuristic(_untrained(), backend="eager")
+    free = generate_maps("forest", 1, seed=2, size=40)[0]
+    cells = np.argwhere(free)
+    rng = np.random.default_rng(0)
+    queries = [(tuple(cells[i]), tuple(cells[j])) for i, j in rng.integers(len(cells), size=(7, 2))]
+    got = plan_batch(free, queries, h, batch_size=3)
+    assert len(got.results) == 7 and got.cnn_ms > 0 and got.search_ms > 0
+    for (s, g), res in zip(queries, got.results):
+        single, _ = h(free, s, g)
+        batched = h.batch(free[None], [g])[0][0]
+        np.testing.assert_allclose(batched, single, rtol=1e-4, atol=1e-3)
+        want = run_search(free, s, g, PLANNERS["greedy"], single)
+        assert res.found == want.found and (not res.found or is_valid_path(free, res.path, s, g))
+    maps = np.stack(generate_maps("forest", 3, seed=4, size=40))
+    maps[:, 0, 0] = maps[:, 39, 39] = True
+    per_map = plan_batch(maps, [((0, 0), (39, 39))] * 3, h)
+    for m, res in zip(maps, per_map.results):
+        assert res.expanded == run_search(m, (0, 0), (39, 39), PLANNERS["greedy"], h(m, (0, 0), (39, 39))[0]).expanded
+    with pytest.raises(ValueError, match="goal: .* is on an obstacle"):
+        blocked = tuple(np.argwhere(~free)[0])
+        plan_batch(free, [(queries[0][0], blocked)], h)

@@ -375,3 +375,43 @@ class LearnedHeuristic:
         t2 = time.perf_counter()
         out: List[np.ndarray] = [np.ascontiguousarray(h[b]) for b in range(B)]
         return out, Timing((t1 - t0) * 1e3, (t2 - t1) * 1e3)
+
+
+class BatchPlan(NamedTuple):
+    """The plans of many queries: one SearchResult per query, in order, and the stage times of the whole
+    batch in ms (features and CNN of every batched call, then every search)."""
+
+    results: list
+    features_ms: float
+    cnn_ms: float
+    search_ms: float
+
+
+def plan_batch(free: np.ndarray, queries: Sequence, heuristic, batch_size: int = 32, **search) -> BatchPlan:
+    """Learned-greedy for many queries: ``queries`` [(start, goal)] on one map ``free`` (H, W), or one
+    query per map of ``free`` (B, H, W). The CNN of ``heuristic`` (a :class:`LearnedHeuristic`) runs on
+    ``batch_size`` queries at a time; each search then runs in turn on work arrays kept for the map size
+    (``tkheur.grid.planning.SearchBuffers``). ``search``: ``run_search``'s options (``max_expansions``,
+    ``corner_cutting``, ``reopen``)."""
+    from tkheur.grid.planning import MODE_GREEDY, SearchBuffers, run_search
+
+    free = np.asarray(free, bool)
+    maps = free if free.ndim == 3 else np.broadcast_to(free, (len(queries),) + free.shape)
+    if len(maps) != len(queries):
+        raise ValueError(f"queries: {len(queries)} queries for {len(maps)} maps")
+    if batch_size < 1:
+        raise ValueError(f"batch_size: must be >= 1, got {batch_size}")
+    from tkheur.grid.checks import as_free_cell
+
+    queries = [(as_free_cell(s, m, "start"), as_free_cell(g, m, "goal")) for m, (s, g) in zip(maps, queries)]
+    buffers = SearchBuffers(maps[0].size)
+    results, f_ms, c_ms, s_ms = [], 0.0, 0.0, 0.0
+    for i in range(0, len(queries), batch_size):
+        chunk = queries[i : i + batch_size]
+        hs, timing = heuristic.batch(np.ascontiguousarray(maps[i : i + len(chunk)]), [g for _, g in chunk])
+        f_ms, c_ms = f_ms + timing.features_ms, c_ms + timing.cnn_ms
+        t0 = time.perf_counter()
+        for m, h, (s, g) in zip(maps[i : i + len(chunk)], hs, chunk):
+            results.append(run_search(m, tuple(s), tuple(g), MODE_GREEDY, h, buffers=buffers, **search))
+        s_ms += (time.perf_counter() - t0) * 1e3
+    return BatchPlan(results, f_ms, c_ms, s_ms)
