@@ -47,9 +47,30 @@ def last_commit(path: Path) -> str:
     return p.stdout.strip() or "-"
 
 
+def sail_row(folder: Path, run: dict) -> str:
+    """The ledger row of a SaIL run: its rounds, its pick (fewest selection expansions @ round), its
+    wall time (the rounds' sum) and its command."""
+    import csv
+
+    from tkheur.zoo.sailship import sail_command
+
+    with open(folder / "metrics.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    picks = [(float(r["selection_expansions"]), int(r["round"])) for r in rows]
+    pick = f"{min(picks)[0]:.1f} @ round {min(picks)[1]}" if picks else "-"
+    wall = format_seconds(sum(float(r["seconds"]) for r in rows)) if rows else "-"
+    cfg = run["config"]
+    return (
+        f"| {folder.name} | {cfg.get('env')} | sail | {run['step']} rounds | {pick} | {wall} "
+        f"| {last_commit(folder / 'metrics.csv')} | `{sail_command(cfg, folder)}` |"
+    )
+
+
 def ledger_row(folder: Path) -> str:
     """One Markdown row of the ledger for the run in ``folder``."""
     run = json.loads((folder / "run.json").read_text())
+    if run["config"].get("method") == "sail":
+        return sail_row(folder, run)
     rows = read_metrics(folder / "metrics.csv", upto=math.inf)
     costs = [(float(r["val_search_cost"]), int(r["step"])) for r in rows if r.get("val_search_cost") not in (None, "")]
     costs = [c for c in costs if math.isfinite(c[0])]
