@@ -979,3 +979,16 @@ def test_a_resume_keeps_a_newer_better_best_pt(tmp_path, monkeypatch):
     other = Trainer(_tiny_cfg(tmp_path, steps=2, eval_every=1, val_maps=1), say=lambda *a: None)
     other.restore(ck)  # a new monitor: best.pt's figure is of other maps, and best restarts
     assert other.best is None
+
+
+def test_features_of_one_map_and_many_goals_equal_those_of_its_copies():
+    from tkheur.grid.generators import generate_maps
+    from tkheur.learning.features import canvas_shape, centred_features, centred_features_of_one_map
+
+    free = generate_maps("mazes", 1, seed=3)[0]
+    goals = np.argwhere(free)[::1231][:6]
+    canvas = canvas_shape(free.shape)
+    want, woff = centred_features(np.repeat(free[None], len(goals), 0), goals, canvas)
+    got, goff = centred_features_of_one_map(free, goals, canvas)
+    np.testing.assert_array_equal(got, want)  # bit for bit: the goal channel as the kernel computes it
+    np.testing.assert_array_equal(goff, woff)

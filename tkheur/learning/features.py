@@ -69,6 +69,23 @@ def centred_features(free_batch: np.ndarray, goals, canvas):
     return features(free_batch, np.asarray(goals, np.int64).reshape(B, 2), offsets, canvas), offsets
 
 
+def centred_features_of_one_map(free: np.ndarray, goals, canvas):
+    """:func:`centred_features` of one map (bool (H, W)) and B goals: the obstacle channels are computed
+    once and shared, only the goal channel is per goal; the same values as B copies of the map.
+    (float32 (B, 3, S_r, S_c), int (B, 2) offsets)."""
+    goals = np.asarray(goals, np.int64).reshape(-1, 2)
+    B = len(goals)
+    x1, off = centred_features(free[None], goals[:1], canvas)  # (1, 3, S_r, S_c)
+    x = np.repeat(x1, B, axis=0)  # (B, 3, S_r, S_c)
+    r = np.arange(canvas[0], dtype=np.float32)
+    c = np.arange(canvas[1], dtype=np.float32)
+    inv = np.float32(1.0) / np.float32(GOAL_SCALE)  # as the kernel: f32 sqrt of an exact sum, times 1 / scale
+    for b, (gr, gc) in enumerate(goals + off[0]):
+        dr2, dc2 = (r - np.float32(gr)) ** 2, (c - np.float32(gc)) ** 2
+        np.multiply(np.sqrt(dr2[:, None] + dc2[None, :]), inv, out=x[b, 2])
+    return x, np.repeat(off, B, axis=0)
+
+
 def crop(canvas_images, offsets: np.ndarray, shape):
     """Cut (B, H, W) maps out of (B, S_r, S_c) canvas images at ``offsets``: numpy arrays or torch
     tensors (the training loss crops its prediction, with its gradient), of the same kind out."""

@@ -38,7 +38,7 @@ from tkheur.core.errors import FieldError
 from tkheur.core.progress import LOG
 from tkheur.grid.maps import parse_envs
 from tkheur.learning.checkpoint import build_model, load_checkpoint_digest
-from tkheur.learning.features import canvas_shape, centred_features
+from tkheur.learning.features import canvas_shape, centred_features, centred_features_of_one_map
 from tkheur.learning.model import inference_form
 
 
@@ -357,16 +357,21 @@ class LearnedHeuristic:
     @torch.inference_mode()
     def batch(self, free: np.ndarray, goals: Sequence) -> tuple:
         """Heuristics of B maps of one size (bool (B, H, W)) to their ``goals`` ((B, 2)) in one CNN
-        call: (list of B float64 (H, W) in cells, :class:`Timing` of the whole batch). The same map
-        may appear several times with different goals."""
+        call: (list of B float64 (H, W) in cells, :class:`Timing` of the whole batch). One map (bool
+        (H, W)) with B goals shares its obstacle features between the goals (the same values)."""
         free = np.asarray(free, bool)
-        if free.ndim != 3 or len(goals) != free.shape[0]:
-            raise ValueError(f"batch: expected maps (B, H, W) and B goals, got {free.shape} and {len(goals)} goals")
-        B, H, W = free.shape
+        one_map = free.ndim == 2
+        if not (one_map or (free.ndim == 3 and len(goals) == free.shape[0])):
+            raise ValueError(
+                f"batch: expected maps (B, H, W) and B goals, or one map (H, W), got {free.shape} and "
+                f"{len(goals)} goals"
+            )
+        B, (H, W) = len(goals), free.shape[-2:]
         canvas = canvas_shape((H, W), self.canvas_min)
         self.warm_up((B, 3, *canvas))
         t0 = time.perf_counter()
-        x, off = centred_features(free, goals, canvas)  # (B, 3, S_r, S_c), (B, 2)
+        make = centred_features_of_one_map if one_map else centred_features
+        x, off = make(free, goals, canvas)  # (B, 3, S_r, S_c), (B, 2)
         t1 = time.perf_counter()
         xt = torch.from_numpy(x).to(self.device).to(memory_format=torch.channels_last)
         y = self._forward(xt)  # (B, S_r, S_c) float32
@@ -408,7 +413,8 @@ def plan_batch(free: np.ndarray, queries: Sequence, heuristic, batch_size: int =
     results, f_ms, c_ms, s_ms = [], 0.0, 0.0, 0.0
     for i in range(0, len(queries), batch_size):
         chunk = queries[i : i + batch_size]
-        hs, timing = heuristic.batch(np.ascontiguousarray(maps[i : i + len(chunk)]), [g for _, g in chunk])
+        which = free if free.ndim == 2 else maps[i : i + len(chunk)]  # one map: its features computed once
+        hs, timing = heuristic.batch(which, [g for _, g in chunk])
         f_ms, c_ms = f_ms + timing.features_ms, c_ms + timing.cnn_ms
         t0 = time.perf_counter()
         for m, h, (s, g) in zip(maps[i : i + len(chunk)], hs, chunk):
