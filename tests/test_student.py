@@ -145,3 +145,23 @@ def test_the_registry_serves_the_small_model_where_one_ships_and_the_paper_size_
     assert said == ["no small model shipped for mazes; the paper's network serves there"]
     paper = resolve_models(["forest"], {"learned-greedy": "learned"}, models_root=root, say=said.append)
     assert paper.learned["forest"].size == "paper" and paper.learned["forest"].target == "bd"  # its best: 200
+
+
+def test_a_shipped_student_leaves_the_gate_to_the_paper_size_model(tmp_path):
+    """The CI gate holds each env's paper-size sparse model; shipping a sparse student beside it writes
+    its own files and leaves the gate entry as it was."""
+    from pathlib import Path
+
+    from tkheur.zoo.ship import write_shipped_files
+
+    models = Path(__file__).resolve().parents[1] / "models"
+    root = tmp_path / "models"
+    root.mkdir()
+    paper = json.loads((models / "forest-sparse.json").read_text())
+    write_shipped_files(root, paper, tmp_path)
+    gate = (root / "gate.json").read_text()
+    student = json.loads((models / "forest-sparse-small.json").read_text())
+    assert student["model_size"] == "small" and student["target"] == "sparse"
+    write_shipped_files(root, student, tmp_path)
+    assert (root / "forest-sparse-small.md").exists() and (root / "gate.json").read_text() == gate
+    assert json.loads(gate)["envs"]["forest"]["model"] == "forest-sparse.pt"

@@ -145,7 +145,8 @@ def training_lines(fig: dict) -> list:
         f"- Steps: {fig['step']}; wall time {wall}",
         f"- Learning-rate schedule: {describe_schedule(t.get('schedule'))}",
         f"- Machine: {machine}",
-        f"- Final validation MAE against the BD cost-to-go (first {t['val_maps_monitor']} validation maps): "
+        f"- Final monitoring MAE against the BD cost-to-go (first {t['val_maps_monitor']} "
+        f"{'selection' if t.get('selection') else 'validation'} maps): "
         f"{_f(t['val_mae'], 2)} cells",
         "",
     ]
@@ -250,7 +251,13 @@ def model_card(fig: dict) -> str:
         f"# Model card: {fig['name']}",
         "",
         f"The `{fig['target']}` heuristic CNN of the `{fig['env']}` environment, {fig['step']} steps, "
-        f"{fig['dtype']} weights ({fig['weights_bytes'] / 1024:.0f} KiB). `python -m eval` uses it by default" + uses,
+        f"{fig['dtype']} weights ({fig['weights_bytes'] / 1024:.0f} KiB). "
+        + (
+            "A student (`--model-size small`, 0.28 GFLOP at 224x224): `python -m eval --model-size small` uses it"
+            + uses
+            if fig.get("model_size", "paper") == "small"
+            else "`python -m eval` uses it by default" + uses
+        ),
         "",
         *training_lines(fig),
         *evaluation_lines(fig, paper),

@@ -112,6 +112,7 @@ def train_figures(run: Path, ckpt: dict) -> dict:
         "val_mae": float(last.get("val_mae", math.nan)),
         "val_search_cost_monitor": float(last.get("val_search_cost", math.nan)),
         "val_maps_monitor": int(cfg.get("val_maps", 0)),
+        "selection": bool(cfg.get("selection", False)),  # monitored on the selection split (else validation)
         "machine": ckpt.get("machine"),
         "init": ckpt.get("init"),
     }
@@ -169,6 +170,7 @@ def shipped_figures(name: str, run: Path, ckpt: dict, envs, rows, summary, shipp
         }
     return {
         "name": name, "run": str(run), "env": cfg["env"], "target": cfg["target"], "step": int(ckpt["step"]),
+        "model_size": cfg.get("model_size", "paper"),
         "dtype": "float16" if shipped == "fp16" else "float32", "selected": selected,
         "weights_bytes": staged.stat().st_size, "shipped_on": machine_info(), "cnn_backend": choice._asdict(),
         "train": train_figures(run, ckpt),
@@ -260,7 +262,8 @@ def write_shipped_files(root: Path, figures: dict, run: Path) -> None:
     if mcsv.exists():  # the learning curve travels with the weights (the report draws it)
         atomic_write_text(root / f"{name}.csv", mcsv.read_text())
     atomic_write_text(root / f"{name}.md", model_card(figures))
-    if figures["target"] == "sparse" and not figures.get("envs"):  # the gate holds per-env models
+    paper_size = figures.get("model_size", "paper") == "paper"  # the gate holds the per-env paper-size models
+    if figures["target"] == "sparse" and not figures.get("envs") and paper_size:
         update_gate(root, figures)
     write_index(root)
 
