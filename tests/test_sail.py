@@ -210,3 +210,21 @@ def test_the_sail_table_names_the_winner_per_env(tmp_path):
     }
     assert lines["forest"][-2] == "sail-greedy" and lines["mazes"][-2] == "learned-greedy"
     assert lines["forest"][5] == f"{253 / 250:.2f}x" and lines["mazes"][6] == f"{1035 / 266:.2f}x"  # ours, the paper's
+
+
+def test_eval_spread_reads_a_results_file(tmp_path):
+    maps = []
+    for i, (opt, sail) in enumerate([(100, 100), (100, 300), (200, 200), (100, 5000)]):
+        for method, exp in (("optimal-greedy", opt), ("sail-greedy", sail)):
+            maps.append({"env": "forest", "map": f"{i}.png", "method": method, "solvable": True, "found": True,
+                         "expanded": exp})  # fmt: skip
+    (tmp_path / "r.json").write_text(json.dumps({"results": [], "maps": maps}))
+    p = run_module("eval.spread", [str(tmp_path / "r.json")], tmp_path)
+    assert p.returncode == 0, p.stderr
+    row = [c.strip() for c in p.stdout.splitlines()[2].split("|")]
+    ratios = np.array([1.0, 3.0, 1.0, 50.0])
+    assert row[1:5] == ["Forest", "sail-greedy", "4", f"{np.median(ratios):.2f}"]
+    assert row[6] == "50.0" and row[7] == "50%" and row[8] == f"{100 * 5000 / 5600:.0f}%"
+    (tmp_path / "bad.json").write_text("{")
+    p = run_module("eval.spread", [str(tmp_path / "bad.json")], tmp_path)
+    assert p.returncode != 0 and "Traceback" not in p.stderr and "not a readable results file" in p.stderr

@@ -365,12 +365,16 @@ def format_targets(rows) -> str:
     return "\n".join(lines)
 
 
-def format_spread(results: dict) -> str:
-    """Per-map spread of each learned method's search cost over optimal-greedy's on the same map."""
+def format_spread(results: dict, methods=None) -> str:
+    """Per-map spread of each learned method's search cost (sail-greedy's too; or of ``methods``) over
+    optimal-greedy's on the same map."""
     by = {}
     for r in results["maps"]:
         by.setdefault((r["env"], r["map"]), {})[r["method"]] = r
-    methods = [m for m in dict.fromkeys(r["method"] for r in results["maps"]) if m.startswith("learned")]
+    ran = dict.fromkeys(r["method"] for r in results["maps"])
+    methods = (
+        [m for m in ran if m.startswith(("learned", "sail"))] if methods is None else [m for m in methods if m in ran]
+    )
     lines = [
         "| env | method | maps | median ratio | 90th percentile | max | within 1.3x | share of expansions on the "
         "worst 10% |",
