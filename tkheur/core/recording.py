@@ -39,6 +39,7 @@ METHOD_COLORS = {
     "euclid-td-greedy": (0, 50, 110),  # dark blue: its euclid control
     "learned-wastar": (140, 50, 0),  # dark vermillion: weighted A* on the learned heuristic
     "learned-focal": (160, 100, 0),  # dark orange: focal search led by the learned heuristic
+    "sail-greedy": (200, 40, 120),  # magenta: SaIL, the learned competitor
     "target": (110, 110, 110),
 }
 
