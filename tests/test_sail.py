@@ -162,12 +162,12 @@ def test_a_sail_run_ships_with_its_card_and_validation_figures(tmp_path, data_di
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
     run_dagger(_tiny(tmp_path, val_expansions=2000), lambda *_: None)  # generated maps: a tiny run
     shipped = ship_sail(tmp_path / "sail", tmp_path / "models", str(data_dir), limit=2, say=lambda *_: None)
-    assert shipped.path.name == "forest-sail.pt" and shipped.card.read_text().startswith("# forest-sail")
-    fig = json.loads(shipped.path.with_suffix(".json").read_text())
+    assert shipped.weights.name == "forest-sail.pt" and shipped.card.read_text().startswith("# forest-sail")
+    fig = json.loads(shipped.weights.with_suffix(".json").read_text())
     assert fig["eval"]["n_maps"] == 2 and fig["round"] == 1 and "--method sail --env forest" in fig["command"]
     files = dataset_files(data_dir, "forest", "validation")[:2]  # the same maps, evaluated here
     rows = evaluate_maps("forest", [load_map(f) for f in files], [f.name for f in files], [METHODS["sail-greedy"]],
-                         providers={"sail": SailModel(shipped.path)}, progress=False)  # fmt: skip
+                         providers={"sail": SailModel(shipped.weights)}, progress=False)  # fmt: skip
     assert fig["eval"]["sail_search_cost"] == pytest.approx(summarize(rows)[0]["search_cost_mean"])
 
 

@@ -51,6 +51,14 @@ def _ratio(x, base):
     return f"{x / base:.2f}x"
 
 
+def _cell(row, paper_pair, evaluated: bool = False) -> tuple:
+    """(ours search cost, ours path, ours evaluated, paper cost, paper path) of one table cell; nan where
+    ``row`` (a summary row) is missing, and for ``evaluated`` unless asked for."""
+    ours = lambda k: row[k] if row else math.nan  # noqa: E731
+    return (ours("search_cost_mean"), ours("path_quality_mean"), ours("evaluated_mean") if evaluated else math.nan,
+            paper_pair[0], paper_pair[1])  # fmt: skip
+
+
 def table_rows(results: dict, learned_targets: dict):
     """{env: {column: (ours search cost, ours path, ours evaluated, paper cost, paper path)}} for Tables 1 and 2."""
     paper = paper_tables()
@@ -62,13 +70,7 @@ def table_rows(results: dict, learned_targets: dict):
         for col, method in (("optimal", "optimal-greedy"), ("euclid", "euclid-greedy"), ("astar", "euclid-astar")):
             r = by.get((env, method))
             p = paper.get((env, METHODS[method].paper_column), (math.nan, math.nan))
-            cols[col] = (
-                r["search_cost_mean"] if r else math.nan,
-                r["path_quality_mean"] if r else math.nan,
-                r["evaluated_mean"] if r else math.nan,
-                p[0],
-                p[1],
-            )
+            cols[col] = _cell(r, p, evaluated=True)
         r = by.get((env, "learned-greedy"))
         target = learned_targets.get(env)
         for t in ("bd", "sparse", "sparse_td"):
@@ -76,32 +78,13 @@ def table_rows(results: dict, learned_targets: dict):
             own = by.get((env, f"learned-{t.replace('_', '-')}-greedy"))  # a method run for this target
             if own is None and r is not None and target is not None and target.replace("-", "_") == t:
                 own = r  # learned-greedy's model has this target
-            cols[f"learned_{t}"] = (
-                own["search_cost_mean"] if own else math.nan,
-                own["path_quality_mean"] if own else math.nan,
-                math.nan,
-                p[0],
-                p[1],
-            )
-        sail, ps = by.get((env, "sail-greedy")), paper.get((env, "sail"), (math.nan, math.nan))  # measured SaIL
-        cols["sail"] = (
-            sail["search_cost_mean"] if sail else math.nan,
-            sail["path_quality_mean"] if sail else math.nan,
-            math.nan,
-            ps[0],
-            ps[1],
-        )
+            cols[f"learned_{t}"] = _cell(own, p)
+        cols["sail"] = _cell(by.get((env, "sail-greedy")), paper.get((env, "sail"), (math.nan, math.nan)))
         # Table 2's Learned: learned-greedy itself (whichever model serves it), beside the paper's figure
         # for its model's target
         t = (target or "sparse").replace("-", "_")
         p = paper.get((env, f"learned_{t}_greedy"), (math.nan, math.nan))
-        cols["learned"] = (
-            r["search_cost_mean"] if r else math.nan,
-            r["path_quality_mean"] if r else math.nan,
-            math.nan,
-            p[0],
-            p[1],
-        )
+        cols["learned"] = _cell(r, p)
         cols["learned_target"] = target
         out[env] = cols
     return out

@@ -6,7 +6,7 @@ for the figures it reports: sail-greedy beside optimal-greedy and euclid-greedy 
 
 import shutil
 from pathlib import Path
-from typing import NamedTuple, Optional
+from typing import Optional
 
 from tkheur.core.errors import FieldError
 from tkheur.core.files import atomic_write_json, atomic_write_text
@@ -14,17 +14,9 @@ from tkheur.core.progress import LOG
 from tkheur.grid.maps import data_dir, dataset_files, load_map
 from tkheur.learning.checkpoint import CheckpointError, load_checkpoint
 from tkheur.zoo.registry import sail_path
+from tkheur.zoo.ship import Shipped
 
 METHODS = ("optimal-greedy", "euclid-greedy", "sail-greedy")
-
-
-class ShippedSail(NamedTuple):
-    """A shipped SaIL model: its name, weights file, card and figures."""
-
-    name: str
-    path: Path
-    card: Path
-    figures: dict
 
 
 def sail_figures(run: Path, ckpt: dict, summary, n_maps: int) -> dict:
@@ -130,4 +122,4 @@ def ship_sail(run: Path, root: Path, data: Optional[str] = None, limit: Optional
 
     write_index(root)
     say(f"ship {fig['name']}: {dst}, card {dst.with_suffix('.md')}")
-    return ShippedSail(fig["name"], dst, dst.with_suffix(".md"), fig)
+    return Shipped(fig["name"], dst, dst.with_suffix(".md"), fig)
