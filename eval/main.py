@@ -107,7 +107,24 @@ def build_parser() -> argparse.ArgumentParser:
         help="leave out the maps of the split whose grid equals a train map's (python -m eval.copies lists them)",
     )
     p.add_argument("--envs", default=",".join(ENVS), help="comma-separated environments (default: all 8)")
-    p.add_argument("--methods", default=",".join(DEFAULT_METHODS), help=f"comma-separated, from {', '.join(METHODS)}")
+    p.add_argument(
+        "--methods",
+        help=f"comma-separated, from {', '.join(METHODS)} (default {','.join(DEFAULT_METHODS)}; with --movingai "
+        "learned-greedy,euclid-greedy,octile-astar,optimal-greedy)",
+    )
+    p.add_argument(
+        "--movingai",
+        metavar="DIR",
+        help="run the Moving AI benchmark instead: DIR/<family>/<name>.map with .map.scen beside, under Moving AI's "
+        "rules (no corner cutting; --limit scenarios per map, default 20; learned methods use --model or "
+        "models/general.pt)",
+    )
+    p.add_argument(
+        "--min-length",
+        type=float,
+        default=50.0,
+        help="with --movingai: only scenarios of at least this optimal length (default 50)",
+    )
     p.add_argument("--limit", type=int, help="only the first N maps of each env")
     p.add_argument("--generated", type=int, default=100, help="maps per env when no dataset is given (default 100)")
     p.add_argument("--seed", type=int, default=0, help="seed of the generated maps (default 0)")
@@ -160,7 +177,7 @@ def check_args(args):
     args.model = [_absolute_model(m) for m in args.model]
     args.train_csv = [_absolute_model(m) for m in args.train_csv]
     envs = parse_list(args.envs, ENVS, "--envs")
-    methods = [METHODS[m] for m in parse_list(args.methods, list(METHODS), "--methods")]
+    methods = [METHODS[m] for m in parse_list(args.methods or ",".join(DEFAULT_METHODS), list(METHODS), "--methods")]
     if args.limit is not None and args.limit < 1:
         raise UsageError(f"--limit: must be >= 1, got {args.limit}")
     if args.generated < 1:
@@ -289,6 +306,10 @@ def without_train_copies(root, files: dict, say) -> dict:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    if args.movingai:
+        from eval import movingai
+
+        return movingai.run(args)
     envs, methods, start, goal, out = check_args(args)
     root = data_dir(args.data_dir)
     from tkheur.learning.config import torch_device

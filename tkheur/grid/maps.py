@@ -19,6 +19,10 @@ ENVS = (
     "shifting_gaps",
     "single_bugtrap",
 )
+FAMILIES = ("random", "rooms", "maze", "game", "street")
+"""Generated map families beyond the dataset (:mod:`tkheur.grid.families`): they train a model of any map."""
+GENERAL = ENVS + FAMILIES
+"""What ``general`` names: the dataset's 8 environments and the generated families."""
 SPLITS = ("train", "validation", "test")
 FREE_THRESHOLD = 128  # 8-bit gray value at or above which a cell is free
 
@@ -72,6 +76,10 @@ SELECTION_SHARE = 0.1
 """The selection split: the last tenth of each env's train maps in numeric order (train/720.png to
 799.png of the real dataset). Training never draws them; checkpoints and recipes are picked on them,
 so the validation split stays for the report."""
+FAMILIES = ("random", "rooms", "maze", "game", "street")
+"""Generated map families beyond the dataset (:mod:`tkheur.grid.families`): they train a model of any map."""
+GENERAL = ENVS + FAMILIES
+"""What ``general`` names: the dataset's 8 environments and the generated families."""
 SPLITS = ("train", "validation", "selection", "train-fit")
 """``selection`` and ``train-fit`` (the train maps without the selection split) are parts of ``train/``."""
 
@@ -105,17 +113,22 @@ def load_dataset(root, env: str, split: str = "validation", limit=None) -> List[
     return [load_map(f) for f in files]
 
 
-def parse_envs(text, field: str = "env") -> List[str]:
-    """Environments named by ``text``: one of ENVS, a comma list of them, or ``all``; in order, once each."""
+def parse_envs(text, field: str = "env", families: bool = False) -> List[str]:
+    """Environments named by ``text``: one of ENVS, a comma list of them, or ``all``; in order, once each.
+    With ``families`` also the generated FAMILIES, and ``general`` for all of GENERAL."""
     items = [x for x in str(text).replace(" ", "").split(",") if x]
     if items == ["all"]:
         return list(ENVS)
+    if families and items == ["general"]:
+        return list(GENERAL)
     if not items:
         raise MapError("empty environment list", field)
+    known = GENERAL if families else ENVS
     for x in items:
-        if x not in ENVS:
+        if x not in known:
+            more = ", the families " + ", ".join(FAMILIES) + ", general" if families else ""
             raise MapError(
-                f"unknown environment {x!r}; choose from {', '.join(ENVS)}, a comma list of them, or all", field
+                f"unknown environment {x!r}; choose from {', '.join(ENVS)}{more}, a comma list of them, or all", field
             )
     return list(dict.fromkeys(items))
 

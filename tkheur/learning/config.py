@@ -14,8 +14,8 @@ import torch
 from tkheur.core import runtime
 from tkheur.core.errors import FieldError
 from tkheur.grid.maps import parse_envs
-from tkheur.learning.model import SIZES
-from tkheur.learning.targets import SPARSE_LABELS, TARGETS
+from tkheur.learning.model import GOAL_INPUTS, SIZES
+from tkheur.learning.targets import DENSE_TARGETS, SPARSE_LABELS, TARGETS
 
 
 @dataclass
@@ -24,9 +24,13 @@ class TrainConfig:
 
     env: str = "forest"
     """Environment type: one of the 8 of the dataset, a comma list of them, or all (one model for
-    several; each map of a batch draws its environment uniformly, then a map of it uniformly)."""
+    several; each map of a batch draws its environment uniformly, then a map of it uniformly). The
+    generated families (random, rooms, maze, game, street; tkheur.grid.families) may join the list,
+    and general names the 8 and the 5 together: a model of any map."""
     target: str = "bd"
-    """Training target: bd (dense backward Dijkstra), sparse (A* paths) or sparse-td (sparse + TD)."""
+    """Training target: bd (dense backward Dijkstra), sparse (A* paths), sparse-td (sparse + TD) or cf
+    (BD's labels learned as a correction factor over the straight line, cf = goal distance / cost-to-go
+    in (0, 1], by the cf head: a target that does not grow with the map)."""
     steps: int = 1500
     """Optimiser steps (the default fits the CPU budget; --preset paper runs 10,000)."""
     batch_size: int = 32
@@ -58,6 +62,9 @@ class TrainConfig:
     """Input side: maps are placed at random on this canvas (padding = obstacles)."""
     target_scale: float = 100.0
     """The CNN predicts cost-to-go / target_scale (cells)."""
+    goal_feature: str = "linear"
+    """How the encoder sees the goal-distance channel: linear (distance / 100 cells, as given) or
+    bounded (d / (1 + d), in [0, 1) on a map of any size)."""
     residual: bool = True
     """Add the goal-distance feature to the CNN's output (it learns the detour over the straight line)."""
     sparse_paths: int = 1
@@ -214,12 +221,13 @@ def choices() -> dict:
         "device": ("device", runtime.DEVICES), "preset": ("preset", PRESETS), "loss": ("loss", LOSSES),
         "sparse_labels": ("value", SPARSE_LABELS), "amp": ("value", auto), "compile": ("value", auto),
         "ema_bn": ("value", EMA_BN), "augment": ("value", AUGMENTS), "model_size": ("size", tuple(SIZES)),
+        "goal_feature": ("value", GOAL_INPUTS),
     }  # fmt: skip
 
 
 def check_config(cfg: TrainConfig) -> None:
     """Raise FieldError naming the first bad field: values out of range, then options that need others."""
-    parse_envs(cfg.env)  # the one-line env error
+    parse_envs(cfg.env, families=True)  # the one-line env error
     for name, (noun, allowed) in choices().items():
         if getattr(cfg, name) not in allowed:
             raise FieldError(name, f"unknown {noun} {getattr(cfg, name)!r}; choose from {', '.join(allowed)}")
@@ -267,9 +275,13 @@ def _check_needs(cfg: TrainConfig) -> None:
     if cfg.visit_weight > 0 and not cfg.hard_starts:
         why = "needs hard_starts true (the hard maps' searches are the visited cells)"
         raise FieldError("visit_weight", why, "hard_starts")
-    if cfg.hard_maps > 0 and len(parse_envs(cfg.env)) > 1:
+    if cfg.hard_maps > 0 and len(parse_envs(cfg.env, families=True)) > 1:
         raise FieldError("hard_maps", f"needs one environment, got env {cfg.env}", "env")
-    if cfg.curriculum > 0 and cfg.sparse_labels != "path" and cfg.target != "bd":
+    if cfg.target == "cf" and (cfg.teacher or cfg.grad_loss > 0):
+        raise FieldError(
+            "target", "cf learns a correction factor; teacher and grad_loss are for cost targets", "teacher"
+        )
+    if cfg.curriculum > 0 and cfg.sparse_labels != "path" and cfg.target not in DENSE_TARGETS:
         why = f"draws the starts of path labels; sparse_labels is {cfg.sparse_labels}"
         raise FieldError("curriculum", why, "sparse_labels")
 

@@ -9,13 +9,14 @@ import torch
 
 from tkheur.core.errors import FieldError
 from tkheur.core.progress import LOG
-from tkheur.grid.generators import generate_maps
-from tkheur.grid.maps import data_dir, dataset_files, default_query, load_map, parse_envs
+from tkheur.grid.families import generate_family_maps
+from tkheur.grid.generators import REF, generate_maps
+from tkheur.grid.maps import FAMILIES, data_dir, dataset_files, default_query, load_map, parse_envs
 from tkheur.learning.config import TrainConfig
 from tkheur.learning.features import canvas_shape, centred_features, features, random_offsets
 from tkheur.learning.hardmaps import draw_indices, hard_count
 from tkheur.learning.monitor import ValSet
-from tkheur.learning.targets import _goal_cells, corner_mask, symmetry
+from tkheur.learning.targets import DENSE_TARGETS, _goal_cells, corner_mask, symmetry
 
 
 class Draw(NamedTuple):
@@ -37,7 +38,7 @@ class TrainingData:
 
     def __init__(self, cfg: TrainConfig, say=LOG.info, with_validation: bool = True):
         self.cfg = cfg
-        self.envs: List[str] = parse_envs(cfg.env)
+        self.envs: List[str] = parse_envs(cfg.env, families=True)
         self.pools, self.vals = self._load(say, with_validation)
         self.pool = self.pools[self.envs[0]] if len(self.envs) == 1 else None  # one env: its maps
         self.shape = self.pools[self.envs[0]][0].shape
@@ -54,13 +55,15 @@ class TrainingData:
         pools: Dict[str, list] = {}
         val_maps: Dict[str, list] = {}
         for env in self.envs:
-            if root is not None:
+            if root is not None and env not in FAMILIES:
                 pool, val = self._real_maps(root, env, say)
-            else:
-                pool = generate_maps(env, cfg.generated_maps, seed=cfg.seed)
-                val = generate_maps(env, cfg.val_maps, seed=cfg.seed + (20_011 if cfg.selection else 10_007))
+            else:  # a generated family, or an env without the dataset
+                gen = generate_family_maps if env in FAMILIES else generate_maps
+                shape = (REF, REF) if env in FAMILIES else REF  # the dataset's size
+                pool = gen(env, cfg.generated_maps, cfg.seed, shape)
+                val = gen(env, cfg.val_maps, cfg.seed + (20_011 if cfg.selection else 10_007), shape)
                 say(
-                    f"train: no --data-dir or $TKHEUR_DATA: training on {len(pool)} generated {env} maps (seed "
+                    f"train: training on {len(pool)} generated {env} maps (seed "
                     f"{cfg.seed}); monitoring on {len(val)} other generated maps"
                 )
             shapes = {m.shape for m in pool + val}
@@ -121,7 +124,9 @@ class TrainingData:
                 seen = np.zeros(free.shape, bool)
                 for b in range(n_hard):
                     seen[b] = self.visited[row[int(idx[b])]]
-                if cfg.target != "bd":  # sparse: the hard maps' paths start there, the other maps' anywhere
+                if (
+                    cfg.target not in DENSE_TARGETS
+                ):  # sparse: the hard maps' paths start there, the other maps' anywhere
                     start_masks = seen.copy()
                     start_masks[n_hard:] = True
                 if cfg.visit_weight > 0:

@@ -26,6 +26,7 @@ from tkheur.grid.planning import MODE_GREEDY, run_search
 from tkheur.learning.config import TrainConfig
 from tkheur.learning.features import canvas_shape, centred_features
 from tkheur.learning.monitor import monitor_search, predict
+from tkheur.learning.targets import DENSE_TARGETS
 
 CHUNK = 32
 """Train maps per feature / BD batch while scoring (bounds the memory: 32 feature images at a time)."""
@@ -106,7 +107,7 @@ class HardMaps:
 def keep_visited(cfg: TrainConfig) -> bool:
     """Whether a scoring keeps the cells each search closed: with ``hard_starts``, for sparse
     targets (their starts) or a ``visit_weight`` (its weighted cells); BD alone takes the goal."""
-    return cfg.hard_starts and (cfg.target != "bd" or cfg.visit_weight > 0)
+    return cfg.hard_starts and (cfg.target not in DENSE_TARGETS or cfg.visit_weight > 0)
 
 
 def visited_cells(m: np.ndarray, query, h, cfg: TrainConfig):

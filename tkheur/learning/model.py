@@ -11,6 +11,12 @@ map, in units of ``target_scale`` cells) with no normalisation or activation.
 Optionally (``goal_residual``) the goal-distance input channel is added to that output, so the
 network predicts only the detour over the straight line; see docs/learning.md for why the default
 training recipe uses it.
+
+With ``head="cf"`` the last channel is a correction factor instead (TransPath's, over the straight
+line): cf = sigmoid(output) in (0, 1), and the heuristic is the goal distance / cf, so that a
+prediction does not grow with the map and an unsure one falls back towards the straight line. With
+``goal_input="bounded"`` the encoder sees the goal distance d as d / (1 + d), in [0, 1) on a map of
+any size (the head still divides the true distance).
 """
 
 import copy
@@ -38,7 +44,12 @@ class ModelConfig:
     """Slope of the LeakyReLU for negative inputs."""
     goal_residual: float = 0.0
     """If not 0, add this times the goal-distance input channel to the output: the CNN then learns
-    cost-to-go minus straight-line distance, which is 0 in open space and grows behind obstacles."""
+    cost-to-go minus straight-line distance, which is 0 in open space and grows behind obstacles.
+    With the cf head, the factor from the goal channel's units to the output's."""
+    head: str = "cost"
+    """cost (the output is the heuristic) or cf (the output is a correction factor; see the module)."""
+    goal_input: str = "linear"
+    """linear (the encoder sees the goal channel as given) or bounded (as d / (1 + d))."""
 
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
@@ -51,6 +62,11 @@ class ModelConfig:
             raise ValueError(f"model config: unknown fields {sorted(extra)}")
         return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
+
+CF_MIN = 0.02
+"""The smallest correction factor the cf head gives: its heuristic is at most 50x the goal distance."""
+HEADS = ("cost", "cf")
+GOAL_INPUTS = ("linear", "bounded")
 
 SIZES = {
     "paper": ((16, 32, 64), (32, 16, 16)),
@@ -146,8 +162,13 @@ class HeuristicNet(nn.Module):
         k = 2 ** len(self.cfg.encoder_channels)
         if H % k or W % k:
             raise ValueError(f"input: height and width must be multiples of {k}, got {H}x{W}")
+        d = x[:, 2].float()  # (B, S_r, S_c), distance from the goal in feature units
+        if self.cfg.goal_input == "bounded":
+            x = torch.cat([x[:, :2], (d / (1.0 + d)).to(x.dtype).unsqueeze(1)], 1)  # (B, 3, S_r, S_c)
         z = self.encoder(x)  # (B, 64, S_r/8, S_c/8)
         y = self.decoder(z)[:, 0]  # (B, S_r, S_c)
+        if self.cfg.head == "cf":
+            return self.cfg.goal_residual * d / torch.sigmoid(y.float()).clamp_min(CF_MIN)  # goal distance / cf
         if self.cfg.goal_residual:
             y = y + self.cfg.goal_residual * x[:, 2].float()  # + distance from the goal, in target units
         return y

@@ -23,8 +23,10 @@ from tkheur.core.errors import FieldError
 from tkheur.grid.fields import cost_to_go_batch, td_sweep
 from tkheur.grid.planning import MODE_ASTAR, closed_cost_to_go, euclid_heuristic, run_search
 
-TARGETS = ("bd", "sparse", "sparse-td")
+TARGETS = ("bd", "sparse", "sparse-td", "cf")
 SPARSE_LABELS = ("path", "closed")
+DENSE_TARGETS = ("bd", "cf")
+"""The targets labelled by the whole BD field (the others label A* paths)."""
 
 
 class Batch(NamedTuple):
@@ -255,10 +257,10 @@ def make_targets(
     start_masks=None,
     reach=None,
 ) -> Batch:
-    """Targets of ``kind`` ("bd", "sparse" or "sparse-td") for B maps; ``paths``, ``labels``,
+    """Targets of ``kind`` ("bd", "sparse", "sparse-td" or "cf", BD's labels) for B maps; ``paths``, ``labels``,
     ``goal_masks``, ``start_masks`` and ``reach`` as in :func:`sparse_targets` (BD has no starts to
     restrict; its ``reach`` keeps the labels near the goal, as in :func:`bd_targets`)."""
-    if kind == "bd":
+    if kind in ("bd", "cf"):  # cf: the same dense labels, learned as a correction factor
         if start_masks is not None:
             raise FieldError("start_masks", "BD targets have no path starts to restrict")
         return bd_targets(free, rng, corner_cutting, goal_masks, reach)
@@ -304,6 +306,7 @@ def td_targets(pred_cells: np.ndarray, batch: Batch, steps: int = 3, corner_cutt
 __all__ = [
     "Batch",
     "TARGETS",
+    "DENSE_TARGETS",
     "SPARSE_LABELS",
     "bd_targets",
     "sparse_targets",

@@ -65,6 +65,27 @@ def neighbour_loss(pred: torch.Tensor, tgt: torch.Tensor, mask: torch.Tensor) ->
     return total
 
 
+def cf_loss(pred: torch.Tensor, tgt: torch.Tensor, weight: torch.Tensor, goal: torch.Tensor, cfg: TrainConfig):
+    """Eq. 4's sum over the labelled cells in correction-factor units, for the cf target: the error of
+    cf = goal distance / h against goal distance / cost-to-go (both in (0, 1]). ``pred``, ``tgt``,
+    ``weight``: (B, H, W) in target units (weight 0 off the labels); ``goal``: (B, H, W) the goal-distance
+    feature. The goal cell (cost-to-go 0) carries no factor and is left out."""
+    d = goal.float() * (GOAL_SCALE / cfg.target_scale)  # (B, H, W), goal distance in target units
+    on = (weight > 0) & (tgt > 0)
+    want = torch.where(on, d / tgt.clamp_min(1e-6), torch.zeros_like(d))  # (B, H, W), in (0, 1]
+    got = d / pred.clamp_min(1e-6)  # the head's cf: h = d / cf
+    return (cell_loss(got - want, cfg.loss, cfg.huber_delta / cfg.target_scale) * weight * on).sum()
+
+
+def model_config(cfg: TrainConfig):
+    """The network a run of ``cfg`` trains: its size, the goal residual (or the cf head's units) and
+    the goal channel's form."""
+    res = GOAL_SCALE / cfg.target_scale
+    if cfg.target == "cf":
+        return sized_config(cfg.model_size, goal_residual=res, head="cf", goal_input=cfg.goal_feature)
+    return sized_config(cfg.model_size, goal_residual=res if cfg.residual else 0.0, goal_input=cfg.goal_feature)
+
+
 def warm_start(model: HeuristicNet, path) -> dict:
     """Load the eval weights of the checkpoint at ``path`` (a run's model.pt or best.pt, or a shipped
     model) into ``model`` (``--init``); return where they came from: path, sha256, step, env, target
@@ -124,7 +145,7 @@ class Trainer(RunState, EvalWeights):
             torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)  # the same initial weights on every rank
         self.rng = np.random.default_rng(rank_seed(cfg.seed, world))  # each rank draws its own maps and targets
-        mcfg = sized_config(cfg.model_size, goal_residual=GOAL_SCALE / cfg.target_scale if cfg.residual else 0.0)
+        mcfg = model_config(cfg)
         self.model = HeuristicNet(mcfg).to(self.device).to(memory_format=torch.channels_last)
         self.init: Optional[dict] = None  # --init: where the starting weights came from (saved, for the card)
         if cfg.init and load_init:
@@ -209,9 +230,10 @@ class Trainer(RunState, EvalWeights):
         mask = torch.from_numpy(batch.mask).to(self.device)
         n = mask.sum().clamp(min=1)
         weight = mask if batch.weight is None else mask * torch.from_numpy(batch.weight).to(self.device)  # (B, H, W)
-        main = (
-            cell_loss(pred - tgt, cfg.loss, cfg.huber_delta / cfg.target_scale) * weight
-        ).sum() / n  # eq. 4 (mse), / target cells
+        if cfg.target == "cf":
+            main = cf_loss(pred, tgt, weight, crop(xt[:, 2], offsets, self.shape), cfg) / n
+        else:  # eq. 4 (mse), / target cells
+            main = (cell_loss(pred - tgt, cfg.loss, cfg.huber_delta / cfg.target_scale) * weight).sum() / n
         if cfg.grad_loss > 0:
             main = main + cfg.grad_loss * neighbour_loss(pred, tgt, mask) / n
         if self.teacher is not None:

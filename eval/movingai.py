@@ -1,0 +1,104 @@
+"""``python -m eval --movingai DIR``: the Moving AI benchmark, per family (tkheur.evaluation.movingai).
+
+Methods: learned-greedy with ``--model PATH`` (else ``models/general.pt`` when it ships), and the
+baselines euclid-greedy, octile-astar and optimal-greedy (exact BD + greedy); ``--methods`` picks
+others. The CNN runs ``--cnn-backend`` (default eager: the maps come in many sizes, and a compiled
+backend would compile once per size).
+"""
+
+import sys
+from pathlib import Path
+
+from eval.cli import UsageError, parse_list
+from tkheur.core import runtime
+from tkheur.core.files import absolute, atomic_write_json, check_writable
+from tkheur.evaluation.movingai import LENGTH_TOLERANCE, evaluate_movingai, find_movingai
+from tkheur.evaluation.protocol import METHODS, summarize
+
+MOVINGAI_METHODS = ("learned-greedy", "euclid-greedy", "octile-astar", "optimal-greedy")
+GENERAL_MODEL = "general.pt"
+
+
+def learned_model(args):
+    """The checkpoint learned methods use: the one ``--model`` names, else the shipped general model,
+    else None."""
+    if args.model:
+        if len(args.model) > 1 or "=" in args.model[0].split("/")[0]:
+            raise UsageError("--model: with --movingai, give one PATH (the maps belong to no environment)")
+        return Path(absolute(args.model[0]))
+    from tkheur.zoo.registry import models_dir
+
+    p = models_dir(args.models_dir) / GENERAL_MODEL
+    return p if p.is_file() else None
+
+
+def family_table(summary) -> str:
+    """Per family and method: scenarios, mean and worst expansions, path / optimal, median time split."""
+    cols = ("family", "method", "scenarios", "mean expansions", "worst", "path / optimal", "features ms", "CNN ms")
+    cols += ("search ms", "total ms")
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    f = lambda x, d=1: "-" if x != x else f"{x:,.{d}f}"  # noqa: E731
+    for s in summary:
+        lines.append(
+            f"| {s['env']} | {s['method']} | {s['n_solved']}/{s['n_maps']} | {f(s['search_cost_mean'])} | "
+            f"{f(s['search_cost_max'], 0)} | {f(s['path_ratio_mean'], 3)} | {f(s['features_ms_median'], 2)} | "
+            f"{f(s['cnn_ms_median'], 2)} | {f(s['search_ms_median'], 2)} | {f(s['total_ms_median'], 2)} |"
+        )
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    """The ``--movingai`` run of ``python -m eval``: read, check, evaluate, write, print."""
+    say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
+    if args.limit is not None and args.limit < 1:
+        raise UsageError(f"--limit: must be >= 1, got {args.limit}")
+    if args.min_length < 0:
+        raise UsageError(f"--min-length: must be >= 0, got {args.min_length}")
+    names = parse_list(args.methods, list(METHODS), "--methods") if args.methods else list(MOVINGAI_METHODS)
+    out = check_writable(args.out, "--out")
+    maps = find_movingai(absolute(args.movingai))
+    model = learned_model(args)
+    learned = [n for n in names if METHODS[n].heuristic.startswith("learned")]
+    per_target = [n for n in learned if METHODS[n].heuristic != "learned"]
+    if per_target:
+        raise UsageError(
+            f"--methods: {', '.join(per_target)} pick a model per target of a known env; with --movingai "
+            "the learned methods use the one model (learned-greedy, learned-wastar, learned-focal)"
+        )
+    if learned and model is None:
+        say(f"eval: no --model and no models/{GENERAL_MODEL}: {', '.join(learned)} left out")
+        names, learned = [n for n in names if n not in learned], []
+    runtime.init("cpu")
+    providers = {}
+    if learned:
+        from tkheur.learning.heuristic import LearnedHeuristic
+
+        h = LearnedHeuristic(model, device="cpu", backend=args.cnn_backend or "eager")
+        providers = {"learned": h}
+        say(f"eval: learned heuristic {model} (step {h.step}, trained on {h.env}, {h.target}), backend {h.backend}")
+    methods = [METHODS[n] for n in names]
+    rows, mismatches = evaluate_movingai(
+        maps, methods, providers, args.limit or 20, args.min_length, args.max_expansions, say
+    )
+    summary = summarize(rows)
+    protocol = dict(
+        benchmark=str(absolute(args.movingai)),
+        rules="Moving AI: 8-connected, diagonal sqrt(2), no corner cutting; scenario lengths as the check",
+        scenarios_per_map=args.limit or 20,
+        min_length=args.min_length,
+        model=str(model) if providers else None,
+        cnn_backend=providers["learned"].backend if providers else None,
+        length_tolerance=LENGTH_TOLERANCE,
+        length_mismatches=mismatches,
+    )
+    atomic_write_json(
+        out, {"protocol": protocol, "results": summary, "maps": [{**r._asdict(), "total_ms": r.total_ms} for r in rows]}
+    )
+    print(family_table(summary))
+    n = len({(r.env, r.map) for r in rows})
+    print(
+        f"{n} scenarios; BD lengths equal the scenario files' on {n - len(mismatches)} of {n}; results written to {out}"
+    )
+    for line in mismatches[:10]:
+        print(f"length mismatch: {line}", file=sys.stderr)
+    return 1 if mismatches else 0
