@@ -16,7 +16,6 @@ from tkheur.evaluation.movingai import LENGTH_TOLERANCE, evaluate_movingai, find
 from tkheur.evaluation.protocol import METHODS, summarize
 
 MOVINGAI_METHODS = ("learned-greedy", "euclid-greedy", "octile-astar", "optimal-greedy")
-GENERAL_MODEL = "general.pt"
 
 
 def learned_model(args):
@@ -26,9 +25,9 @@ def learned_model(args):
         if len(args.model) > 1 or "=" in args.model[0].split("/")[0]:
             raise UsageError("--model: with --movingai, give one PATH (the maps belong to no environment)")
         return Path(absolute(args.model[0]))
-    from tkheur.zoo.registry import models_dir
+    from tkheur.zoo.registry import general_path
 
-    p = models_dir(args.models_dir) / GENERAL_MODEL
+    p = general_path(args.models_dir, args.model_size)
     return p if p.is_file() else None
 
 
@@ -66,7 +65,7 @@ def run(args) -> int:
             "the learned methods use the one model (learned-greedy, learned-wastar, learned-focal)"
         )
     if learned and model is None:
-        say(f"eval: no --model and no models/{GENERAL_MODEL}: {', '.join(learned)} left out")
+        say(f"eval: no --model and no shipped general model: {', '.join(learned)} left out")
         names, learned = [n for n in names if n not in learned], []
     runtime.init("cpu")
     providers = {}
@@ -102,3 +101,46 @@ def run(args) -> int:
     for line in mismatches[:10]:
         print(f"length mismatch: {line}", file=sys.stderr)
     return 1 if mismatches else 0
+
+
+def main(argv=None) -> int:
+    """``python -m eval.movingai --write DIR``: write generated family maps as a Moving AI benchmark,
+    for ``python -m eval --movingai DIR``."""
+    import argparse
+
+    from tkheur.evaluation.movingai import write_generated_benchmark
+    from tkheur.grid.maps import ENVS, FAMILIES
+
+    p = argparse.ArgumentParser(prog="python -m eval.movingai", description=main.__doc__)
+    p.add_argument("--write", required=True, metavar="DIR", help="the benchmark folder (<family>/<name>.map)")
+    p.add_argument(
+        "--families",
+        default=",".join(FAMILIES),
+        help="comma-separated families, or envs of the dataset (square maps; default: the five families)",
+    )
+    p.add_argument("--size", default="512", metavar="N|HxW", help="map size (default 512)")
+    p.add_argument("--maps", type=int, default=2, help="maps per family (default 2)")
+    p.add_argument("--scenarios", type=int, default=20, help="scenarios per map (default 20)")
+    p.add_argument("--seed", type=int, default=1000, help="seed (default 1000; training draws from 0 up)")
+    args = p.parse_args(argv)
+    fams = parse_list(args.families, FAMILIES + ENVS, "--families")
+    try:
+        shape = tuple(int(v) for v in args.size.lower().split("x"))
+        shape = shape * 2 if len(shape) == 1 else shape
+    except ValueError:
+        raise UsageError(f"--size: expected N or HxW, got {args.size!r}") from None
+    if len(shape) != 2 or min(shape) < 16:
+        raise UsageError(f"--size: each side must be at least 16, got {args.size!r}")
+    for name in ("maps", "scenarios"):
+        if getattr(args, name) < 1:
+            raise UsageError(f"--{name}: must be >= 1, got {getattr(args, name)}")
+    runtime.init("cpu")
+    files = write_generated_benchmark(absolute(args.write), fams, shape, args.maps, args.scenarios, args.seed)
+    print(f"wrote {len(files)} maps ({shape[0]}x{shape[1]}, seed {args.seed}) under {absolute(args.write)}")
+    return 0
+
+
+if __name__ == "__main__":
+    from eval.cli import run_cli
+
+    sys.exit(run_cli(main, "eval.movingai"))

@@ -210,3 +210,25 @@ def test_movingai_bad_input(tmp_path):
     (tmp_path / "fam" / "x.map").write_text("type octile\nheight 2\nwidth 2\nmap\n..\n..\n")
     p = run_eval(["--movingai", str(tmp_path)], tmp_path)
     assert p.returncode == 2 and "no scenario file x.map.scen" in p.stderr
+
+
+def test_generated_benchmark_round_trips_with_dijkstra_lengths(tmp_path):
+    """Written maps read back cell for cell, and every scenario's length is an independent Dijkstra's."""
+    from tkheur.evaluation.movingai import find_movingai, write_generated_benchmark
+
+    files = write_generated_benchmark(tmp_path, ["rooms", "game"], (40, 56), maps=2, scenarios=4, seed=1000)
+    assert [f.relative_to(tmp_path).as_posix() for f in files] == [
+        "rooms/rooms-1000-0.map", "rooms/rooms-1000-1.map", "game/game-1000-0.map", "game/game-1000-1.map"
+    ]  # fmt: skip
+    found = {(m.family, m.name): m for m in find_movingai(tmp_path)}
+    for fam in ("rooms", "game"):
+        want = generate_family_maps(fam, 2, seed=1000, shape=(40, 56))
+        for i, free in enumerate(want):
+            m = found[(fam, f"{fam}-1000-{i}")]
+            assert np.array_equal(m.free, free)
+            assert 1 <= len(m.scenarios) <= 4
+            assert [s.optimal for s in m.scenarios] == sorted(s.optimal for s in m.scenarios)
+            for s in m.scenarios:
+                assert s.optimal >= 50 and free[s.start] and free[s.goal]
+                assert s.optimal == pytest.approx(_dijkstra(free, s.start, s.goal), rel=1e-5)
+                assert s.bucket == int(s.optimal // 4)

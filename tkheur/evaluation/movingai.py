@@ -92,4 +92,81 @@ def evaluate_movingai(
     return rows, mismatches
 
 
-__all__ = ["LENGTH_TOLERANCE", "MovingAIMap", "evaluate_movingai", "find_movingai", "pick_scenarios"]
+def movingai_text(free: np.ndarray) -> str:
+    """A bool (H, W) grid as a Moving AI ``.map`` file ('.' free, '@' blocked)."""
+    H, W = free.shape
+    body = "\n".join("".join("." if v else "@" for v in row) for row in free)
+    return f"type octile\nheight {H}\nwidth {W}\nmap\n{body}\n"
+
+
+def scenario_text(map_name: str, shape, scenarios: Sequence[Scenario]) -> str:
+    """Scenarios as a Moving AI ``.scen`` file (x the column, y the row)."""
+    H, W = shape
+    lines = ["version 1"]
+    for s in scenarios:
+        lines.append(
+            f"{s.bucket}\t{map_name}\t{W}\t{H}\t{s.start[1]}\t{s.start[0]}\t{s.goal[1]}\t{s.goal[0]}\t{s.optimal:.8f}"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def draw_scenarios(free: np.ndarray, rng: np.random.Generator, n: int, min_length: float = 50.0) -> List[Scenario]:
+    """``n`` random scenarios of a map whose free cells are one component: a goal and a start drawn
+    uniformly among the free cells at least ``min_length`` away (fewer where none is), their octile
+    length without corner cutting from the BD field; sorted by Moving AI's bucket (length // 4)."""
+    from tkheur.grid.fields import cost_to_go
+
+    cells = np.argwhere(free)
+    out = []
+    for _ in range(n):
+        g = tuple(int(v) for v in cells[rng.integers(len(cells))])
+        ctg = cost_to_go(free, g, corner_cutting=False)
+        far = np.argwhere(np.isfinite(ctg) & (ctg >= min_length))
+        if not len(far):
+            continue
+        s = tuple(int(v) for v in far[rng.integers(len(far))])
+        out.append(Scenario(int(ctg[s] // 4), "", free.shape[1], free.shape[0], s, g, float(ctg[s])))
+    return sorted(out, key=lambda s: s.optimal)
+
+
+def write_generated_benchmark(root, families: Sequence[str], shape, maps: int, scenarios: int, seed: int) -> List[Path]:
+    """Generated maps of ``families`` (map families, or the dataset's envs, square maps of their
+    geometry scaled to the size) written as a Moving AI benchmark under ``root``:
+    ``<family>/<family>-<seed>-<i>.map`` and its ``.map.scen`` (:func:`draw_scenarios`). Their seeds are
+    offset from training's (which draws from ``seed`` 0 up), so a benchmark of seed >= 1000 holds maps
+    no run trained on. Each file is written to a temporary name, then renamed."""
+    from tkheur.core.files import atomic_write_text
+    from tkheur.grid.families import generate_family_maps
+    from tkheur.grid.generators import generate_maps
+    from tkheur.grid.maps import ENVS
+
+    written = []
+    for fam in families:
+        rng = np.random.default_rng(np.random.SeedSequence([seed, 7, len(written)]))
+        if fam in ENVS:
+            if shape[0] != shape[1]:
+                raise FieldError("shape", f"the {fam} generator draws square maps, got {shape[0]}x{shape[1]}")
+            drawn = generate_maps(fam, maps, seed=seed, size=shape[0])
+        else:
+            drawn = generate_family_maps(fam, maps, seed=seed, shape=shape)
+        for i, free in enumerate(drawn):
+            path = Path(root) / fam / f"{fam}-{seed}-{i}.map"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(path, movingai_text(free))
+            atomic_write_text(path.with_name(path.name + ".scen"),
+                              scenario_text(path.name, free.shape, draw_scenarios(free, rng, scenarios)))  # fmt: skip
+            written.append(path)
+    return written
+
+
+__all__ = [
+    "LENGTH_TOLERANCE",
+    "MovingAIMap",
+    "draw_scenarios",
+    "evaluate_movingai",
+    "find_movingai",
+    "movingai_text",
+    "pick_scenarios",
+    "scenario_text",
+    "write_generated_benchmark",
+]

@@ -315,7 +315,7 @@ class LearnedHeuristic:
         self.size = str(self.config.get("model_size", "paper"))  # paper, or small (a student)
         self.env = str(self.config.get("env", ""))
         try:  # the environments it was trained on (several for a multi-environment model)
-            self.envs = parse_envs(self.env)
+            self.envs = parse_envs(self.env, families=True)
         except ValueError:
             self.envs = []
         self.backend = resolve_backend(backend, ckpt)  # concrete: auto resolved

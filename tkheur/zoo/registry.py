@@ -17,6 +17,8 @@ from tkheur.core.progress import LOG
 from tkheur.grid.maps import ENVS, parse_envs
 
 MODELS_ENV = "TKHEUR_MODELS"
+GENERAL_NAME = "general"
+"""The shipped name of the model of any map (trained on ``--env general``): ``models/general.pt``."""
 
 
 TARGET_OF_PROVIDER = {
@@ -53,6 +55,11 @@ def size_suffix(size: str) -> str:
 def shipped_path(root, env: str, target: str, size: str = "paper") -> Path:
     """Where the shipped model of (env, target) and model ``size`` lives under ``root``."""
     return Path(root) / f"{env}-{target}{size_suffix(size)}.pt"
+
+
+def general_path(root=None, size: str = "paper") -> Path:
+    """Where the model of any map lives: ``general.pt`` (``general-small.pt``) in :func:`models_dir`."""
+    return models_dir(root) / f"{GENERAL_NAME}{size_suffix(size)}.pt"
 
 
 def multi_env_name(envs, target: str) -> str:

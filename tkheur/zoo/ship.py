@@ -21,14 +21,14 @@ from tkheur.core.files import atomic_write_json, atomic_write_text
 from tkheur.core.progress import LOG
 from tkheur.core.runtime import machine_info
 from tkheur.evaluation.protocol import METHODS, Method, evaluate_maps, summarize, summary_value
-from tkheur.grid.maps import data_dir, dataset_files, load_map, parse_envs
+from tkheur.grid.maps import ENVS, FAMILIES, GENERAL, data_dir, dataset_files, load_map, parse_envs
 from tkheur.learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from tkheur.learning.config import train_command
 from tkheur.learning.runstate import read_metrics
 from tkheur.zoo.backend import FP16_TOLERANCE, pick_backend
 from tkheur.zoo.cards import model_card, write_index
 from tkheur.zoo.gate import GATE_MAPS, update_gate
-from tkheur.zoo.registry import multi_env_name, size_suffix
+from tkheur.zoo.registry import GENERAL_NAME, multi_env_name, size_suffix
 
 
 def export(ckpt: dict, fp16: bool = True) -> dict:
@@ -179,6 +179,20 @@ def shipped_figures(name: str, run: Path, ckpt: dict, envs, rows, summary, shipp
     }  # fmt: skip
 
 
+def shipped_name(env: str, target: str):
+    """(the dataset envs a run of ``env`` is evaluated on at shipping, its shipped name without the size
+    suffix): ``<env>-<target>`` for one env, ``all-<target>`` or ``a+b-<target>`` for several, and
+    ``general`` for a run on every env and family (its figures come from the dataset's 8 envs; the
+    families are measured by ``python -m eval --movingai``). A run with some families and not all has
+    no shipped name."""
+    envs = parse_envs(env, families=True)
+    if set(envs) == set(GENERAL):
+        return list(ENVS), GENERAL_NAME
+    if any(e in FAMILIES for e in envs):
+        raise FieldError("env", f"{env}: ship a run of one or more of the dataset's envs, or of general")
+    return envs, (multi_env_name(envs, target) if len(envs) > 1 else f"{env}-{target}")
+
+
 def ship(
     run: Path,
     root: Path,
@@ -208,8 +222,7 @@ def ship(
         )
     src, ckpt = _source(run, root, raw_bn)
     env, target = ckpt["config"]["env"], ckpt["config"]["target"]
-    envs = parse_envs(env)
-    name = multi_env_name(envs, target) if len(envs) > 1 else f"{env}-{target}"
+    envs, name = shipped_name(env, target)
     name += size_suffix(ckpt["config"].get("model_size", "paper"))  # a student ships beside its teacher
     files = {e: dataset_files(dataset, e, "validation")[:limit] for e in envs}
     picks = {e: dataset_files(dataset, e, "selection")[:limit] for e in envs}
