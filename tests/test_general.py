@@ -232,3 +232,35 @@ def test_generated_benchmark_round_trips_with_dijkstra_lengths(tmp_path):
                 assert s.optimal >= 50 and free[s.start] and free[s.goal]
                 assert s.optimal == pytest.approx(_dijkstra(free, s.start, s.goal), rel=1e-5)
                 assert s.bucket == int(s.optimal // 4)
+
+
+def test_shipped_name_of_general_runs():
+    from tkheur.core.errors import FieldError
+    from tkheur.zoo.ship import shipped_name
+
+    assert shipped_name("general", "cf") == (list(ENVS), "general")
+    assert shipped_name("forest", "bd") == (["forest"], "forest-bd")
+    with pytest.raises(FieldError, match="general"):
+        shipped_name("forest,rooms", "cf")
+
+
+def test_general_table_against_each_envs_own_model(tmp_path):
+    from tkheur.zoo.tables import general_table
+
+    assert general_table(tmp_path) == ""
+    own = {"forest": 300.0, "mazes": 400.0}
+    gen = {"forest": 330.0, "mazes": 600.0}
+    for env, cost in own.items():
+        (tmp_path / f"{env}-sparse.pt").write_bytes(b"")
+        fig = {"eval": {"learned_search_cost": cost, "learned_path_quality": 290.0}}
+        (tmp_path / f"{env}-sparse.json").write_text(json.dumps(fig))
+    by_env = {
+        e: {"learned_search_cost": c, "optimal_search_cost": 250.0, "learned_path_quality": 300.0}
+        for e, c in gen.items()
+    }
+    (tmp_path / "general.json").write_text(json.dumps({"eval_by_env": by_env}))
+    table = general_table(tmp_path)
+    rows = {line.split(" | ")[0][2:]: line for line in table.splitlines()[2:]}
+    assert set(rows) == {"forest", "mazes"}
+    assert f"| {gen['forest'] / own['forest']:.2f}x |" in rows["forest"]  # 1.10x: within the bar
+    assert f"| **{gen['mazes'] / own['mazes']:.2f}x** |" in rows["mazes"]  # 1.50x: over it, in bold

@@ -50,6 +50,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--cards", action="store_true", help="only render every model card again from its figures file")
     p.add_argument(
+        "--general-glance",
+        action="store_true",
+        help="only print the general model's validation figures beside each env's own learned-greedy model "
+        "(bold: more than 1.25x)",
+    )
+    p.add_argument(
         "--sail-glance",
         action="store_true",
         help="only print the shipped SaIL models' validation figures beside learned-greedy's, env by env",
@@ -64,6 +70,11 @@ def print_tables(args) -> int:
 
         cards = rewrite_cards(models_dir(args.models_dir))
         print(f"{len(cards)} cards written under {models_dir(args.models_dir)}")
+        return 0
+    if args.general_glance:
+        from tkheur.zoo.tables import general_table
+
+        print(general_table(models_dir(args.models_dir)) or f"no general model in {models_dir(args.models_dir)}")
         return 0
     if args.sail_glance:
         from tkheur.zoo.tables import sail_table
@@ -95,7 +106,7 @@ def print_tables(args) -> int:
 def main(argv=None) -> int:
     """``python -m train.ship RUN [RUN ...]``: ship training runs into the models folder."""
     args = build_parser().parse_args(argv)
-    if args.cards or args.glance or args.cells or args.sail_glance:
+    if args.cards or args.glance or args.cells or args.sail_glance or args.general_glance:
         return print_tables(args)
     if not args.runs:
         raise UsageError("runs: give at least one run folder or checkpoint to ship (or --glance)")
@@ -158,10 +169,11 @@ def _pick_backends(args) -> int:
     import json
 
     from tkheur.core.files import atomic_write_json, atomic_write_text
-    from tkheur.grid.maps import dataset_files, parse_envs
+    from tkheur.grid.maps import dataset_files
     from tkheur.learning.checkpoint import load_checkpoint
     from tkheur.zoo.backend import pick_backend
     from tkheur.zoo.cards import model_card
+    from tkheur.zoo.ship import shipped_name
 
     models = [Path(r) for r in args.runs]
     for m in models:
@@ -180,7 +192,8 @@ def _pick_backends(args) -> int:
     say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
     for m in models:
         fig = json.loads(m.with_suffix(".json").read_text())
-        files = {e: dataset_files(dataset, e, "validation")[: args.limit] for e in parse_envs(fig["env"])}
+        envs = shipped_name(fig["env"], fig["target"])[0]  # general: the dataset's 8 envs
+        files = {e: dataset_files(dataset, e, "validation")[: args.limit] for e in envs}
         choice = pick_backend(m, files, say=say)
         fig["cnn_backend"] = choice._asdict()
         atomic_write_json(m.with_suffix(".json"), fig)

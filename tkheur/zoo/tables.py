@@ -142,6 +142,39 @@ def _ratio_of(e: dict) -> Optional[float]:
         return None
 
 
+GENERAL_BAR = 1.25
+"""The general model's search cost may be at most this times the env's own shipped model's."""
+
+
+def general_table(root, size: str = "paper") -> str:
+    """Per env: the general model's validation search cost beside learned-greedy's (the env's best shipped
+    model), both from their ``.json`` files, the ratio of the two against :data:`GENERAL_BAR`, and both
+    paths. An empty string when no general model ships."""
+    from tkheur.zoo.registry import general_path
+
+    fig = general_path(root, size).with_suffix(".json")
+    if not fig.exists():
+        return ""
+    by_env = json.loads(fig.read_text()).get("eval_by_env", {})
+    lines = [
+        "| env | optimal-greedy | learned-greedy (own model) | general | general / own | path: own | general |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for env in ENVS:
+        own = best_shipped(root, env)
+        if env not in by_env or own is None:
+            continue
+        g, c = by_env[env], json.loads(own.with_suffix(".json").read_text())["eval"]
+        r = g["learned_search_cost"] / c["learned_search_cost"]
+        mark = f"**{r:.2f}x**" if r > GENERAL_BAR else f"{r:.2f}x"
+        lines.append(
+            f"| {env} | {g['optimal_search_cost']:,.0f} | {c['learned_search_cost']:,.1f} | "
+            f"{g['learned_search_cost']:,.1f} | {mark} | {c['learned_path_quality']:.1f} | "
+            f"{g['learned_path_quality']:.1f} |"
+        )
+    return "\n".join(lines)
+
+
 def sail_table(root) -> str:
     """Per env with a shipped SaIL model: its validation figures beside learned-greedy's (the env's best
     shipped CNN), both from their ``.json`` files, the paper's SaIL ratio, and which one wins (the lower
