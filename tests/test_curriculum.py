@@ -23,8 +23,8 @@ def test_bd_reach_keeps_the_labels_near_the_goal():
     goal (cell by cell, plain python), with their exact cost-to-go; without it, every reachable cell."""
     maps = np.stack(generate_maps("forest", 3, seed=5))
     reach = 20.0
-    b = make_targets("bd", maps, np.random.default_rng(3), True, 1, "path", None, None, reach)
-    full = make_targets("bd", maps, np.random.default_rng(3), True, 1, "path", None, None, None)
+    b = make_targets("bd", maps, np.random.default_rng(3), True, reach=reach)
+    full = make_targets("bd", maps, np.random.default_rng(3), True)
     assert np.array_equal(b.goals, full.goals)  # the same draw of goals
     for k in range(len(maps)):
         g = tuple(int(x) for x in b.goals[k])
@@ -43,14 +43,14 @@ def test_sparse_reach_draws_every_start_near_the_goal(kind):
     maps = np.stack(generate_maps("forest", 4, seed=6))
     reach = 15.0
     for seed in range(3):
-        b = make_targets(kind, maps, np.random.default_rng(seed), True, 4, "path", None, None, reach)
+        b = make_targets(kind, maps, np.random.default_rng(seed), True, paths=4, reach=reach)
         for k in range(len(maps)):
             g = tuple(int(x) for x in b.goals[k])
             assert _dist(b.starts[k], g) <= reach
             assert len(b.paths[k]) >= 2 and tuple(b.paths[k][-1]) == g
             ctg = reference_cost_to_go(maps[k], g)
             np.testing.assert_allclose(b.target[k][b.mask[k]], ctg[b.mask[k]], rtol=1e-5)
-    far = make_targets(kind, maps, np.random.default_rng(0), True, 1, "path", None, None, None)
+    far = make_targets(kind, maps, np.random.default_rng(0), True)
     assert max(_dist(s, g) for s, g in zip(far.starts, far.goals)) > reach  # the uniform draw reaches further
 
 
@@ -61,7 +61,7 @@ def test_further_paths_start_within_reach_too(kind):
     further paths as for the first. Without the reach, labels lie further out."""
     free = np.ones((3, 64, 64), bool)
     for reach, inside in ((10.0, True), (None, False)):
-        b = make_targets(kind, free, np.random.default_rng(4), True, 8, "path", None, None, reach)
+        b = make_targets(kind, free, np.random.default_rng(4), True, paths=8, reach=reach)
         far = max(_dist(c, b.goals[k]) for k in range(len(free)) for c in np.argwhere(b.mask[k]))
         assert (far <= 10.0) == inside
 

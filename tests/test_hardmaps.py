@@ -239,7 +239,13 @@ def test_hard_starts_draw_the_protocol_goal_and_visited_starts(tmp_path, monkeyp
             assert int(d.start_masks[b].sum()) in sizes and not (d.start_masks[b] & ~d.free[b]).any()
         assert d.start_masks[2:].all() and d.goal_masks[2:].all()
         batch = make_targets(
-            "sparse", d.free, np.random.default_rng(seed), True, 3, "path", d.goal_masks, d.start_masks
+            "sparse",
+            d.free,
+            np.random.default_rng(seed),
+            True,
+            paths=3,
+            goal_masks=d.goal_masks,
+            start_masks=d.start_masks,
         )
         for b in range(2):
             s = tuple(int(x) for x in batch.starts[b])
@@ -286,7 +292,9 @@ def test_bd_hard_starts_take_the_protocol_goal(tmp_path, monkeypatch):
             cells = [tuple(int(x) for x in c) for c in np.argwhere(d.goal_masks[b])]
             assert len(cells) == 1 and cells[0] in corner
         assert d.goal_masks[2:].all()
-        batch = make_targets("bd", d.free, np.random.default_rng(seed), True, 1, "path", d.goal_masks, d.start_masks)
+        batch = make_targets(
+            "bd", d.free, np.random.default_rng(seed), True, goal_masks=d.goal_masks, start_masks=d.start_masks
+        )
         for b in range(2):
             g = tuple(int(x) for x in batch.goals[b])
             assert d.goal_masks[b][g]

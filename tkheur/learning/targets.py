@@ -246,26 +246,17 @@ def corner_mask(shape, box: int) -> np.ndarray:
     return (r < box) & (c < box)
 
 
-def make_targets(
-    kind: str,
-    free: np.ndarray,
-    rng: np.random.Generator,
-    corner_cutting=True,
-    paths: int = 1,
-    labels: str = "path",
-    goal_masks=None,
-    start_masks=None,
-    reach=None,
-) -> Batch:
-    """Targets of ``kind`` ("bd", "sparse", "sparse-td" or "cf", BD's labels) for B maps; ``paths``, ``labels``,
-    ``goal_masks``, ``start_masks`` and ``reach`` as in :func:`sparse_targets` (BD has no starts to
-    restrict; its ``reach`` keeps the labels near the goal, as in :func:`bd_targets`)."""
-    if kind in ("bd", "cf"):  # cf: the same dense labels, learned as a correction factor
-        if start_masks is not None:
+def make_targets(kind: str, free: np.ndarray, rng: np.random.Generator, corner_cutting=True, **options) -> Batch:
+    """Targets of ``kind`` ("bd", "sparse", "sparse-td" or "cf", BD's labels) for B maps. ``options``
+    are :func:`sparse_targets`' keywords (``paths``, ``labels``, ``goal_masks``, ``start_masks``,
+    ``reach``); dense targets take ``goal_masks`` and ``reach`` (which keeps the labels near the goal,
+    as in :func:`bd_targets`), and have no starts to restrict."""
+    if kind in DENSE_TARGETS:  # cf: the same dense labels, learned as a correction factor
+        if options.get("start_masks") is not None:
             raise FieldError("start_masks", "BD targets have no path starts to restrict")
-        return bd_targets(free, rng, corner_cutting, goal_masks, reach)
+        return bd_targets(free, rng, corner_cutting, options.get("goal_masks"), options.get("reach"))
     if kind in ("sparse", "sparse-td"):
-        return sparse_targets(free, rng, corner_cutting, paths, labels, goal_masks, start_masks, reach)
+        return sparse_targets(free, rng, corner_cutting, **options)
     raise FieldError("target", f"unknown target {kind!r}; choose from {', '.join(TARGETS)}")
 
 

@@ -200,16 +200,9 @@ class Trainer(RunState, EvalWeights):
         t0 = time.perf_counter()
         free, goal_masks, start_masks, visit_masks = self.draw_maps(self.rng)
         batch = make_targets(
-            cfg.target,
-            free,
-            self.rng,
-            cfg.corner_cutting,
-            cfg.sparse_paths,
-            cfg.sparse_labels,
-            goal_masks,
-            start_masks,
-            self.reach_at(self.step),
-        )
+            cfg.target, free, self.rng, cfg.corner_cutting, paths=cfg.sparse_paths, labels=cfg.sparse_labels,
+            goal_masks=goal_masks, start_masks=start_masks, reach=self.reach_at(self.step),
+        )  # fmt: skip
         if visit_masks is not None:  # --visit-weight: the cells the learned search closed weigh more
             batch = batch._replace(weight=(1.0 + cfg.visit_weight * visit_masks).astype(np.float32))
         t1 = time.perf_counter()
