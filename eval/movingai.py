@@ -33,17 +33,13 @@ def learned_model(args):
 
 def family_table(summary) -> str:
     """Per family and method: scenarios, mean and worst expansions, path / optimal, median time split."""
+    from tkheur.evaluation.tables import fmt_grouped, markdown_table
+
     cols = ("family", "method", "scenarios", "mean expansions", "worst", "path / optimal", "features ms", "CNN ms")
-    cols += ("search ms", "total ms")
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    f = lambda x, d=1: "-" if x != x else f"{x:,.{d}f}"  # noqa: E731
-    for s in summary:
-        lines.append(
-            f"| {s['env']} | {s['method']} | {s['n_solved']}/{s['n_maps']} | {f(s['search_cost_mean'])} | "
-            f"{f(s['search_cost_max'], 0)} | {f(s['path_ratio_mean'], 3)} | {f(s['features_ms_median'], 2)} | "
-            f"{f(s['cnn_ms_median'], 2)} | {f(s['search_ms_median'], 2)} | {f(s['total_ms_median'], 2)} |"
-        )
-    return "\n".join(lines)
+    keys = (("search_cost_mean", 1), ("search_cost_max", 0), ("path_ratio_mean", 3), ("features_ms_median", 2),
+            ("cnn_ms_median", 2), ("search_ms_median", 2), ("total_ms_median", 2))  # fmt: skip
+    rows = [[s["env"], s["method"], f"{s['n_solved']}/{s['n_maps']}"] + [fmt_grouped(s[k], d) for k, d in keys] for s in summary]
+    return markdown_table(cols + ("search ms", "total ms"), rows)
 
 
 def run(args) -> int:

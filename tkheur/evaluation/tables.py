@@ -22,6 +22,12 @@ def fmt_grouped(x, nd=0) -> str:
     return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:,.{nd}f}"
 
 
+def markdown_table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    """A Markdown table of ``head`` (column names) and ``rows`` (cells, already formatted)."""
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    return "\n".join(lines + ["| " + " | ".join(str(c) for c in r) + " |" for r in rows])
+
+
 def paper_tables() -> Dict[Tuple[str, str], Tuple[float, float]]:
     """The paper's Tables 1 and 2 as {(env, column): (search_cost, path_quality)} (nan when blank)."""
     text = resources.files("tkheur").joinpath("data/paper_tables.csv").read_text()

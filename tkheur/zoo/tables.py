@@ -5,6 +5,7 @@ import json
 import math
 from typing import Optional, Tuple
 
+from tkheur.evaluation.tables import markdown_table
 from tkheur.grid.maps import ENVS
 from tkheur.zoo.registry import best_shipped, multi_env_models, shipped_path
 
@@ -156,10 +157,8 @@ def general_table(root, size: str = "paper") -> str:
     if not fig.exists():
         return ""
     by_env = json.loads(fig.read_text()).get("eval_by_env", {})
-    lines = [
-        "| env | optimal-greedy | learned-greedy (own model) | general | general / own | path: own | general |",
-        "|---|---|---|---|---|---|---|",
-    ]
+    head = ("env", "optimal-greedy", "learned-greedy (own model)", "general", "general / own", "path: own", "general")
+    rows = []
     for env in ENVS:
         own = best_shipped(root, env)
         if env not in by_env or own is None:
@@ -167,12 +166,10 @@ def general_table(root, size: str = "paper") -> str:
         g, c = by_env[env], json.loads(own.with_suffix(".json").read_text())["eval"]
         r = g["learned_search_cost"] / c["learned_search_cost"]
         mark = f"**{r:.2f}x**" if r > GENERAL_BAR else f"{r:.2f}x"
-        lines.append(
-            f"| {env} | {g['optimal_search_cost']:,.0f} | {c['learned_search_cost']:,.1f} | "
-            f"{g['learned_search_cost']:,.1f} | {mark} | {c['learned_path_quality']:.1f} | "
-            f"{g['learned_path_quality']:.1f} |"
-        )
-    return "\n".join(lines)
+        rows.append([env, f"{g['optimal_search_cost']:,.0f}", f"{c['learned_search_cost']:,.1f}",
+                     f"{g['learned_search_cost']:,.1f}", mark, f"{c['learned_path_quality']:.1f}",
+                     f"{g['learned_path_quality']:.1f}"])  # fmt: skip
+    return markdown_table(head, rows)
 
 
 def sail_table(root) -> str:
