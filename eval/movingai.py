@@ -38,7 +38,10 @@ def family_table(summary) -> str:
     cols = ("family", "method", "scenarios", "mean expansions", "worst", "path / optimal", "features ms", "CNN ms")
     keys = (("search_cost_mean", 1), ("search_cost_max", 0), ("path_ratio_mean", 3), ("features_ms_median", 2),
             ("cnn_ms_median", 2), ("search_ms_median", 2), ("total_ms_median", 2))  # fmt: skip
-    rows = [[s["env"], s["method"], f"{s['n_solved']}/{s['n_maps']}"] + [fmt_grouped(s[k], d) for k, d in keys] for s in summary]
+    rows = [
+        [s["env"], s["method"], f"{s['n_solved']}/{s['n_maps']}"] + [fmt_grouped(s[k], d) for k, d in keys]
+        for s in summary
+    ]
     return markdown_table(cols + ("search ms", "total ms"), rows)
 
 
