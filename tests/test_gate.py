@@ -77,6 +77,50 @@ def test_shipped_sparse_model_holds_its_search_cost(env, data_dir, request):
     assert np.isclose(euclid["search_cost_mean"], g["euclid"]), "euclid-greedy changed: the gate's baseline moved"
 
 
+def _shipped_cnns():
+    """The shipped CNNs the wide gate holds: every paper-size per-env model and the multi-env ones."""
+    out = []
+    for fig in sorted(ROOT.glob("*.json")):
+        if fig.name == "gate.json":
+            continue
+        f = json.loads(fig.read_text())
+        if f.get("method") == "sail" or f.get("model_size", "paper") != "paper" or "eval" not in f:
+            continue
+        out.append(fig.stem)
+    return out
+
+
+@pytest.mark.parametrize("name", _shipped_cnns())
+def test_every_shipped_model_holds_its_own_figure(name, data_dir):
+    """Each shipped CNN under ``--cnn-backend auto`` (its recorded choice) on the first validation maps
+    of each of its envs: at most MODEL_MARGIN times the figure its shipping measured there, float16
+    weights in eager torch. A regression in the features, the model, a backend or the search fails it."""
+    from tkheur.zoo.gate import MODEL_MARGIN
+
+    fig = json.loads((ROOT / f"{name}.json").read_text())
+    per_env = fig.get("eval_by_env") or {fig["env"]: fig["eval"]}
+    h = LearnedHeuristic(ROOT / f"{name}.pt", backend="auto")
+    for env, e in per_env.items():
+        files = dataset_files(data_dir, env, "validation")[: e["first_maps"]]
+        rows = evaluate_maps(
+            env, [load_map(f) for f in files], [f.name for f in files], [METHODS["learned-greedy"]],
+            providers={"learned": h}, progress=False,
+        )  # fmt: skip
+        got = summarize(rows)[0]
+        assert got["n_solved"] == got["n_solvable"], f"{name} on {env}: failed on a solvable map"
+        assert got["search_cost_mean"] <= MODEL_MARGIN * e["first_learned"], (
+            f"{name} ({h.backend}) on {env}: search cost {got['search_cost_mean']:.1f} over {MODEL_MARGIN}x its "
+            f"shipped figure {e['first_learned']:.1f}"
+        )
+
+
+def test_the_wide_gate_holds_every_model():
+    """Every per-env model of the 3 targets, and the multi-env model, is in the wide gate."""
+    names = set(_shipped_cnns())
+    assert {f"{e}-{t}" for e in ENVS for t in ("bd", "sparse", "sparse-td")} <= names
+    assert "all-bd" in names
+
+
 def test_gate_fails_a_model_that_learned_nothing(data_dir):
     """The gate can fail: the forest model with its output layer zeroed (the residual alone is left,
     a straight-line heuristic) must land above forest's threshold."""

@@ -15,6 +15,12 @@ GATE_MARGIN = 1.5
 """Gate threshold = this times the shipped model's own mean on those maps, capped at euclid / 3."""
 
 
+MODEL_MARGIN = 1.15
+"""The wide gate (tests/test_gate.py): every shipped CNN, under its default backend, holds its search
+cost on the first ``GATE_MAPS`` validation maps of each of its envs to this times its own figure there
+(``first_learned`` in its ``.json``, per env for a multi-environment model)."""
+
+
 def gate_threshold(first_learned: float, first_euclid: float) -> float:
     """The CI ceiling on the mean search cost of the first maps: a margin over the shipped model's own
     figure, never looser than a third of euclid-greedy's."""
