@@ -76,7 +76,7 @@ def run(args) -> int:
         say(f"eval: learned heuristic {model} (step {h.step}, trained on {h.env}, {h.target}), backend {h.backend}")
     methods = [METHODS[n] for n in names]
     rows, mismatches = evaluate_movingai(
-        maps, methods, providers, args.limit or 20, args.min_length, args.max_expansions, say
+        maps, methods, providers, args.limit or 20, args.min_length, args.max_expansions, say, args.weight, args.focal_w
     )
     summary = summarize(rows)
     protocol = dict(
@@ -84,6 +84,8 @@ def run(args) -> int:
         rules="Moving AI: 8-connected, diagonal sqrt(2), no corner cutting; scenario lengths as the check",
         scenarios_per_map=args.limit or 20,
         min_length=args.min_length,
+        weight=args.weight,
+        focal_w=args.focal_w,
         model=str(model) if providers else None,
         cnn_backend=providers["learned"].backend if providers else None,
         length_tolerance=LENGTH_TOLERANCE,

@@ -67,11 +67,14 @@ def evaluate_movingai(
     min_length: float = 50.0,
     max_expansions=None,
     say=lambda msg: None,
+    weight: float = 2.0,
+    focal_w: float = 1.1,
 ):
     """Every method on ``per_map`` scenarios of each map, without corner cutting: (rows, one
     :class:`tkheur.evaluation.protocol.MapRow` per scenario and method with ``env`` the family and
     ``map`` ``<name>#<scenario index>``; mismatches, one line per scenario whose BD optimal cost
-    differs from its file's length)."""
+    differs from its file's length). ``weight`` and ``focal_w`` as in
+    :func:`tkheur.evaluation.protocol.evaluate_maps`."""
     rows: List[MapRow] = []
     mismatches: List[str] = []
     for k, m in enumerate(maps):
@@ -84,7 +87,7 @@ def evaluate_movingai(
             if sc.height != m.free.shape[0] or sc.width != m.free.shape[1]:
                 raise FieldError("movingai", f"{m.name}: scenario {i} is for a {sc.width}x{sc.height} map")
             got = evaluate_maps(m.family, [m.free], [f"{m.name}#{i}"], methods, sc.start, sc.goal, False,
-                                max_expansions, providers, progress=False)  # fmt: skip
+                                max_expansions, providers, progress=False, weight=weight, focal_w=focal_w)  # fmt: skip
             opt = got[0].optimal_cost
             if not math.isclose(opt, sc.optimal, rel_tol=LENGTH_TOLERANCE, abs_tol=LENGTH_TOLERANCE):
                 mismatches.append(f"{m.family}/{m.name} scenario {i}: BD {opt:.4f}, file {sc.optimal:.4f}")

@@ -253,7 +253,11 @@ def model_card(fig: dict) -> str:
         f"The `{fig['target']}` heuristic CNN of the `{fig['env']}` environment, {fig['step']} steps, "
         f"{fig['dtype']} weights ({fig['weights_bytes'] / 1024:.0f} KiB). "
         + (
-            "A student (`--model-size small`, 0.28 GFLOP at 224x224): `python -m eval --model-size small` uses it"
+            "The model of any map (docs/general.md), trained on the 8 envs and the generated families: "
+            "`python -m eval --movingai DIR` uses it by default for `learned-greedy`, and `python -m eval --model "
+            f"models/{fig['name']}.pt` serves every env with it."
+            if fig["env"] == "general"
+            else "A student (`--model-size small`, 0.28 GFLOP at 224x224): `python -m eval --model-size small` uses it"
             + uses
             if fig.get("model_size", "paper") == "small"
             else "`python -m eval` uses it by default" + uses
