@@ -86,12 +86,15 @@ def evaluate_movingai(
         for i, sc in enumerate(picked):
             if sc.height != m.free.shape[0] or sc.width != m.free.shape[1]:
                 raise FieldError("movingai", f"{m.name}: scenario {i} is for a {sc.width}x{sc.height} map")
-            got = evaluate_maps(m.family, [m.free], [f"{m.name}#{i}"], methods, sc.start, sc.goal, False,
-                                max_expansions, providers, progress=False, weight=weight, focal_w=focal_w)  # fmt: skip
-            opt = got[0].optimal_cost
+        names = [f"{m.name}#{i}" for i in range(len(picked))]
+        got = evaluate_maps(m.family, [m.free] * len(picked), names, methods, corner_cutting=False,
+                            max_expansions=max_expansions, providers=providers, progress=False, weight=weight,
+                            focal_w=focal_w, queries=[(sc.start, sc.goal) for sc in picked])  # fmt: skip
+        for i, sc in enumerate(picked):  # each scenario's BD length against its file's
+            opt = next(r.optimal_cost for r in got if r.map == names[i])
             if not math.isclose(opt, sc.optimal, rel_tol=LENGTH_TOLERANCE, abs_tol=LENGTH_TOLERANCE):
                 mismatches.append(f"{m.family}/{m.name} scenario {i}: BD {opt:.4f}, file {sc.optimal:.4f}")
-            rows += got
+        rows += got
     return rows, mismatches
 
 

@@ -202,8 +202,12 @@ def evaluate_maps(
     weight: float = 2.0,
     focal_w: float = 1.1,
     td_kind: str = "gauss-seidel",
+    queries: Optional[Sequence[tuple]] = None,
 ) -> List[MapRow]:
     """Run every method on every map of one env; return one :class:`MapRow` per (map, method).
+
+    ``queries``, if given, holds one (start, goal) per map (a benchmark's scenarios, several on one
+    map); otherwise every map takes ``start`` and ``goal`` (None: the protocol's query of ``env``).
 
     A map is solvable iff start and goal are free and the BD cost-to-go at the start is finite;
     methods are still run on unsolvable maps with free ends (they must report found=False).
@@ -220,7 +224,7 @@ def evaluate_maps(
     prog = Progress(len(maps), env, enabled=progress)
     buffers: Dict[int, SearchBuffers] = {}  # the search's work arrays, per map size, kept across maps
     for index, (free, name) in enumerate(zip(maps, names)):
-        s, g = map_query(env, free, name, start, goal)
+        s, g = map_query(env, free, name, *(queries[index] if queries is not None else (start, goal)))
         ctg, ctg_ms = exact_field(free, g, corner_cutting)
         opt = float(ctg[s])
         solvable = bool(free[s] and free[g]) and math.isfinite(opt)

@@ -19,11 +19,6 @@ ENVS = (
     "shifting_gaps",
     "single_bugtrap",
 )
-FAMILIES = ("random", "rooms", "maze", "game", "street")
-"""Generated map families beyond the dataset (:mod:`tkheur.grid.families`): they train a model of any map."""
-GENERAL = ENVS + FAMILIES
-"""What ``general`` names: the dataset's 8 environments and the generated families."""
-SPLITS = ("train", "validation", "test")
 FREE_THRESHOLD = 128  # 8-bit gray value at or above which a cell is free
 
 

@@ -124,9 +124,8 @@ class TrainingData:
                 seen = np.zeros(free.shape, bool)
                 for b in range(n_hard):
                     seen[b] = self.visited[row[int(idx[b])]]
-                if (
-                    cfg.target not in DENSE_TARGETS
-                ):  # sparse: the hard maps' paths start there, the other maps' anywhere
+                # sparse: the hard maps' paths start there, the other maps' anywhere
+                if cfg.target not in DENSE_TARGETS:
                     start_masks = seen.copy()
                     start_masks[n_hard:] = True
                 if cfg.visit_weight > 0:

@@ -65,7 +65,6 @@ class ModelConfig:
 
 CF_MIN = 0.02
 """The smallest correction factor the cf head gives: its heuristic is at most 50x the goal distance."""
-HEADS = ("cost", "cf")
 GOAL_INPUTS = ("linear", "bounded")
 
 SIZES = {
