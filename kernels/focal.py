@@ -11,166 +11,147 @@ re-expansions that FOCAL's order would cause in the basins of a learned heuristi
 docs/planning.md).
 
 f_min never decreases (octile is consistent), so a vertex that enters FOCAL stays eligible. Three
-lazy-deletion heaps (``kernels.heap``) share the work arrays:
+lazy-deletion heaps (``kernels.heap``) live in the work array (``kernels.search_io``, with
+``heaps=3``): OPEN_F (heap 0), every push, by f, for f_min; PEND (heap 1), pushes not yet eligible
+for FOCAL, by f; FOCAL (heap 2), eligible pushes, by h.
 
-- OPEN_F (offset N): every push, by f, for f_min;
-- PEND (offset N + cap): pushes not yet eligible for FOCAL, by f;
-- FOCAL (offset N + 2 cap): eligible pushes, by h.
-
-An entry (push order, vertex) is live iff the vertex is open (``closed`` 0, or 2 for re-opened
-after closing) and its latest push has that order (``cur``). Arguments, besides the scalar ``w``:
-
-- ``io`` int64 (IO_SIZE,): the layout of ``kernels.search`` (``IO_MODE`` unused);
-- ``wf`` float64 (N + 3 cap,): g per cell, then the three heaps' scores;
-- ``wp`` int64 (N + 3 cap,): the three heaps' packed entries (the first N unused, so that a heap's
-  scores and entries share offsets);
-- ``wi`` int32 (3 N,): parent per cell, then the path as (row, col) pairs from the goal back;
-- ``cur`` int64 (N,): the push order of each cell's latest push;
-- ``closed`` uint8 (N,): 0 open or unseen, 1 closed, 2 re-opened; ``trace`` int32 (T,) as in ``kernels.search``.
+An entry (push order, vertex) is live iff the vertex is open (closed state 0, or 2 for re-opened
+after closing) and its latest push has that order (``cur``). The bound ``w`` is the header's
+``IO_W``; ``IO_MODE`` is unused.
 """
 
 import functools
 
 import taichi as ti
 
-from kernels.common import BIG, COSTS, F64_1, F64_2, I32_1, I64_1, OFFSETS, U8_1, U8_2, GridConfig
-from kernels.heap import VERTEX_MASK, heap_pop, heap_push
-from kernels.search_io import IO_CAP, IO_GC, IO_GR, IO_MAX_EXP, IO_REOPEN, IO_SC, IO_SR
-from kernels.searchparts import close, edge_valid_func, octile, write_outputs, write_path
+from kernels.common import BIG, F64_2, I64_1, U8_2, GridConfig
+from kernels.heap import VERTEX_MASK, heap_pop, heap_push, heap_top
+from kernels.search_io import (
+    CELL_CUR,
+    CELL_G,
+    CELL_PARENT,
+    IO_AT_CELLS,
+    IO_CAP,
+    IO_MAX_EXP,
+    IO_REOPEN,
+    IO_STAMP,
+    IO_W,
+)
+from kernels.searchparts import (
+    cell,
+    closed_of,
+    finish,
+    get_f,
+    heap_base,
+    neighbour_func,
+    octile,
+    put_f,
+    set_closed,
+    settle,
+    start_search,
+)
 
 MODE_FOCAL = 3  # beside kernels.search's MODE_* constants
 
 
-def focal_work_sizes(n_cells: int, cap: int):
-    """(len(wf), len(wp), len(wi), len(cur)) for a map of ``n_cells`` cells and heaps of ``cap`` entries."""
-    return n_cells + 3 * cap, n_cells + 3 * cap, 3 * n_cells, n_cells
-
-
 @functools.lru_cache(maxsize=None)
 def focal_kernel(cfg: GridConfig):
-    """Return ``focal(free u8 (H,W), h f64 (H,W), w f64, io i64, wf f64, wp i64, wi i32, cur i64, closed u8,
-    trace i32)``.
+    """Return ``focal(free u8 (H,W), h f64 (H,W), work i64)``, ``work`` as ``kernels.search_io`` lays it
+    out, with three heaps.
 
-    ``h`` = inf marks a dead cell, never pushed. ``io[IO_MAX_EXP] <= 0`` means no cap.
+    ``h`` = inf marks a dead cell, never pushed. ``IO_MAX_EXP <= 0`` means no cap.
     """
-    edge_valid = edge_valid_func(cfg.corner_cutting)
+    neighbour = neighbour_func(cfg.corner_cutting)
+
+    @ti.func
+    def live(work: ti.template(), cells: ti.i64, pk: ti.i64, open_states: ti.template()) -> ti.i32:
+        """1 iff the entry ``pk`` is its vertex's latest push and the vertex's closed state is open
+        (``open_states`` 1: state 0; 2: state 0 or 2)."""
+        x = ti.cast(pk & ti.i64(VERTEX_MASK), ti.i32)
+        st = closed_of(work, cells, x)
+        ok = 0
+        if st == 0 or (st == 2 and open_states == 2):
+            if work[cell(cells, x, CELL_CUR)] == (pk >> 32):
+                ok = 1
+        return ok
 
     @ti.kernel
-    def focal(
-        free: U8_2,
-        h: F64_2,
-        w: ti.f64,
-        io: I64_1,
-        wf: F64_1,
-        wp: I64_1,
-        wi: I32_1,
-        cur: I64_1,
-        closed: U8_1,
-        trace: I32_1,
-    ):
-        H, W = free.shape[0], free.shape[1]
-        N = H * W
-        ti.loop_config(serialize=True)
-        for i in range(N):
-            wf[i] = BIG
-            wi[i] = -1
-            cur[i] = -1
-            closed[i] = ti.u8(0)
-        cap = io[IO_CAP]
-        BO = ti.i64(N)  # heap offsets, the same in wf and wp
-        BP = BO + cap
-        BF = BP + cap
-        reopen, max_exp = io[IO_REOPEN], io[IO_MAX_EXP]
-        sr, sc = ti.cast(io[IO_SR], ti.i32), ti.cast(io[IO_SC], ti.i32)
-        gr, gc = ti.cast(io[IO_GR], ti.i32), ti.cast(io[IO_GC], ti.i32)
-        start = sr * W + sc
-        goal = gr * W + gc
+    def focal(free: U8_2, h: F64_2, work: I64_1):
+        W = free.shape[1]
+        cap, reopen, max_exp = work[IO_CAP], work[IO_REOPEN], work[IO_MAX_EXP]
+        w = get_f(work, IO_W)
+        cells, stamp = work[IO_AT_CELLS], work[IO_STAMP]
+        BO, BP, BF = heap_base(work, 0), heap_base(work, 1), heap_base(work, 2)
+        start, goal = start_search(work, W)
+        gr, gc = goal // W, goal - (goal // W) * W
         expanded = ti.i64(0)
-        found = 0
-        overflow = 0
-        capped = 0
-        wf[start] = 0.0
-        cur[start] = 0
-        n_open = heap_push(wf, wp, BO, 0, octile(sr, sc, gr, gc), ti.i64(start))
+        found, overflow, capped = 0, 0, 0
+        work[cell(cells, start, CELL_CUR)] = 0
+        n_open = heap_push(work, BO, 0, octile(start // W, start - (start // W) * W, gr, gc), ti.i64(start))
         n_pend = ti.i64(0)
-        n_focal = heap_push(wf, wp, BF, 0, h[sr, sc], ti.i64(start))
+        n_focal = heap_push(work, BF, 0, h[start // W, start - (start // W) * W], ti.i64(start))
         pushes = ti.i64(1)
         while True:
             # ---- f_min: drop dead entries from OPEN_F's top
             while n_open > 0:
-                pk = wp[BO]
-                x = ti.cast(pk & ti.i64(VERTEX_MASK), ti.i32)
-                if closed[x] != 1 and cur[x] == (pk >> 32):
+                if live(work, cells, work[BO + 1], 2) == 1:
                     break
-                n_open = heap_pop(wf, wp, BO, n_open)
+                n_open = heap_pop(work, BO, n_open)
             if n_open == 0:
                 break
-            bound = w * wf[BO]
+            bound = w * get_f(work, BO)
             v = -1
-            top = ti.cast(wp[BO] & ti.i64(VERTEX_MASK), ti.i32)
-            if closed[top] == 2:  # a re-opened vertex holds f_min: expand it
+            top = heap_top(work, BO)
+            if closed_of(work, cells, top) == 2:  # a re-opened vertex holds f_min: expand it
                 v = top
-                n_open = heap_pop(wf, wp, BO, n_open)
+                n_open = heap_pop(work, BO, n_open)
             # ---- move the pushes that became eligible from PEND to FOCAL
             while v < 0 and n_pend > 0:
-                if wf[BP] > bound:
+                if get_f(work, BP) > bound:
                     break
-                pk = wp[BP]
-                n_pend = heap_pop(wf, wp, BP, n_pend)
-                x = ti.cast(pk & ti.i64(VERTEX_MASK), ti.i32)
-                if closed[x] == 0 and cur[x] == (pk >> 32):
+                pk = work[BP + 1]
+                n_pend = heap_pop(work, BP, n_pend)
+                if live(work, cells, pk, 1) == 1:
+                    x = ti.cast(pk & ti.i64(VERTEX_MASK), ti.i32)
                     xr = x // W
-                    n_focal = heap_push(wf, wp, BF, n_focal, h[xr, x - xr * W], pk)
+                    n_focal = heap_push(work, BF, n_focal, h[xr, x - xr * W], pk)
             # ---- pop FOCAL's best live entry (OPEN_F's live top is in FOCAL, so there is one)
             while v < 0 and n_focal > 0:
-                pk = wp[BF]
-                n_focal = heap_pop(wf, wp, BF, n_focal)
-                x = ti.cast(pk & ti.i64(VERTEX_MASK), ti.i32)
-                if closed[x] == 0 and cur[x] == (pk >> 32):
-                    v = x
+                pk = work[BF + 1]
+                n_focal = heap_pop(work, BF, n_focal)
+                if live(work, cells, pk, 1) == 1:
+                    v = ti.cast(pk & ti.i64(VERTEX_MASK), ti.i32)
                     break
             if v < 0:
                 break
-            expanded = close(closed, trace, v, expanded)
-            if v == goal:
-                found = 1
+            expanded, found, capped = settle(work, cells, stamp, v, goal, expanded, max_exp)
+            if found + capped > 0:
                 break
-            if max_exp > 0 and expanded >= max_exp:
-                capped = 1
-                break
-            r = v // W
-            c = v - r * W
-            gv = wf[v]
+            gv = get_f(work, cell(cells, v, CELL_G))
             for n in ti.static(range(8)):
-                dr, dc = ti.static(OFFSETS[n][0], OFFSETS[n][1])
-                if edge_valid(free, r, c, dr, dc) == 1:
-                    nr, nc = r + dr, c + dc
-                    u = nr * W + nc
-                    ng = gv + ti.f64(ti.static(COSTS[n]))
-                    if ng < wf[u] and (reopen != 0 or closed[u] != 1) and overflow == 0:
-                        hu = h[nr, nc]
-                        if hu < BIG:  # inf marks a dead cell: never pushed
-                            if n_open >= cap or n_pend >= cap or n_focal >= cap:
-                                overflow = 1
+                u, ng = neighbour(free, work, cells, stamp, v, gv, n, reopen)
+                if u >= 0 and overflow == 0:
+                    ur = u // W
+                    hu = h[ur, u - ur * W]
+                    if hu < BIG:  # inf marks a dead cell: never pushed
+                        if n_open >= cap or n_pend >= cap or n_focal >= cap:
+                            overflow = 1
+                        else:
+                            put_f(work, cell(cells, u, CELL_G), ng)
+                            work[cell(cells, u, CELL_PARENT)] = v
+                            work[cell(cells, u, CELL_CUR)] = pushes
+                            packed = (pushes << 32) | ti.cast(u, ti.i64)
+                            fu = ng + octile(ur, u - ur * W, gr, gc)
+                            n_open = heap_push(work, BO, n_open, fu, packed)
+                            if closed_of(work, cells, u) != 0:  # re-opened after closing: OPEN only
+                                set_closed(work, cells, stamp, u, 2)
+                            elif fu <= bound:
+                                n_focal = heap_push(work, BF, n_focal, hu, packed)
                             else:
-                                wf[u] = ng
-                                wi[u] = v
-                                cur[u] = pushes
-                                packed = (pushes << 32) | ti.cast(u, ti.i64)
-                                fu = ng + octile(nr, nc, gr, gc)
-                                n_open = heap_push(wf, wp, BO, n_open, fu, packed)
-                                if closed[u] != 0:  # re-opened after closing: OPEN only
-                                    closed[u] = ti.u8(2)
-                                elif fu <= bound:
-                                    n_focal = heap_push(wf, wp, BF, n_focal, hu, packed)
-                                else:
-                                    n_pend = heap_push(wf, wp, BP, n_pend, fu, packed)
-                                pushes += 1
+                                n_pend = heap_push(work, BP, n_pend, fu, packed)
+                            pushes += 1
             if overflow != 0:
                 break
-        n_path = 0
-        if found == 1:
-            n_path = write_path(wi, goal, W, N)
-        write_outputs(io, found, expanded, pushes, n_path, overflow, capped)
+        finish(free, work, found, goal, expanded, pushes, overflow, capped)
 
     return focal

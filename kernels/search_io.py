@@ -1,21 +1,76 @@
-"""The search kernels' packed arguments, typed: the ``io`` array's layout (``IO_*``), its inputs
-(:class:`SearchIO`), the outputs read back (:class:`SearchOutput`), and the work arrays' sizes.
-The layout of the work arrays is in ``kernels.search``'s docstring."""
+"""The search kernels' one work array, typed: its ``io`` header (``IO_*``), the layout of the rest
+(:class:`WorkLayout`), the inputs written into it (:class:`SearchIO`) and the outputs read back
+(:class:`SearchOutput`).
 
+A kernel launch costs about 15 us of Python per array argument, so the search kernels take three:
+the map, the heuristic map and ``work``, an int64 array that holds everything else (float64 values
+are stored as their bits). ``work`` is laid out as:
+
+- ``[0, IO_SIZE)``: the header, inputs ``IO_SR`` .. ``IO_W`` and the offsets ``IO_AT_*`` written by
+  :meth:`SearchIO.pack`, outputs ``IO_FOUND`` .. ``IO_CAPPED`` written by the kernel;
+- ``cells``: a record of 4 int64 per cell (one cache line holds two cells), at ``cells + 4 x``:
+  - ``state`` (``CELL_STATE``): ``stamp << 2 | closed``, closed 0 (open or unseen), 1 (closed) or 2
+    (re-opened after closing, focal search only). A cell belongs to this query iff its stamp is the
+    query's: a kept work array needs no clearing between queries, since every query has a new stamp;
+  - ``g`` (``CELL_G``): the cost-so-far (float64 bits);
+  - ``parent`` (``CELL_PARENT``): the parent (flat index, -1 for the start);
+  - ``cur`` (``CELL_CUR``): the push order of the cell's latest push (focal search only);
+- ``path``: the path as (row, col) pairs, goal first;
+- ``heap``: ``heaps`` implicit heaps of ``cap`` entries each, an entry two int64s (score bits, then
+  ``push order << 32 | vertex``; ``kernels.heap``);
+- ``trace``: the first ``IO_TRACE`` expanded vertices (flat indices), in order.
+"""
+
+import struct
 from typing import NamedTuple
 
 import numpy as np
 
 MODE_DIJKSTRA, MODE_ASTAR, MODE_GREEDY = 0, 1, 2
 H_ARRAY, H_EUCLID, H_OCTILE, H_ZERO = 0, 1, 2, 3
-# io layout
+# header: inputs
 IO_SR, IO_SC, IO_GR, IO_GC, IO_MODE, IO_REOPEN, IO_MAX_EXP, IO_HKIND, IO_CAP = range(9)
-IO_FOUND, IO_EXPANDED, IO_EVALUATED, IO_PATH_LEN, IO_OVERFLOW, IO_CAPPED = range(9, 15)
-IO_SIZE = 16
+IO_STAMP, IO_TRACE, IO_W = 9, 10, 11  # the query's stamp (>= 1), trace length, focal bound (float64 bits)
+IO_AT_CELLS, IO_AT_PATH, IO_AT_HEAP, IO_AT_TRACE = range(12, 16)
+# header: outputs
+IO_FOUND, IO_EXPANDED, IO_EVALUATED, IO_PATH_LEN, IO_OVERFLOW, IO_CAPPED = range(16, 22)
+IO_SIZE = 32
+# a cell's record
+CELL_STATE, CELL_G, CELL_PARENT, CELL_CUR = range(4)
+CELL_SIZE = 4
+
+
+class WorkLayout(NamedTuple):
+    """Where each part of ``work`` starts, for a map of ``n`` cells (see the module docstring)."""
+
+    n: int
+    cells: int
+    path: int
+    heap: int
+    trace: int
+    size: int  # len(work)
+
+    @staticmethod
+    def of(n_cells: int, cap: int, heaps: int, trace: int) -> "WorkLayout":
+        """The layout for ``heaps`` heaps of ``cap`` entries and a trace of ``trace`` vertices."""
+        n = int(n_cells)
+        path = IO_SIZE + CELL_SIZE * n
+        heap = path + 2 * n
+        at_trace = heap + 2 * heaps * int(cap)
+        return WorkLayout(n, IO_SIZE, path, heap, at_trace, at_trace + int(trace))
+
+    def g_and_closed(self, work: np.ndarray):
+        """(g float64 (n,), closed bool (n,)) of the last query on ``work``: g is inf where that query
+        never reached a cell."""
+        cells = work[self.cells : self.cells + CELL_SIZE * self.n].reshape(self.n, CELL_SIZE)
+        state = cells[:, CELL_STATE]
+        mine = (state >> 2) == work[IO_STAMP]
+        g = np.where(mine, cells[:, CELL_G].view(np.float64), np.inf)
+        return g, mine & ((state & 3) == 1)
 
 
 class SearchIO(NamedTuple):
-    """The ``io`` array of the kernel, typed: inputs (``pack``) and outputs (``unpack``)."""
+    """The inputs of a search, written into the header of ``work``."""
 
     start: tuple
     goal: tuple
@@ -25,42 +80,32 @@ class SearchIO(NamedTuple):
     hkind: int
     cap: int
 
-    def pack(self) -> np.ndarray:
-        """The int64 (IO_SIZE,) array the kernel reads."""
-        io = np.zeros(IO_SIZE, np.int64)
-        io[[IO_SR, IO_SC, IO_GR, IO_GC]] = self.start[0], self.start[1], self.goal[0], self.goal[1]
-        io[IO_MODE], io[IO_REOPEN], io[IO_HKIND] = self.mode, int(bool(self.reopen)), self.hkind
-        io[IO_MAX_EXP], io[IO_CAP] = self.max_expansions, self.cap
-        return io
+    def pack(self, work: np.ndarray, layout: WorkLayout, stamp: int, w: float = 1.0) -> None:
+        """Write the header: these inputs, the query's ``stamp``, focal's bound ``w`` and the layout."""
+        wbits = struct.unpack("<q", struct.pack("<d", float(w)))[0]  # the float64's bits
+        (sr, sc), (gr, gc) = self.start, self.goal
+        head = [sr, sc, gr, gc, self.mode, int(bool(self.reopen)), self.max_expansions, self.hkind, self.cap]
+        head += [stamp, layout.size - layout.trace, wbits, layout.cells, layout.path, layout.heap, layout.trace]
+        head += [0] * (IO_SIZE - len(head))  # in IO_* order: IO_SR .. IO_AT_TRACE, then the outputs
+        work[:IO_SIZE] = head
 
 
 class SearchOutput(NamedTuple):
-    """What the kernel wrote: counters from ``io``, g per cell and the path from the work arrays."""
+    """What the kernel wrote: the header's counters and the path."""
 
     found: bool
     expanded: int
     evaluated: int
     overflow: bool
     capped: bool
-    g: np.ndarray  # float64 (N,): cost-so-far per cell (BIG where never reached)
     path: np.ndarray  # int64 (K, 2), start first; (0, 2) when not found
 
     @staticmethod
-    def unpack(io: np.ndarray, wf: np.ndarray, wi: np.ndarray, n_cells: int) -> "SearchOutput":
-        """Read the outputs of a kernel call on a map of ``n_cells`` cells (layout in the module docstring)."""
-        k = int(io[IO_PATH_LEN]) if io[IO_FOUND] else 0
-        path = wi[n_cells : n_cells + 2 * k].reshape(k, 2)[::-1].astype(np.int64)
+    def unpack(work: np.ndarray, layout: WorkLayout) -> "SearchOutput":
+        """Read the outputs of a kernel call."""
+        io = work[:IO_SIZE].tolist()
+        k = io[IO_PATH_LEN] if io[IO_FOUND] else 0
+        path = work[layout.path : layout.path + 2 * k].reshape(k, 2)[::-1].copy()
         return SearchOutput(
-            bool(io[IO_FOUND]),
-            int(io[IO_EXPANDED]),
-            int(io[IO_EVALUATED]),
-            bool(io[IO_OVERFLOW]),
-            bool(io[IO_CAPPED]),
-            wf[:n_cells],
-            path,
+            bool(io[IO_FOUND]), io[IO_EXPANDED], io[IO_EVALUATED], bool(io[IO_OVERFLOW]), bool(io[IO_CAPPED]), path
         )
-
-
-def work_sizes(n_cells: int, cap: int):
-    """(len(wf), len(wp), len(wi)) for a map of ``n_cells`` cells and a heap of ``cap`` entries."""
-    return n_cells + cap, n_cells + cap, 3 * n_cells

@@ -1,12 +1,36 @@
 """``ti.func`` pieces shared by the search kernels (``kernels.search``, ``kernels.focal``): the edge
-rule on one map, the octile distance, the path read back from the parents, and the output counters."""
+rule on one map, the octile distance, the work array's cells (``kernels.search_io``), the expansion
+of a vertex and its neighbour loop, the path read back from the parents, and the output counters."""
 
 import functools
 
 import taichi as ti
 
-from kernels.common import SQRT2
-from kernels.search_io import IO_CAPPED, IO_EVALUATED, IO_EXPANDED, IO_FOUND, IO_OVERFLOW, IO_PATH_LEN
+from kernels.common import BIG, COSTS, OFFSETS, SQRT2
+from kernels.search_io import (
+    CELL_CUR,
+    CELL_G,
+    CELL_PARENT,
+    CELL_SIZE,
+    CELL_STATE,
+    IO_AT_CELLS,
+    IO_AT_HEAP,
+    IO_AT_PATH,
+    IO_AT_TRACE,
+    IO_CAP,
+    IO_CAPPED,
+    IO_EVALUATED,
+    IO_EXPANDED,
+    IO_FOUND,
+    IO_GC,
+    IO_GR,
+    IO_OVERFLOW,
+    IO_PATH_LEN,
+    IO_SC,
+    IO_SR,
+    IO_STAMP,
+    IO_TRACE,
+)
 
 
 @functools.lru_cache(maxsize=None)
@@ -38,38 +62,147 @@ def octile(r: ti.i32, c: ti.i32, gr: ti.i32, gc: ti.i32) -> ti.f64:
 
 
 @ti.func
-def close(closed: ti.template(), trace: ti.template(), v: ti.i32, expanded: ti.i64) -> ti.i64:
-    """Close ``v`` (the ``expanded``-th expansion), record it in ``trace`` while there is room;
-    return the new count of expansions."""
-    closed[v] = ti.u8(1)
-    if expanded < trace.shape[0]:
-        trace[expanded] = v
-    return expanded + 1
+def get_f(work: ti.template(), i: ti.i64) -> ti.f64:
+    """The float64 stored at ``work[i]``."""
+    return ti.bit_cast(work[i], ti.f64)
 
 
 @ti.func
-def write_path(wi: ti.template(), goal: ti.i32, W: ti.i32, P: ti.i32) -> ti.i32:
-    """Follow the parents ``wi[:N]`` from ``goal`` and write (row, col) pairs from ``wi[P]`` on,
-    goal first; return the number of cells."""
-    n_path = 0
-    x = goal
-    while x >= 0:
-        xr = x // W
-        wi[P + 2 * n_path] = xr
-        wi[P + 2 * n_path + 1] = x - xr * W
-        n_path += 1
-        x = wi[x]
-    return n_path
+def put_f(work: ti.template(), i: ti.i64, x: ti.f64):
+    """Store the float64 ``x`` at ``work[i]``."""
+    work[i] = ti.bit_cast(x, ti.i64)
+
+
+# The cell pieces take the header's ``cells`` offset and ``stamp`` as arguments, read once per
+# kernel: the kernel writes ``work``, so a value read from it inside the loop is read again each time.
 
 
 @ti.func
-def write_outputs(
-    io: ti.template(), found: ti.i32, expanded: ti.i64, pushes: ti.i64, n_path: ti.i32, overflow: ti.i32, capped: ti.i32
+def cell(cells: ti.i64, x: ti.i32, field: ti.template()) -> ti.i64:
+    """Where ``field`` (a ``CELL_*``) of cell ``x``'s record is in the work array."""
+    return cells + CELL_SIZE * ti.cast(x, ti.i64) + field
+
+
+@ti.func
+def touch(work: ti.template(), cells: ti.i64, stamp: ti.i64, x: ti.i32):
+    """Make cell ``x`` this query's at its first sight: unreached, open, no parent, no push."""
+    s = cell(cells, x, CELL_STATE)
+    if (work[s] >> 2) != stamp:
+        work[s] = stamp << 2
+        put_f(work, s + CELL_G, BIG)
+        work[s + CELL_PARENT] = -1
+        work[s + CELL_CUR] = -1
+
+
+@ti.func
+def closed_of(work: ti.template(), cells: ti.i64, x: ti.i32) -> ti.i64:
+    """0 open, 1 closed, 2 re-opened after closing, for a cell this query has seen."""
+    return work[cell(cells, x, CELL_STATE)] & 3
+
+
+@ti.func
+def set_closed(work: ti.template(), cells: ti.i64, stamp: ti.i64, x: ti.i32, c: ti.i64):
+    """Set the closed state of a cell this query has seen."""
+    work[cell(cells, x, CELL_STATE)] = (stamp << 2) | c
+
+
+@ti.func
+def start_search(work: ti.template(), W: ti.i32):
+    """Touch the start and give it g = 0; return (start, goal) as flat indices."""
+    sr, sc = ti.cast(work[IO_SR], ti.i32), ti.cast(work[IO_SC], ti.i32)
+    gr, gc = ti.cast(work[IO_GR], ti.i32), ti.cast(work[IO_GC], ti.i32)
+    start = sr * W + sc
+    touch(work, work[IO_AT_CELLS], work[IO_STAMP], start)
+    put_f(work, cell(work[IO_AT_CELLS], start, CELL_G), 0.0)
+    return start, gr * W + gc
+
+
+@ti.func
+def settle(
+    work: ti.template(), cells: ti.i64, stamp: ti.i64, v: ti.i32, goal: ti.i32, expanded: ti.i64, max_exp: ti.i64
 ):
-    """The counters of a finished search into ``io`` (layout in ``kernels.search_io``)."""
-    io[IO_FOUND] = found
-    io[IO_EXPANDED] = expanded
-    io[IO_EVALUATED] = pushes
-    io[IO_PATH_LEN] = n_path
-    io[IO_OVERFLOW] = overflow
-    io[IO_CAPPED] = capped
+    """Expand ``v``, the ``expanded``-th expansion: close it and trace it while there is room.
+    Return (expansions, found, capped): found when ``v`` is the goal, capped at ``max_exp`` (> 0)."""
+    set_closed(work, cells, stamp, v, 1)
+    if expanded < work[IO_TRACE]:
+        work[work[IO_AT_TRACE] + expanded] = v
+    n = expanded + 1
+    found, capped = 0, 0
+    if v == goal:
+        found = 1
+    elif max_exp > 0 and n >= max_exp:
+        capped = 1
+    return n, found, capped
+
+
+@functools.lru_cache(maxsize=None)
+def neighbour_func(corner_cutting: bool):
+    """``neighbour(free, work, cells, stamp, v, gv, n, reopen) -> (u, g)``: the ``n``-th neighbour (a
+    static index into ``kernels.common.OFFSETS``) of the expanded vertex ``v`` with cost-so-far ``gv``,
+    when the edge is valid, the path through ``v`` improves its cost-so-far to ``g``, and it is not
+    closed (or ``reopen``); u = -1 otherwise. The loop over ``n`` is the caller's, so that the push
+    stays its own."""
+    edge_valid = edge_valid_func(corner_cutting)
+
+    @ti.func
+    def neighbour(
+        free: ti.template(),
+        work: ti.template(),
+        cells: ti.i64,
+        stamp: ti.i64,
+        v: ti.i32,
+        gv: ti.f64,
+        n: ti.template(),
+        reopen: ti.i64,
+    ):
+        W = free.shape[1]
+        r = v // W
+        c = v - r * W
+        dr, dc = ti.static(OFFSETS[n][0], OFFSETS[n][1])
+        u = -1
+        ng = gv + ti.f64(ti.static(COSTS[n]))
+        if edge_valid(free, r, c, dr, dc) == 1:
+            x = (r + dr) * W + c + dc
+            touch(work, cells, stamp, x)
+            s = cell(cells, x, CELL_STATE)
+            if ng < get_f(work, s + CELL_G) and (reopen != 0 or (work[s] & 3) != 1):
+                u = x
+        return u, ng
+
+    return neighbour
+
+
+@ti.func
+def heap_base(work: ti.template(), k: ti.i64) -> ti.i64:
+    """Where the ``k``-th heap of the work array starts."""
+    return work[IO_AT_HEAP] + 2 * k * work[IO_CAP]
+
+
+@ti.func
+def finish(
+    free: ti.template(),
+    work: ti.template(),
+    found: ti.i32,
+    goal: ti.i32,
+    expanded: ti.i64,
+    pushes: ti.i64,
+    overflow: ti.i32,
+    capped: ti.i32,
+):
+    """Write the path ((row, col) pairs from the goal back along the parents) and the counters."""
+    n_path = 0
+    if found == 1:
+        x = goal
+        cells, X, W = work[IO_AT_CELLS], work[IO_AT_PATH], free.shape[1]
+        while x >= 0:
+            xr = x // W
+            work[X + 2 * n_path] = xr
+            work[X + 2 * n_path + 1] = x - xr * W
+            n_path += 1
+            x = ti.cast(work[cell(cells, x, CELL_PARENT)], ti.i32)
+    work[IO_FOUND] = found
+    work[IO_EXPANDED] = expanded
+    work[IO_EVALUATED] = pushes
+    work[IO_PATH_LEN] = n_path
+    work[IO_OVERFLOW] = overflow
+    work[IO_CAPPED] = capped

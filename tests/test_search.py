@@ -314,3 +314,53 @@ def test_kept_buffers_give_every_query_the_result_of_a_fresh_search(rng):
         np.testing.assert_array_equal(res.path, path)  # no result aliases the buffers
     with pytest.raises(ValueError, match="buffers: kept for maps of 400 cells, this map has 25"):
         run_search(np.ones((5, 5), bool), (0, 0), (4, 4), PLANNERS["greedy"], "euclid", buffers=buffers)
+
+
+def test_a_work_array_of_older_queries_needs_no_clearing(rng):
+    """The kernel clears nothing: a kept work array full of older queries' records (any values, with
+    stamps below the next query's) gives each search the reference's result, in every mode."""
+    from kernels.search_io import CELL_SIZE, CELL_STATE, IO_STAMP
+    from tkheur.grid.planning import SearchBuffers
+
+    buffers = SearchBuffers(16 * 18)
+    for trial in range(16):
+        free = random_map(rng, 16, 18, 0.3)
+        s, g = (int(rng.integers(16)), int(rng.integers(18))), (int(rng.integers(16)), int(rng.integers(18)))
+        free[s] = free[g] = True
+        h = _heuristic(rng, free, g, "noise", True)
+        h[s] = h[g] = 0.0
+        if trial:  # garbage everywhere, then old stamps in every cell's state
+            work = buffers.array
+            work[:] = rng.integers(-(2**62), 2**62, len(work))
+            cells = work[32 : 32 + CELL_SIZE * free.size].reshape(free.size, CELL_SIZE)
+            cells[:, CELL_STATE] = (rng.integers(0, buffers.stamp + 1, free.size) << 2) | rng.integers(0, 3, free.size)
+            assert work[IO_STAMP] != buffers.stamp + 1
+        planner = ("greedy", "astar", "focal", "dijkstra")[trial % 4]
+        got = run_search(free, s, g, PLANNERS[planner], h, w=1.5, buffers=buffers)
+        want = (
+            ref.focal_search(free, s, g, h, 1.5)
+            if planner == "focal"
+            else ref.search(free, s, g, planner, h, True, True)
+        )
+        assert (got.found, got.expanded, got.evaluated) == (want.found, want.expanded, want.evaluated)
+        np.testing.assert_array_equal(got.path, want.path)
+
+
+def test_the_header_holds_each_input_where_its_name_says():
+    """SearchIO.pack writes each input at its IO_* index, the bound as a float64's bits, and the
+    layout's offsets, which tile the work array without overlap."""
+    from kernels import search_io as io
+
+    layout = io.WorkLayout.of(35, 1024, 3, 7)
+    work = np.full(layout.size, -5, np.int64)
+    io.SearchIO((1, 2), (3, 4), io.MODE_ASTAR, True, 99, io.H_OCTILE, 1024).pack(work, layout, 12, 1.75)
+    want = {
+        io.IO_SR: 1, io.IO_SC: 2, io.IO_GR: 3, io.IO_GC: 4, io.IO_MODE: io.MODE_ASTAR, io.IO_REOPEN: 1,
+        io.IO_MAX_EXP: 99, io.IO_HKIND: io.H_OCTILE, io.IO_CAP: 1024, io.IO_STAMP: 12, io.IO_TRACE: 7,
+        io.IO_AT_CELLS: io.IO_SIZE, io.IO_AT_PATH: io.IO_SIZE + 4 * 35, io.IO_AT_HEAP: io.IO_SIZE + 6 * 35,
+        io.IO_AT_TRACE: io.IO_SIZE + 6 * 35 + 6 * 1024, io.IO_FOUND: 0, io.IO_EXPANDED: 0,
+    }  # fmt: skip
+    for k, v in want.items():
+        assert work[k] == v, k
+    assert work[io.IO_W : io.IO_W + 1].view(np.float64)[0] == 1.75
+    assert layout.size == io.IO_SIZE + 6 * 35 + 6 * 1024 + 7 and (work[io.IO_SIZE :] == -5).all()

@@ -6,8 +6,9 @@ from typing import NamedTuple, Optional
 import numpy as np
 
 from kernels.common import COSTS, OFFSETS, GridConfig
-from kernels.focal import MODE_FOCAL, focal_kernel, focal_work_sizes
-from kernels.search import (
+from kernels.focal import MODE_FOCAL, focal_kernel
+from kernels.search import search_kernel
+from kernels.search_io import (
     H_ARRAY,
     H_EUCLID,
     H_OCTILE,
@@ -17,8 +18,7 @@ from kernels.search import (
     MODE_GREEDY,
     SearchIO,
     SearchOutput,
-    search_kernel,
-    work_sizes,
+    WorkLayout,
 )
 from tkheur.core import runtime
 from tkheur.grid.checks import as_free, as_free_cell
@@ -236,34 +236,32 @@ def run_search(
 
 
 class SearchBuffers:
-    """The work arrays of the compiled search, kept for many queries on maps of one size.
+    """The work array of the compiled search, kept for many queries on maps of one size.
 
     A fresh array costs more than the search itself on a short query: the kernel's first writes
     fault its pages in (about 0.15 ms a query on 201x201, ``python -m eval.bench``). Pass one
-    ``SearchBuffers`` to :func:`run_search` for every query on maps of its cell count; the kernel
-    sets every cell's entries before it reads them, so no query sees another's. A result never
-    aliases the buffers (its path is a copy). Not for two searches at once."""
+    ``SearchBuffers`` to :func:`run_search` for every query on maps of its cell count. Nothing is
+    cleared between queries: each query has a new stamp, and the kernel makes a cell the query's at
+    its first sight (``kernels.search_io``). A result never aliases the buffers. Not for two
+    searches at once."""
 
     def __init__(self, n_cells: int):
         self.n = int(n_cells)
-        self.closed = np.empty(self.n, np.uint8)
-        self.cap = 0
-        self.arrays = {}
+        self.stamp = 0
+        self.array = np.zeros(0, np.int64)
 
-    def work(self, cap: int, focal: bool):
-        """(wf, wp, wi[, wc]) for a heap of ``cap`` entries: the kept arrays when they are large enough."""
-        key = "focal" if focal else "search"
-        sizes = focal_work_sizes(self.n, cap) if focal else work_sizes(self.n, cap)
-        have = self.arrays.get(key)
-        if have is None or any(len(a) < k for a, k in zip(have, sizes)):
-            dtypes = (np.float64, np.int64, np.int32, np.int64)
-            have = self.arrays[key] = tuple(np.empty(k, t) for k, t in zip(sizes, dtypes))
-        return have
+    def work(self, layout: WorkLayout):
+        """(work int64, stamp): an array of at least ``layout.size`` entries (the kept one when it is
+        large enough) and the next query's stamp."""
+        if len(self.array) < layout.size:
+            self.array = np.zeros(layout.size, np.int64)  # every stamp 0: no query's
+        self.stamp += 1
+        return self.array, self.stamp
 
 
 def _search(free, start, goal, mode, h, reopen, corner_cutting, max_expansions, trace, w=1.1, buffers=None):
-    """The kernel call behind :func:`run_search`: (SearchResult, g float64 (n,), closed uint8 (n,));
-    g and closed are views of ``buffers`` when given (see :class:`SearchBuffers`)."""
+    """The kernel call behind :func:`run_search`: (SearchResult, work int64, its WorkLayout), the
+    work array the kept one of ``buffers`` when given (see :class:`SearchBuffers`)."""
     if isinstance(mode, bool) or not isinstance(mode, (int, np.integer)) or int(mode) not in PLANNERS.values():
         raise ValueError(
             f"mode: expected one of {', '.join(f'{v} ({k})' for k, v in PLANNERS.items())}, "
@@ -272,7 +270,6 @@ def _search(free, start, goal, mode, h, reopen, corner_cutting, max_expansions, 
     runtime.ensure_init()
     H, W = free.shape
     n = H * W
-    cfg = GridConfig(bool(corner_cutting))
     fu = np.ascontiguousarray(free).view(np.uint8)
     if isinstance(h, str):
         if mode == MODE_FOCAL:
@@ -284,24 +281,28 @@ def _search(free, start, goal, mode, h, reopen, corner_cutting, max_expansions, 
         if buffers is not None:
             raise ValueError(f"buffers: kept for maps of {buffers.n} cells, this map has {n}")
         buffers = SearchBuffers(n)
-    closed = buffers.closed
+    kernel = (
+        focal_kernel(_CONFIGS[bool(corner_cutting)])
+        if mode == MODE_FOCAL
+        else search_kernel(_CONFIGS[bool(corner_cutting)])
+    )
     cap = max(1024, 2 * n)
+    n_trace = 0 if trace is None else len(trace)
     max_exp = 0 if max_expansions is None else int(max_expansions)
-    tr = _NO_TRACE if trace is None else trace
     while True:
-        io = SearchIO(tuple(start), tuple(goal), mode, bool(reopen), max_exp, hkind, cap).pack()
-        if mode == MODE_FOCAL:
-            wf, wp, wi, wc = buffers.work(cap, True)
-            focal_kernel(cfg)(fu, harr, float(w), io, wf, wp, wi, wc, closed, tr)
-        else:
-            wf, wp, wi = buffers.work(cap, False)[:3]
-            search_kernel(cfg)(fu, harr, io, wf, wp, wi, closed, tr)
-        out = SearchOutput.unpack(io, wf, wi, n)
+        layout = WorkLayout.of(n, cap, 3 if mode == MODE_FOCAL else 1, n_trace)
+        work, stamp = buffers.work(layout)
+        SearchIO(start, goal, mode, bool(reopen), max_exp, hkind, cap).pack(work, layout, stamp, w)
+        kernel(fu, harr, work)
+        out = SearchOutput.unpack(work, layout)
         if not out.overflow:
             break
         cap *= 2  # the heap was full: rerun with twice the room (needs > 2 pushes per cell)
+    if n_trace:
+        k = min(out.expanded, n_trace)
+        trace[:k] = work[layout.trace : layout.trace + k]
     cost = path_cost(out.path) if out.found else math.inf
-    return SearchResult(out.found, out.path, cost, out.expanded, out.evaluated), out.g, closed
+    return SearchResult(out.found, out.path, cost, out.expanded, out.evaluated), work, layout
 
 
 def closed_cost_to_go(free, start, goal, corner_cutting=True):
@@ -311,15 +312,16 @@ def closed_cost_to_go(free, start, goal, corner_cutting=True):
     The graph is undirected with symmetric costs, so the g-value of a vertex the backward search
     closed is its exact cost-to-go to ``goal``; with a consistent heuristic nothing re-opens.
     """
-    res, g, closed = _search(free, goal, start, MODE_ASTAR, "octile", True, corner_cutting, None, None)
-    mask = closed.reshape(free.shape).astype(bool)
+    res, work, layout = _search(free, goal, start, MODE_ASTAR, "octile", True, corner_cutting, None, None)
+    g, closed = layout.g_and_closed(work)
+    mask = closed.reshape(free.shape)
     ctg = np.where(mask, g.reshape(free.shape), np.inf)
     return SearchResult(res.found, res.path[::-1].copy(), res.cost, res.expanded, res.evaluated), ctg, mask
 
 
 _H_KIND = {"euclid": H_EUCLID, "octile": H_OCTILE, "zero": H_ZERO}
+_CONFIGS = {False: GridConfig(False), True: GridConfig(True)}
 _DUMMY_H = np.zeros((1, 1), np.float64)  # read-only placeholder when the kernel computes h itself
-_NO_TRACE = np.zeros(0, np.int32)
 
 
 def trace_search(free, start, goal, mode, h, *, limit: int = 1_000_000, **search):
