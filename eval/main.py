@@ -67,13 +67,7 @@ def add_output_args(p: argparse.ArgumentParser) -> None:
     """Where the results go: the JSON file, progress, the animation and the report."""
     p.add_argument("--out", default="results.json", help="where to write results (default results.json)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
-    p.add_argument(
-        "--animate",
-        type=int,
-        default=0,
-        metavar="N",
-        help="record the search step by step (search_step timeline) for the first N maps of each env",
-    )
+    p.add_argument("--animate", type=int, default=0, metavar="N", help="record the first N maps' searches step by step")
     p.add_argument(
         "--report",
         metavar="DIR|FILE.md",

@@ -90,6 +90,25 @@ def _envelope(g: ti.template(), v: ti.template(), z: ti.template(), b: ti.i32, r
 
 
 @ti.func
+def _chunk_rows(t: ti.i32, n: ti.i32):
+    """The rows [lo, hi) of the ``n`` rows of all maps that loop iteration ``t`` of the row passes
+    works on: chunk ``t // MAP_STRIDE`` when ``t`` is a multiple of ``MAP_STRIDE``, none otherwise."""
+    lo, hi = 0, 0
+    if t % MAP_STRIDE == 0:
+        lo = (t // MAP_STRIDE) * LINES
+        hi = ti.min(n, lo + LINES)
+    return lo, hi
+
+
+@ti.func
+def _row_envelope(g: ti.template(), v: ti.template(), z: ti.template(), i: ti.i32):
+    """(b, r, k): row ``i`` of all maps as (map, row), and its envelope (``_envelope``)."""
+    H = g.shape[1]
+    b, r = i // H, i % H
+    return b, r, _envelope(g, v, z, b, r)
+
+
+@ti.func
 def _segment(z: ti.template(), b: ti.i32, r: ti.i32, j: ti.i32, q: ti.i32) -> ti.i32:
     """The envelope segment that holds column q, searching on from segment j (q ascends)."""
     while z[b, r, j + 1] < q:
@@ -130,20 +149,18 @@ def edt_kernels():
 
     @ti.kernel
     def row_pass(g: F32_3, v: I32_3, z: F64_3, out: F32_3):
-        B, H, W = g.shape[0], g.shape[1], g.shape[2]
-        n = B * H
-        for t in range(((n + LINES - 1) // LINES) * MAP_STRIDE):
-            if t % MAP_STRIDE == 0:
-                for i in range((t // MAP_STRIDE) * LINES, ti.min(n, (t // MAP_STRIDE + 1) * LINES)):
-                    b, r = i // H, i % H
-                    k = _envelope(g, v, z, b, r)
-                    j = 0
-                    for q in range(W):
-                        if k < 0:
-                            out[b, r, q] = ti.math.inf
-                        else:
-                            j = _segment(z, b, r, j, q)
-                            out[b, r, q] = _distance(g, v, b, r, j, q)
+        n, W = g.shape[0] * g.shape[1], g.shape[2]
+        for t in range(((n + LINES - 1) // LINES) * MAP_STRIDE):  # one chunk of rows per work unit
+            lo, hi = _chunk_rows(t, n)
+            for i in range(lo, hi):
+                b, r, k = _row_envelope(g, v, z, i)
+                j = 0
+                for q in range(W):
+                    if k < 0:
+                        out[b, r, q] = ti.math.inf
+                    else:
+                        j = _segment(z, b, r, j, q)
+                        out[b, r, q] = _distance(g, v, b, r, j, q)
 
     return column_pass_kernel(), row_pass
 
@@ -164,27 +181,25 @@ def features_kernels():
     def feature_rows(
         free: U8_3, goals: I32_2, g: F32_3, v: I32_3, z: F64_3, dist_scale: ti.f32, goal_scale: ti.f32, out: F32_4
     ):
-        B, H, W = g.shape[0], g.shape[1], g.shape[2]
-        n = B * H
+        n, W = g.shape[0] * g.shape[1], g.shape[2]
+        inv_d, inv_g = 1.0 / dist_scale, 1.0 / goal_scale
         for t in range(((n + LINES - 1) // LINES) * MAP_STRIDE):
-            if t % MAP_STRIDE == 0:
-                for i in range((t // MAP_STRIDE) * LINES, ti.min(n, (t // MAP_STRIDE + 1) * LINES)):
-                    b, r = i // H, i % H
-                    k = _envelope(g, v, z, b, r)
-                    inv_d, inv_g = 1.0 / dist_scale, 1.0 / goal_scale
-                    dr = ti.cast(r - goals[b, 0], ti.f32)
-                    for q in range(W):  # channels 0 and 2: no branches, so the loop vectorizes
-                        dc = ti.cast(q - goals[b, 1], ti.f32)
-                        out[b, 0, r, q] = 1.0 - ti.cast(free[b, r, q], ti.f32)
-                        out[b, 2, r, q] = ti.sqrt(dr * dr + dc * dc) * inv_g
-                    if k < 0:  # no obstacle in the map: the clipped value
-                        for q in range(W):
-                            out[b, 1, r, q] = 1.0
-                    else:
-                        j = 0
-                        for q in range(W):
-                            j = _segment(z, b, r, j, q)
-                            out[b, 1, r, q] = ti.min(_distance(g, v, b, r, j, q) * inv_d, 1.0)
+            lo, hi = _chunk_rows(t, n)
+            for i in range(lo, hi):
+                b, r, k = _row_envelope(g, v, z, i)
+                dr = ti.cast(r - goals[b, 0], ti.f32)
+                for q in range(W):  # channels 0 and 2: no branches, so the loop vectorizes
+                    dc = ti.cast(q - goals[b, 1], ti.f32)
+                    out[b, 0, r, q] = 1.0 - ti.cast(free[b, r, q], ti.f32)
+                    out[b, 2, r, q] = ti.sqrt(dr * dr + dc * dc) * inv_g
+                if k < 0:  # no obstacle in the map: the clipped value
+                    for q in range(W):
+                        out[b, 1, r, q] = 1.0
+                else:
+                    j = 0
+                    for q in range(W):
+                        j = _segment(z, b, r, j, q)
+                        out[b, 1, r, q] = ti.min(_distance(g, v, b, r, j, q) * inv_d, 1.0)
 
     return column_pass_kernel(), feature_rows
 

@@ -24,32 +24,10 @@ import functools
 
 import taichi as ti
 
+from kernels import search_io as sio
+from kernels import searchparts as sp
 from kernels.common import BIG, F64_2, I64_1, U8_2, GridConfig
 from kernels.heap import VERTEX_MASK, heap_pop, heap_push, heap_top
-from kernels.search_io import (
-    CELL_CUR,
-    CELL_G,
-    CELL_PARENT,
-    IO_AT_CELLS,
-    IO_CAP,
-    IO_MAX_EXP,
-    IO_REOPEN,
-    IO_STAMP,
-    IO_W,
-)
-from kernels.searchparts import (
-    cell,
-    closed_of,
-    finish,
-    get_f,
-    heap_base,
-    neighbour_func,
-    octile,
-    put_f,
-    set_closed,
-    settle,
-    start_search,
-)
 
 MODE_FOCAL = 3  # beside kernels.search's MODE_* constants
 
@@ -61,37 +39,37 @@ def focal_kernel(cfg: GridConfig):
 
     ``h`` = inf marks a dead cell, never pushed. ``IO_MAX_EXP <= 0`` means no cap.
     """
-    neighbour = neighbour_func(cfg.corner_cutting)
+    neighbour = sp.neighbour_func(cfg.corner_cutting)
 
     @ti.func
     def live(work: ti.template(), cells: ti.i64, pk: ti.i64, open_states: ti.template()) -> ti.i32:
         """1 iff the entry ``pk`` is its vertex's latest push and the vertex's closed state is open
         (``open_states`` 1: state 0; 2: state 0 or 2)."""
         x = ti.cast(pk & ti.i64(VERTEX_MASK), ti.i32)
-        st = closed_of(work, cells, x)
+        st = sp.closed_of(work, cells, x)
         ok = 0
         if st == 0 or (st == 2 and open_states == 2):
-            if work[cell(cells, x, CELL_CUR)] == (pk >> 32):
+            if work[sp.cell(cells, x, sio.CELL_CUR)] == (pk >> 32):
                 ok = 1
         return ok
 
     @ti.kernel
     def focal(free: U8_2, h: F64_2, work: I64_1):
         W = free.shape[1]
-        cap, reopen, max_exp = work[IO_CAP], work[IO_REOPEN], work[IO_MAX_EXP]
-        w = get_f(work, IO_W)
-        cells, stamp = work[IO_AT_CELLS], work[IO_STAMP]
-        BO, BP, BF = heap_base(work, 0), heap_base(work, 1), heap_base(work, 2)
-        start, goal = start_search(work, W)
+        cap, reopen, max_exp = work[sio.IO_CAP], work[sio.IO_REOPEN], work[sio.IO_MAX_EXP]
+        w = sp.get_f(work, sio.IO_W)
+        cells, stamp = work[sio.IO_AT_CELLS], work[sio.IO_STAMP]
+        BO, BP, BF = sp.heap_base(work, 0), sp.heap_base(work, 1), sp.heap_base(work, 2)
+        start, goal = sp.start_search(work, W)
         gr, gc = goal // W, goal - (goal // W) * W
         expanded = ti.i64(0)
         found, overflow, capped = 0, 0, 0
-        work[cell(cells, start, CELL_CUR)] = 0
-        n_open = heap_push(work, BO, 0, octile(start // W, start - (start // W) * W, gr, gc), ti.i64(start))
+        work[sp.cell(cells, start, sio.CELL_CUR)] = 0
+        n_open = heap_push(work, BO, 0, sp.octile(start // W, start - (start // W) * W, gr, gc), ti.i64(start))
         n_pend = ti.i64(0)
         n_focal = heap_push(work, BF, 0, h[start // W, start - (start // W) * W], ti.i64(start))
         pushes = ti.i64(1)
-        while True:
+        while found + capped + overflow == 0:
             # ---- f_min: drop dead entries from OPEN_F's top
             while n_open > 0:
                 if live(work, cells, work[BO + 1], 2) == 1:
@@ -99,15 +77,15 @@ def focal_kernel(cfg: GridConfig):
                 n_open = heap_pop(work, BO, n_open)
             if n_open == 0:
                 break
-            bound = w * get_f(work, BO)
+            bound = w * sp.get_f(work, BO)
             v = -1
             top = heap_top(work, BO)
-            if closed_of(work, cells, top) == 2:  # a re-opened vertex holds f_min: expand it
+            if sp.closed_of(work, cells, top) == 2:  # a re-opened vertex holds f_min: expand it
                 v = top
                 n_open = heap_pop(work, BO, n_open)
             # ---- move the pushes that became eligible from PEND to FOCAL
             while v < 0 and n_pend > 0:
-                if get_f(work, BP) > bound:
+                if sp.get_f(work, BP) > bound:
                     break
                 pk = work[BP + 1]
                 n_pend = heap_pop(work, BP, n_pend)
@@ -124,34 +102,29 @@ def focal_kernel(cfg: GridConfig):
                     break
             if v < 0:
                 break
-            expanded, found, capped = settle(work, cells, stamp, v, goal, expanded, max_exp)
-            if found + capped > 0:
-                break
-            gv = get_f(work, cell(cells, v, CELL_G))
-            for n in ti.static(range(8)):
-                u, ng = neighbour(free, work, cells, stamp, v, gv, n, reopen)
-                if u >= 0 and overflow == 0:
+            expanded, found, capped, gv = sp.settle(work, cells, stamp, v, goal, expanded, max_exp)
+            for n in ti.static(range(8)):  # none once the search stops (found or capped)
+                u, ng = neighbour(free, work, cells, stamp, v, gv, n, reopen, found + capped + overflow)
+                if u >= 0:
                     ur = u // W
                     hu = h[ur, u - ur * W]
                     if hu < BIG:  # inf marks a dead cell: never pushed
                         if n_open >= cap or n_pend >= cap or n_focal >= cap:
                             overflow = 1
                         else:
-                            put_f(work, cell(cells, u, CELL_G), ng)
-                            work[cell(cells, u, CELL_PARENT)] = v
-                            work[cell(cells, u, CELL_CUR)] = pushes
+                            sp.put_f(work, sp.cell(cells, u, sio.CELL_G), ng)
+                            work[sp.cell(cells, u, sio.CELL_PARENT)] = v
+                            work[sp.cell(cells, u, sio.CELL_CUR)] = pushes
                             packed = (pushes << 32) | ti.cast(u, ti.i64)
-                            fu = ng + octile(ur, u - ur * W, gr, gc)
+                            fu = ng + sp.octile(ur, u - ur * W, gr, gc)
                             n_open = heap_push(work, BO, n_open, fu, packed)
-                            if closed_of(work, cells, u) != 0:  # re-opened after closing: OPEN only
-                                set_closed(work, cells, stamp, u, 2)
+                            if sp.closed_of(work, cells, u) != 0:  # re-opened after closing: OPEN only
+                                sp.set_closed(work, cells, stamp, u, 2)
                             elif fu <= bound:
                                 n_focal = heap_push(work, BF, n_focal, hu, packed)
                             else:
                                 n_pend = heap_push(work, BP, n_pend, fu, packed)
                             pushes += 1
-            if overflow != 0:
-                break
-        finish(free, work, found, goal, expanded, pushes, overflow, capped)
+        sp.finish(free, work, found, goal, expanded, pushes, overflow, capped)
 
     return focal

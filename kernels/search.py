@@ -18,37 +18,10 @@ import functools
 
 import taichi as ti
 
+from kernels import search_io as sio
+from kernels import searchparts as sp
 from kernels.common import BIG, F64_2, I64_1, U8_2, GridConfig
 from kernels.heap import heap_pop, heap_push, heap_top
-from kernels.search_io import (
-    CELL_G,
-    CELL_PARENT,
-    H_ARRAY,
-    H_EUCLID,
-    H_ZERO,
-    IO_AT_CELLS,
-    IO_CAP,
-    IO_HKIND,
-    IO_MAX_EXP,
-    IO_MODE,
-    IO_REOPEN,
-    IO_STAMP,
-    MODE_ASTAR,
-    MODE_DIJKSTRA,
-)
-from kernels.searchparts import (
-    cell,
-    closed_of,
-    finish,
-    get_f,
-    heap_base,
-    neighbour_func,
-    octile,
-    put_f,
-    set_closed,
-    settle,
-    start_search,
-)
 
 
 @functools.lru_cache(maxsize=None)
@@ -60,66 +33,61 @@ def search_kernel(cfg: GridConfig):
     otherwise euclid, octile or zero is computed on the fly and ``h`` is not read. ``IO_MAX_EXP <= 0``
     means no cap.
     """
-    neighbour = neighbour_func(cfg.corner_cutting)
+    neighbour = sp.neighbour_func(cfg.corner_cutting)
 
     @ti.func
     def heuristic(h: ti.template(), hkind: ti.i64, x: ti.i32, goal: ti.i32, W: ti.i32) -> ti.f64:
         r, gr = x // W, goal // W
         c, gc = x - r * W, goal - gr * W
         out = ti.f64(0.0)
-        if hkind == H_ARRAY:
+        if hkind == sio.H_ARRAY:
             out = h[r, c]
-        elif hkind == H_EUCLID:
+        elif hkind == sio.H_EUCLID:
             dr = ti.cast(r - gr, ti.f64)
             dc = ti.cast(c - gc, ti.f64)
             out = ti.sqrt(dr * dr + dc * dc)
-        elif hkind != H_ZERO:
-            out = octile(r, c, gr, gc)
+        elif hkind != sio.H_ZERO:
+            out = sp.octile(r, c, gr, gc)
         return out
 
     @ti.kernel
     def search(free: U8_2, h: F64_2, work: I64_1):
         W = free.shape[1]
-        cap, mode, reopen = work[IO_CAP], work[IO_MODE], work[IO_REOPEN]
-        max_exp, hkind = work[IO_MAX_EXP], work[IO_HKIND]
-        cells, stamp, B = work[IO_AT_CELLS], work[IO_STAMP], heap_base(work, 0)
-        start, goal = start_search(work, W)
+        cap, mode, reopen = work[sio.IO_CAP], work[sio.IO_MODE], work[sio.IO_REOPEN]
+        max_exp, hkind = work[sio.IO_MAX_EXP], work[sio.IO_HKIND]
+        cells, stamp, B = work[sio.IO_AT_CELLS], work[sio.IO_STAMP], sp.heap_base(work, 0)
+        start, goal = sp.start_search(work, W)
         expanded = ti.i64(0)
         found, overflow, capped = 0, 0, 0
         key0 = heuristic(h, hkind, start, goal, W)
-        if mode == MODE_DIJKSTRA:
+        if mode == sio.MODE_DIJKSTRA:
             key0 = 0.0
         size = heap_push(work, B, 0, key0, ti.i64(start))  # push order 0
         pushes = ti.i64(1)
-        while size > 0:
+        while size > 0 and found + capped + overflow == 0:
             v = heap_top(work, B)
             size = heap_pop(work, B, size)
-            if closed_of(work, cells, v) != 0:
+            if sp.closed_of(work, cells, v) != 0:
                 continue
-            expanded, found, capped = settle(work, cells, stamp, v, goal, expanded, max_exp)
-            if found + capped > 0:
-                break
-            gv = get_f(work, cell(cells, v, CELL_G))
-            for n in ti.static(range(8)):
-                u, ng = neighbour(free, work, cells, stamp, v, gv, n, reopen)
-                if u >= 0 and overflow == 0:
+            expanded, found, capped, gv = sp.settle(work, cells, stamp, v, goal, expanded, max_exp)
+            for n in ti.static(range(8)):  # none once the search stops (found or capped)
+                u, ng = neighbour(free, work, cells, stamp, v, gv, n, reopen, found + capped + overflow)
+                if u >= 0:
                     hu = heuristic(h, hkind, u, goal, W)
                     if hu < BIG:  # inf marks a dead cell: never pushed
-                        put_f(work, cell(cells, u, CELL_G), ng)
-                        work[cell(cells, u, CELL_PARENT)] = v
+                        sp.put_f(work, sp.cell(cells, u, sio.CELL_G), ng)
+                        work[sp.cell(cells, u, sio.CELL_PARENT)] = v
                         key = hu
-                        if mode == MODE_DIJKSTRA:
+                        if mode == sio.MODE_DIJKSTRA:
                             key = ng
-                        elif mode == MODE_ASTAR:
+                        elif mode == sio.MODE_ASTAR:
                             key = ng + hu
                         if size >= cap:
                             overflow = 1
                         else:
                             size = heap_push(work, B, size, key, (pushes << 32) | ti.cast(u, ti.i64))
                             pushes += 1
-                            set_closed(work, cells, stamp, u, 0)
-            if overflow != 0:
-                break
-        finish(free, work, found, goal, expanded, pushes, overflow, capped)
+                            sp.set_closed(work, cells, stamp, u, 0)
+        sp.finish(free, work, found, goal, expanded, pushes, overflow, capped)
 
     return search

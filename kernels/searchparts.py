@@ -6,31 +6,8 @@ import functools
 
 import taichi as ti
 
+from kernels import search_io as sio
 from kernels.common import BIG, COSTS, OFFSETS, SQRT2
-from kernels.search_io import (
-    CELL_CUR,
-    CELL_G,
-    CELL_PARENT,
-    CELL_SIZE,
-    CELL_STATE,
-    IO_AT_CELLS,
-    IO_AT_HEAP,
-    IO_AT_PATH,
-    IO_AT_TRACE,
-    IO_CAP,
-    IO_CAPPED,
-    IO_EVALUATED,
-    IO_EXPANDED,
-    IO_FOUND,
-    IO_GC,
-    IO_GR,
-    IO_OVERFLOW,
-    IO_PATH_LEN,
-    IO_SC,
-    IO_SR,
-    IO_STAMP,
-    IO_TRACE,
-)
 
 
 @functools.lru_cache(maxsize=None)
@@ -80,40 +57,40 @@ def put_f(work: ti.template(), i: ti.i64, x: ti.f64):
 @ti.func
 def cell(cells: ti.i64, x: ti.i32, field: ti.template()) -> ti.i64:
     """Where ``field`` (a ``CELL_*``) of cell ``x``'s record is in the work array."""
-    return cells + CELL_SIZE * ti.cast(x, ti.i64) + field
+    return cells + sio.CELL_SIZE * ti.cast(x, ti.i64) + field
 
 
 @ti.func
 def touch(work: ti.template(), cells: ti.i64, stamp: ti.i64, x: ti.i32):
     """Make cell ``x`` this query's at its first sight: unreached, open, no parent, no push."""
-    s = cell(cells, x, CELL_STATE)
+    s = cell(cells, x, sio.CELL_STATE)
     if (work[s] >> 2) != stamp:
         work[s] = stamp << 2
-        put_f(work, s + CELL_G, BIG)
-        work[s + CELL_PARENT] = -1
-        work[s + CELL_CUR] = -1
+        put_f(work, s + sio.CELL_G, BIG)
+        work[s + sio.CELL_PARENT] = -1
+        work[s + sio.CELL_CUR] = -1
 
 
 @ti.func
 def closed_of(work: ti.template(), cells: ti.i64, x: ti.i32) -> ti.i64:
     """0 open, 1 closed, 2 re-opened after closing, for a cell this query has seen."""
-    return work[cell(cells, x, CELL_STATE)] & 3
+    return work[cell(cells, x, sio.CELL_STATE)] & 3
 
 
 @ti.func
 def set_closed(work: ti.template(), cells: ti.i64, stamp: ti.i64, x: ti.i32, c: ti.i64):
     """Set the closed state of a cell this query has seen."""
-    work[cell(cells, x, CELL_STATE)] = (stamp << 2) | c
+    work[cell(cells, x, sio.CELL_STATE)] = (stamp << 2) | c
 
 
 @ti.func
 def start_search(work: ti.template(), W: ti.i32):
     """Touch the start and give it g = 0; return (start, goal) as flat indices."""
-    sr, sc = ti.cast(work[IO_SR], ti.i32), ti.cast(work[IO_SC], ti.i32)
-    gr, gc = ti.cast(work[IO_GR], ti.i32), ti.cast(work[IO_GC], ti.i32)
+    sr, sc = ti.cast(work[sio.IO_SR], ti.i32), ti.cast(work[sio.IO_SC], ti.i32)
+    gr, gc = ti.cast(work[sio.IO_GR], ti.i32), ti.cast(work[sio.IO_GC], ti.i32)
     start = sr * W + sc
-    touch(work, work[IO_AT_CELLS], work[IO_STAMP], start)
-    put_f(work, cell(work[IO_AT_CELLS], start, CELL_G), 0.0)
+    touch(work, work[sio.IO_AT_CELLS], work[sio.IO_STAMP], start)
+    put_f(work, cell(work[sio.IO_AT_CELLS], start, sio.CELL_G), 0.0)
     return start, gr * W + gc
 
 
@@ -122,26 +99,27 @@ def settle(
     work: ti.template(), cells: ti.i64, stamp: ti.i64, v: ti.i32, goal: ti.i32, expanded: ti.i64, max_exp: ti.i64
 ):
     """Expand ``v``, the ``expanded``-th expansion: close it and trace it while there is room.
-    Return (expansions, found, capped): found when ``v`` is the goal, capped at ``max_exp`` (> 0)."""
+    Return (expansions, found, capped, g of v): found when ``v`` is the goal, capped at ``max_exp`` (> 0)."""
     set_closed(work, cells, stamp, v, 1)
-    if expanded < work[IO_TRACE]:
-        work[work[IO_AT_TRACE] + expanded] = v
+    if expanded < work[sio.IO_TRACE]:
+        work[work[sio.IO_AT_TRACE] + expanded] = v
     n = expanded + 1
     found, capped = 0, 0
     if v == goal:
         found = 1
     elif max_exp > 0 and n >= max_exp:
         capped = 1
-    return n, found, capped
+    return n, found, capped, get_f(work, cell(cells, v, sio.CELL_G))
 
 
 @functools.lru_cache(maxsize=None)
 def neighbour_func(corner_cutting: bool):
-    """``neighbour(free, work, cells, stamp, v, gv, n, reopen) -> (u, g)``: the ``n``-th neighbour (a
-    static index into ``kernels.common.OFFSETS``) of the expanded vertex ``v`` with cost-so-far ``gv``,
-    when the edge is valid, the path through ``v`` improves its cost-so-far to ``g``, and it is not
-    closed (or ``reopen``); u = -1 otherwise. The loop over ``n`` is the caller's, so that the push
-    stays its own."""
+    """``neighbour(free, work, cells, stamp, v, gv, n, reopen, stop) -> (u, g)``: the ``n``-th neighbour
+    (a static index into ``kernels.common.OFFSETS``) of the expanded vertex ``v`` with cost-so-far
+    ``gv``, when the edge is valid, the path through ``v`` improves its cost-so-far to ``g``, it is not
+    closed (or ``reopen``), and ``stop`` is 0 (nonzero once the search has stopped: goal found, capped
+    or heap overflowed); u = -1 otherwise. The loop over ``n`` is the caller's, so that the push stays
+    its own."""
     edge_valid = edge_valid_func(corner_cutting)
 
     @ti.func
@@ -154,6 +132,7 @@ def neighbour_func(corner_cutting: bool):
         gv: ti.f64,
         n: ti.template(),
         reopen: ti.i64,
+        stop: ti.i32,
     ):
         W = free.shape[1]
         r = v // W
@@ -161,11 +140,11 @@ def neighbour_func(corner_cutting: bool):
         dr, dc = ti.static(OFFSETS[n][0], OFFSETS[n][1])
         u = -1
         ng = gv + ti.f64(ti.static(COSTS[n]))
-        if edge_valid(free, r, c, dr, dc) == 1:
+        if stop == 0 and edge_valid(free, r, c, dr, dc) == 1:
             x = (r + dr) * W + c + dc
             touch(work, cells, stamp, x)
-            s = cell(cells, x, CELL_STATE)
-            if ng < get_f(work, s + CELL_G) and (reopen != 0 or (work[s] & 3) != 1):
+            s = cell(cells, x, sio.CELL_STATE)
+            if ng < get_f(work, s + sio.CELL_G) and (reopen != 0 or (work[s] & 3) != 1):
                 u = x
         return u, ng
 
@@ -175,7 +154,7 @@ def neighbour_func(corner_cutting: bool):
 @ti.func
 def heap_base(work: ti.template(), k: ti.i64) -> ti.i64:
     """Where the ``k``-th heap of the work array starts."""
-    return work[IO_AT_HEAP] + 2 * k * work[IO_CAP]
+    return work[sio.IO_AT_HEAP] + 2 * k * work[sio.IO_CAP]
 
 
 @ti.func
@@ -193,16 +172,16 @@ def finish(
     n_path = 0
     if found == 1:
         x = goal
-        cells, X, W = work[IO_AT_CELLS], work[IO_AT_PATH], free.shape[1]
+        cells, X, W = work[sio.IO_AT_CELLS], work[sio.IO_AT_PATH], free.shape[1]
         while x >= 0:
             xr = x // W
             work[X + 2 * n_path] = xr
             work[X + 2 * n_path + 1] = x - xr * W
             n_path += 1
-            x = ti.cast(work[cell(cells, x, CELL_PARENT)], ti.i32)
-    work[IO_FOUND] = found
-    work[IO_EXPANDED] = expanded
-    work[IO_EVALUATED] = pushes
-    work[IO_PATH_LEN] = n_path
-    work[IO_OVERFLOW] = overflow
-    work[IO_CAPPED] = capped
+            x = ti.cast(work[cell(cells, x, sio.CELL_PARENT)], ti.i32)
+    work[sio.IO_FOUND] = found
+    work[sio.IO_EXPANDED] = expanded
+    work[sio.IO_EVALUATED] = pushes
+    work[sio.IO_PATH_LEN] = n_path
+    work[sio.IO_OVERFLOW] = overflow
+    work[sio.IO_CAPPED] = capped

@@ -75,16 +75,7 @@ def test_eval_real_validation(tmp_path, data_dir):
     p = run_eval(["--data-dir", str(data_dir), "--limit", "2", "--out", str(out), "--quiet"], tmp_path, data=True)
     assert p.returncode == 0, p.stderr
     res = json.loads(out.read_text())
-    assert {r["env"] for r in res["results"]} == {
-        "alternating_gaps",
-        "bugtrap_forest",
-        "forest",
-        "gaps_and_forest",
-        "mazes",
-        "multiple_bugtraps",
-        "shifting_gaps",
-        "single_bugtrap",
-    }
+    assert {r["env"] for r in res["results"]} == {d.name for d in data_dir.iterdir() if d.is_dir()}  # all 8
     assert res["maps"][0]["map"] == "800.png"
     from tkheur.grid import reference as ref
     from tkheur.grid.maps import default_query, load_map

@@ -102,10 +102,8 @@ def main(argv=None) -> int:
             f"draw {k} ({batches} {args.inputs} batches of {cfg.batch_size}): search cost {costs[-1]:.1f}", flush=True
         )
     below = sum(c < stored for c in costs)
-    print(
-        f"{args.draws} draws: median {statistics.median(costs):.1f}, range {min(costs):.1f}-{max(costs):.1f}; "
-        f"{below} of {args.draws} below the stored statistics' {stored:.1f}"
-    )
+    spread = f"median {statistics.median(costs):.1f}, range {min(costs):.1f}-{max(costs):.1f}"
+    print(f"{args.draws} draws: {spread}; {below} of {args.draws} below the stored statistics' {stored:.1f}")
     return 0
 
 
