@@ -219,7 +219,7 @@ def backends(args) -> int:
 
     from tkheur.grid.planning import MODE_GREEDY
     from tkheur.learning.checkpoint import load_checkpoint
-    from tkheur.learning.heuristic import AUTO, BACKENDS, LearnedHeuristic, resolve_backend
+    from tkheur.learning.heuristic import AUTO, BACKENDS, LearnedHeuristic, recorded_backend, resolve_backend
     from tkheur.zoo import registry as zoo
 
     root = data_dir(args.data_dir)
@@ -259,8 +259,10 @@ def backends(args) -> int:
             f"cnn {b:13s}: {ms:6.2f} ms median, {base_ms / ms:4.2f}x eager; learned-greedy search cost {c:8.1f} "
             f"({100 * (c / base_cost - 1):+.2f}% against eager)"
         )
-    auto = resolve_backend(AUTO, load_checkpoint(model))  # the record alone: no second model built
-    print(f"--cnn-backend auto runs this model under {auto} (its shipped record; docs/planning.md)")
+    ckpt = load_checkpoint(model)  # the record alone: no second model built
+    auto, record = resolve_backend(AUTO, ckpt), recorded_backend(ckpt)
+    why = "its shipped record" if auto == record else f"its record {record} in float32: no native bfloat16 on this CPU"
+    print(f"--cnn-backend auto runs this model under {auto} ({why}; docs/planning.md)")
     for b in ("eager", hs and max(hs, key=lambda k: base_ms / statistics.median(cnn[k]))):
         h = hs[b]
         for B in (1, 8, 32):

@@ -152,7 +152,7 @@ def test_eval_without_model_uses_the_shipped_models(tmp_path):
     assert p.returncode == 2 and "no shipped model" in p.stderr and "learned-bd-greedy" in p.stderr
 
 
-def test_ship_writes_weights_card_figures_and_gate(tmp_path, data_dir):
+def test_ship_writes_weights_card_figures_and_gate(tmp_path, data_dir, monkeypatch):
     run = tmp_path / "runs" / "forest-sparse"
     run.mkdir(parents=True)
     save_checkpoint(run / "model.pt", _training_ckpt("forest", "sparse", steps=7))
@@ -188,12 +188,19 @@ def test_ship_writes_weights_card_figures_and_gate(tmp_path, data_dir):
             costs.append(res.expanded)
     assert c["bf16_search_cost"] == pytest.approx(float(np.mean(costs)))
     assert c["backend"] == ("aot-bf16" if c["bf16_search_cost"] <= 1.01 * c["eager_search_cost"] else "compile")
+    from tkheur.learning import heuristic
+
+    monkeypatch.setattr(heuristic, "cpu_has_bf16", lambda: True)  # the record as it is (see the next test)
     assert LearnedHeuristic(shipped.weights).backend == c["backend"] and "--cnn-backend auto" in card
 
 
-def test_auto_backend_reads_the_shipped_choice(tmp_path):
+def test_auto_backend_reads_the_shipped_choice(tmp_path, monkeypatch):
     """``auto`` (the default) runs a shipped model under the backend recorded when it shipped; a
-    training checkpoint, or a shipped model with no record, runs under compile; a named backend wins."""
+    training checkpoint, or a shipped model with no record, runs under compile; a named backend wins.
+    On a CPU without native bfloat16, a bfloat16 record runs in its float32 form (on the CPU only)."""
+    from tkheur.learning import heuristic
+
+    monkeypatch.setattr(heuristic, "cpu_has_bf16", lambda: True)
     save_checkpoint(tmp_path / "run.pt", _training_ckpt())
     shipped = export(load_checkpoint(tmp_path / "run.pt"))
     save_checkpoint(tmp_path / "plain.pt", shipped)
@@ -202,6 +209,13 @@ def test_auto_backend_reads_the_shipped_choice(tmp_path):
     assert LearnedHeuristic(tmp_path / "plain.pt").backend == "compile"
     assert LearnedHeuristic(tmp_path / "bf16.pt").backend == "bf16"
     assert LearnedHeuristic(tmp_path / "bf16.pt", backend="eager").backend == "eager"
+    monkeypatch.setattr(heuristic, "cpu_has_bf16", lambda: False)
+    assert LearnedHeuristic(tmp_path / "bf16.pt").backend == "eager"
+    assert LearnedHeuristic(tmp_path / "bf16.pt", backend="bf16").backend == "bf16"  # asked for by name
+    for record, cpu in (("aot-bf16", "aot"), ("compile-bf16", "compile"), ("aot", "aot"), ("compile", "compile")):
+        ckpt = {"shipped": {"cnn_backend": record}}
+        assert heuristic.resolve_backend("auto", ckpt) == cpu
+        assert heuristic.resolve_backend("auto", ckpt, "cuda") == record
     env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
     for argv, needle in (
         (["--pick-backend", str(tmp_path / "run.pt")], "not a shipped model"),

@@ -38,6 +38,7 @@ from tkheur.core.errors import FieldError
 from tkheur.core.progress import LOG
 from tkheur.grid.maps import parse_envs
 from tkheur.learning.checkpoint import build_model, load_checkpoint_digest
+from tkheur.learning.config import cpu_has_bf16
 from tkheur.learning.features import canvas_shape, centred_features, centred_features_of_one_map
 from tkheur.learning.model import inference_form
 
@@ -70,12 +71,27 @@ BACKEND_TOLERANCE = 0.01
 """A faster backend is chosen only while its mean search cost is at most this much above eager's."""
 
 
-def resolve_backend(backend: str, ckpt: dict) -> str:
-    """The concrete backend for ``backend`` (``auto`` reads the checkpoint's shipped choice)."""
+def resolve_backend(backend: str, ckpt: dict, device: str = "cpu") -> str:
+    """The concrete backend for ``backend``: ``auto`` reads the checkpoint's shipped choice, and on a
+    CPU without native bfloat16 (:func:`tkheur.learning.config.cpu_has_bf16`) takes its float32 form
+    (``aot-bf16`` -> ``aot``): there bfloat16 is emulated, about 20x slower than float32 on an AVX2
+    CPU (``python -m eval.bench --backends``), and float32 reads eager's search cost, the reference."""
     if backend != AUTO:
         return backend
+    choice = recorded_backend(ckpt)
+    if choice.endswith("bf16") and torch.device(device).type == "cpu" and not cpu_has_bf16():
+        return FLOAT32_FORM[choice]
+    return choice
+
+
+def recorded_backend(ckpt: dict) -> str:
+    """The backend a checkpoint records (chosen when it shipped), else ``AUTO_FALLBACK``."""
     choice = (ckpt.get("shipped") or {}).get("cnn_backend")
     return choice if choice in BACKENDS else AUTO_FALLBACK
+
+
+FLOAT32_FORM = {"bf16": "eager", "compile-bf16": "compile", "aot-bf16": "aot"}
+"""Each bfloat16 backend's float32 counterpart, for ``auto`` on a CPU without native bfloat16."""
 
 
 def make_forward(model: torch.nn.Module, backend: str, device: torch.device, calibration=None, model_key=None):
@@ -318,7 +334,7 @@ class LearnedHeuristic:
             self.envs = parse_envs(self.env, families=True)
         except ValueError:
             self.envs = []
-        self.backend = resolve_backend(backend, ckpt)  # concrete: auto resolved
+        self.backend = resolve_backend(backend, ckpt, device)  # concrete: auto resolved
         self._forward = make_forward(
             self.model, self.backend, self.device, calibration=self._calibration_inputs, model_key=digest
         )
