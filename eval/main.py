@@ -368,7 +368,7 @@ def protocol_of(args, start, goal, root, arch, torch_dev, backend, wall_s, model
         else "start (0,0), goal (H-1,W-1); mazes: start (H-1,0), goal (0,W-1)",
         start=start,
         goal=goal,
-        search="Algorithm 1: lazy 4-ary heap, ties by push order; search cost = closings incl. re-expansions",
+        search="Algorithm 1: lazy binary heap, ties by push order; search cost = closings incl. re-expansions",
         unsolvable="start or goal blocked, or no path: counted, left out of the means",
         max_expansions=args.max_expansions,
         td_sweeps=args.td_sweeps,

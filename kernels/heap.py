@@ -1,15 +1,16 @@
-"""An implicit 4-ary min-heap of (score, packed) entries as ``ti.func`` pieces, for the search kernels.
+"""An implicit min-heap of ``ARITY`` children a node, of (score, packed) entries as ``ti.func`` pieces,
+for the search kernels.
 
 A heap lives in the int64 work array from offset ``base``, entry ``j`` at ``base + 2 j``: the
-float64 score's bits, then ``packed = push order << 32 | vertex``. A node's four children are
-adjacent (64 bytes). Entries compare by (score, packed), scores as floats; since push orders are
-unique, ties in score pop the earliest push and the pop sequence does not depend on the arity.
+float64 score's bits, then ``packed = push order << 32 | vertex``. A node's children are adjacent.
+Entries compare by (score, packed), scores as floats; since push orders are unique, ties in score
+pop the earliest push and the pop sequence does not depend on the arity.
 The caller keeps the size and checks capacity before a push.
 """
 
 import taichi as ti
 
-ARITY = 4
+ARITY = 2  # binary; the pop order does not depend on it
 VERTEX_MASK = 0xFFFFFFFF
 
 

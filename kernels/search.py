@@ -1,7 +1,7 @@
 """The search of Algorithm 1 of the paper, compiled: a heap-based best-first search on the grid.
 
 One kernel serves dijkstra (score g), astar (g + h) and greedy (h). The priority queue is the
-implicit 4-ary heap of ``kernels.heap`` over (score, push order, vertex); ties in score pop the
+implicit binary heap of ``kernels.heap`` over (score, push order, vertex); ties in score pop the
 earliest push. Since (score, push order) is a strict total order, the pop sequence does not depend
 on the heap's arity.
 Stale entries stay in the heap and are skipped when popped closed (lazy deletion), exactly as
