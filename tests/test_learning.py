@@ -510,6 +510,8 @@ def test_multi_environment_training_mixes_envs_and_validates_each(tmp_path, monk
     for env in t.envs:
         assert m[f"val_search_cost_{env}"] >= m[f"val_optimal_cost_{env}"] > 0
     assert m["val_mae"] == pytest.approx((m["val_mae_forest"] + m["val_mae_mazes"]) / 2)
+    ratios = [m[f"val_search_cost_{e}"] / m[f"val_optimal_cost_{e}"] for e in t.envs]
+    assert m["val_search_ratio"] == pytest.approx(np.mean(ratios))  # each source weighs the same
 
 
 def test_multi_environment_model_serves_each_of_its_envs(tmp_path):
@@ -974,11 +976,36 @@ def test_a_resume_keeps_a_newer_better_best_pt(tmp_path, monkeypatch):
     r.restore(ck)
     assert r.best == best
     before = (tmp_path / "run" / "best.pt").read_bytes()
-    assert not r.keep_if_best({"val_search_cost": best["val_search_cost"] + 1.0})  # worse than best.pt: kept as is
+    worse = {"val_search_cost": best["val_search_cost"] + 1.0, "val_search_ratio": best["val_search_ratio"] * 1.01}
+    assert not r.keep_if_best(worse)  # worse than best.pt: kept as is
     assert (tmp_path / "run" / "best.pt").read_bytes() == before
     other = Trainer(_tiny_cfg(tmp_path, steps=2, eval_every=1, val_maps=1), say=lambda *a: None)
     other.restore(ck)  # a new monitor: best.pt's figure is of other maps, and best restarts
     assert other.best is None
+
+
+def test_best_pt_is_picked_on_the_configs_pick(tmp_path, monkeypatch):
+    """pick=ratio keeps the validation of the lower mean ratio to optimal-greedy though its plain mean
+    cost is higher (a costly source dominates that mean); pick=cost keeps the other. A config saved
+    before the field picks on cost, as such runs did."""
+    from dataclasses import asdict
+
+    from tkheur.learning.config import check_config, config_from_dict
+
+    monkeypatch.delenv("TKHEUR_DATA", raising=False)
+    first = {"val_search_cost": 5000.0, "val_search_ratio": 3.0}
+    second = {"val_search_cost": 5200.0, "val_search_ratio": 2.0}
+    for pick, kept in (("ratio", second), ("cost", first)):
+        t = Trainer(_tiny_cfg(tmp_path, pick=pick, out=str(tmp_path / pick)), say=lambda *a: None)
+        assert t.keep_if_best(first)
+        assert t.keep_if_best(second) == (kept is second)
+        assert {k: t.best[k] for k in kept} == kept
+        assert load_checkpoint(tmp_path / pick / "best.pt")["best"] == t.best
+    saved = asdict(_tiny_cfg(tmp_path))
+    del saved["pick"]
+    assert config_from_dict(saved).pick == "cost" and _tiny_cfg(tmp_path).pick == "ratio"
+    with pytest.raises(ValueError, match="pick: unknown value 'best'"):
+        check_config(_tiny_cfg(tmp_path, pick="best"))
 
 
 def test_features_of_one_map_and_many_goals_equal_those_of_its_copies():

@@ -100,6 +100,11 @@ class TrainConfig:
     training and monitor on it, so best.pt is picked on maps no run trains on and the validation split
     stays for the report; false: train on all the train maps and monitor on validation (runs before
     the split)."""
+    pick: str = "ratio"
+    """What best.pt is picked on: ratio, learned-greedy's search cost over optimal-greedy's on the
+    monitored maps, averaged over the run's sources (envs and families) so that each weighs the same;
+    cost, the mean of their search costs, where the costliest source dominates (runs before this field).
+    One source gives the same pick either way."""
     monitor_cap: int = 200_000
     """Expansions at which a monitoring search (validation, and the scoring of --hard-maps) stops and
     counts this many; 0 = no cap. A capped map reads low, so where maps hit it (val_capped) best.pt
@@ -182,7 +187,9 @@ EMA_BN = ("recompute", "copy")
 AUGMENTS = ("none", "d8")
 LOSSES = ("mse", "l1", "huber")
 EXTEND = ("restart", "hold", "anneal")
-MONITOR_FIELDS = ("val_maps", "monitor_cap")
+PICKS = {"ratio": "val_search_ratio", "cost": "val_search_cost"}
+"""``pick``'s values and the metric of each that ``best.pt`` minimises."""
+MONITOR_FIELDS = ("val_maps", "monitor_cap", "pick")
 """The fields of the monitor (what validation measures; monitor_cap also bounds the --hard-maps
 scoring, and so which maps the pool holds): ``--resume`` may change them, and ``best.pt`` then
 restarts on the new monitor."""
@@ -221,7 +228,7 @@ def choices() -> dict:
         "device": ("device", runtime.DEVICES), "preset": ("preset", PRESETS), "loss": ("loss", LOSSES),
         "sparse_labels": ("value", SPARSE_LABELS), "amp": ("value", auto), "compile": ("value", auto),
         "ema_bn": ("value", EMA_BN), "augment": ("value", AUGMENTS), "model_size": ("size", tuple(SIZES)),
-        "goal_feature": ("value", GOAL_INPUTS),
+        "goal_feature": ("value", GOAL_INPUTS), "pick": ("value", PICKS),
     }  # fmt: skip
 
 
@@ -308,7 +315,7 @@ def use_amp(cfg: TrainConfig, device: torch.device) -> bool:
     return cfg.amp == "on"
 
 
-LEGACY = {"selection": False}
+LEGACY = {"selection": False, "pick": "cost"}
 """What a field meant in a config saved before it existed, where that is not its default."""
 
 

@@ -84,6 +84,7 @@ def validate_env(model: torch.nn.Module, val: ValSet, cfg: TrainConfig, device: 
     return {
         "val_mae": float(np.mean(maes)) if maes else math.nan,
         "val_search_cost": mean_cost(results),
+        "val_search_ratio": mean_cost(results) / val.optimal_cost,  # what ``pick: ratio`` minimises
         "val_optimal_cost": val.optimal_cost,
         "val_euclid_cost": val.euclid_cost,
         "val_capped": sum(
@@ -94,7 +95,8 @@ def validate_env(model: torch.nn.Module, val: ValSet, cfg: TrainConfig, device: 
 
 def validate(model: torch.nn.Module, vals: Dict[str, ValSet], cfg: TrainConfig, device: torch.device) -> dict:
     """:func:`validate_env` for each env; one env gives its own keys, several give the means over
-    envs under the same keys (``val_capped``: the sum) and each env's figures as ``<key>_<env>``."""
+    envs under the same keys (``val_capped``: the sum; ``val_search_ratio``: the mean of the envs'
+    ratios) and each env's figures as ``<key>_<env>``."""
     per_env = {env: validate_env(model, val, cfg, device) for env, val in vals.items()}
     if len(per_env) == 1:
         return next(iter(per_env.values()))

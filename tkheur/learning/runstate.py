@@ -3,6 +3,7 @@
 
 import csv
 import io
+import math
 from dataclasses import asdict
 from pathlib import Path
 from typing import List, Optional
@@ -12,7 +13,14 @@ import torch
 
 from tkheur.core.files import atomic_write_text
 from tkheur.learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from tkheur.learning.config import MONITOR_FIELDS, RESUMABLE_FIELDS, config_from_dict, extend_schedule, schedule_segment
+from tkheur.learning.config import (
+    MONITOR_FIELDS,
+    PICKS,
+    RESUMABLE_FIELDS,
+    config_from_dict,
+    extend_schedule,
+    schedule_segment,
+)
 from tkheur.learning.distributed import rank_seed
 
 TEMP_PREFIXES = (".model.pt.", ".metrics.csv.", ".best.pt.")
@@ -70,7 +78,8 @@ def newest_best(record, path: Path, cfg) -> Optional[dict]:
     theirs = config_from_dict(best.get("config") or {})
     if any(getattr(theirs, k) != getattr(cfg, k) for k in MONITOR_FIELDS) or not best.get("best"):
         return record
-    if record is None or best["best"]["val_search_cost"] < record["val_search_cost"]:
+    key = PICKS[cfg.pick]
+    if record is None or best["best"].get(key, math.inf) < record.get(key, math.inf):
         return dict(best["best"])
     return record
 
@@ -117,16 +126,18 @@ class RunState:
         return path
 
     def keep_if_best(self, m: dict) -> bool:
-        """Write ``best.pt`` (the eval weights just validated, no optimizer) when ``m``'s
-        learned-greedy search cost is the lowest of the run; True if it was."""
-        cost = m.get("val_search_cost", float("nan"))
+        """Write ``best.pt`` (the eval weights just validated, no optimizer) when ``m``'s figure of the
+        config's ``pick`` (learned-greedy's search cost, or its ratio to optimal-greedy's) is the
+        lowest of the run; True if it was."""
+        key = PICKS[self.cfg.pick]
+        figure = m.get(key, float("nan"))
         if (
             not self.world.is_writer
-            or not np.isfinite(cost)
-            or (self.best is not None and cost >= self.best["val_search_cost"])
+            or not np.isfinite(figure)
+            or (self.best is not None and figure >= self.best.get(key, math.inf))
         ):
             return False
-        self.best = {"step": self.step, "val_search_cost": float(cost)}
+        self.best = {"step": self.step, **{k: float(m[k]) for k in PICKS.values() if k in m}}
         write_best(self.out / "best.pt", self.state(), m)
         return True
 

@@ -140,7 +140,7 @@ class Trainer(RunState, EvalWeights):
         self.machine = {**runtime.machine_info(), "torch_device": str(self.device)}
         self.sessions = [self._session(0, cfg.steps)]  # one entry per invocation; --resume appends one
         self.schedule = [schedule_segment(0, cfg.steps, cfg.lr_schedule, cfg.lr, cfg.warmup)]  # lr segments; see lr_at
-        self.best: Optional[dict] = None  # {"step", "val_search_cost"} of best.pt
+        self.best: Optional[dict] = None  # {"step", "val_search_cost", "val_search_ratio"} of best.pt
         if cfg.threads:
             torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)  # the same initial weights on every rank
