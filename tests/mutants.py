@@ -37,9 +37,16 @@ EVAL = ("tests/test_exact.py", "tests/test_eval_cli.py")
 MUTANTS = (
     Mutant(
         "reopen inverted",
-        "kernels/search.py",
-        "(reopen != 0 or closed[u] == 0)",
-        "(reopen == 0 or closed[u] == 0)",
+        "kernels/searchparts.py",
+        "(reopen != 0 or (work[s] & 3) != 1)",
+        "(reopen == 0 or (work[s] & 3) != 1)",
+        SEARCH,
+    ),
+    Mutant(
+        "an older query's cell taken for this one's",
+        "kernels/searchparts.py",
+        "if (work[s] >> 2) != stamp:",
+        "if (work[s] >> 2) > stamp:",
         SEARCH,
     ),
     Mutant(
@@ -109,7 +116,11 @@ MUTANTS = (
         EVAL,
     ),
     Mutant(
-        "focal search without its bound", "kernels/focal.py", "if closed[top] == 2:", "if closed[top] == 3:", SEARCH
+        "focal search without its bound",
+        "kernels/focal.py",
+        "if sp.closed_of(work, cells, top) == 2:",
+        "if sp.closed_of(work, cells, top) == 3:",
+        SEARCH,
     ),
     Mutant("Gauss-Seidel in one order only", "kernels/costtogo.py", "down = (p % 4) < 2", "down = True", SEARCH),
     Mutant(
