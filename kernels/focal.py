@@ -42,14 +42,14 @@ def focal_kernel(cfg: GridConfig):
     neighbour = sp.neighbour_func(cfg.corner_cutting)
 
     @ti.func
-    def live(work: ti.template(), cells: ti.i64, pk: ti.i64, open_states: ti.template()) -> ti.i32:
+    def live(work: ti.template(), cells: ti.i64, CUR: ti.i64, pk: ti.i64, open_states: ti.template()) -> ti.i32:
         """1 iff the entry ``pk`` is its vertex's latest push and the vertex's closed state is open
         (``open_states`` 1: state 0; 2: state 0 or 2)."""
         x = ti.cast(pk & ti.i64(VERTEX_MASK), ti.i32)
         st = sp.closed_of(work, cells, x)
         ok = 0
         if st == 0 or (st == 2 and open_states == 2):
-            if work[sp.cell(cells, x, sio.CELL_CUR)] == (pk >> 32):
+            if work[CUR + x] == (pk >> 32):
                 ok = 1
         return ok
 
@@ -58,13 +58,12 @@ def focal_kernel(cfg: GridConfig):
         W = free.shape[1]
         cap, reopen, max_exp = work[sio.IO_CAP], work[sio.IO_REOPEN], work[sio.IO_MAX_EXP]
         w = sp.get_f(work, sio.IO_W)
-        cells, stamp = work[sio.IO_AT_CELLS], work[sio.IO_STAMP]
+        cells, stamp, CUR = work[sio.IO_AT_CELLS], work[sio.IO_STAMP], work[sio.IO_AT_CUR]
         BO, BP, BF = sp.heap_base(work, 0), sp.heap_base(work, 1), sp.heap_base(work, 2)
         start, goal = sp.start_search(work, W)
         gr, gc = goal // W, goal - (goal // W) * W
         expanded = ti.i64(0)
         found, overflow, capped = 0, 0, 0
-        work[sp.cell(cells, start, sio.CELL_CUR)] = 0
         n_open = heap_push(work, BO, 0, sp.octile(start // W, start - (start // W) * W, gr, gc), ti.i64(start))
         n_pend = ti.i64(0)
         n_focal = heap_push(work, BF, 0, h[start // W, start - (start // W) * W], ti.i64(start))
@@ -72,7 +71,7 @@ def focal_kernel(cfg: GridConfig):
         while found + capped + overflow == 0:
             # ---- f_min: drop dead entries from OPEN_F's top
             while n_open > 0:
-                if live(work, cells, work[BO + 1], 2) == 1:
+                if live(work, cells, CUR, work[BO + 1], 2) == 1:
                     break
                 n_open = heap_pop(work, BO, n_open)
             if n_open == 0:
@@ -89,7 +88,7 @@ def focal_kernel(cfg: GridConfig):
                     break
                 pk = work[BP + 1]
                 n_pend = heap_pop(work, BP, n_pend)
-                if live(work, cells, pk, 1) == 1:
+                if live(work, cells, CUR, pk, 1) == 1:
                     x = ti.cast(pk & ti.i64(VERTEX_MASK), ti.i32)
                     xr = x // W
                     n_focal = heap_push(work, BF, n_focal, h[xr, x - xr * W], pk)
@@ -97,14 +96,14 @@ def focal_kernel(cfg: GridConfig):
             while v < 0 and n_focal > 0:
                 pk = work[BF + 1]
                 n_focal = heap_pop(work, BF, n_focal)
-                if live(work, cells, pk, 1) == 1:
+                if live(work, cells, CUR, pk, 1) == 1:
                     v = ti.cast(pk & ti.i64(VERTEX_MASK), ti.i32)
                     break
             if v < 0:
                 break
             expanded, found, capped, gv = sp.settle(work, cells, stamp, v, goal, expanded, max_exp)
             for n in ti.static(range(8)):  # none once the search stops (found or capped)
-                u, ng = neighbour(free, work, cells, stamp, v, gv, n, reopen, found + capped + overflow)
+                u, ng, closed = neighbour(free, work, cells, stamp, v, gv, n, reopen, found + capped + overflow)
                 if u >= 0:
                     ur = u // W
                     hu = h[ur, u - ur * W]
@@ -113,17 +112,16 @@ def focal_kernel(cfg: GridConfig):
                             overflow = 1
                         else:
                             sp.put_f(work, sp.cell(cells, u, sio.CELL_G), ng)
-                            work[sp.cell(cells, u, sio.CELL_PARENT)] = v
-                            work[sp.cell(cells, u, sio.CELL_CUR)] = pushes
+                            work[CUR + u] = pushes
                             packed = (pushes << 32) | ti.cast(u, ti.i64)
                             fu = ng + sp.octile(ur, u - ur * W, gr, gc)
                             n_open = heap_push(work, BO, n_open, fu, packed)
-                            if sp.closed_of(work, cells, u) != 0:  # re-opened after closing: OPEN only
-                                sp.set_closed(work, cells, stamp, u, 2)
-                            elif fu <= bound:
-                                n_focal = heap_push(work, BF, n_focal, hu, packed)
-                            else:
-                                n_pend = heap_push(work, BP, n_pend, fu, packed)
+                            sp.set_state(work, cells, stamp, u, ti.min(closed, 1) * 2, v)  # 0, or 2: re-opened
+                            if closed == 0:  # a re-opened vertex waits on OPEN only
+                                if fu <= bound:
+                                    n_focal = heap_push(work, BF, n_focal, hu, packed)
+                                else:
+                                    n_pend = heap_push(work, BP, n_pend, fu, packed)
                             pushes += 1
         sp.finish(free, work, found, goal, expanded, pushes, overflow, capped)
 

@@ -10,8 +10,8 @@ Algorithm 1 reads.
 The kernel takes three arrays (each array argument costs launch overhead): the map, the heuristic
 map and ``work``, which holds the inputs, the outputs and every per-cell array (layout in
 ``kernels.search_io``). The body is serial top-level code (a parallel loop would cost a thread-pool
-dispatch per launch), and no per-cell array is cleared: a cell is made this query's at its first
-sight (``kernels.searchparts.touch``).
+dispatch per launch), and no per-cell array is cleared: a cell carries the stamp of the query that
+last pushed it, and reads as unreached in any other (``kernels.search_io``).
 """
 
 import functools
@@ -71,12 +71,12 @@ def search_kernel(cfg: GridConfig):
                 continue
             expanded, found, capped, gv = sp.settle(work, cells, stamp, v, goal, expanded, max_exp)
             for n in ti.static(range(8)):  # none once the search stops (found or capped)
-                u, ng = neighbour(free, work, cells, stamp, v, gv, n, reopen, found + capped + overflow)
+                u, ng, _ = neighbour(free, work, cells, stamp, v, gv, n, reopen, found + capped + overflow)
                 if u >= 0:
                     hu = heuristic(h, hkind, u, goal, W)
                     if hu < BIG:  # inf marks a dead cell: never pushed
                         sp.put_f(work, sp.cell(cells, u, sio.CELL_G), ng)
-                        work[sp.cell(cells, u, sio.CELL_PARENT)] = v
+                        sp.set_state(work, cells, stamp, u, 0, v)  # open (again, when re-opened)
                         key = hu
                         if mode == sio.MODE_DIJKSTRA:
                             key = ng
@@ -87,7 +87,6 @@ def search_kernel(cfg: GridConfig):
                         else:
                             size = heap_push(work, B, size, key, (pushes << 32) | ti.cast(u, ti.i64))
                             pushes += 1
-                            sp.set_closed(work, cells, stamp, u, 0)
         sp.finish(free, work, found, goal, expanded, pushes, overflow, capped)
 
     return search

@@ -8,13 +8,14 @@ are stored as their bits). ``work`` is laid out as:
 
 - ``[0, IO_SIZE)``: the header, inputs ``IO_SR`` .. ``IO_W`` and the offsets ``IO_AT_*`` written by
   :meth:`SearchIO.pack`, outputs ``IO_FOUND`` .. ``IO_CAPPED`` written by the kernel;
-- ``cells``: a record of 4 int64 per cell (one cache line holds two cells), at ``cells + 4 x``:
-  - ``state`` (``CELL_STATE``): ``stamp << 2 | closed``, closed 0 (open or unseen), 1 (closed) or 2
-    (re-opened after closing, focal search only). A cell belongs to this query iff its stamp is the
-    query's: a kept work array needs no clearing between queries, since every query has a new stamp;
-  - ``g`` (``CELL_G``): the cost-so-far (float64 bits);
-  - ``parent`` (``CELL_PARENT``): the parent (flat index, -1 for the start);
-  - ``cur`` (``CELL_CUR``): the push order of the cell's latest push (focal search only);
+- ``cells``: a record of two int64 per cell, at ``cells + 2 x``:
+  - ``CELL_STATE``: ``stamp << 34 | closed << 32 | parent``, closed 0 (open), 1 (closed) or 2
+    (re-opened after closing, focal search only) and the parent's flat index in the low 32 bits
+    (all ones, -1, for the start). A cell belongs to this query iff its stamp is the query's; one
+    that does not reads as unreached and open. So a kept work array needs no clearing between
+    queries, and a cell is written only when the search pushes or expands it;
+  - ``CELL_G``: the cost-so-far (float64 bits), valid for this query's cells;
+- ``cur``: the push order of each cell's latest push (focal search only; written with each push);
 - ``path``: the path as (row, col) pairs, goal first;
 - ``heap``: ``heaps`` implicit heaps of ``cap`` entries each, an entry two int64s (score bits, then
   ``push order << 32 | vertex``; ``kernels.heap``);
@@ -31,13 +32,15 @@ H_ARRAY, H_EUCLID, H_OCTILE, H_ZERO = 0, 1, 2, 3
 # header: inputs
 IO_SR, IO_SC, IO_GR, IO_GC, IO_MODE, IO_REOPEN, IO_MAX_EXP, IO_HKIND, IO_CAP = range(9)
 IO_STAMP, IO_TRACE, IO_W = 9, 10, 11  # the query's stamp (>= 1), trace length, focal bound (float64 bits)
-IO_AT_CELLS, IO_AT_PATH, IO_AT_HEAP, IO_AT_TRACE = range(12, 16)
+IO_AT_CELLS, IO_AT_CUR, IO_AT_PATH, IO_AT_HEAP, IO_AT_TRACE = range(12, 17)
 # header: outputs
-IO_FOUND, IO_EXPANDED, IO_EVALUATED, IO_PATH_LEN, IO_OVERFLOW, IO_CAPPED = range(16, 22)
+IO_FOUND, IO_EXPANDED, IO_EVALUATED, IO_PATH_LEN, IO_OVERFLOW, IO_CAPPED = range(17, 23)
 IO_SIZE = 32
 # a cell's record
-CELL_STATE, CELL_G, CELL_PARENT, CELL_CUR = range(4)
-CELL_SIZE = 4
+CELL_STATE, CELL_G = range(2)
+CELL_SIZE = 2
+STAMP_SHIFT = 34  # the state word: stamp << 34 | closed << 32 | parent (32 bits)
+MAX_STAMP = 2**29  # a kept work array is cleared once its stamps reach this (the word stays positive)
 
 
 class WorkLayout(NamedTuple):
@@ -45,6 +48,7 @@ class WorkLayout(NamedTuple):
 
     n: int
     cells: int
+    cur: int
     path: int
     heap: int
     trace: int
@@ -54,19 +58,20 @@ class WorkLayout(NamedTuple):
     def of(n_cells: int, cap: int, heaps: int, trace: int) -> "WorkLayout":
         """The layout for ``heaps`` heaps of ``cap`` entries and a trace of ``trace`` vertices."""
         n = int(n_cells)
-        path = IO_SIZE + CELL_SIZE * n
+        cur = IO_SIZE + CELL_SIZE * n
+        path = cur + n
         heap = path + 2 * n
         at_trace = heap + 2 * heaps * int(cap)
-        return WorkLayout(n, IO_SIZE, path, heap, at_trace, at_trace + int(trace))
+        return WorkLayout(n, IO_SIZE, cur, path, heap, at_trace, at_trace + int(trace))
 
     def g_and_closed(self, work: np.ndarray):
         """(g float64 (n,), closed bool (n,)) of the last query on ``work``: g is inf where that query
         never reached a cell."""
         cells = work[self.cells : self.cells + CELL_SIZE * self.n].reshape(self.n, CELL_SIZE)
         state = cells[:, CELL_STATE]
-        mine = (state >> 2) == work[IO_STAMP]
+        mine = (state >> STAMP_SHIFT) == work[IO_STAMP]
         g = np.where(mine, cells[:, CELL_G].view(np.float64), np.inf)
-        return g, mine & ((state & 3) == 1)
+        return g, mine & (((state >> 32) & 3) == 1)
 
 
 class SearchIO(NamedTuple):
@@ -85,7 +90,8 @@ class SearchIO(NamedTuple):
         wbits = struct.unpack("<q", struct.pack("<d", float(w)))[0]  # the float64's bits
         (sr, sc), (gr, gc) = self.start, self.goal
         head = [sr, sc, gr, gc, self.mode, int(bool(self.reopen)), self.max_expansions, self.hkind, self.cap]
-        head += [stamp, layout.size - layout.trace, wbits, layout.cells, layout.path, layout.heap, layout.trace]
+        head += [stamp, layout.size - layout.trace, wbits, layout.cells, layout.cur, layout.path, layout.heap]
+        head += [layout.trace]
         head += [0] * (IO_SIZE - len(head))  # in IO_* order: IO_SR .. IO_AT_TRACE, then the outputs
         work[:IO_SIZE] = head
 

@@ -61,36 +61,35 @@ def cell(cells: ti.i64, x: ti.i32, field: ti.template()) -> ti.i64:
 
 
 @ti.func
-def touch(work: ti.template(), cells: ti.i64, stamp: ti.i64, x: ti.i32):
-    """Make cell ``x`` this query's at its first sight: unreached, open, no parent, no push."""
-    s = cell(cells, x, sio.CELL_STATE)
-    if (work[s] >> 2) != stamp:
-        work[s] = stamp << 2
-        put_f(work, s + sio.CELL_G, BIG)
-        work[s + sio.CELL_PARENT] = -1
-        work[s + sio.CELL_CUR] = -1
+def closed_of(work: ti.template(), cells: ti.i64, x: ti.i32) -> ti.i64:
+    """0 open, 1 closed, 2 re-opened after closing, for a cell of this query (pushed at least once)."""
+    return (work[cell(cells, x, sio.CELL_STATE)] >> 32) & 3
 
 
 @ti.func
-def closed_of(work: ti.template(), cells: ti.i64, x: ti.i32) -> ti.i64:
-    """0 open, 1 closed, 2 re-opened after closing, for a cell this query has seen."""
-    return work[cell(cells, x, sio.CELL_STATE)] & 3
+def set_state(work: ti.template(), cells: ti.i64, stamp: ti.i64, x: ti.i32, c: ti.i64, parent: ti.i32):
+    """Make cell ``x`` this query's with closed state ``c`` and ``parent``."""
+    low = ti.cast(parent, ti.i64) & ti.i64(0xFFFFFFFF)
+    work[cell(cells, x, sio.CELL_STATE)] = (stamp << sio.STAMP_SHIFT) | (c << 32) | low
 
 
 @ti.func
 def set_closed(work: ti.template(), cells: ti.i64, stamp: ti.i64, x: ti.i32, c: ti.i64):
-    """Set the closed state of a cell this query has seen."""
-    work[cell(cells, x, sio.CELL_STATE)] = (stamp << 2) | c
+    """Set the closed state of a cell of this query, keeping its parent."""
+    s = cell(cells, x, sio.CELL_STATE)
+    work[s] = (stamp << sio.STAMP_SHIFT) | (c << 32) | (work[s] & ti.i64(0xFFFFFFFF))
 
 
 @ti.func
 def start_search(work: ti.template(), W: ti.i32):
-    """Touch the start and give it g = 0; return (start, goal) as flat indices."""
+    """Give the start g = 0, no parent and push order 0; return (start, goal) as flat indices."""
     sr, sc = ti.cast(work[sio.IO_SR], ti.i32), ti.cast(work[sio.IO_SC], ti.i32)
     gr, gc = ti.cast(work[sio.IO_GR], ti.i32), ti.cast(work[sio.IO_GC], ti.i32)
     start = sr * W + sc
-    touch(work, work[sio.IO_AT_CELLS], work[sio.IO_STAMP], start)
-    put_f(work, cell(work[sio.IO_AT_CELLS], start, sio.CELL_G), 0.0)
+    cells = work[sio.IO_AT_CELLS]
+    set_state(work, cells, work[sio.IO_STAMP], start, 0, -1)
+    put_f(work, cell(cells, start, sio.CELL_G), 0.0)
+    work[work[sio.IO_AT_CUR] + start] = 0
     return start, gr * W + gc
 
 
@@ -114,12 +113,12 @@ def settle(
 
 @functools.lru_cache(maxsize=None)
 def neighbour_func(corner_cutting: bool):
-    """``neighbour(free, work, cells, stamp, v, gv, n, reopen, stop) -> (u, g)``: the ``n``-th neighbour
+    """``neighbour(free, work, cells, stamp, v, gv, n, reopen, stop) -> (u, g, closed)``: the ``n``-th neighbour
     (a static index into ``kernels.common.OFFSETS``) of the expanded vertex ``v`` with cost-so-far
     ``gv``, when the edge is valid, the path through ``v`` improves its cost-so-far to ``g``, it is not
     closed (or ``reopen``), and ``stop`` is 0 (nonzero once the search has stopped: goal found, capped
-    or heap overflowed); u = -1 otherwise. The loop over ``n`` is the caller's, so that the push stays
-    its own."""
+    or heap overflowed); u = -1 otherwise. ``closed`` is the neighbour's closed state (0 for one this
+    query has not reached). The loop over ``n`` is the caller's, so that the push stays its own."""
     edge_valid = edge_valid_func(corner_cutting)
 
     @ti.func
@@ -140,13 +139,18 @@ def neighbour_func(corner_cutting: bool):
         dr, dc = ti.static(OFFSETS[n][0], OFFSETS[n][1])
         u = -1
         ng = gv + ti.f64(ti.static(COSTS[n]))
+        closed = ti.i64(0)
         if stop == 0 and edge_valid(free, r, c, dr, dc) == 1:
             x = (r + dr) * W + c + dc
-            touch(work, cells, stamp, x)
             s = cell(cells, x, sio.CELL_STATE)
-            if ng < get_f(work, s + sio.CELL_G) and (reopen != 0 or (work[s] & 3) != 1):
+            word = work[s]
+            gx = ti.f64(BIG)  # a cell of an older query: unreached and open
+            if (word >> sio.STAMP_SHIFT) == stamp:
+                gx = get_f(work, s + sio.CELL_G)
+                closed = (word >> 32) & 3
+            if ng < gx and (reopen != 0 or closed != 1):
                 u = x
-        return u, ng
+        return u, ng, closed
 
     return neighbour
 
@@ -178,7 +182,7 @@ def finish(
             work[X + 2 * n_path] = xr
             work[X + 2 * n_path + 1] = x - xr * W
             n_path += 1
-            x = ti.cast(work[cell(cells, x, sio.CELL_PARENT)], ti.i32)
+            x = ti.cast(work[cell(cells, x, sio.CELL_STATE)] & ti.i64(0xFFFFFFFF), ti.i32)  # the parent
     work[sio.IO_FOUND] = found
     work[sio.IO_EXPANDED] = expanded
     work[sio.IO_EVALUATED] = pushes

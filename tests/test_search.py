@@ -319,7 +319,7 @@ def test_kept_buffers_give_every_query_the_result_of_a_fresh_search(rng):
 def test_a_work_array_of_older_queries_needs_no_clearing(rng):
     """The kernel clears nothing: a kept work array full of older queries' records (any values, with
     stamps below the next query's) gives each search the reference's result, in every mode."""
-    from kernels.search_io import CELL_SIZE, CELL_STATE, IO_STAMP
+    from kernels.search_io import CELL_SIZE, CELL_STATE, IO_STAMP, MAX_STAMP, STAMP_SHIFT
     from tkheur.grid.planning import SearchBuffers
 
     buffers = SearchBuffers(16 * 18)
@@ -333,8 +333,11 @@ def test_a_work_array_of_older_queries_needs_no_clearing(rng):
             work = buffers.array
             work[:] = rng.integers(-(2**62), 2**62, len(work))
             cells = work[32 : 32 + CELL_SIZE * free.size].reshape(free.size, CELL_SIZE)
-            cells[:, CELL_STATE] = (rng.integers(0, buffers.stamp + 1, free.size) << 2) | rng.integers(0, 3, free.size)
+            old = rng.integers(0, buffers.stamp + 1, free.size) << STAMP_SHIFT
+            cells[:, CELL_STATE] = old | (rng.integers(0, 3, free.size) << 32) | rng.integers(0, 2**32, free.size)
             assert work[IO_STAMP] != buffers.stamp + 1
+        if trial == 9:  # the stamps run out: the array is cleared and they start again
+            buffers.stamp = MAX_STAMP - 1
         planner = ("greedy", "astar", "focal", "dijkstra")[trial % 4]
         got = run_search(free, s, g, PLANNERS[planner], h, w=1.5, buffers=buffers)
         want = (
@@ -357,10 +360,11 @@ def test_the_header_holds_each_input_where_its_name_says():
     want = {
         io.IO_SR: 1, io.IO_SC: 2, io.IO_GR: 3, io.IO_GC: 4, io.IO_MODE: io.MODE_ASTAR, io.IO_REOPEN: 1,
         io.IO_MAX_EXP: 99, io.IO_HKIND: io.H_OCTILE, io.IO_CAP: 1024, io.IO_STAMP: 12, io.IO_TRACE: 7,
-        io.IO_AT_CELLS: io.IO_SIZE, io.IO_AT_PATH: io.IO_SIZE + 4 * 35, io.IO_AT_HEAP: io.IO_SIZE + 6 * 35,
-        io.IO_AT_TRACE: io.IO_SIZE + 6 * 35 + 6 * 1024, io.IO_FOUND: 0, io.IO_EXPANDED: 0,
+        io.IO_AT_CELLS: io.IO_SIZE, io.IO_AT_CUR: io.IO_SIZE + 2 * 35, io.IO_AT_PATH: io.IO_SIZE + 3 * 35,
+        io.IO_AT_HEAP: io.IO_SIZE + 5 * 35, io.IO_AT_TRACE: io.IO_SIZE + 5 * 35 + 6 * 1024, io.IO_FOUND: 0,
+        io.IO_EXPANDED: 0,
     }  # fmt: skip
     for k, v in want.items():
         assert work[k] == v, k
     assert work[io.IO_W : io.IO_W + 1].view(np.float64)[0] == 1.75
-    assert layout.size == io.IO_SIZE + 6 * 35 + 6 * 1024 + 7 and (work[io.IO_SIZE :] == -5).all()
+    assert layout.size == io.IO_SIZE + 5 * 35 + 6 * 1024 + 7 and (work[io.IO_SIZE :] == -5).all()

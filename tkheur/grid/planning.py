@@ -13,6 +13,7 @@ from kernels.search_io import (
     H_EUCLID,
     H_OCTILE,
     H_ZERO,
+    MAX_STAMP,
     MODE_ASTAR,
     MODE_DIJKSTRA,
     MODE_GREEDY,
@@ -253,8 +254,8 @@ class SearchBuffers:
     def work(self, layout: WorkLayout):
         """(work int64, stamp): an array of at least ``layout.size`` entries (the kept one when it is
         large enough) and the next query's stamp."""
-        if len(self.array) < layout.size:
-            self.array = np.zeros(layout.size, np.int64)  # every stamp 0: no query's
+        if len(self.array) < layout.size or self.stamp + 1 >= MAX_STAMP:
+            self.array, self.stamp = np.zeros(layout.size, np.int64), 0  # every stamp 0: no query's
         self.stamp += 1
         return self.array, self.stamp
 
