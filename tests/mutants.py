@@ -38,15 +38,15 @@ MUTANTS = (
     Mutant(
         "reopen inverted",
         "kernels/searchparts.py",
-        "(reopen != 0 or (work[s] & 3) != 1)",
-        "(reopen == 0 or (work[s] & 3) != 1)",
+        "if ng < gx and (reopen != 0 or closed != 1):",
+        "if ng < gx and (reopen == 0 or closed != 1):",
         SEARCH,
     ),
     Mutant(
         "an older query's cell taken for this one's",
         "kernels/searchparts.py",
-        "if (work[s] >> 2) != stamp:",
-        "if (work[s] >> 2) > stamp:",
+        "if (word >> sio.STAMP_SHIFT) == stamp:",
+        "if (word >> sio.STAMP_SHIFT) <= stamp:",
         SEARCH,
     ),
     Mutant(
