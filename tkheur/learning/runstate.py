@@ -1,5 +1,6 @@
 """A training run's files beside its checkpoint: ``metrics.csv`` (one row per validation),
-``best.pt`` (eval weights of the lowest validation search cost) and the clean-up of killed writes."""
+``best.pt`` (eval weights of the best validation figure, by the config's ``pick``) and the clean-up of killed
+writes."""
 
 import csv
 import io
