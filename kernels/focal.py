@@ -61,12 +61,13 @@ def focal_kernel(cfg: GridConfig):
         cells, stamp, CUR = work[sio.IO_AT_CELLS], work[sio.IO_STAMP], work[sio.IO_AT_CUR]
         BO, BP, BF = sp.heap_base(work, 0), sp.heap_base(work, 1), sp.heap_base(work, 2)
         start, goal = sp.start_search(work, W)
-        gr, gc = goal // W, goal - (goal // W) * W
+        sr, sc = ti.cast(work[sio.IO_SR], ti.i32), ti.cast(work[sio.IO_SC], ti.i32)
+        gr, gc = ti.cast(work[sio.IO_GR], ti.i32), ti.cast(work[sio.IO_GC], ti.i32)
         expanded = ti.i64(0)
         found, overflow, capped = 0, 0, 0
-        n_open = heap_push(work, BO, 0, sp.octile(start // W, start - (start // W) * W, gr, gc), ti.i64(start))
+        n_open = heap_push(work, BO, 0, sp.octile(sr, sc, gr, gc), ti.i64(start))
         n_pend = ti.i64(0)
-        n_focal = heap_push(work, BF, 0, h[start // W, start - (start // W) * W], ti.i64(start))
+        n_focal = heap_push(work, BF, 0, h[sr, sc], ti.i64(start))
         pushes = ti.i64(1)
         while found + capped + overflow == 0:
             # ---- f_min: drop dead entries from OPEN_F's top

@@ -2,7 +2,7 @@
 (:class:`WorkLayout`), the inputs written into it (:class:`SearchIO`) and the outputs read back
 (:class:`SearchOutput`).
 
-A kernel launch costs about 15 us of Python per array argument, so the search kernels take three:
+Taichi's Python launch costs time per array argument, so the search kernels take three:
 the map, the heuristic map and ``work``, an int64 array that holds everything else (float64 values
 are stored as their bits). ``work`` is laid out as:
 

@@ -242,8 +242,8 @@ class SearchBuffers:
     A fresh array costs more than the search itself on a short query: the kernel's first writes
     fault its pages in (about 0.15 ms a query on 201x201, ``python -m eval.bench``). Pass one
     ``SearchBuffers`` to :func:`run_search` for every query on maps of its cell count. Nothing is
-    cleared between queries: each query has a new stamp, and the kernel makes a cell the query's at
-    its first sight (``kernels.search_io``). A result never aliases the buffers. Not for two
+    cleared between queries: each query has a new stamp, and a cell of another stamp reads as
+    unreached (``kernels.search_io``). A result never aliases the buffers. Not for two
     searches at once."""
 
     def __init__(self, n_cells: int):
@@ -282,11 +282,8 @@ def _search(free, start, goal, mode, h, reopen, corner_cutting, max_expansions, 
         if buffers is not None:
             raise ValueError(f"buffers: kept for maps of {buffers.n} cells, this map has {n}")
         buffers = SearchBuffers(n)
-    kernel = (
-        focal_kernel(_CONFIGS[bool(corner_cutting)])
-        if mode == MODE_FOCAL
-        else search_kernel(_CONFIGS[bool(corner_cutting)])
-    )
+    cfg = GridConfig(bool(corner_cutting))
+    kernel = focal_kernel(cfg) if mode == MODE_FOCAL else search_kernel(cfg)
     cap = max(1024, 2 * n)
     n_trace = 0 if trace is None else len(trace)
     max_exp = 0 if max_expansions is None else int(max_expansions)
@@ -321,7 +318,6 @@ def closed_cost_to_go(free, start, goal, corner_cutting=True):
 
 
 _H_KIND = {"euclid": H_EUCLID, "octile": H_OCTILE, "zero": H_ZERO}
-_CONFIGS = {False: GridConfig(False), True: GridConfig(True)}
 _DUMMY_H = np.zeros((1, 1), np.float64)  # read-only placeholder when the kernel computes h itself
 
 
