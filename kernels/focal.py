@@ -103,11 +103,13 @@ def focal_kernel(cfg: GridConfig):
             if v < 0:
                 break
             expanded, found, capped, gv = sp.settle(work, cells, stamp, v, goal, expanded, max_exp)
+            vr = v // W  # once per expansion
+            vc = v - vr * W
             for n in ti.static(range(8)):  # none once the search stops (found or capped)
-                u, ng, closed = neighbour(free, work, cells, stamp, v, gv, n, reopen, found + capped + overflow)
+                stop = found + capped + overflow
+                u, ur, uc, ng, closed = neighbour(free, work, cells, stamp, v, vr, vc, gv, n, reopen, stop)
                 if u >= 0:
-                    ur = u // W
-                    hu = h[ur, u - ur * W]
+                    hu = h[ur, uc]
                     if hu < BIG:  # inf marks a dead cell: never pushed
                         if n_open >= cap or n_pend >= cap or n_focal >= cap:
                             overflow = 1
@@ -115,7 +117,7 @@ def focal_kernel(cfg: GridConfig):
                             sp.put_f(work, sp.cell(cells, u, sio.CELL_G), ng)
                             work[CUR + u] = pushes
                             packed = (pushes << 32) | ti.cast(u, ti.i64)
-                            fu = ng + sp.octile(ur, u - ur * W, gr, gc)
+                            fu = ng + sp.octile(ur, uc, gr, gc)
                             n_open = heap_push(work, BO, n_open, fu, packed)
                             sp.set_state(work, cells, stamp, u, ti.min(closed, 1) * 2, v)  # 0, or 2: re-opened
                             if closed == 0:  # a re-opened vertex waits on OPEN only

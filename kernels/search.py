@@ -36,9 +36,7 @@ def search_kernel(cfg: GridConfig):
     neighbour = sp.neighbour_func(cfg.corner_cutting)
 
     @ti.func
-    def heuristic(h: ti.template(), hkind: ti.i64, x: ti.i32, goal: ti.i32, W: ti.i32) -> ti.f64:
-        r, gr = x // W, goal // W
-        c, gc = x - r * W, goal - gr * W
+    def heuristic(h: ti.template(), hkind: ti.i64, r: ti.i32, c: ti.i32, gr: ti.i32, gc: ti.i32) -> ti.f64:
         out = ti.f64(0.0)
         if hkind == sio.H_ARRAY:
             out = h[r, c]
@@ -57,9 +55,10 @@ def search_kernel(cfg: GridConfig):
         max_exp, hkind = work[sio.IO_MAX_EXP], work[sio.IO_HKIND]
         cells, stamp, B = work[sio.IO_AT_CELLS], work[sio.IO_STAMP], sp.heap_base(work, 0)
         start, goal = sp.start_search(work, W)
+        gr, gc = goal // W, goal % W
         expanded = ti.i64(0)
         found, overflow, capped = 0, 0, 0
-        key0 = heuristic(h, hkind, start, goal, W)
+        key0 = heuristic(h, hkind, start // W, start % W, gr, gc)
         if mode == sio.MODE_DIJKSTRA:
             key0 = 0.0
         size = heap_push(work, B, 0, key0, ti.i64(start))  # push order 0
@@ -70,10 +69,13 @@ def search_kernel(cfg: GridConfig):
             if sp.closed_of(work, cells, v) != 0:
                 continue
             expanded, found, capped, gv = sp.settle(work, cells, stamp, v, goal, expanded, max_exp)
+            vr = v // W  # once per expansion
+            vc = v - vr * W
             for n in ti.static(range(8)):  # none once the search stops (found or capped)
-                u, ng, _ = neighbour(free, work, cells, stamp, v, gv, n, reopen, found + capped + overflow)
+                stop = found + capped + overflow
+                u, ur, uc, ng, _ = neighbour(free, work, cells, stamp, v, vr, vc, gv, n, reopen, stop)
                 if u >= 0:
-                    hu = heuristic(h, hkind, u, goal, W)
+                    hu = heuristic(h, hkind, ur, uc, gr, gc)
                     if hu < BIG:  # inf marks a dead cell: never pushed
                         sp.put_f(work, sp.cell(cells, u, sio.CELL_G), ng)
                         sp.set_state(work, cells, stamp, u, 0, v)  # open (again, when re-opened)

@@ -113,12 +113,14 @@ def settle(
 
 @functools.lru_cache(maxsize=None)
 def neighbour_func(corner_cutting: bool):
-    """``neighbour(free, work, cells, stamp, v, gv, n, reopen, stop) -> (u, g, closed)``: the ``n``-th neighbour
-    (a static index into ``kernels.common.OFFSETS``) of the expanded vertex ``v`` with cost-so-far
-    ``gv``, when the edge is valid, the path through ``v`` improves its cost-so-far to ``g``, it is not
-    closed (or ``reopen``), and ``stop`` is 0 (nonzero once the search has stopped: goal found, capped
-    or heap overflowed); u = -1 otherwise. ``closed`` is the neighbour's closed state (0 for one this
-    query has not reached). The loop over ``n`` is the caller's, so that the push stays its own."""
+    """``neighbour(free, work, cells, stamp, v, vr, vc, gv, n, reopen, stop) -> (u, ur, uc, g, closed)``:
+    the ``n``-th neighbour (a static index into ``kernels.common.OFFSETS``), as a flat index ``u`` and
+    as (``ur``, ``uc``), of the expanded vertex ``v`` at (``vr``, ``vc``) with cost-so-far ``gv``, when
+    the edge is valid, the path through ``v`` improves its cost-so-far to ``g``, it is not closed (or
+    ``reopen``), and ``stop`` is 0 (nonzero once the search has stopped: goal found, capped or heap
+    overflowed); u = -1 otherwise. ``closed`` is the neighbour's closed state (0 for one this query
+    has not reached). The caller divides ``v`` by the width once per expansion, so no neighbour
+    does. The loop over ``n`` is the caller's, so that the push stays its own."""
     edge_valid = edge_valid_func(corner_cutting)
 
     @ti.func
@@ -128,20 +130,20 @@ def neighbour_func(corner_cutting: bool):
         cells: ti.i64,
         stamp: ti.i64,
         v: ti.i32,
+        vr: ti.i32,
+        vc: ti.i32,
         gv: ti.f64,
         n: ti.template(),
         reopen: ti.i64,
         stop: ti.i32,
     ):
         W = free.shape[1]
-        r = v // W
-        c = v - r * W
         dr, dc = ti.static(OFFSETS[n][0], OFFSETS[n][1])
         u = -1
         ng = gv + ti.f64(ti.static(COSTS[n]))
         closed = ti.i64(0)
-        if stop == 0 and edge_valid(free, r, c, dr, dc) == 1:
-            x = (r + dr) * W + c + dc
+        if stop == 0 and edge_valid(free, vr, vc, dr, dc) == 1:
+            x = v + dr * W + dc  # (vr + dr) * W + vc + dc, with no division per neighbour
             s = cell(cells, x, sio.CELL_STATE)
             word = work[s]
             gx = ti.f64(BIG)  # a cell of an older query: unreached and open
@@ -150,7 +152,7 @@ def neighbour_func(corner_cutting: bool):
                 closed = (word >> 32) & 3
             if ng < gx and (reopen != 0 or closed != 1):
                 u = x
-        return u, ng, closed
+        return u, vr + dr, vc + dc, ng, closed
 
     return neighbour
 

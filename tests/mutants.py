@@ -50,6 +50,13 @@ MUTANTS = (
         SEARCH,
     ),
     Mutant(
+        "heap ties not broken by push order",
+        "kernels/heap.py",
+        "return ti.cast(ka < kb, ti.i32) | (ti.cast(ka == kb, ti.i32) & ti.cast(pa < pb, ti.i32))",
+        "return ti.cast(ka < kb, ti.i32)",
+        SEARCH,
+    ),
+    Mutant(
         "every move costs 1",
         "kernels/common.py",
         "COSTS = (1.0, 1.0, 1.0, 1.0, math.sqrt(2.0), math.sqrt(2.0), math.sqrt(2.0), math.sqrt(2.0))",
