@@ -1,0 +1,110 @@
+"""``python -m train.seeds`` and ``tkheur.zoo.seeds``: the seeds of one recipe, side by side."""
+
+import json
+import math
+import re
+import statistics
+
+import pytest
+
+from tests.test_learning import run_module
+from tests.test_zoo import _training_ckpt
+from tkheur.core.errors import FieldError
+from tkheur.evaluation.protocol import MapRow
+from tkheur.learning.checkpoint import save_checkpoint
+from tkheur.zoo import seeds
+
+
+def _run(root, name, **cfg):
+    """A run folder holding a best.pt of an untrained forest model with config ``cfg``."""
+    run = root / name
+    run.mkdir()
+    ck = _training_ckpt("forest", "sparse", **cfg)
+    save_checkpoint(run / "best.pt", ck)
+    return run
+
+
+def _row(name, method, expanded, found=True, solvable=True):
+    return MapRow("forest", name, method, solvable, found, expanded, expanded, 1.0, 0.0, 0.0, 1.0)
+
+
+def test_read_runs_takes_one_recipe_and_refuses_what_differs(tmp_path):
+    runs = [_run(tmp_path, f"s{s}", seed=s, out=f"checkpoints/s{s}", threads=1 + s) for s in (2, 0, 1)]
+    got = seeds.read_runs(runs)
+    assert [r.seed for r in got] == [2, 0, 1] and [r.run for r in got] == runs
+    assert all(r.env == "forest" and r.target == "sparse" and r.step == 7 for r in got)
+    other = _run(tmp_path, "lr", seed=3, lr=0.01)
+    with pytest.raises(FieldError, match=r"lr: not the recipe of .*s2 \(differs in lr\)"):
+        seeds.read_runs([runs[0], other])
+    with pytest.raises(FieldError, match="seed repeated"):
+        seeds.read_runs([runs[0], _run(tmp_path, "again", seed=2)])
+    with pytest.raises(FieldError, match="picked on the validation split"):
+        seeds.read_runs([_run(tmp_path, "val", seed=4, selection=False)])
+    with pytest.raises(FieldError, match="no best.pt"):
+        seeds.read_runs([tmp_path / "missing"])
+
+
+def test_figures_are_the_ratio_of_means_and_the_per_map_tail():
+    costs = {"a.png": (300, 100), "b.png": (120, 100), "c.png": (900, 150), "d.png": (200, 200), "e.png": (80, 40)}
+    rows = []
+    for name, (learned, opt) in costs.items():
+        rows += [_row(name, "optimal-greedy", opt), _row(name, "seed", learned)]
+    rows += [_row("f.png", "optimal-greedy", 100), _row("f.png", "seed", 10**6, found=False)]  # not found: left out
+    rows += [_row("g.png", "optimal-greedy", 0, solvable=False), _row("g.png", "seed", 0, solvable=False)]
+    f = seeds.figures(rows, "seed")
+    learned, opt = [c[0] for c in costs.values()], [c[1] for c in costs.values()]
+    per_map = sorted(a / b for a, b in zip(learned, opt))  # 1.0, 1.2, 2.0, 3.0, 6.0
+    assert f.maps == 5
+    assert f.ratio == pytest.approx((sum(learned) / 5) / (sum(opt) / 5))
+    assert f.median == pytest.approx(statistics.median(per_map))
+    pos = 0.9 * (len(per_map) - 1)  # the 90th percentile between order statistics, linearly
+    lo = int(pos)
+    assert f.p90 == pytest.approx(per_map[lo] + (pos - lo) * (per_map[lo + 1] - per_map[lo]))
+    assert f.worst == pytest.approx(6.0) and f.worst_map == "c.png"
+    assert seeds.figures([_row("a.png", "optimal-greedy", 5)], "seed").maps == 0
+
+
+def test_spread_and_the_shipped_seed_come_from_the_selection_split(tmp_path):
+    s = seeds.spread([1.2, 1.5, 1.35])
+    assert s.n == 3 and s.mean == pytest.approx(statistics.mean([1.2, 1.5, 1.35]))
+    assert s.sd == pytest.approx(statistics.stdev([1.2, 1.5, 1.35]))
+    assert math.isnan(seeds.spread([2.0]).sd)
+    runs = [seeds.SeedRun(tmp_path / f"s{k}", k, "forest", "sparse", 10, tmp_path) for k in range(3)]
+    fig = lambda r: seeds.SeedFigures(10, r, r, r, r, "x.png")  # noqa: E731
+    assert seeds.ship_choice(runs, [fig(1.4), fig(1.2), fig(1.3)]) == 1
+    assert seeds.ship_choice(runs, [fig(1.2), fig(1.3), fig(1.2)]) == 0  # a tie: the earlier run
+    text = seeds.format_seeds(runs, {"selection": [fig(1.4), fig(1.2), fig(1.3)], "validation": [fig(9.0)] * 3})
+    assert "ships: seed 1 (s1), lowest on selection (1.200); its validation figure 9.000" in text
+
+
+def test_the_command_reads_each_seed_as_eval_does(tmp_path, data_dir):
+    runs = [_run(tmp_path, f"s{s}", seed=s) for s in (0, 1)]
+    out = tmp_path / "seeds.json"
+    p = run_module(
+        "train.seeds", [*map(str, runs), "--data-dir", str(data_dir), "--limit", "2", "--out", str(out)], tmp_path
+    )
+    assert p.returncode == 0, p.stderr
+    saved = json.loads(out.read_text())
+    for split in seeds.SPLITS:
+        ev = tmp_path / f"{split}.json"
+        q = run_module(
+            "eval",
+            ["--envs", "forest", "--split", split, "--limit", "2", "--methods", "optimal-greedy,learned-greedy"]
+            + ["--model", str(runs[0] / "best.pt"), "--data-dir", str(data_dir), "--out", str(ev), "--quiet"],
+            tmp_path,
+        )
+        assert q.returncode == 0, q.stderr
+        summary = {s["method"]: s["search_cost_mean"] for s in json.loads(ev.read_text())["results"]}
+        want = summary["learned-greedy"] / summary["optimal-greedy"]
+        assert saved[split][0]["ratio"] == pytest.approx(want)
+        assert saved[split][1]["ratio"] == pytest.approx(want)  # the same weights under another seed's config
+        m = re.search(rf"{split} \(2 maps\): ([\d.]+) ± ([\d.]+) over 2 seeds", p.stdout)
+        assert m and float(m.group(1)) == pytest.approx(want, abs=5e-4) and float(m.group(2)) == 0.0
+    assert saved["ships"] == 0
+
+
+def test_the_command_needs_the_dataset(tmp_path):
+    run = _run(tmp_path, "s0", seed=0)
+    p = run_module("train.seeds", [str(run)], tmp_path)
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert "train.seeds: error: --data-dir:" in p.stderr

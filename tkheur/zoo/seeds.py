@@ -1,0 +1,155 @@
+"""Seeds of one recipe, side by side: each run's pick read on the selection split and on the
+validation split, the spread over seeds, and the seed to ship, chosen on selection alone.
+
+A recipe is a run's config less its seed and its output folder (:data:`NOT_RECIPE`). Runs of one
+recipe differ only in their seed, so the spread of their figures is what the recipe gives, not what
+a pick among runs gives. Each run's checkpoint is its ``best.pt``, picked by the run on the
+selection split (``--selection true``); the validation split is read once per seed, for the report.
+"""
+
+import math
+import statistics
+from pathlib import Path
+from typing import Dict, List, NamedTuple, Optional, Sequence
+
+import numpy as np
+
+from tkheur.core.errors import FieldError
+from tkheur.evaluation.protocol import METHODS, MapRow, Method, evaluate_maps
+from tkheur.grid.maps import dataset_files, load_map
+from tkheur.learning.checkpoint import load_checkpoint
+
+NOT_RECIPE = ("seed", "out", "threads", "device", "data_dir")  # what may differ between seeds of one recipe
+SPLITS = ("selection", "validation")
+
+
+class SeedRun(NamedTuple):
+    """One run of a recipe: its folder, its seed, env, target and the checkpoint it picked."""
+
+    run: Path
+    seed: int
+    env: str
+    target: str
+    step: int  # the picked checkpoint's step
+    checkpoint: Path
+
+
+class SeedFigures(NamedTuple):
+    """One seed's pick on one split: mean search cost over optimal-greedy's, and the per-map tail."""
+
+    maps: int
+    ratio: float  # mean learned-greedy search cost / mean optimal-greedy search cost
+    median: float  # per-map ratios (learned / optimal-greedy on the same map)
+    p90: float
+    worst: float
+    worst_map: str
+
+
+class Spread(NamedTuple):
+    """Mean and sample standard deviation over seeds (sd nan for one seed)."""
+
+    mean: float
+    sd: float
+    n: int
+
+
+def read_runs(runs: Sequence) -> List[SeedRun]:
+    """The runs of one recipe, each with its ``best.pt``; :class:`FieldError` (naming the run) when a
+    run has no pick, picked on validation, or differs from the first run in more than its seed."""
+    out, first = [], None
+    for run in map(Path, runs):
+        ckpt_path = run / "best.pt"
+        if not ckpt_path.is_file():
+            raise FieldError(None, f"{run}: no best.pt (a run folder of python -m train, after its first validation)")
+        ckpt = load_checkpoint(ckpt_path)
+        cfg = ckpt["config"]
+        if not cfg.get("selection", False):
+            raise FieldError("selection", f"false in {run}: it picked on the validation split; seeds pick on selection")
+        recipe = {k: v for k, v in cfg.items() if k not in NOT_RECIPE}
+        if first is None:
+            first = (run, recipe)
+        elif recipe != first[1]:
+            diff = sorted(k for k in set(recipe) | set(first[1]) if recipe.get(k) != first[1].get(k))
+            raise FieldError(None, f"{run}: not the recipe of {first[0]} (differs in {', '.join(diff)})")
+        out.append(SeedRun(run, int(cfg["seed"]), cfg["env"], cfg["target"], int(ckpt["step"]), ckpt_path))
+    seeds = [r.seed for r in out]
+    if len(set(seeds)) != len(seeds):
+        raise FieldError(None, f"runs: seed repeated ({', '.join(map(str, seeds))}); each run must be its own seed")
+    return out
+
+
+def figures(rows: Sequence[MapRow], method: str, against: str = "optimal-greedy") -> SeedFigures:
+    """``method``'s figures over the maps that both it and ``against`` solved."""
+    by: Dict[str, Dict[str, MapRow]] = {}
+    for r in rows:
+        if r.solvable and r.found:
+            by.setdefault(r.map, {})[r.method] = r
+    pairs = [(name, v[method].expanded, v[against].expanded) for name, v in by.items() if method in v and against in v]
+    if not pairs:
+        return SeedFigures(0, math.nan, math.nan, math.nan, math.nan, "")
+    names = [n for n, _, _ in pairs]
+    cost = np.array([a for _, a, _ in pairs], float)
+    base = np.array([b for _, _, b in pairs], float)
+    per_map = cost / np.maximum(base, 1)
+    k = int(np.argmax(per_map))
+    return SeedFigures(
+        len(pairs),
+        float(cost.mean() / base.mean()),
+        float(np.median(per_map)),
+        float(np.percentile(per_map, 90)),
+        float(per_map[k]),
+        names[k],
+    )
+
+
+def evaluate_seed(run: SeedRun, root, split: str, limit: Optional[int] = None, backend: str = "auto") -> SeedFigures:
+    """Optimal-greedy and learned-greedy with ``run``'s pick on the first ``limit`` maps (None: all)
+    of ``split`` of its env, under the protocol's query."""
+    from tkheur.learning.heuristic import LearnedHeuristic
+
+    files = dataset_files(root, run.env, split)[:limit]
+    providers = {"seed": LearnedHeuristic(run.checkpoint, backend=backend)}
+    methods = [METHODS["optimal-greedy"], Method("seed", "greedy", "seed")]
+    rows = evaluate_maps(
+        run.env, [load_map(f) for f in files], [f.name for f in files], methods, providers=providers, progress=False
+    )
+    return figures(rows, "seed")
+
+
+def spread(values: Sequence[float]) -> Spread:
+    """Mean and sample sd of ``values``."""
+    vs = [float(v) for v in values]
+    return Spread(statistics.fmean(vs), statistics.stdev(vs) if len(vs) > 1 else math.nan, len(vs))
+
+
+def ship_choice(runs: Sequence[SeedRun], on_selection: Sequence[SeedFigures]) -> int:
+    """The index of the seed to ship: the lowest selection ratio (the earliest run of equal ones)."""
+    return min(range(len(runs)), key=lambda i: (on_selection[i].ratio, i))
+
+
+def format_seeds(runs: Sequence[SeedRun], table: Dict[str, List[SeedFigures]]) -> str:
+    """A Markdown table, one line per seed (both splits, the validation tail), then the spread over
+    seeds on each split and the seed that ships."""
+    sel, val = table["selection"], table["validation"]
+    lines = [
+        "| run | seed | step | selection / optimal-greedy | validation / optimal-greedy | median | p90 | worst map |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r, s, v in zip(runs, sel, val):
+        lines.append(
+            f"| {r.run.name} | {r.seed} | {r.step} | {s.ratio:.3f} | {v.ratio:.3f} | {v.median:.3f} | {v.p90:.3f} "
+            f"| {v.worst:.3f} ({v.worst_map}) |"
+        )
+    lines.append("")
+    for split, figs in (("selection", sel), ("validation", val)):
+        sp = spread([f.ratio for f in figs])
+        worst = spread([f.worst for f in figs])
+        over = f"{sp.mean:.3f} ± {sp.sd:.3f} over {sp.n} seeds" if sp.n > 1 else f"{sp.mean:.3f} (one seed)"
+        tail = f"{worst.mean:.3f} ± {worst.sd:.3f}" if sp.n > 1 else f"{worst.mean:.3f}"
+        lines.append(f"{split} ({figs[0].maps} maps): {over}; worst map {tail}")
+    k = ship_choice(runs, sel)
+    lines.append(
+        f"ships: seed {runs[k].seed} ({runs[k].run.name}), lowest on selection ({sel[k].ratio:.3f}); "
+        f"its validation figure {val[k].ratio:.3f}"
+    )
+    return "\n".join(lines)

@@ -1,0 +1,67 @@
+"""The ``python -m train.seeds`` command: the seeds of one recipe, side by side.
+
+    python -m train.seeds checkpoints/seeds-forest-sparse-s0 checkpoints/seeds-forest-sparse-s1 ... [--limit N]
+
+Each RUN is a folder of ``python -m train`` with ``--selection true``; the runs must differ in their
+seed only (``tkheur.zoo.seeds``). For each run, its ``best.pt`` (the run's own pick on the selection
+split) is evaluated with learned-greedy beside optimal-greedy on the selection split and on the
+validation split of its env. Printed: per seed, both ratios (mean search cost over optimal-greedy's)
+and the validation tail (per-map median, 90th percentile and worst map); then mean ± sd over seeds
+on each split, and the seed that ships, chosen on the selection split alone. ``--out FILE.json``
+keeps the figures.
+"""
+
+import argparse
+import sys
+
+from eval.cli import UsageError, run_cli, show_progress
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m train.seeds", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    p.add_argument("runs", nargs="+", help="run folders of one recipe, one per seed")
+    p.add_argument("--data-dir", help="dataset folder (default $TKHEUR_DATA)")
+    p.add_argument("--limit", type=int, help="only the first N maps of each split (default: all)")
+    p.add_argument("--cnn-backend", default="auto", help="the CNN backend of learned-greedy (default auto)")
+    p.add_argument("--out", help="also write the figures to this JSON file")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    args = p.parse_args(argv)
+    if args.limit is not None and args.limit < 1:
+        raise UsageError(f"--limit: must be at least 1, got {args.limit}")
+    show_progress(args.quiet)
+
+    from tkheur.core import runtime
+    from tkheur.core.files import atomic_write_json
+    from tkheur.core.progress import LOG
+    from tkheur.grid.maps import data_dir
+    from tkheur.zoo import seeds
+
+    root = data_dir(args.data_dir)
+    if root is None:
+        raise UsageError("--data-dir: seeds are read on the dataset's selection and validation splits; give the "
+                         "dataset folder (or set TKHEUR_DATA)")  # fmt: skip
+    runs = seeds.read_runs(args.runs)
+    runtime.ensure_init()
+    table = {}
+    for split in seeds.SPLITS:
+        table[split] = []
+        for r in runs:
+            LOG.info(f"seeds: {r.run.name} (seed {r.seed}, step {r.step}) on the {split} split")
+            table[split].append(seeds.evaluate_seed(r, root, split, args.limit, args.cnn_backend))
+    print(f"{runs[0].env} {runs[0].target}, {len(runs)} seeds, learned-greedy under --cnn-backend {args.cnn_backend}")
+    print(seeds.format_seeds(runs, table))
+    if args.out:
+        atomic_write_json(
+            args.out,
+            {
+                "runs": [dict(r._asdict(), run=str(r.run), checkpoint=str(r.checkpoint)) for r in runs],
+                **{split: [f._asdict() for f in figs] for split, figs in table.items()},
+                "ships": runs[seeds.ship_choice(runs, table["selection"])].seed,
+            },
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(run_cli(main, "train.seeds"))
