@@ -348,24 +348,23 @@ def rapid(args) -> int:
 
 
 def batch_line(free, h, n: int = 32) -> None:
-    """The batch API's figure: ``n`` queries on one map (random free goals), one CNN call per 32 and
-    the searches on kept buffers, against the same queries one by one (each after one warm-up)."""
+    """The batch API's figure: ``n`` queries on one map (random free goals), the CNN run on batches of
+    8 (``plan_batch``'s default) and of 32, and the searches on kept buffers, against the same queries
+    one by one; each after one warm-up of its shape."""
     from tkheur.learning.heuristic import plan_batch
 
     cells = np.argwhere(free)
     rng = np.random.default_rng(0)
     qs = [(tuple(cells[i]), tuple(cells[j])) for i, j in rng.integers(len(cells), size=(n, 2))]
-    plan_batch(free, qs, h)  # warm-up: the batched shape
-    t0 = time.perf_counter()
-    plan_batch(free, qs, h)
-    batched = (time.perf_counter() - t0) * 1e3 / n
-    t0 = time.perf_counter()
-    for q in qs:
-        plan_batch(free, [q], h)
-    single = (time.perf_counter() - t0) * 1e3 / n
+    per_query = {}
+    for bs in (1, 8, 32):
+        plan_batch(free, qs[:bs], h, batch_size=bs)  # warm-up: the batched shape
+        t0 = time.perf_counter()
+        plan_batch(free, qs, h, batch_size=bs)
+        per_query[bs] = (time.perf_counter() - t0) * 1e3 / n
     print(
-        f"batch API (tkheur.learning.heuristic.plan_batch): {n} queries on one map, {batched:.2f} ms per query "
-        f"batched against {single:.2f} ms one by one ({single / batched:.2f}x)"
+        f"batch API (tkheur.learning.heuristic.plan_batch): {n} queries on one map, ms per query: "
+        + ", ".join(f"batch {bs} {t:.2f} ({per_query[1] / t:.2f}x one by one)" for bs, t in per_query.items())
     )
 
 

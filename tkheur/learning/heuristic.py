@@ -408,12 +408,16 @@ class BatchPlan(NamedTuple):
     search_ms: float
 
 
-def plan_batch(free: np.ndarray, queries: Sequence, heuristic, batch_size: int = 32, **search) -> BatchPlan:
+def plan_batch(free: np.ndarray, queries: Sequence, heuristic, batch_size: int = 8, **search) -> BatchPlan:
     """Learned-greedy for many queries: ``queries`` [(start, goal)] on one map ``free`` (H, W), or one
     query per map of ``free`` (B, H, W). The CNN of ``heuristic`` (a :class:`LearnedHeuristic`) runs on
     ``batch_size`` queries at a time; each search then runs in turn on work arrays kept for the map size
     (``tkheur.grid.planning.SearchBuffers``). ``search``: ``run_search``'s options (``max_expansions``,
-    ``corner_cutting``, ``reopen``)."""
+    ``corner_cutting``, ``reopen``).
+
+    The default batch of 8 is where the CNN's time per query was lowest on a 2-core CPU: larger
+    batches outgrow the cache and cost more per query (``python -m eval.bench --rapid``'s batch line
+    prints batches of 1, 8 and 32)."""
     from tkheur.grid.planning import MODE_GREEDY, SearchBuffers, run_search
 
     free = np.asarray(free, bool)
