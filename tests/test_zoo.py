@@ -627,3 +627,18 @@ def test_aot_packages_are_kept_on_disk_and_read_by_a_later_process(tmp_path):
     third = run(tmp_path / "c.npy")
     assert third.returncode == 0 and "aot: compiling the CNN" in third.stderr
     assert len(list((tmp_path / "cache" / "aot").glob("*.pt2"))) == 2
+
+
+def test_worst_env_is_the_env_where_bfloat16_reads_worst_against_eager():
+    from tkheur.zoo.backend import worst_env
+
+    costs = {"forest": (100.0, 101.0), "mazes": (200.0, 230.0), "bugtrap_forest": (50.0, 40.0)}  # (eager, bf16)
+    summary = [
+        {"env": env, "method": method, "search_cost_mean": cost}
+        for env, pair in costs.items()
+        for method, cost in zip(("eager", "bf16"), pair)
+    ]
+    summary.append({"env": "shifting_gaps", "method": "bf16", "search_cost_mean": 999.0})  # no eager: left out
+    env, ratio = worst_env(summary)
+    assert env == "mazes" and ratio == pytest.approx(230.0 / 200.0)
+    assert worst_env([s for s in summary if s["method"] == "bf16"]) is None

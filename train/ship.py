@@ -45,8 +45,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--pick-backend",
         action="store_true",
         help="the given paths are shipped models (models/NAME.pt): measure "
-        "aot-bf16 against eager on their validation split and record the --cnn-backend auto choice "
-        "in each model, its figures and its card (shipping does this itself)",
+        "aot-bf16 against eager on their selection split (for a model of several envs, in every env) "
+        "and record the --cnn-backend auto choice in each model, its figures and its card (shipping "
+        "does this itself)",
     )
     p.add_argument("--cards", action="store_true", help="only render every model card again from its figures file")
     p.add_argument(
@@ -186,14 +187,14 @@ def _pick_backends(args) -> int:
     dataset = data_dir(args.data_dir)
     if dataset is None:
         raise UsageError(
-            "--data-dir: --pick-backend evaluates on the real validation split; pass --data-dir or set $TKHEUR_DATA"
+            "--data-dir: --pick-backend evaluates on the real selection split; pass --data-dir or set $TKHEUR_DATA"
         )
     runtime.init("cpu")
     say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
     for m in models:
         fig = json.loads(m.with_suffix(".json").read_text())
         envs = shipped_name(fig["env"], fig["target"])[0]  # general: the dataset's 8 envs
-        files = {e: dataset_files(dataset, e, "validation")[: args.limit] for e in envs}
+        files = {e: dataset_files(dataset, e, "selection")[: args.limit] for e in envs}  # never validation
         choice = pick_backend(m, files, say=say)
         fig["cnn_backend"] = choice._asdict()
         atomic_write_json(m.with_suffix(".json"), fig)

@@ -22,6 +22,10 @@ class BackendChoice(NamedTuple):
     bf16_search_cost: float
     candidate: str = "compile-bf16"
     """The bfloat16 backend measured (``compile-bf16`` in records made before ``aot-bf16``)."""
+    worst_env: str = ""
+    """For a model of several envs: the env where bfloat16 read worst against eager ("" otherwise)."""
+    worst_env_ratio: float = float("nan")
+    """Its bfloat16 / eager mean search cost there."""
 
 
 def pick_backend(
@@ -30,13 +34,18 @@ def pick_backend(
     """Measure the shipped ``model`` under ``BF16_CANDIDATE`` (``aot-bf16``) on the maps
     ``files`` ({env: [map files]}) against eager (``eager_cost``: its mean search cost there, if
     already known), and record the fastest backend within ``BACKEND_TOLERANCE`` of eager in the
-    model file (``shipped.cnn_backend``): ``aot-bf16``, else ``compile``."""
+    model file (``shipped.cnn_backend``): ``aot-bf16``, else ``compile``.
+
+    A model of several envs takes ``aot-bf16`` only when it is within the tolerance in every env as
+    well as over all the maps (eager is then measured, whatever ``eager_cost`` says): a mean over
+    envs can hide one env where bfloat16 sends greedy search into other basins."""
     from tkheur.learning.heuristic import AUTO_FALLBACK, BACKEND_TOLERANCE, BF16_CANDIDATE, LearnedHeuristic
 
     model = Path(model)
+    per_env = len(files) > 1
     providers = {"bf16": LearnedHeuristic(model, backend=BF16_CANDIDATE)}
     methods = [Method("bf16", "greedy", "bf16")]
-    if eager_cost is None:
+    if eager_cost is None or per_env:
         providers["eager"] = LearnedHeuristic(model, backend="eager")
         methods.append(Method("eager", "greedy", "eager"))
     say(f"backend {model.name}: {BF16_CANDIDATE} against eager on {sum(len(f) for f in files.values())} maps")
@@ -47,8 +56,12 @@ def pick_backend(
         )
     sm = summarize([r._replace(env="all") for r in rows])
     bf16 = summary_value(sm, "bf16", "search_cost_mean")
-    eager = eager_cost if eager_cost is not None else summary_value(sm, "eager", "search_cost_mean")
-    choice = BF16_CANDIDATE if bf16 <= eager * (1 + BACKEND_TOLERANCE) else AUTO_FALLBACK
+    eager = summary_value(sm, "eager", "search_cost_mean") if "eager" in providers else eager_cost
+    within = bf16 <= eager * (1 + BACKEND_TOLERANCE)
+    worst = worst_env(summarize(rows)) if per_env else None
+    if worst is not None:
+        within = within and worst[1] <= 1 + BACKEND_TOLERANCE
+    choice = BF16_CANDIDATE if within else AUTO_FALLBACK
     ckpt = load_checkpoint(model)
     ckpt["shipped"] = {
         **(ckpt.get("shipped") or {}),
@@ -58,7 +71,20 @@ def pick_backend(
             "bf16_search_cost": bf16,
             "tolerance": BACKEND_TOLERANCE,
             "candidate": BF16_CANDIDATE,
+            **({"worst_env": worst[0], "worst_env_ratio": worst[1]} if worst else {}),
         },
     }
     save_checkpoint(model, ckpt)
-    return BackendChoice(choice, eager, bf16, BF16_CANDIDATE)
+    return BackendChoice(choice, eager, bf16, BF16_CANDIDATE, *(worst or ()))
+
+
+def worst_env(summary) -> Optional[tuple]:
+    """(env, bf16 / eager mean search cost) of the env where bfloat16 reads worst against eager, from a
+    per-(env, method) summary holding both; None when no env has both."""
+    envs = dict.fromkeys(s["env"] for s in summary)
+    ratios = []
+    for env in envs:
+        by = {s["method"]: s["search_cost_mean"] for s in summary if s["env"] == env}
+        if "bf16" in by and "eager" in by and by["eager"] > 0:
+            ratios.append((env, by["bf16"] / by["eager"]))
+    return max(ratios, key=lambda t: t[1]) if ratios else None

@@ -31,6 +31,12 @@ def backend_line(c: dict) -> str:
         f"{c.get('candidate', BackendChoice._field_defaults['candidate'])}'s search cost is "
         f"{_f(c['bf16_search_cost'], 1)} against eager's {_f(c['eager_search_cost'], 1)} ({pct:+.2f}%); it is chosen "
         f"when at most {100 * BACKEND_TOLERANCE:.0f}% above eager's, else compile (exact)."
+        + (
+            f" Per env too, for a model of several: its worst env, {c['worst_env']}, reads "
+            f"{100 * (c['worst_env_ratio'] - 1):+.2f}%."
+            if c.get("worst_env")
+            else ""
+        )
     )
 
 
