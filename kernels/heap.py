@@ -10,7 +10,7 @@ The caller keeps the size and checks capacity before a push.
 
 import taichi as ti
 
-ARITY = 2  # binary (measured faster than 4 with the branchless pop); the pop order does not depend on it
+ARITY = 2  # binary (4 read slower with the branchless pop); the pop order does not depend on it
 VERTEX_MASK = 0xFFFFFFFF
 
 
