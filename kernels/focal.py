@@ -60,9 +60,7 @@ def focal_kernel(cfg: GridConfig):
         w = sp.get_f(work, sio.IO_W)
         cells, stamp, CUR = work[sio.IO_AT_CELLS], work[sio.IO_STAMP], work[sio.IO_AT_CUR]
         BO, BP, BF = sp.heap_base(work, 0), sp.heap_base(work, 1), sp.heap_base(work, 2)
-        start, goal = sp.start_search(work, W)
-        sr, sc = ti.cast(work[sio.IO_SR], ti.i32), ti.cast(work[sio.IO_SC], ti.i32)
-        gr, gc = ti.cast(work[sio.IO_GR], ti.i32), ti.cast(work[sio.IO_GC], ti.i32)
+        start, goal, sr, sc, gr, gc = sp.start_search(work, W)
         expanded = ti.i64(0)
         found, overflow, capped = 0, 0, 0
         n_open = heap_push(work, BO, 0, sp.octile(sr, sc, gr, gc), ti.i64(start))

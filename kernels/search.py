@@ -54,11 +54,10 @@ def search_kernel(cfg: GridConfig):
         cap, mode, reopen = work[sio.IO_CAP], work[sio.IO_MODE], work[sio.IO_REOPEN]
         max_exp, hkind = work[sio.IO_MAX_EXP], work[sio.IO_HKIND]
         cells, stamp, B = work[sio.IO_AT_CELLS], work[sio.IO_STAMP], sp.heap_base(work, 0)
-        start, goal = sp.start_search(work, W)
-        gr, gc = goal // W, goal % W
+        start, goal, sr, sc, gr, gc = sp.start_search(work, W)
         expanded = ti.i64(0)
         found, overflow, capped = 0, 0, 0
-        key0 = heuristic(h, hkind, start // W, start % W, gr, gc)
+        key0 = heuristic(h, hkind, sr, sc, gr, gc)
         if mode == sio.MODE_DIJKSTRA:
             key0 = 0.0
         size = heap_push(work, B, 0, key0, ti.i64(start))  # push order 0

@@ -82,7 +82,8 @@ def set_closed(work: ti.template(), cells: ti.i64, stamp: ti.i64, x: ti.i32, c: 
 
 @ti.func
 def start_search(work: ti.template(), W: ti.i32):
-    """Give the start g = 0, no parent and push order 0; return (start, goal) as flat indices."""
+    """Give the start g = 0, no parent and push order 0; return (start, goal) as flat indices, then
+    the start's and the goal's (row, col) as the header holds them: (start, goal, sr, sc, gr, gc)."""
     sr, sc = ti.cast(work[sio.IO_SR], ti.i32), ti.cast(work[sio.IO_SC], ti.i32)
     gr, gc = ti.cast(work[sio.IO_GR], ti.i32), ti.cast(work[sio.IO_GC], ti.i32)
     start = sr * W + sc
@@ -90,7 +91,7 @@ def start_search(work: ti.template(), W: ti.i32):
     set_state(work, cells, work[sio.IO_STAMP], start, 0, -1)
     put_f(work, cell(cells, start, sio.CELL_G), 0.0)
     work[work[sio.IO_AT_CUR] + start] = 0
-    return start, gr * W + gc
+    return start, gr * W + gc, sr, sc, gr, gc
 
 
 @ti.func

@@ -43,12 +43,11 @@ def main(argv=None) -> int:
                          "dataset folder (or set TKHEUR_DATA)")  # fmt: skip
     runs = seeds.read_runs(args.runs)
     runtime.ensure_init()
-    table = {}
-    for split in seeds.SPLITS:
-        table[split] = []
-        for r in runs:
-            LOG.info(f"seeds: {r.run.name} (seed {r.seed}, step {r.step}) on the {split} split")
-            table[split].append(seeds.evaluate_seed(r, root, split, args.limit, args.cnn_backend))
+    table = {split: [] for split in seeds.SPLITS}
+    for r in runs:
+        LOG.info(f"seeds: {r.run.name} (seed {r.seed}, step {r.step}) on the {' and '.join(seeds.SPLITS)} splits")
+        for split, figs in seeds.evaluate_seed(r, root, seeds.SPLITS, args.limit, args.cnn_backend).items():
+            table[split].append(figs)
     print(f"{runs[0].env} {runs[0].target}, {len(runs)} seeds, learned-greedy under --cnn-backend {args.cnn_backend}")
     print(seeds.format_seeds(runs, table))
     if args.out:

@@ -2,7 +2,7 @@
 backend it runs under ``--cnn-backend auto``."""
 
 from pathlib import Path
-from typing import Dict, NamedTuple, Optional
+from typing import Dict, NamedTuple, Optional, Sequence
 
 from tkheur.core.progress import LOG
 from tkheur.evaluation.protocol import Method, evaluate_maps, summarize, summary_value
@@ -28,37 +28,35 @@ class BackendChoice(NamedTuple):
     """Its bfloat16 / eager mean search cost there."""
 
 
-def pick_backend(
-    model: Path, files: Dict[str, list], eager_cost: Optional[float] = None, say=LOG.info
-) -> BackendChoice:
+def pick_backend(model: Path, files: Dict[str, list], eager_rows: Sequence = (), say=LOG.info) -> BackendChoice:
     """Measure the shipped ``model`` under ``BF16_CANDIDATE`` (``aot-bf16``) on the maps
-    ``files`` ({env: [map files]}) against eager (``eager_cost``: its mean search cost there, if
-    already known), and record the fastest backend within ``BACKEND_TOLERANCE`` of eager in the
-    model file (``shipped.cnn_backend``): ``aot-bf16``, else ``compile``.
+    ``files`` ({env: [map files]}) against eager, and record the fastest backend within
+    ``BACKEND_TOLERANCE`` of eager in the model file (``shipped.cnn_backend``): ``aot-bf16``, else
+    ``compile``. ``eager_rows``: the model's rows under eager on those maps when already evaluated
+    (any method name); eager is run only without them.
 
     A model of several envs takes ``aot-bf16`` only when it is within the tolerance in every env as
-    well as over all the maps (eager is then measured, whatever ``eager_cost`` says): a mean over
-    envs can hide one env where bfloat16 sends greedy search into other basins."""
+    well as over all the maps: a mean over envs can hide one env where bfloat16 sends greedy search
+    into other basins."""
     from tkheur.learning.heuristic import AUTO_FALLBACK, BACKEND_TOLERANCE, BF16_CANDIDATE, LearnedHeuristic
 
     model = Path(model)
-    per_env = len(files) > 1
     providers = {"bf16": LearnedHeuristic(model, backend=BF16_CANDIDATE)}
     methods = [Method("bf16", "greedy", "bf16")]
-    if eager_cost is None or per_env:
+    if not eager_rows:
         providers["eager"] = LearnedHeuristic(model, backend="eager")
         methods.append(Method("eager", "greedy", "eager"))
     say(f"backend {model.name}: {BF16_CANDIDATE} against eager on {sum(len(f) for f in files.values())} maps")
-    rows = []
+    rows = [r._replace(method="eager") for r in eager_rows]
     for e, fs in files.items():
         rows += evaluate_maps(
             e, [load_map(f) for f in fs], [f.name for f in fs], methods, providers=providers, progress=False
         )
     sm = summarize([r._replace(env="all") for r in rows])
     bf16 = summary_value(sm, "bf16", "search_cost_mean")
-    eager = summary_value(sm, "eager", "search_cost_mean") if "eager" in providers else eager_cost
+    eager = summary_value(sm, "eager", "search_cost_mean")
     within = bf16 <= eager * (1 + BACKEND_TOLERANCE)
-    worst = worst_env(summarize(rows)) if per_env else None
+    worst = worst_env(summarize(rows)) if len(files) > 1 else None
     if worst is not None:
         within = within and worst[1] <= 1 + BACKEND_TOLERANCE
     choice = BF16_CANDIDATE if within else AUTO_FALLBACK

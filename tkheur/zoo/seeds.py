@@ -102,18 +102,23 @@ def figures(rows: Sequence[MapRow], method: str, against: str = "optimal-greedy"
     )
 
 
-def evaluate_seed(run: SeedRun, root, split: str, limit: Optional[int] = None, backend: str = "auto") -> SeedFigures:
-    """Optimal-greedy and learned-greedy with ``run``'s pick on the first ``limit`` maps (None: all)
-    of ``split`` of its env, under the protocol's query."""
+def evaluate_seed(
+    run: SeedRun, root, splits=SPLITS, limit: Optional[int] = None, backend: str = "auto"
+) -> Dict[str, SeedFigures]:
+    """{split: figures} of optimal-greedy and learned-greedy with ``run``'s pick on the first ``limit``
+    maps (None: all) of each of ``splits`` of its env, under the protocol's query; the model is built
+    (and compiled) once for every split."""
     from tkheur.learning.heuristic import LearnedHeuristic
 
-    files = dataset_files(root, run.env, split)[:limit]
     providers = {"seed": LearnedHeuristic(run.checkpoint, backend=backend)}
     methods = [METHODS["optimal-greedy"], Method("seed", "greedy", "seed")]
-    rows = evaluate_maps(
-        run.env, [load_map(f) for f in files], [f.name for f in files], methods, providers=providers, progress=False
-    )
-    return figures(rows, "seed")
+    out = {}
+    for split in splits:
+        files = dataset_files(root, run.env, split)[:limit]
+        maps = [load_map(f) for f in files]
+        rows = evaluate_maps(run.env, maps, [f.name for f in files], methods, providers=providers, progress=False)
+        out[split] = figures(rows, "seed")
+    return out
 
 
 def spread(values: Sequence[float]) -> Spread:

@@ -251,7 +251,8 @@ def ship(
     try:
         cost = summary_value(picked, shipped, "search_cost_mean")
         refuse_if_worse(root, name, n_picks, cost, src, int(ckpt["step"]), force)
-        choice = pick_backend(staged, picks, eager_cost=c16 if fp16 else c32, say=say)
+        eager_rows = [r for r in rows_sel if r.method == shipped]  # the staged weights under eager torch
+        choice = pick_backend(staged, picks, eager_rows=eager_rows, say=say)
     except BaseException:
         staged.unlink(missing_ok=True)
         raise
