@@ -172,8 +172,33 @@ def kernels_bench(args) -> int:
         f"features (3 channels)   : ours {statistics.median(feats):7.2f} ms  scipy EDT alone "
         f"{statistics.median(theirs):7.2f} ms  ratio {statistics.median(ratios):5.2f}x  (target >= 1x)"
     )
+    schedules_line(maps, queries, args.repeats)
     search_bench(maps, queries, args.repeats)
     return 0
+
+
+def schedules_line(maps, queries, repeats: int, batch: int = 8) -> None:
+    """The feature kernel's two schedules (``kernels.distance.DistanceConfig``) on one map and on a
+    batch, map by map in turns: the figures behind ``SERIAL_CELLS``."""
+    from kernels.distance import DistanceConfig
+    from tkheur.grid.fields import distance_config, feature_channels
+
+    goals = np.array([q[1] for q in queries])
+    stack = np.stack(maps[:batch])
+    times = {}
+    for cfg in (DistanceConfig(serial=True), DistanceConfig(serial=False)):
+        one = [
+            _time(lambda m=m, g=g: feature_channels(m[None], g[None], 32.0, 100.0, cfg), repeats)
+            for m, g in zip(maps, goals)
+        ]
+        many = _time(lambda: feature_channels(stack, goals[: len(stack)], 32.0, 100.0, cfg), repeats)
+        times[cfg.serial] = (statistics.median(one), many / len(stack))
+    pick = "serial" if distance_config((1,) + maps[0].shape).serial else "parallel"
+    print(
+        f"feature kernel schedules: one map serial {times[True][0]:.3f} ms, parallel {times[False][0]:.3f} ms; "
+        f"batch of {len(stack)} serial {times[True][1]:.3f} ms/map, parallel {times[False][1]:.3f} ms/map "
+        f"(one map of this size runs {pick})"
+    )
 
 
 def search_bench(maps, queries, repeats: int) -> None:

@@ -108,8 +108,15 @@ MUTANTS = (
     Mutant(
         "EDT chunks skip a column",
         "kernels/distance.py",
-        "c1 = ti.min(W, c0 + LINES)",
-        "c1 = ti.min(W, c0 + LINES - 1)",
+        "ti.min(W, c0 + LINES))",
+        "ti.min(W, c0 + LINES - 1))",
+        ("tests/test_kernels.py", "tests/test_learning.py"),
+    ),
+    Mutant(
+        "EDT parabolas meet at the wrong point",
+        "kernels/distance.py",
+        "d = 2 * (q - p)",
+        "d = q - p",
         ("tests/test_kernels.py", "tests/test_learning.py"),
     ),
     Mutant(

@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 
 import tkheur
+from kernels.distance import DistanceConfig, edt_kernel, scratch_shape
 from tests.conftest import random_map
 from tkheur.grid import reference as ref
-from tkheur.grid.fields import cost_to_go_batch, cost_to_go_jacobi
+from tkheur.grid.fields import cost_to_go_batch, cost_to_go_jacobi, distance_config
 from tkheur.grid.generators import generate_maps
 
 
@@ -28,6 +29,25 @@ def test_obstacle_distance_batch_and_no_obstacle(rng):
     for i in range(3):
         np.testing.assert_allclose(got[i], ref.obstacle_distance(maps[i]), rtol=1e-6, atol=1e-6)
     assert np.isinf(tkheur.obstacle_distance(np.ones((5, 6), bool))).all()
+
+
+@pytest.mark.parametrize("serial", [True, False])
+def test_edt_kernel_both_schedules_equal_scipy(rng, serial):
+    """The EDT kernel run on one thread in order and in parallel chunks of rows and columns (the
+    wrappers pick by batch size, ``distance_config``), on one batch: maps of several densities, one
+    without obstacles, one with a single obstacle row (every other row's envelope has one apex)."""
+    maps = np.stack([random_map(rng, 70, 45, d) for d in (0.02, 0.3, 0.8, 0.0, 0.0)])
+    maps[:3, 0, 0] = False
+    maps[4, 35, :] = False
+    cfg = DistanceConfig(serial=serial)
+    g = np.empty(maps.shape, np.int32)
+    e = np.empty(scratch_shape(maps.shape, cfg), np.int32)
+    out = np.empty(maps.shape, np.float32)
+    edt_kernel(cfg)(maps.view(np.uint8), g, e, out)
+    for i in (0, 1, 2, 4):
+        np.testing.assert_allclose(out[i], ref.obstacle_distance(maps[i]), rtol=1e-6, atol=1e-6)
+    assert np.isinf(out[3]).all()
+    assert distance_config((1, 224, 224)).serial and not distance_config((2, 224, 224)).serial
 
 
 def test_obstacle_distance_on_generated_maps():

@@ -4,17 +4,34 @@ Thin, checked wrappers over the Taichi kernels in ``kernels/``: they validate th
 the outputs and call the kernel.
 """
 
+from typing import Optional
+
 import numpy as np
 
 from kernels.common import GridConfig
 from kernels.costtogo import sweep_kernel, td_gauss_seidel_kernel, td_step_kernel
-from kernels.distance import edt_kernels, features_kernels, goal_distance_kernel
+from kernels.distance import (
+    SERIAL_CELLS,
+    DistanceConfig,
+    edt_kernel,
+    features_kernel,
+    goal_distance_kernel,
+    scratch_shape,
+)
 from tkheur.core import runtime
 from tkheur.grid.checks import as_cell, as_free, as_free_batch
 
 
 def _u8(free: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(free).view(np.uint8)
+
+
+def distance_config(shape) -> DistanceConfig:
+    """The distance kernels' config for a batch of ``shape`` (B, H, W): on the CPU, serial up to
+    ``SERIAL_CELLS`` cells, where a parallel loop's dispatch costs more than it shares
+    (``kernels.distance``); on CUDA always parallel."""
+    B, H, W = shape
+    return DistanceConfig(serial=runtime.current_arch() == "cpu" and B * H * W <= SERIAL_CELLS)
 
 
 def obstacle_distance(free) -> np.ndarray:
@@ -27,22 +44,23 @@ def obstacle_distance(free) -> np.ndarray:
     single = np.ndim(free) == 2
     fb = as_free_batch(free)
     B, H, W = fb.shape
-    g = np.empty((B, H, W), np.float32)
-    v = np.empty((B, H, W), np.int32)
-    z = np.empty((B, H, W + 1), np.float64)
+    cfg = distance_config(fb.shape)
+    g = np.empty((B, H, W), np.int32)
+    e = np.empty(scratch_shape(fb.shape, cfg), np.int32)
     out = np.empty((B, H, W), np.float32)
-    column_pass, row_pass = edt_kernels()
-    column_pass(_u8(fb), g)
-    row_pass(g, v, z, out)
+    edt_kernel(cfg)(_u8(fb), g, e, out)
     return out[0] if single else out
 
 
-def feature_channels(free, goals, dist_scale: float, goal_scale: float) -> np.ndarray:
+def feature_channels(
+    free, goals, dist_scale: float, goal_scale: float, cfg: Optional[DistanceConfig] = None
+) -> np.ndarray:
     """The CNN's three feature channels of B maps in one pass, float32 (B, 3, H, W).
 
     ``free`` bool (B, H, W), ``goals`` int (B, 2) (any cell, in or out of the map). Channel 0 is 1
     on obstacles; channel 1 is ``min(obstacle_distance / dist_scale, 1)``; channel 2 is the
-    Euclidean distance to the goal / ``goal_scale``.
+    Euclidean distance to the goal / ``goal_scale``. ``cfg``: the kernel's schedule (default
+    :func:`distance_config`).
     """
     runtime.ensure_init()
     fb = as_free_batch(free)
@@ -50,14 +68,11 @@ def feature_channels(free, goals, dist_scale: float, goal_scale: float) -> np.nd
     g = np.asarray(goals, np.int32).reshape(-1, 2)
     if g.shape[0] != B:
         raise ValueError(f"goals: expected {B} goals, got {g.shape[0]}")
-    sq = np.empty((B, H, W), np.float32)
-    v = np.empty((B, H, W), np.int32)
-    z = np.empty((B, H, W + 1), np.float64)
+    cfg = cfg or distance_config(fb.shape)
+    sq = np.empty((B, H, W), np.int32)
+    e = np.empty(scratch_shape(fb.shape, cfg), np.int32)
     out = np.empty((B, 3, H, W), np.float32)
-    column_pass, feature_rows = features_kernels()
-    u8 = _u8(fb)
-    column_pass(u8, sq)
-    feature_rows(u8, np.ascontiguousarray(g), sq, v, z, float(dist_scale), float(goal_scale), out)
+    features_kernel(cfg)(_u8(fb), np.ascontiguousarray(g), sq, e, float(dist_scale), float(goal_scale), out)
     return out
 
 

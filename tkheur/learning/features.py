@@ -55,7 +55,7 @@ def features(free_batch: np.ndarray, goals: np.ndarray, offsets: np.ndarray, can
     for i in range(B):
         r0, c0 = offsets[i]
         placed[i, r0 : r0 + H, c0 : c0 + W] = free_batch[i]
-    # one fused pass (kernels.distance.features_kernels); the padding is obstacle
+    # one launch for all three channels (kernels.distance.features_kernel); the padding is obstacle
     return feature_channels(placed, np.asarray(goals) + np.asarray(offsets), DIST_SCALE, GOAL_SCALE)
 
 
