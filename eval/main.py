@@ -18,7 +18,7 @@ from tkheur.evaluation.protocol import DEFAULT_METHODS, METHODS, evaluate_maps, 
 from tkheur.evaluation.tables import format_table, format_timing
 from tkheur.grid.generators import generate_maps
 from tkheur.grid.maps import ENVS, SPLITS, data_dir, dataset_files, load_map
-from tkheur.zoo.registry import resolve_models
+from tkheur.zoo.registry import MODEL_SIZES, resolve_models
 
 
 def add_model_args(p: argparse.ArgumentParser) -> None:
@@ -45,10 +45,11 @@ def add_model_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--model-size",
-        choices=("paper", "small"),
+        choices=MODEL_SIZES,
         default="paper",
-        help="with shipped models: the paper's network (default) or its student, <env>-<target>-small.pt "
-        "(a quarter of the FLOPs; the paper's network serves where no student ships)",
+        help="with shipped models: the paper's network (default) or a student, <env>-<target>-small.pt (a "
+        "quarter of the FLOPs) or <env>-<target>-fast.pt (4x4 blocks folded into channels); the paper's "
+        "network serves where no student ships",
     )
     p.add_argument(
         "--cnn-backend",

@@ -12,11 +12,12 @@ from tkheur.learning.model import SIZES, HeuristicNet, gflops, sized_config
 from tkheur.learning.training import Trainer
 
 
-def conv_flops(enc, dec, side, cin=3):
-    """GFLOP of the encoder-decoder by hand, layer by layer (2 per multiply-add): every encoder module
-    is a stride-2 3x3 convolution then two 3x3 ones; every decoder module a 4x4 stride-2 transposed
-    convolution (each input pixel scatters into cout * 16 taps) then two 3x3 ones, the very last to 1."""
-    macs, h, w, c = 0, side, side, cin
+def conv_flops(enc, dec, side, cin=3, fold=1):
+    """GFLOP of the encoder-decoder by hand, layer by layer (2 per multiply-add): the input folded
+    into fold x fold blocks (cin * fold^2 channels at side / fold); every encoder module is a stride-2
+    3x3 convolution then two 3x3 ones; every decoder module a 4x4 stride-2 transposed convolution
+    (each input pixel scatters into cout * 16 taps) then two 3x3 ones, the very last to fold^2."""
+    macs, h, w, c = 0, side // fold, side // fold, cin * fold * fold
     for co in enc:
         h, w = h // 2, w // 2
         macs += h * w * (c * co * 9 + 2 * co * co * 9)
@@ -24,7 +25,7 @@ def conv_flops(enc, dec, side, cin=3):
     for i, co in enumerate(dec):
         macs += h * w * c * co * 16
         h, w = 2 * h, 2 * w
-        last = 1 if i == len(dec) - 1 else co
+        last = fold * fold if i == len(dec) - 1 else co
         macs += h * w * (co * co * 9 + co * last * 9)
         c = co
     return 2 * macs / 1e9
@@ -32,15 +33,18 @@ def conv_flops(enc, dec, side, cin=3):
 
 @pytest.mark.parametrize("size", list(SIZES))
 def test_gflops_counts_every_convolution(size):
-    enc, dec = SIZES[size]
+    enc, dec, fold = SIZES[size]["encoder_channels"], SIZES[size]["decoder_channels"], SIZES[size].get("fold", 1)
     net = HeuristicNet(sized_config(size))
-    assert gflops(net, 224, 224) == pytest.approx(conv_flops(enc, dec, 224), rel=1e-9)
-    assert gflops(net, 64, 64) == pytest.approx(conv_flops(enc, dec, 64), rel=1e-9)
+    assert gflops(net, 224, 224) == pytest.approx(conv_flops(enc, dec, 224, fold=fold), rel=1e-9)
+    assert gflops(net, 64, 64) == pytest.approx(conv_flops(enc, dec, 64, fold=fold), rel=1e-9)
 
 
-def test_the_small_size_fits_the_budget_and_the_paper_size_is_the_papers():
-    small, paper = (gflops(HeuristicNet(sized_config(s))) for s in ("small", "paper"))
-    assert small <= 0.3 < 1.0 < paper < 1.2  # the paper's network: 1.1 GFLOP at 224x224
+def test_the_students_fit_the_budget_and_the_paper_size_is_the_papers():
+    from tkheur.zoo.cards import STUDENT_GFLOP
+
+    small, fast, paper = (gflops(HeuristicNet(sized_config(s))) for s in ("small", "fast", "paper"))
+    assert small <= 0.3 and fast <= 0.3 < 1.0 < paper < 1.2  # the paper's network: 1.1 GFLOP at 224x224
+    assert STUDENT_GFLOP == {"small": f"{small:.2f}", "fast": f"{fast:.2f}"}  # what the cards say
     with pytest.raises(ValueError, match="model size: unknown size 'huge'"):
         sized_config("huge")
 
@@ -53,7 +57,7 @@ def test_teacher_loss_is_the_masked_error_against_the_teachers_map(tmp_path, mon
     path = tmp_path / "t" / "model.pt"
     cfg = _tiny_cfg(tmp_path, model_size="small", teacher=str(path), amp="off")
     t = Trainer(cfg, say=lambda *_: None)
-    assert t.model.cfg.encoder_channels == SIZES["small"][0]
+    assert t.model.cfg.encoder_channels == SIZES["small"]["encoder_channels"]
     batch, offsets, x = t.sample_batch()
     xt = torch.from_numpy(x)
     pred = torch.rand(xt.shape[0], *t.shape)
@@ -81,7 +85,7 @@ def test_a_small_student_trains_from_a_teacher_and_evaluates(tmp_path):
     assert p.returncode == 0, p.stderr
     assert "HeuristicNet (small)" in p.stderr and "0.28 GFLOP" in p.stderr and "teacher:" in p.stderr
     ck = load_checkpoint(student / "model.pt")
-    assert tuple(ck["model_config"]["encoder_channels"]) == SIZES["small"][0]
+    assert tuple(ck["model_config"]["encoder_channels"]) == SIZES["small"]["encoder_channels"]
     assert ck["config"]["teacher"] == str(teacher / "model.pt")
     out = tmp_path / "r.json"
     p = run_module(
@@ -96,12 +100,38 @@ def test_a_small_student_trains_from_a_teacher_and_evaluates(tmp_path):
 def test_bad_student_options_are_one_line_errors(tmp_path):
     p = run_module("train", ["--model-size", "huge", "--out", str(tmp_path / "a"), *TINY], tmp_path)
     assert p.returncode != 0 and "Traceback" not in p.stderr
-    assert "--model-size: unknown size 'huge'; choose from paper, small" in p.stderr
+    assert "--model-size: unknown size 'huge'; choose from paper, small, fast" in p.stderr
     p = run_module("train", ["--teacher", str(tmp_path / "none.pt"), "--out", str(tmp_path / "b"), *TINY], tmp_path)
     assert p.returncode != 0 and "Traceback" not in p.stderr
     assert "--teacher:" in p.stderr and "none.pt" in p.stderr
     p = run_module("train", ["--teacher-weight", "-1", "--out", str(tmp_path / "c"), *TINY], tmp_path)
     assert p.returncode != 0 and "--teacher-weight: must be a finite weight" in p.stderr
+
+
+def test_the_fast_network_folds_blocks_into_channels():
+    """The fast size: 4 x 4 blocks folded into 48 channels, so its input sides are multiples of 16; the
+    same function under the inference form; and a folded network is the unfolded one on blocks: with
+    the encoder-decoder replaced by a 1x1 convolution, cell (r, c) of the output reads channel
+    (r % 4) * 4 + c % 4 of block (r // 4, c // 4), as pixel shuffle lays it out."""
+    from tkheur.learning.model import inference_form, size_multiple
+
+    torch.manual_seed(0)
+    net = HeuristicNet(sized_config("fast", goal_residual=1.0)).eval()
+    assert size_multiple(net.cfg) == 16 and size_multiple(sized_config("paper")) == 8
+    x = torch.rand(2, 3, 48, 80)
+    assert net(x).shape == (2, 48, 80)
+    with pytest.raises(ValueError, match="multiples of 16"):
+        net(torch.rand(1, 3, 40, 48))
+    with torch.no_grad():
+        torch.testing.assert_close(inference_form(net)(x), net(x), rtol=1e-4, atol=1e-5)
+    pick = torch.nn.Conv2d(48, 16, 1, bias=False)  # output channel k reads input channel 16 * 2 + k (goal)
+    with torch.no_grad():
+        pick.weight.zero_()
+        for k in range(16):
+            pick.weight[k, 32 + k] = 1.0
+    net.encoder, net.decoder = torch.nn.Identity(), pick
+    with torch.no_grad():
+        torch.testing.assert_close(net(x), 2 * x[:, 2])  # the goal channel back in place, plus the residual
 
 
 def test_teacher_errors_name_the_field(tmp_path, monkeypatch):
@@ -165,3 +195,22 @@ def test_a_shipped_student_leaves_the_gate_to_the_paper_size_model(tmp_path):
     write_shipped_files(root, student, tmp_path)
     assert (root / "forest-sparse-small.md").exists() and (root / "gate.json").read_text() == gate
     assert json.loads(gate)["envs"]["forest"]["model"] == "forest-sparse.pt"
+
+
+def test_a_fast_student_plans_on_a_map_whose_canvas_needs_a_multiple_of_16(tmp_path):
+    """A 230 x 230 map pads to 232 for the paper's network (a multiple of 8) but to 240 for the fast
+    one: the learned heuristic takes the canvas its network needs, and crops back to the map."""
+    import numpy as np
+
+    from tkheur.learning.features import canvas_shape
+    from tkheur.learning.heuristic import LearnedHeuristic
+
+    assert canvas_shape((230, 230), 224) == (232, 232) and canvas_shape((230, 230), 224, 16) == (240, 240)
+    root = tmp_path / "models"
+    root.mkdir()
+    h = LearnedHeuristic(_shipped_student(root, "forest", "sparse", "fast", 300.0), backend="eager")
+    free = np.ones((230, 230), bool)
+    free[100:120, 50:180] = False
+    got, _ = h(free, (0, 0), (229, 229))
+    assert got.shape == (230, 230) and np.isfinite(got).all()
+    assert h.size == "fast" and h.multiple == 16

@@ -14,7 +14,7 @@ import torch
 from tkheur.core import runtime
 from tkheur.core.errors import FieldError
 from tkheur.grid.maps import parse_envs
-from tkheur.learning.model import GOAL_INPUTS, SIZES
+from tkheur.learning.model import GOAL_INPUTS, SIZES, size_multiple, sized_config
 from tkheur.learning.targets import DENSE_TARGETS, SPARSE_LABELS, TARGETS
 
 
@@ -152,8 +152,9 @@ class TrainConfig:
     The states the learned search visits, the pockets it floods, weigh more (as SaIL trains on
     them); with bd targets they are all labelled."""
     model_size: str = "paper"
-    """The network's size: paper (the paper's channels, 1.1 GFLOP at 224x224) or small (half the
-    channels of every layer, 0.28 GFLOP; a student, trained best with a teacher)."""
+    """The network's size: paper (the paper's channels, 1.1 GFLOP at 224x224), small (half the
+    channels of every layer, 0.28 GFLOP) or fast (4 x 4 blocks folded into channels, two modules each
+    way, 0.17 GFLOP); the two students train best with a teacher (``tkheur.learning.model.SIZES``)."""
     teacher: str = ""
     """Checkpoint whose heuristic map is a dense target beside the usual labels ('' = off): a
     distillation. Every free cell of each map counts, with weight teacher_weight; its units follow
@@ -230,6 +231,11 @@ def choices() -> dict:
         "ema_bn": ("value", EMA_BN), "augment": ("value", AUGMENTS), "model_size": ("size", tuple(SIZES)),
         "goal_feature": ("value", GOAL_INPUTS), "pick": ("value", PICKS),
     }  # fmt: skip
+
+
+def canvas_multiple(cfg: TrainConfig) -> int:
+    """The multiple that a run's canvases have as sides: that of its model size (``size_multiple``)."""
+    return size_multiple(sized_config(cfg.model_size))
 
 
 def check_config(cfg: TrainConfig) -> None:

@@ -12,7 +12,7 @@ from tkheur.core.progress import LOG
 from tkheur.grid.families import generate_family_maps
 from tkheur.grid.generators import REF, generate_maps
 from tkheur.grid.maps import FAMILIES, data_dir, dataset_files, default_query, load_map, parse_envs
-from tkheur.learning.config import TrainConfig
+from tkheur.learning.config import TrainConfig, canvas_multiple
 from tkheur.learning.features import canvas_shape, centred_features, features, random_offsets
 from tkheur.learning.hardmaps import draw_indices, hard_count
 from tkheur.learning.monitor import ValSet
@@ -45,7 +45,7 @@ class TrainingData:
         if cfg.augment == "d8" and self.shape[0] != self.shape[1]:
             raise FieldError("augment", f"d8 needs square maps, the {cfg.env} maps are {self.shape[0]}x{self.shape[1]}")
         self.corners = corner_mask(self.shape, cfg.corner_box)
-        self.canvas = canvas_shape(self.shape, cfg.canvas)
+        self.canvas = canvas_shape(self.shape, cfg.canvas, canvas_multiple(cfg))
         self.hard: Optional[np.ndarray] = None  # --hard-maps: indices into pool of the hard maps
         self.visited: Optional[np.ndarray] = None  # --hard-starts: bool (len(hard), H, W), what each closed
 

@@ -3,10 +3,10 @@
 map (bool (H, W)) + goal -> placed on a canvas -> (3, S, S) float32 features.
 
 - **Canvas.** A map is placed on an S x S canvas (S = 224 for the 201x201 maps, as in the paper;
-  for larger maps the next multiple of 8 at or above the map's size). The padding holds obstacles:
-  the outside of a map is blocked, so the padding reads as wall in every channel. Training places
-  the map at a random offset (the paper's random translation); eval centres it (``centred_features``). The output is
-  cropped back to the map.
+  for larger maps the next multiple of 8 at or above the map's size, of 16 for the ``fast``
+  network). The padding holds obstacles: the outside of a map is blocked, so the padding reads as
+  wall in every channel. Training places the map at a random offset (the paper's random
+  translation); eval centres it (``centred_features``). The output is cropped back to the map.
 - **Channel 0, obstacle map**: 1 on obstacles (and padding), 0 on free cells.
 - **Channel 1, distance from obstacles**: the exact Euclidean distance to the nearest obstacle or
   padding cell, in cells, divided by ``DIST_SCALE`` and clipped at 1 (so it saturates 32 cells away).
@@ -26,11 +26,11 @@ GOAL_SCALE = 100.0
 TRAIN_CANVAS = 224
 
 
-def canvas_shape(shape, minimum: int = TRAIN_CANVAS):
+def canvas_shape(shape, minimum: int = TRAIN_CANVAS, multiple: int = 8):
     """(S_rows, S_cols) of the canvas of a map of ``shape``: each side at least ``minimum`` and a
-    multiple of 8 (the network halves the resolution three times). Non-square maps keep a
-    non-square canvas."""
-    return tuple(int(-(-max(int(s), minimum) // 8) * 8) for s in shape)
+    multiple of ``multiple`` (8: the paper's network halves the resolution three times; a network's
+    own is ``tkheur.learning.model.size_multiple``). Non-square maps keep a non-square canvas."""
+    return tuple(int(-(-max(int(s), minimum) // multiple) * multiple) for s in shape)
 
 
 def center_offset(shape, canvas):

@@ -23,7 +23,7 @@ import torch
 from tkheur.grid.fields import cost_to_go_batch
 from tkheur.grid.maps import default_query
 from tkheur.grid.planning import MODE_GREEDY, run_search
-from tkheur.learning.config import TrainConfig
+from tkheur.learning.config import TrainConfig, canvas_multiple
 from tkheur.learning.features import canvas_shape, centred_features
 from tkheur.learning.monitor import monitor_search, predict
 from tkheur.learning.targets import DENSE_TARGETS
@@ -69,7 +69,7 @@ class HardMaps:
         self.maps, self.cfg = maps, cfg
         self.queries = [default_query(env, m.shape) for m in maps]
         self.shape = maps[0].shape
-        self.canvas = canvas_shape(self.shape, cfg.canvas)
+        self.canvas = canvas_shape(self.shape, cfg.canvas, canvas_multiple(cfg))
         self.optimal = np.full(len(maps), np.nan)  # optimal-greedy's search cost; nan: unreachable query
         for i in range(0, len(maps), CHUNK):
             part = np.stack(maps[i : i + CHUNK])

@@ -40,7 +40,7 @@ from tkheur.grid.maps import parse_envs
 from tkheur.learning.checkpoint import build_model, load_checkpoint_digest
 from tkheur.learning.config import cpu_has_bf16
 from tkheur.learning.features import canvas_shape, centred_features, centred_features_of_one_map
-from tkheur.learning.model import inference_form
+from tkheur.learning.model import inference_form, size_multiple
 
 
 class Timing(NamedTuple):
@@ -311,7 +311,8 @@ class LearnedHeuristic:
     """A trained model, rebuilt from its checkpoint alone, as a heuristic provider.
 
     ``h, timing = provider(free, start, goal)`` gives a float64 (H, W) heuristic in cells. Maps of
-    any size work: the canvas is the map padded (with obstacles) to a multiple of 8, at least 224.
+    any size work: the canvas is the map padded (with obstacles) to a multiple of 8 (16 for the
+    ``fast`` network), at least 224.
     """
 
     def __init__(self, path, device: str = "cpu", backend: str = DEFAULT_BACKEND):
@@ -327,6 +328,7 @@ class LearnedHeuristic:
         self.model = build_model(ckpt, self.path).to(self.device).to(memory_format=torch.channels_last)
         self.scale = float(self.config.get("target_scale", 100.0))
         self.canvas_min = int(self.config.get("canvas", 224))
+        self.multiple = size_multiple(self.model.cfg)  # the canvas's sides are multiples of this
         self.target = str(self.config.get("target", "sparse"))
         self.size = str(self.config.get("model_size", "paper"))  # paper, or small (a student)
         self.env = str(self.config.get("env", ""))
@@ -349,7 +351,7 @@ class LearnedHeuristic:
         env = self.envs[0] if self.envs else ENVS[0]
         out = []
         for m in generate_maps(env, INT8_CALIBRATION_MAPS, seed=1):
-            canvas = canvas_shape(m.shape, self.canvas_min)
+            canvas = canvas_shape(m.shape, self.canvas_min, self.multiple)
             out.append(centred_features(m[None], [default_query(env, m.shape)[1]], canvas)[0])
         return out
 
@@ -383,7 +385,7 @@ class LearnedHeuristic:
                 f"{len(goals)} goals"
             )
         B, (H, W) = len(goals), free.shape[-2:]
-        canvas = canvas_shape((H, W), self.canvas_min)
+        canvas = canvas_shape((H, W), self.canvas_min, self.multiple)
         self.warm_up((B, 3, *canvas))
         t0 = time.perf_counter()
         make = centred_features_of_one_map if one_map else centred_features

@@ -8,6 +8,11 @@ Decoder module: the same, but the first convolution is a 4x4 transposed convolut
 (upscaling by 2). Channels 32, 16, 16; the very last convolution outputs one channel (the heuristic
 map, in units of ``target_scale`` cells) with no normalisation or activation.
 
+With ``fold = k > 1`` (the ``fast`` size) the features enter folded: every k x k block of cells
+becomes one pixel of k*k*3 channels (pixel unshuffle), the encoder-decoder runs at 1/k of the
+resolution, and the head's k*k channels unfold back into the block's cells (pixel shuffle). On a CPU
+a few wide layers at low resolution run faster than thin ones over every cell, for the same FLOPs.
+
 Optionally (``goal_residual``) the goal-distance input channel is added to that output, so the
 network predicts only the detour over the straight line; see docs/learning.md for why the default
 training recipe uses it.
@@ -50,6 +55,9 @@ class ModelConfig:
     """cost (the output is the heuristic) or cf (the output is a correction factor; see the module)."""
     goal_input: str = "linear"
     """linear (the encoder sees the goal channel as given) or bounded (as d / (1 + d))."""
+    fold: int = 1
+    """Cells per side of the blocks folded into channels before the encoder and unfolded after the head
+    (see the module); 1: none, the paper's network."""
 
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
@@ -68,19 +76,25 @@ CF_MIN = 0.02
 GOAL_INPUTS = ("linear", "bounded")
 
 SIZES = {
-    "paper": ((16, 32, 64), (32, 16, 16)),
-    "small": ((8, 16, 32), (16, 8, 8)),
+    "paper": dict(encoder_channels=(16, 32, 64), decoder_channels=(32, 16, 16)),
+    "small": dict(encoder_channels=(8, 16, 32), decoder_channels=(16, 8, 8)),
+    "fast": dict(encoder_channels=(32, 64), decoder_channels=(32, 16), fold=4),
 }
-"""(encoder_channels, decoder_channels) of each model size: ``paper`` is the paper's network, ``small``
-the student (half the channels everywhere, about a quarter of the multiply-adds; see :func:`gflops`)."""
+"""The architecture fields of each model size: ``paper`` is the paper's network; ``small`` a student
+with half the channels everywhere (about a quarter of the multiply-adds; see :func:`gflops`); ``fast``
+a student on 4 x 4 blocks (two modules each way at 1/4 to 1/16 of the resolution, 0.17 GFLOP)."""
 
 
 def sized_config(size: str, **kw) -> ModelConfig:
     """The :class:`ModelConfig` of model size ``size`` (a key of :data:`SIZES`), other fields from ``kw``."""
     if size not in SIZES:
         raise ValueError(f"model size: unknown size {size!r}; choose from {', '.join(SIZES)}")
-    enc, dec = SIZES[size]
-    return ModelConfig(encoder_channels=enc, decoder_channels=dec, **kw)
+    return ModelConfig(**SIZES[size], **kw)
+
+
+def size_multiple(cfg: ModelConfig) -> int:
+    """The input's height and width must be multiples of this: fold x 2 per encoder module."""
+    return cfg.fold * 2 ** len(cfg.encoder_channels)
 
 
 def conv_bn_act(cin: int, cout: int, dilation: int, stride: int, slope: float) -> nn.Sequential:
@@ -118,7 +132,8 @@ class EncoderModule(nn.Module):
 
 
 class DecoderModule(nn.Module):
-    """(B, cin, H, W) -> (B, cout, 2H, 2W); with ``last`` the final convolution outputs 1 channel."""
+    """(B, cin, H, W) -> (B, cout, 2H, 2W); with ``last`` the final convolution outputs fold^2 channels
+    (1 for the paper's network)."""
 
     def __init__(self, cin: int, cout: int, cfg: ModelConfig, last: bool = False):
         super().__init__()
@@ -128,7 +143,7 @@ class DecoderModule(nn.Module):
         )
         # the last module ends in the heuristic map: a plain convolution to one channel
         self.head = (
-            nn.Conv2d(cout, 1, 3, padding=d3, dilation=d3)
+            nn.Conv2d(cout, cfg.fold**2, 3, padding=d3, dilation=d3)
             if last
             else conv_bn_act(cout, cout, d3, 1, cfg.negative_slope)
         )
@@ -143,13 +158,14 @@ class DecoderModule(nn.Module):
 
 
 class HeuristicNet(nn.Module):
-    """Feature images (B, 3, S_r, S_c), S divisible by 8 -> heuristic map (B, S_r, S_c)."""
+    """Feature images (B, 3, S_r, S_c), S divisible by :func:`size_multiple` (8 for the paper's
+    network) -> heuristic map (B, S_r, S_c)."""
 
     def __init__(self, cfg: ModelConfig = ModelConfig()):
         super().__init__()
         self.cfg = cfg
         enc, dec = cfg.encoder_channels, cfg.decoder_channels
-        chans = (cfg.in_channels,) + tuple(enc)
+        chans = (cfg.in_channels * cfg.fold**2,) + tuple(enc)
         self.encoder = nn.Sequential(*[EncoderModule(chans[i], chans[i + 1], cfg) for i in range(len(enc))])
         dchans = (enc[-1],) + tuple(dec)
         self.decoder = nn.Sequential(
@@ -158,14 +174,19 @@ class HeuristicNet(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         B, C, H, W = x.shape  # (B, 3, S_r, S_c)
-        k = 2 ** len(self.cfg.encoder_channels)
+        k = size_multiple(self.cfg)
         if H % k or W % k:
             raise ValueError(f"input: height and width must be multiples of {k}, got {H}x{W}")
         d = x[:, 2].float()  # (B, S_r, S_c), distance from the goal in feature units
         if self.cfg.goal_input == "bounded":
             x = torch.cat([x[:, :2], (d / (1.0 + d)).to(x.dtype).unsqueeze(1)], 1)  # (B, 3, S_r, S_c)
-        z = self.encoder(x)  # (B, 64, S_r/8, S_c/8)
-        y = self.decoder(z)[:, 0]  # (B, S_r, S_c)
+        f = self.cfg.fold
+        z = self.encoder(F.pixel_unshuffle(x, f) if f > 1 else x)  # in (B, 3 f^2, S_r/f, S_c/f); out (B, 64,
+        # S_r/8, S_c/8) for the paper's network
+        y = self.decoder(z)  # (B, f^2, S_r/f, S_c/f)
+        if f > 1:
+            y = F.pixel_shuffle(y, f)  # (B, 1, S_r, S_c)
+        y = y[:, 0]  # (B, S_r, S_c)
         if self.cfg.head == "cf":
             return self.cfg.goal_residual * d / torch.sigmoid(y.float()).clamp_min(CF_MIN)  # goal distance / cf
         if self.cfg.goal_residual:
@@ -252,7 +273,8 @@ def inference_form(model: HeuristicNet) -> HeuristicNet:
     """An eval-mode copy of ``model`` computing the same function with fewer passes over memory:
     every BatchNorm folded into the convolution before it (its running statistics, in float32), and
     the output convolution as a :class:`TapSumHead`. Differences from ``model.eval()`` are float32
-    rounding (tests/test_learning.py). For inference only: it has no BatchNorm left to train."""
+    rounding (tests/test_learning.py). For inference only: it has no BatchNorm left to train. A folded
+    network (``fold > 1``) keeps its head: it has fold^2 output channels."""
     m = copy.deepcopy(model).eval()
 
     def visit(mod: nn.Module):
@@ -264,7 +286,8 @@ def inference_form(model: HeuristicNet) -> HeuristicNet:
 
     visit(m)
     last = m.decoder[-1]
-    last.head = TapSumHead(last.head)
+    if m.cfg.fold == 1:
+        last.head = TapSumHead(last.head)
     return m
 
 

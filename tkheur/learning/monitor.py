@@ -13,7 +13,7 @@ import torch
 from tkheur.grid.fields import cost_to_go_batch
 from tkheur.grid.maps import default_query
 from tkheur.grid.planning import MODE_GREEDY, run_search
-from tkheur.learning.config import TrainConfig
+from tkheur.learning.config import TrainConfig, canvas_multiple
 from tkheur.learning.features import canvas_shape, centred_features
 from tkheur.learning.model import HeuristicNet
 
@@ -41,7 +41,7 @@ class ValSet:
         self.ctg = cost_to_go_batch(np.stack(self.maps), goals, cfg.corner_cutting)
         self.ok = [bool(m[q[0]] and np.isfinite(c[q[0]])) for m, q, c in zip(self.maps, self.queries, self.ctg)]
         shape = self.maps[0].shape
-        self.canvas = canvas_shape(shape, cfg.canvas)
+        self.canvas = canvas_shape(shape, cfg.canvas, canvas_multiple(cfg))
         self.x, self.offsets = centred_features(np.stack(self.maps), goals, self.canvas)  # (N, 3, S_r, S_c), (N, 2)
         self.optimal_cost = mean_cost(self.searches([c.astype(np.float64) for c in self.ctg], cfg))
         self.euclid_cost = mean_cost(self.searches(["euclid"] * len(self.maps), cfg))

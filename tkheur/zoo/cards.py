@@ -8,6 +8,9 @@ from tkheur.core.files import atomic_write_text
 from tkheur.evaluation.tables import fmt_grouped as _f  # the report's number format
 from tkheur.zoo.backend import FP16_TOLERANCE, BackendChoice
 
+STUDENT_GFLOP = {"small": "0.28", "fast": "0.17"}
+"""GFLOP at 224x224 of the student sizes (``tkheur.learning.model.gflops``; tests/test_learning.py)."""
+
 
 def describe_schedule(schedule) -> str:
     """One line per run: each learning-rate segment as ``kind lr over steps a-b``."""
@@ -248,6 +251,7 @@ def model_card(fig: dict) -> str:
         return sail_card(fig)
 
     paper = paper_tables()
+    size = fig.get("model_size", "paper")
     uses = (
         " for `learned-greedy` and `learned-sparse-greedy`."
         if fig["target"] == "sparse"
@@ -263,9 +267,9 @@ def model_card(fig: dict) -> str:
             "`python -m eval --movingai DIR` uses it by default for `learned-greedy`, and `python -m eval --model "
             f"models/{fig['name']}.pt` serves every env with it."
             if fig["env"] == "general"
-            else "A student (`--model-size small`, 0.28 GFLOP at 224x224): `python -m eval --model-size small` uses it"
-            + uses
-            if fig.get("model_size", "paper") == "small"
+            else f"A student (`--model-size {size}`, {STUDENT_GFLOP.get(size, '?')} GFLOP at 224x224): "
+            f"`python -m eval --model-size {size}` uses it" + uses
+            if size != "paper"
             else "`python -m eval` uses it by default" + uses
         ),
         "",

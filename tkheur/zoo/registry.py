@@ -40,13 +40,13 @@ def models_dir(given=None) -> Path:
     return Path(__file__).resolve().parents[2] / "models"
 
 
-MODEL_SIZES = ("paper", "small")
+MODEL_SIZES = ("paper", "small", "fast")
 """The shipped model sizes (``tkheur.learning.model.SIZES``): ``<env>-<target>.pt`` is the paper's
-network, ``<env>-<target>-small.pt`` its student."""
+network, ``<env>-<target>-small.pt`` and ``<env>-<target>-fast.pt`` its students."""
 
 
 def size_suffix(size: str) -> str:
-    """The file-name suffix of a model size: '' for the paper's network, ``-small`` for the student."""
+    """The file-name suffix of a model size: '' for the paper's network, ``-small`` or ``-fast`` for a student."""
     if size not in MODEL_SIZES:
         raise FieldError("model_size", f"unknown size {size!r}; choose from {', '.join(MODEL_SIZES)}")
     return "" if size == "paper" else f"-{size}"
