@@ -43,7 +43,7 @@ def test_edt_kernel_both_schedules_equal_scipy(rng, serial):
     g = np.empty(maps.shape, np.int32)
     e = np.empty(scratch_shape(maps.shape, cfg), np.int32)
     out = np.empty(maps.shape, np.float32)
-    edt_kernel(cfg)(maps.view(np.uint8), g, e, out)
+    edt_kernel(cfg)(maps.view(np.uint8).reshape(-1), g.reshape(-1), e, out.reshape(-1), *maps.shape)
     for i in (0, 1, 2, 4):
         np.testing.assert_allclose(out[i], ref.obstacle_distance(maps[i]), rtol=1e-6, atol=1e-6)
     assert np.isinf(out[3]).all()

@@ -48,7 +48,7 @@ def obstacle_distance(free) -> np.ndarray:
     g = np.empty((B, H, W), np.int32)
     e = np.empty(scratch_shape(fb.shape, cfg), np.int32)
     out = np.empty((B, H, W), np.float32)
-    edt_kernel(cfg)(_u8(fb), g, e, out)
+    edt_kernel(cfg)(_u8(fb).reshape(-1), g.reshape(-1), e, out.reshape(-1), B, H, W)
     return out[0] if single else out
 
 
@@ -72,7 +72,8 @@ def feature_channels(
     sq = np.empty((B, H, W), np.int32)
     e = np.empty(scratch_shape(fb.shape, cfg), np.int32)
     out = np.empty((B, 3, H, W), np.float32)
-    features_kernel(cfg)(_u8(fb), np.ascontiguousarray(g), sq, e, float(dist_scale), float(goal_scale), out)
+    flat = (_u8(fb).reshape(-1), np.ascontiguousarray(g), sq.reshape(-1), e, out.reshape(-1))
+    features_kernel(cfg)(*flat, B, H, W, float(dist_scale), float(goal_scale))
     return out
 
 
