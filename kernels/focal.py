@@ -26,7 +26,7 @@ import taichi as ti
 
 from kernels import search_io as sio
 from kernels import searchparts as sp
-from kernels.common import BIG, F64_2, I64_1, U8_2, GridConfig
+from kernels.common import BIG, F64_1, I64_1, U8_1, GridConfig
 from kernels.heap import VERTEX_MASK, heap_pop, heap_push, heap_top
 
 MODE_FOCAL = 3  # beside kernels.search's MODE_* constants
@@ -34,8 +34,8 @@ MODE_FOCAL = 3  # beside kernels.search's MODE_* constants
 
 @functools.lru_cache(maxsize=None)
 def focal_kernel(cfg: GridConfig):
-    """Return ``focal(free u8 (H,W), h f64 (H,W), work i64)``, ``work`` as ``kernels.search_io`` lays it
-    out, with three heaps.
+    """Return ``focal(free u8 (H*W), h f64 (H*W), work i64)``, the map and the heuristic flat (row-major),
+    ``work`` as ``kernels.search_io`` lays it out, with three heaps and the map's shape.
 
     ``h`` = inf marks a dead cell, never pushed. ``IO_MAX_EXP <= 0`` means no cap.
     """
@@ -54,8 +54,8 @@ def focal_kernel(cfg: GridConfig):
         return ok
 
     @ti.kernel
-    def focal(free: U8_2, h: F64_2, work: I64_1):
-        W = free.shape[1]
+    def focal(free: U8_1, h: F64_1, work: I64_1):
+        H, W = sp.map_shape(work)
         cap, reopen, max_exp = work[sio.IO_CAP], work[sio.IO_REOPEN], work[sio.IO_MAX_EXP]
         w = sp.get_f(work, sio.IO_W)
         cells, stamp, CUR = work[sio.IO_AT_CELLS], work[sio.IO_STAMP], work[sio.IO_AT_CUR]
@@ -65,7 +65,7 @@ def focal_kernel(cfg: GridConfig):
         found, overflow, capped = 0, 0, 0
         n_open = heap_push(work, BO, 0, sp.octile(sr, sc, gr, gc), ti.i64(start))
         n_pend = ti.i64(0)
-        n_focal = heap_push(work, BF, 0, h[sr, sc], ti.i64(start))
+        n_focal = heap_push(work, BF, 0, h[start], ti.i64(start))
         pushes = ti.i64(1)
         while found + capped + overflow == 0:
             # ---- f_min: drop dead entries from OPEN_F's top
@@ -89,8 +89,7 @@ def focal_kernel(cfg: GridConfig):
                 n_pend = heap_pop(work, BP, n_pend)
                 if live(work, cells, CUR, pk, 1) == 1:
                     x = ti.cast(pk & ti.i64(VERTEX_MASK), ti.i32)
-                    xr = x // W
-                    n_focal = heap_push(work, BF, n_focal, h[xr, x - xr * W], pk)
+                    n_focal = heap_push(work, BF, n_focal, h[x], pk)
             # ---- pop FOCAL's best live entry (OPEN_F's live top is in FOCAL, so there is one)
             while v < 0 and n_focal > 0:
                 pk = work[BF + 1]
@@ -105,9 +104,9 @@ def focal_kernel(cfg: GridConfig):
             vc = v - vr * W
             for n in ti.static(range(8)):  # none once the search stops (found or capped)
                 stop = found + capped + overflow
-                u, ur, uc, ng, closed = neighbour(free, work, cells, stamp, v, vr, vc, gv, n, reopen, stop)
+                u, ur, uc, ng, closed = neighbour(free, work, cells, stamp, H, W, v, vr, vc, gv, n, reopen, stop)
                 if u >= 0:
-                    hu = h[ur, uc]
+                    hu = h[u]
                     if hu < BIG:  # inf marks a dead cell: never pushed
                         if n_open >= cap or n_pend >= cap or n_focal >= cap:
                             overflow = 1
@@ -124,6 +123,6 @@ def focal_kernel(cfg: GridConfig):
                                 else:
                                     n_pend = heap_push(work, BP, n_pend, fu, packed)
                             pushes += 1
-        sp.finish(free, work, found, goal, expanded, pushes, overflow, capped)
+        sp.finish(work, W, found, goal, expanded, pushes, overflow, capped)
 
     return focal

@@ -20,14 +20,14 @@ import taichi as ti
 
 from kernels import search_io as sio
 from kernels import searchparts as sp
-from kernels.common import BIG, F64_2, I64_1, U8_2, GridConfig
+from kernels.common import BIG, F64_1, I64_1, U8_1, GridConfig
 from kernels.heap import heap_pop, heap_push, heap_top
 
 
 @functools.lru_cache(maxsize=None)
 def search_kernel(cfg: GridConfig):
-    """Return ``search(free u8 (H,W), h f64 (H,W) or (1,1), work i64)``, ``work`` as ``kernels.search_io``
-    lays it out, with one heap.
+    """Return ``search(free u8 (H*W), h f64 (H*W) or (1,), work i64)``, the map and the heuristic flat
+    (row-major), ``work`` as ``kernels.search_io`` lays it out, with one heap and the map's shape.
 
     With ``IO_HKIND == H_ARRAY`` the heuristic is read from ``h`` (inf = dead cell, never pushed);
     otherwise euclid, octile or zero is computed on the fly and ``h`` is not read. ``IO_MAX_EXP <= 0``
@@ -36,10 +36,10 @@ def search_kernel(cfg: GridConfig):
     neighbour = sp.neighbour_func(cfg.corner_cutting)
 
     @ti.func
-    def heuristic(h: ti.template(), hkind: ti.i64, r: ti.i32, c: ti.i32, gr: ti.i32, gc: ti.i32) -> ti.f64:
+    def heuristic(h: ti.template(), hkind: ti.i64, x: ti.i32, r: ti.i32, c: ti.i32, gr: ti.i32, gc: ti.i32) -> ti.f64:
         out = ti.f64(0.0)
         if hkind == sio.H_ARRAY:
-            out = h[r, c]
+            out = h[x]
         elif hkind == sio.H_EUCLID:
             dr = ti.cast(r - gr, ti.f64)
             dc = ti.cast(c - gc, ti.f64)
@@ -49,15 +49,15 @@ def search_kernel(cfg: GridConfig):
         return out
 
     @ti.kernel
-    def search(free: U8_2, h: F64_2, work: I64_1):
-        W = free.shape[1]
+    def search(free: U8_1, h: F64_1, work: I64_1):
+        H, W = sp.map_shape(work)
         cap, mode, reopen = work[sio.IO_CAP], work[sio.IO_MODE], work[sio.IO_REOPEN]
         max_exp, hkind = work[sio.IO_MAX_EXP], work[sio.IO_HKIND]
         cells, stamp, B = work[sio.IO_AT_CELLS], work[sio.IO_STAMP], sp.heap_base(work, 0)
         start, goal, sr, sc, gr, gc = sp.start_search(work, W)
         expanded = ti.i64(0)
         found, overflow, capped = 0, 0, 0
-        key0 = heuristic(h, hkind, sr, sc, gr, gc)
+        key0 = heuristic(h, hkind, start, sr, sc, gr, gc)
         if mode == sio.MODE_DIJKSTRA:
             key0 = 0.0
         size = heap_push(work, B, 0, key0, ti.i64(start))  # push order 0
@@ -72,9 +72,9 @@ def search_kernel(cfg: GridConfig):
             vc = v - vr * W
             for n in ti.static(range(8)):  # none once the search stops (found or capped)
                 stop = found + capped + overflow
-                u, ur, uc, ng, _ = neighbour(free, work, cells, stamp, v, vr, vc, gv, n, reopen, stop)
+                u, ur, uc, ng, _ = neighbour(free, work, cells, stamp, H, W, v, vr, vc, gv, n, reopen, stop)
                 if u >= 0:
-                    hu = heuristic(h, hkind, ur, uc, gr, gc)
+                    hu = heuristic(h, hkind, u, ur, uc, gr, gc)
                     if hu < BIG:  # inf marks a dead cell: never pushed
                         sp.put_f(work, sp.cell(cells, u, sio.CELL_G), ng)
                         sp.set_state(work, cells, stamp, u, 0, v)  # open (again, when re-opened)
@@ -88,6 +88,6 @@ def search_kernel(cfg: GridConfig):
                         else:
                             size = heap_push(work, B, size, key, (pushes << 32) | ti.cast(u, ti.i64))
                             pushes += 1
-        sp.finish(free, work, found, goal, expanded, pushes, overflow, capped)
+        sp.finish(work, W, found, goal, expanded, pushes, overflow, capped)
 
     return search

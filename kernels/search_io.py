@@ -4,10 +4,13 @@
 
 Taichi's Python launch costs time per array argument, so the search kernels take three:
 the map, the heuristic map and ``work``, an int64 array that holds everything else (float64 values
-are stored as their bits). ``work`` is laid out as:
+are stored as their bits). The map and the heuristic come flat (1D, row-major): an (H, W) ndarray
+reloads its shape at every access, and a flat index needs only the vertex plus the neighbour's
+offset. ``work`` is laid out as:
 
-- ``[0, IO_SIZE)``: the header, inputs ``IO_SR`` .. ``IO_W`` and the offsets ``IO_AT_*`` written by
-  :meth:`SearchIO.pack`, outputs ``IO_FOUND`` .. ``IO_CAPPED`` written by the kernel;
+- ``[0, IO_SIZE)``: the header, inputs ``IO_SR`` .. ``IO_W``, the offsets ``IO_AT_*`` and the map's
+  shape ``IO_ROWS``, ``IO_COLS`` written by :meth:`SearchIO.pack`, outputs ``IO_FOUND`` .. ``IO_CAPPED``
+  written by the kernel;
 - ``cells``: a record of two int64 per cell, at ``cells + 2 x``:
   - ``CELL_STATE``: ``stamp << 34 | closed << 32 | parent``, closed 0 (open), 1 (closed) or 2
     (re-opened after closing, focal search only) and the parent's flat index in the low 32 bits
@@ -35,6 +38,8 @@ IO_STAMP, IO_TRACE, IO_W = 9, 10, 11  # the query's stamp (>= 1), trace length, 
 IO_AT_CELLS, IO_AT_CUR, IO_AT_PATH, IO_AT_HEAP, IO_AT_TRACE = range(12, 17)
 # header: outputs
 IO_FOUND, IO_EXPANDED, IO_EVALUATED, IO_PATH_LEN, IO_OVERFLOW, IO_CAPPED = range(17, 23)
+# header: inputs again, the map's shape (the kernels index the map and the heuristic flat)
+IO_ROWS, IO_COLS = 23, 24
 IO_SIZE = 32
 # a cell's record
 CELL_STATE, CELL_G = range(2)
@@ -84,6 +89,7 @@ class SearchIO(NamedTuple):
     max_expansions: int  # <= 0: no cap
     hkind: int
     cap: int
+    shape: tuple  # the map's (rows, cols)
 
     def pack(self, work: np.ndarray, layout: WorkLayout, stamp: int, w: float = 1.0) -> None:
         """Write the header: these inputs, the query's ``stamp``, focal's bound ``w`` and the layout."""
@@ -92,7 +98,9 @@ class SearchIO(NamedTuple):
         head = [sr, sc, gr, gc, self.mode, int(bool(self.reopen)), self.max_expansions, self.hkind, self.cap]
         head += [stamp, layout.size - layout.trace, wbits, layout.cells, layout.cur, layout.path, layout.heap]
         head += [layout.trace]
-        head += [0] * (IO_SIZE - len(head))  # in IO_* order: IO_SR .. IO_AT_TRACE, then the outputs
+        head += [0] * (IO_ROWS - len(head))  # in IO_* order: IO_SR .. IO_AT_TRACE, the outputs, the shape
+        head += list(self.shape)
+        head += [0] * (IO_SIZE - len(head))
         work[:IO_SIZE] = head
 
 

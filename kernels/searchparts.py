@@ -12,18 +12,20 @@ from kernels.common import BIG, COSTS, OFFSETS, SQRT2
 
 @functools.lru_cache(maxsize=None)
 def edge_valid_func(corner_cutting: bool):
-    """``edge_valid(free (H, W), r, c, dr, dc) -> 1 | 0``: the protocol's edge rule from free cell (r, c)."""
+    """``edge_valid(free (H * W) flat, H, W, v, r, c, dr, dc) -> 1 | 0``: the protocol's edge rule from free
+    cell v = (r, c)."""
 
     @ti.func
-    def edge_valid(free: ti.template(), r: ti.i32, c: ti.i32, dr: ti.template(), dc: ti.template()) -> ti.i32:
-        H, W = free.shape[0], free.shape[1]
+    def edge_valid(
+        free: ti.template(), H: ti.i32, W: ti.i32, v: ti.i32, r: ti.i32, c: ti.i32, dr: ti.template(), dc: ti.template()
+    ) -> ti.i32:
         nr, nc = r + dr, c + dc
         valid = 0
         if 0 <= nr < H and 0 <= nc < W:
-            if free[nr, nc] != 0:
+            if free[v + dr * W + dc] != 0:
                 valid = 1
                 if ti.static(not corner_cutting and dr != 0 and dc != 0):
-                    if free[r + dr, c] == 0 or free[r, c + dc] == 0:
+                    if free[v + dr * W] == 0 or free[v + dc] == 0:
                         valid = 0
         return valid
 
@@ -81,6 +83,12 @@ def set_closed(work: ti.template(), cells: ti.i64, stamp: ti.i64, x: ti.i32, c: 
 
 
 @ti.func
+def map_shape(work: ti.template()):
+    """The map's (rows, cols) as the header holds them."""
+    return ti.cast(work[sio.IO_ROWS], ti.i32), ti.cast(work[sio.IO_COLS], ti.i32)
+
+
+@ti.func
 def start_search(work: ti.template(), W: ti.i32):
     """Give the start g = 0, no parent and push order 0; return (start, goal) as flat indices, then
     the start's and the goal's (row, col) as the header holds them: (start, goal, sr, sc, gr, gc)."""
@@ -114,7 +122,7 @@ def settle(
 
 @functools.lru_cache(maxsize=None)
 def neighbour_func(corner_cutting: bool):
-    """``neighbour(free, work, cells, stamp, v, vr, vc, gv, n, reopen, stop) -> (u, ur, uc, g, closed)``:
+    """``neighbour(free, work, cells, stamp, H, W, v, vr, vc, gv, n, reopen, stop) -> (u, ur, uc, g, closed)``:
     the ``n``-th neighbour (a static index into ``kernels.common.OFFSETS``), as a flat index ``u`` and
     as (``ur``, ``uc``), of the expanded vertex ``v`` at (``vr``, ``vc``) with cost-so-far ``gv``, when
     the edge is valid, the path through ``v`` improves its cost-so-far to ``g``, it is not closed (or
@@ -130,6 +138,8 @@ def neighbour_func(corner_cutting: bool):
         work: ti.template(),
         cells: ti.i64,
         stamp: ti.i64,
+        H: ti.i32,
+        W: ti.i32,
         v: ti.i32,
         vr: ti.i32,
         vc: ti.i32,
@@ -138,12 +148,11 @@ def neighbour_func(corner_cutting: bool):
         reopen: ti.i64,
         stop: ti.i32,
     ):
-        W = free.shape[1]
         dr, dc = ti.static(OFFSETS[n][0], OFFSETS[n][1])
         u = -1
         ng = gv + ti.f64(ti.static(COSTS[n]))
         closed = ti.i64(0)
-        if stop == 0 and edge_valid(free, vr, vc, dr, dc) == 1:
+        if stop == 0 and edge_valid(free, H, W, v, vr, vc, dr, dc) == 1:
             x = v + dr * W + dc  # (vr + dr) * W + vc + dc, with no division per neighbour
             s = cell(cells, x, sio.CELL_STATE)
             word = work[s]
@@ -166,8 +175,8 @@ def heap_base(work: ti.template(), k: ti.i64) -> ti.i64:
 
 @ti.func
 def finish(
-    free: ti.template(),
     work: ti.template(),
+    W: ti.i32,
     found: ti.i32,
     goal: ti.i32,
     expanded: ti.i64,
@@ -179,7 +188,7 @@ def finish(
     n_path = 0
     if found == 1:
         x = goal
-        cells, X, W = work[sio.IO_AT_CELLS], work[sio.IO_AT_PATH], free.shape[1]
+        cells, X = work[sio.IO_AT_CELLS], work[sio.IO_AT_PATH]
         while x >= 0:
             xr = x // W
             work[X + 2 * n_path] = xr

@@ -356,13 +356,13 @@ def test_the_header_holds_each_input_where_its_name_says():
 
     layout = io.WorkLayout.of(35, 1024, 3, 7)
     work = np.full(layout.size, -5, np.int64)
-    io.SearchIO((1, 2), (3, 4), io.MODE_ASTAR, True, 99, io.H_OCTILE, 1024).pack(work, layout, 12, 1.75)
+    io.SearchIO((1, 2), (3, 4), io.MODE_ASTAR, True, 99, io.H_OCTILE, 1024, (5, 7)).pack(work, layout, 12, 1.75)
     want = {
         io.IO_SR: 1, io.IO_SC: 2, io.IO_GR: 3, io.IO_GC: 4, io.IO_MODE: io.MODE_ASTAR, io.IO_REOPEN: 1,
         io.IO_MAX_EXP: 99, io.IO_HKIND: io.H_OCTILE, io.IO_CAP: 1024, io.IO_STAMP: 12, io.IO_TRACE: 7,
         io.IO_AT_CELLS: io.IO_SIZE, io.IO_AT_CUR: io.IO_SIZE + 2 * 35, io.IO_AT_PATH: io.IO_SIZE + 3 * 35,
         io.IO_AT_HEAP: io.IO_SIZE + 5 * 35, io.IO_AT_TRACE: io.IO_SIZE + 5 * 35 + 6 * 1024, io.IO_FOUND: 0,
-        io.IO_EXPANDED: 0,
+        io.IO_EXPANDED: 0, io.IO_ROWS: 5, io.IO_COLS: 7,
     }  # fmt: skip
     for k, v in want.items():
         assert work[k] == v, k

@@ -271,13 +271,13 @@ def _search(free, start, goal, mode, h, reopen, corner_cutting, max_expansions, 
     runtime.ensure_init()
     H, W = free.shape
     n = H * W
-    fu = np.ascontiguousarray(free).view(np.uint8)
+    fu = np.ascontiguousarray(free).view(np.uint8).reshape(-1)  # the kernels index the map flat
     if isinstance(h, str):
         if mode == MODE_FOCAL:
             raise ValueError("h: focal search reads a heuristic array")
         hkind, harr = _H_KIND[h], _DUMMY_H
     else:
-        hkind, harr = H_ARRAY, h
+        hkind, harr = H_ARRAY, np.ascontiguousarray(h, np.float64).reshape(-1)
     if buffers is None or buffers.n != n:
         if buffers is not None:
             raise ValueError(f"buffers: kept for maps of {buffers.n} cells, this map has {n}")
@@ -290,7 +290,7 @@ def _search(free, start, goal, mode, h, reopen, corner_cutting, max_expansions, 
     while True:
         layout = WorkLayout.of(n, cap, 3 if mode == MODE_FOCAL else 1, n_trace)
         work, stamp = buffers.work(layout)
-        SearchIO(start, goal, mode, bool(reopen), max_exp, hkind, cap).pack(work, layout, stamp, w)
+        SearchIO(start, goal, mode, bool(reopen), max_exp, hkind, cap, (H, W)).pack(work, layout, stamp, w)
         kernel(fu, harr, work)
         out = SearchOutput.unpack(work, layout)
         if not out.overflow:
@@ -318,7 +318,7 @@ def closed_cost_to_go(free, start, goal, corner_cutting=True):
 
 
 _H_KIND = {"euclid": H_EUCLID, "octile": H_OCTILE, "zero": H_ZERO}
-_DUMMY_H = np.zeros((1, 1), np.float64)  # read-only placeholder when the kernel computes h itself
+_DUMMY_H = np.zeros(1, np.float64)  # read-only placeholder when the kernel computes h itself
 
 
 def trace_search(free, start, goal, mode, h, *, limit: int = 1_000_000, **search):
