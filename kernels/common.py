@@ -37,5 +37,5 @@ def _nd(dtype, ndim: int):
 U8_1, U8_2, U8_3 = _nd(ti.u8, 1), _nd(ti.u8, 2), _nd(ti.u8, 3)
 I32_1, I32_2, I32_3 = _nd(ti.i32, 1), _nd(ti.i32, 2), _nd(ti.i32, 3)
 I64_1 = _nd(ti.i64, 1)
-F32_3 = _nd(ti.f32, 3)
+F32_1, F32_3 = _nd(ti.f32, 1), _nd(ti.f32, 3)
 F64_1, F64_2, F64_3 = _nd(ti.f64, 1), _nd(ti.f64, 2), _nd(ti.f64, 3)

@@ -27,9 +27,7 @@ from dataclasses import dataclass
 
 import taichi as ti
 
-from kernels.common import F32_3, I32_2, MAP_STRIDE
-
-U8_1, I32_1, F32_1 = (ti.types.ndarray(dtype=t, ndim=1) for t in (ti.u8, ti.i32, ti.f32))
+from kernels.common import F32_1, F32_3, I32_1, I32_2, MAP_STRIDE, U8_1
 
 LINES = 16  # lines (columns or rows) per parallel work unit
 NONE = 1 << 30

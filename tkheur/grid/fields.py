@@ -26,6 +26,12 @@ def _u8(free: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(free).view(np.uint8)
 
 
+def _flat(a: np.ndarray) -> np.ndarray:
+    """An array this module allocated (C-contiguous) as the kernels take it: flat (1D), a view of the
+    same memory (``kernels.distance``)."""
+    return a.reshape(-1)
+
+
 def distance_config(shape) -> DistanceConfig:
     """The distance kernels' config for a batch of ``shape`` (B, H, W): on the CPU, serial up to
     ``SERIAL_CELLS`` cells, where a parallel loop's dispatch costs more than it shares
@@ -118,7 +124,7 @@ def cost_to_go_batch(free, goals, corner_cutting: bool = True, return_rounds: bo
     dist = np.empty((B, H, W), np.float64)
     out = np.empty((B, H, W), np.float32)
     rounds = np.empty((B,), np.int32)
-    sweep_kernel(GridConfig(bool(corner_cutting)))(_u8(fb), g, dist, out, rounds)
+    sweep_kernel(GridConfig(bool(corner_cutting)))(_flat(_u8(fb)), g, _flat(dist), _flat(out), rounds, B, H, W)
     return (out, rounds) if return_rounds else out
 
 
@@ -145,11 +151,11 @@ def cost_to_go_jacobi(free, goals, corner_cutting: bool = True, check_every: int
     a = np.full(fb.shape, np.inf, np.float32)
     b = np.empty_like(a)
     step = td_step_kernel(GridConfig(bool(corner_cutting)))
-    fu = _u8(fb)
+    fu = _flat(_u8(fb))
     while True:
         prev = a.copy()
         for _ in range(check_every):
-            step(fu, g, a, b)
+            step(fu, g, _flat(a), _flat(b), *fb.shape)
             a, b = b, a
         if np.array_equal(prev, a):
             return a
@@ -178,14 +184,14 @@ def td_sweep(h, free, goals, steps: int = 3, corner_cutting: bool = True, kind: 
         raise ValueError(f"steps: must be >= 0, got {steps}")
     hb[~fb] = np.inf
     hb[np.arange(fb.shape[0]), g[:, 0], g[:, 1]] = np.where(fb[np.arange(fb.shape[0]), g[:, 0], g[:, 1]], 0.0, np.inf)
-    fu = _u8(fb)
+    fu = _flat(_u8(fb))
     if kind == "gauss-seidel":
         if steps:
-            td_gauss_seidel_kernel(GridConfig(bool(corner_cutting)))(fu, g, hb, int(steps))
+            td_gauss_seidel_kernel(GridConfig(bool(corner_cutting)))(fu, g, _flat(hb), int(steps), *fb.shape)
         return hb[0] if single else hb
     other = np.empty_like(hb)
     step = td_step_kernel(GridConfig(bool(corner_cutting)))
     for _ in range(steps):
-        step(fu, g, hb, other)
+        step(fu, g, _flat(hb), _flat(other), *fb.shape)
         hb, other = other, hb
     return hb[0] if single else hb
