@@ -21,7 +21,7 @@ batched throughput (maps per second at batch 1, 8 and 32).
 
 instead prints the planning-time table: per env, on the first ``--maps`` validation maps with the
 protocol's query, learned-greedy's median time split (features / CNN / search) with the env's
-learned-greedy model and with its student (``-small``) where one ships, beside octile A*, euclid
+learned-greedy model and with its students (``-small``, ``-fast``) where they ship, beside octile A*, euclid
 A*, pyastar2d and exact BD + greedy, each total's ratio to octile A*'s, from the same run.
 
     python -m eval.bench --sizes 201,512,1024,2048 [--model PATH] [--maps 3] [--plot crossover.png]
@@ -346,9 +346,10 @@ def rapid(args) -> int:
 
     envs = parse_envs(args.envs)
     root, models = data_dir(args.data_dir), zoo.models_dir()
-    heuristics = {"learned-greedy": {}, "learned-greedy-small": {}}
+    sizes = {"learned-greedy" + zoo.size_suffix(size): size for size in zoo.MODEL_SIZES}  # paper first
+    heuristics = {label: {} for label in sizes}
     for env in envs:
-        for label, size in (("learned-greedy", "paper"), ("learned-greedy-small", "small")):
+        for label, size in sizes.items():
             path = zoo.best_shipped(models, env, size) or zoo.shipped_path(models, env, "sparse", size)
             if path.exists():
                 heuristics[label][env] = LearnedHeuristic(path)
