@@ -61,9 +61,10 @@ def test_goal_residual_adds_the_goal_channel():
 
 
 def test_features_batch_matches_numpy(rng):
-    """The fused feature pass (one kernel for all three channels, parallel over chunks of rows and
-    columns) against numpy/scipy, map by map: batches of odd sizes, random offsets and goals, and a
-    map with no obstacle on a canvas of its own size (channel 1 is then 1 everywhere)."""
+    """The feature kernel (one launch for all three channels; serial on small batches, parallel over
+    chunks of rows and columns on the larger ones) against numpy/scipy, map by map: batches of odd
+    sizes, random offsets and goals, and a map with no obstacle on a canvas of its own size (channel 1
+    is then 1 everywhere)."""
     cases = [(3, 37, 53, 64, 0.3), (2, 201, 201, 224, 0.2), (1, 9, 70, 8, 0.5), (1, 24, 24, 24, 0.0)]
     for B, H, W, minimum, density in cases:
         free = rng.random((B, H, W)) >= density
