@@ -52,12 +52,12 @@ SERIAL_CELLS = 1 << 16
 
 def work_units(shape, cfg: DistanceConfig) -> int:
     """How many parallel work units the row pass of (B, H, W) maps has: one per chunk of ``LINES`` rows
-    (1 when serial). Each needs its own scratch row (``scratch_shape``)."""
+    (1 when serial). Each needs its own scratch row (``scratch_size``)."""
     B, H, _ = shape
     return 1 if cfg.serial else (B * H + LINES - 1) // LINES
 
 
-def scratch_shape(shape, cfg: DistanceConfig):
+def scratch_size(shape, cfg: DistanceConfig):
     """The length of the row pass's scratch array (int32) for (B, H, W) maps: per work unit, the lower
     envelope of the row in hand: its apexes (W), then the numerators (W + 1) and the denominators
     (W + 1) of the boundaries between them."""
@@ -251,7 +251,7 @@ def _feature_row(
 
 @functools.lru_cache(maxsize=None)
 def edt_kernel(cfg: DistanceConfig = DistanceConfig()):
-    """edt(free u8 (B,H,W), g i32 (B,H,W), e i32 ``scratch_shape``, out f32 (B,H,W)), all flat (1D) and
+    """edt(free u8 (B,H,W), g i32 (B,H,W), e i32 ``scratch_size``, out f32 (B,H,W)), all flat (1D) and
     C-ordered, and B, H, W: out = the Euclidean distance of every cell from the nearest obstacle (inf on
     a map with none); g = the squared vertical distance to one (``_columns``). Flat arrays index with one
     addition, where an (B, H, W) ndarray reloads its shape at every access."""

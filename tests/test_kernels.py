@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import tkheur
-from kernels.distance import DistanceConfig, edt_kernel, scratch_shape
+from kernels.distance import DistanceConfig, edt_kernel, scratch_size
 from tests.conftest import random_map
 from tkheur.grid import reference as ref
 from tkheur.grid.fields import cost_to_go_batch, cost_to_go_jacobi, distance_config
@@ -41,7 +41,7 @@ def test_edt_kernel_both_schedules_equal_scipy(rng, serial):
     maps[4, 35, :] = False
     cfg = DistanceConfig(serial=serial)
     g = np.empty(maps.shape, np.int32)
-    e = np.empty(scratch_shape(maps.shape, cfg), np.int32)
+    e = np.empty(scratch_size(maps.shape, cfg), np.int32)
     out = np.empty(maps.shape, np.float32)
     edt_kernel(cfg)(maps.view(np.uint8).reshape(-1), g.reshape(-1), e, out.reshape(-1), *maps.shape)
     for i in (0, 1, 2, 4):

@@ -16,7 +16,7 @@ from kernels.distance import (
     edt_kernel,
     features_kernel,
     goal_distance_kernel,
-    scratch_shape,
+    scratch_size,
 )
 from tkheur.core import runtime
 from tkheur.grid.checks import as_cell, as_free, as_free_batch
@@ -52,7 +52,7 @@ def obstacle_distance(free) -> np.ndarray:
     B, H, W = fb.shape
     cfg = distance_config(fb.shape)
     g = np.empty((B, H, W), np.int32)
-    e = np.empty(scratch_shape(fb.shape, cfg), np.int32)
+    e = np.empty(scratch_size(fb.shape, cfg), np.int32)
     out = np.empty((B, H, W), np.float32)
     edt_kernel(cfg)(_u8(fb).reshape(-1), g.reshape(-1), e, out.reshape(-1), B, H, W)
     return out[0] if single else out
@@ -76,7 +76,7 @@ def feature_channels(
         raise ValueError(f"goals: expected {B} goals, got {g.shape[0]}")
     cfg = cfg or distance_config(fb.shape)
     sq = np.empty((B, H, W), np.int32)
-    e = np.empty(scratch_shape(fb.shape, cfg), np.int32)
+    e = np.empty(scratch_size(fb.shape, cfg), np.int32)
     out = np.empty((B, 3, H, W), np.float32)
     flat = (_u8(fb).reshape(-1), np.ascontiguousarray(g), sq.reshape(-1), e, out.reshape(-1))
     features_kernel(cfg)(*flat, B, H, W, float(dist_scale), float(goal_scale))
