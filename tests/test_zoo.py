@@ -187,11 +187,28 @@ def test_ship_writes_weights_card_figures_and_gate(tmp_path, data_dir, monkeypat
         if res.found:
             costs.append(res.expanded)
     assert c["bf16_search_cost"] == pytest.approx(float(np.mean(costs)))
-    assert c["backend"] == ("aot-bf16" if c["bf16_search_cost"] <= 1.01 * c["eager_search_cost"] else "compile")
+    if c["bf16_search_cost"] <= 1.01 * c["eager_search_cost"]:
+        assert c["backend"] == "aot-bf16" and c["exact_ms"] == []
+    else:  # refused: the faster float32 backend, as timed
+        times = dict(c["exact_ms"])
+        assert set(times) == {"compile", "aot"} and c["backend"] == min(times, key=times.get)
     from tkheur.learning import heuristic
 
     monkeypatch.setattr(heuristic, "cpu_has_bf16", lambda: True)  # the record as it is (see the next test)
     assert LearnedHeuristic(shipped.weights).backend == c["backend"] and "--cnn-backend auto" in card
+
+
+def test_the_exact_fallback_is_the_faster_float32_backend_as_timed(tmp_path):
+    """Where bfloat16 is refused, shipping times compile and aot on the model in turns and records the
+    faster: both are timed, each figure a positive median."""
+    from tkheur.zoo.backend import time_exact
+
+    path = tmp_path / "m.pt"
+    save_checkpoint(path, export(_training_ckpt("forest", "sparse")))
+    said = []
+    got = time_exact(path, said.append, side=32, repeats=3)
+    assert [b for b, _ in got] == ["compile", "aot"] and all(t > 0 for _, t in got)
+    assert "compile" in said[0] and "aot" in said[0]
 
 
 def test_auto_backend_reads_the_shipped_choice(tmp_path, monkeypatch):

@@ -67,6 +67,10 @@ AUTO_FALLBACK = "compile"
 """Where a checkpoint records no choice (a training run's model.pt): compile, float32, which
 matches eager to float32 rounding (the same search cost for forest-sparse in
 ``python -m eval.bench --backends``)."""
+EXACT_CANDIDATES = ("compile", "aot")
+"""The float32 backends (both match eager to float32 rounding) that a ship times when bfloat16 moves the
+search cost too far: the faster one on this model runs under ``auto``. In one run of the three model
+sizes, aot read 1.8x (fast) and 2.2x (small) faster than compile, and 7% slower on the paper's network."""
 BACKEND_TOLERANCE = 0.01
 """A faster backend is chosen only while its mean search cost is at most this much above eager's."""
 
@@ -366,6 +370,12 @@ class LearnedHeuristic:
             for _ in range(2):
                 self._forward(x)
         self._warm.add(shape)
+
+    @torch.inference_mode()
+    def cnn(self, x: torch.Tensor) -> torch.Tensor:
+        """The CNN alone under this heuristic's backend: feature images (B, 3, S_r, S_c) on its device
+        -> (B, S_r, S_c) float32, in target units."""
+        return self._forward(x)
 
     def __call__(self, free: np.ndarray, start, goal):
         """The heuristic of one map, float64 (H, W) in cells, and its :class:`Timing`."""

@@ -26,19 +26,23 @@ class BackendChoice(NamedTuple):
     """For a model of several envs: the env where bfloat16 read worst against eager ("" otherwise)."""
     worst_env_ratio: float = float("nan")
     """Its bfloat16 / eager mean search cost there."""
+    exact_ms: tuple = ()
+    """When bfloat16 was refused: ((backend, median CNN ms), ...) of ``EXACT_CANDIDATES`` at the ship, the
+    faster chosen (() in records made before the exact backends were timed: they chose compile)."""
 
 
 def pick_backend(model: Path, files: Dict[str, list], eager_rows: Sequence = (), say=LOG.info) -> BackendChoice:
     """Measure the shipped ``model`` under ``BF16_CANDIDATE`` (``aot-bf16``) on the maps
     ``files`` ({env: [map files]}) against eager, and record the fastest backend within
-    ``BACKEND_TOLERANCE`` of eager in the model file (``shipped.cnn_backend``): ``aot-bf16``, else
-    ``compile``. ``eager_rows``: the model's rows under eager on those maps when already evaluated
-    (any method name); eager is run only without them.
+    ``BACKEND_TOLERANCE`` of eager in the model file (``shipped.cnn_backend``): ``aot-bf16``, else the
+    faster of the float32 ``EXACT_CANDIDATES`` on this machine (:func:`time_exact`). ``eager_rows``:
+    the model's rows under eager on those maps when already evaluated (any method name); eager is run
+    only without them.
 
     A model of several envs takes ``aot-bf16`` only when it is within the tolerance in every env as
     well as over all the maps: a mean over envs can hide one env where bfloat16 sends greedy search
     into other basins."""
-    from tkheur.learning.heuristic import AUTO_FALLBACK, BACKEND_TOLERANCE, BF16_CANDIDATE, LearnedHeuristic
+    from tkheur.learning.heuristic import BACKEND_TOLERANCE, BF16_CANDIDATE, LearnedHeuristic
 
     model = Path(model)
     providers = {"bf16": LearnedHeuristic(model, backend=BF16_CANDIDATE)}
@@ -59,7 +63,8 @@ def pick_backend(model: Path, files: Dict[str, list], eager_rows: Sequence = (),
     worst = worst_env(summarize(rows)) if len(files) > 1 else None
     if worst is not None:
         within = within and worst[1] <= 1 + BACKEND_TOLERANCE
-    choice = BF16_CANDIDATE if within else AUTO_FALLBACK
+    exact = () if within else time_exact(model, say)
+    choice = BF16_CANDIDATE if within else min(exact, key=lambda t: t[1])[0]
     ckpt = load_checkpoint(model)
     ckpt["shipped"] = {
         **(ckpt.get("shipped") or {}),
@@ -70,10 +75,38 @@ def pick_backend(model: Path, files: Dict[str, list], eager_rows: Sequence = (),
             "tolerance": BACKEND_TOLERANCE,
             "candidate": BF16_CANDIDATE,
             **({"worst_env": worst[0], "worst_env_ratio": worst[1]} if worst else {}),
+            **({"exact_ms": [list(t) for t in exact]} if exact else {}),
         },
     }
     save_checkpoint(model, ckpt)
-    return BackendChoice(choice, eager, bf16, BF16_CANDIDATE, *(worst or ()))
+    return BackendChoice(choice, eager, bf16, BF16_CANDIDATE, *(worst or ("", float("nan"))), exact)
+
+
+def time_exact(model: Path, say=LOG.info, side: int = 224, repeats: int = 30) -> tuple:
+    """((backend, median ms), ...): the CNN of ``model`` on one (1, 3, side, side) input under each of
+    ``EXACT_CANDIDATES``, after each one's warm-up (compilation), in turns, so that a slow moment of the
+    machine hits them alike."""
+    import statistics
+    import time
+
+    import torch
+
+    from tkheur.learning.heuristic import EXACT_CANDIDATES, LearnedHeuristic
+
+    nets = {b: LearnedHeuristic(model, backend=b) for b in EXACT_CANDIDATES}
+    x = torch.zeros(1, 3, side, side).to(memory_format=torch.channels_last)
+    times = {b: [] for b in nets}
+    for net in nets.values():
+        net.warm_up(tuple(x.shape))
+    with torch.inference_mode():
+        for _ in range(repeats):
+            for b, net in nets.items():
+                t0 = time.perf_counter()
+                net.cnn(x)
+                times[b].append((time.perf_counter() - t0) * 1e3)
+    out = tuple((b, round(statistics.median(t), 3)) for b, t in times.items())
+    say(f"backend {Path(model).name}: bfloat16 refused; float32 " + ", ".join(f"{b} {t:.2f} ms" for b, t in out))
+    return out
 
 
 def worst_env(summary) -> Optional[tuple]:

@@ -33,7 +33,18 @@ def backend_line(c: dict) -> str:
         f"- CNN backend under `--cnn-backend auto`: **{c['backend']}**. "
         f"{c.get('candidate', BackendChoice._field_defaults['candidate'])}'s search cost is "
         f"{_f(c['bf16_search_cost'], 1)} against eager's {_f(c['eager_search_cost'], 1)} ({pct:+.2f}%); it is chosen "
-        f"when at most {100 * BACKEND_TOLERANCE:.0f}% above eager's, else compile (exact)."
+        f"when at most {100 * BACKEND_TOLERANCE:.0f}% above eager's, else "
+        + (
+            "the faster of the float32 backends (exact), timed at the ship"
+            + (
+                " (" + ", ".join(f"{b} {t:.2f} ms" for b, t in c["exact_ms"]) + " per 224x224 map)"
+                if c["exact_ms"]
+                else ""
+            )
+            + "."
+            if "exact_ms" in c
+            else "compile (exact)."
+        )
         + (
             f" Per env too, for a model of several: its worst env, {c['worst_env']}, reads "
             f"{100 * (c['worst_env_ratio'] - 1):+.2f}%."
