@@ -69,8 +69,8 @@ matches eager to float32 rounding (the same search cost for forest-sparse in
 ``python -m eval.bench --backends``)."""
 EXACT_CANDIDATES = ("compile", "aot")
 """The float32 backends (both match eager to float32 rounding) that a ship times when bfloat16 moves the
-search cost too far: the faster one on this model runs under ``auto``. In one run of the three model
-sizes, aot read 1.8x (fast) and 2.2x (small) faster than compile, and 7% slower on the paper's network."""
+search cost too far: the faster one on this model runs under ``auto`` (``tkheur.zoo.backend.time_exact``;
+the timings are in the model's card)."""
 BACKEND_TOLERANCE = 0.01
 """A faster backend is chosen only while its mean search cost is at most this much above eager's."""
 
