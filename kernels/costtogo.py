@@ -19,33 +19,25 @@ import functools
 
 import taichi as ti
 
-from kernels.common import BIG, F32_1, F64_1, I32_1, I32_2, MAP_STRIDE, OFFSETS, SQRT2, U8_1, GridConfig
-
-
-def _edge_valid_func(corner_cutting: bool):
-    @ti.func
-    def edge_valid(
-        free: ti.template(), H: ti.i32, W: ti.i32, x: ti.i32, r: ti.i32, c: ti.i32, dr: ti.template(), dc: ti.template()
-    ) -> ti.i32:
-        """1 iff the edge from free cell x (a flat index; row r, column c of its H x W map) to the cell
-        (dr, dc) away is valid."""
-        nr, nc = r + dr, c + dc
-        ok = 0
-        if 0 <= nr < H and 0 <= nc < W:
-            if free[x + dr * W + dc] != 0:
-                ok = 1
-                if ti.static(not corner_cutting and dr != 0 and dc != 0):
-                    if free[x + dr * W] == 0 or free[x + dc] == 0:
-                        ok = 0
-        return ok
-
-    return edge_valid
+from kernels.common import (
+    BIG,
+    F32_1,
+    F64_1,
+    I32_1,
+    I32_2,
+    MAP_STRIDE,
+    OFFSETS,
+    SQRT2,
+    U8_1,
+    GridConfig,
+    edge_valid_func,
+)
 
 
 def _bellman_func(corner_cutting: bool):
     """``bellman(free, h, H, W, x, r, c) -> f32``: eq. 5's update at free cell x = (r, c), the min over
     valid successors v' of cost(v, v') + h(v') (inf with none); the TD step and the in-place sweeps."""
-    edge_valid = _edge_valid_func(corner_cutting)
+    edge_valid = edge_valid_func(corner_cutting)
 
     @ti.func
     def bellman(free: ti.template(), h: ti.template(), H: ti.i32, W: ti.i32, x: ti.i32, r: ti.i32, c: ti.i32) -> ti.f32:
@@ -68,7 +60,7 @@ def sweep_kernel(cfg: GridConfig):
     backward cost-to-go of each map to ``out`` (inf where unreachable) and the number of up+down
     rounds it took to ``rounds``.
     """
-    edge_valid = _edge_valid_func(cfg.corner_cutting)
+    edge_valid = edge_valid_func(cfg.corner_cutting)
 
     @ti.func
     def relax_row(free: ti.template(), dist: ti.template(), H, W, m, r, drow: ti.template()) -> ti.i32:

@@ -1,35 +1,14 @@
-"""``ti.func`` pieces shared by the search kernels (``kernels.search``, ``kernels.focal``): the edge
-rule on one map, the octile distance, the work array's cells (``kernels.search_io``), the expansion
-of a vertex and its neighbour loop, the path read back from the parents, and the output counters."""
+"""``ti.func`` pieces shared by the search kernels (``kernels.search``, ``kernels.focal``): the octile
+distance, the work array's cells (``kernels.search_io``), the expansion of a vertex and its neighbour
+loop (on ``kernels.common.edge_valid_func``), the path read back from the parents, and the output
+counters."""
 
 import functools
 
 import taichi as ti
 
 from kernels import search_io as sio
-from kernels.common import BIG, COSTS, OFFSETS, SQRT2
-
-
-@functools.lru_cache(maxsize=None)
-def edge_valid_func(corner_cutting: bool):
-    """``edge_valid(free (H * W) flat, H, W, v, r, c, dr, dc) -> 1 | 0``: the protocol's edge rule from free
-    cell v = (r, c)."""
-
-    @ti.func
-    def edge_valid(
-        free: ti.template(), H: ti.i32, W: ti.i32, v: ti.i32, r: ti.i32, c: ti.i32, dr: ti.template(), dc: ti.template()
-    ) -> ti.i32:
-        nr, nc = r + dr, c + dc
-        valid = 0
-        if 0 <= nr < H and 0 <= nc < W:
-            if free[v + dr * W + dc] != 0:
-                valid = 1
-                if ti.static(not corner_cutting and dr != 0 and dc != 0):
-                    if free[v + dr * W] == 0 or free[v + dc] == 0:
-                        valid = 0
-        return valid
-
-    return edge_valid
+from kernels.common import BIG, COSTS, OFFSETS, SQRT2, edge_valid_func
 
 
 @ti.func

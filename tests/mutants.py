@@ -169,8 +169,8 @@ MUTANTS = (
         LEARN,
     ),
     Mutant(
-        "search kernels cut corners always",
-        "kernels/searchparts.py",
+        "the edge rule cuts corners always",
+        "kernels/common.py",
         "if ti.static(not corner_cutting and dr != 0 and dc != 0):",
         "if ti.static(False):",
         SEARCH,

@@ -23,7 +23,8 @@ from tkheur.grid.checks import as_cell, as_free, as_free_batch
 
 
 def _u8(free: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(free).view(np.uint8)
+    """A bool map or batch as the kernels take it: uint8, flat (1D)."""
+    return np.ascontiguousarray(free).view(np.uint8).reshape(-1)
 
 
 def _flat(a: np.ndarray) -> np.ndarray:
@@ -54,7 +55,7 @@ def obstacle_distance(free) -> np.ndarray:
     g = np.empty((B, H, W), np.int32)
     e = np.empty(scratch_size(fb.shape, cfg), np.int32)
     out = np.empty((B, H, W), np.float32)
-    edt_kernel(cfg)(_u8(fb).reshape(-1), g.reshape(-1), e, out.reshape(-1), B, H, W)
+    edt_kernel(cfg)(_u8(fb), _flat(g), e, _flat(out), B, H, W)
     return out[0] if single else out
 
 
@@ -78,8 +79,9 @@ def feature_channels(
     sq = np.empty((B, H, W), np.int32)
     e = np.empty(scratch_size(fb.shape, cfg), np.int32)
     out = np.empty((B, 3, H, W), np.float32)
-    flat = (_u8(fb).reshape(-1), np.ascontiguousarray(g), sq.reshape(-1), e, out.reshape(-1))
-    features_kernel(cfg)(*flat, B, H, W, float(dist_scale), float(goal_scale))
+    features_kernel(cfg)(
+        _u8(fb), np.ascontiguousarray(g), _flat(sq), e, _flat(out), B, H, W, float(dist_scale), float(goal_scale)
+    )
     return out
 
 
@@ -124,7 +126,7 @@ def cost_to_go_batch(free, goals, corner_cutting: bool = True, return_rounds: bo
     dist = np.empty((B, H, W), np.float64)
     out = np.empty((B, H, W), np.float32)
     rounds = np.empty((B,), np.int32)
-    sweep_kernel(GridConfig(bool(corner_cutting)))(_flat(_u8(fb)), g, _flat(dist), _flat(out), rounds, B, H, W)
+    sweep_kernel(GridConfig(bool(corner_cutting)))(_u8(fb), g, _flat(dist), _flat(out), rounds, B, H, W)
     return (out, rounds) if return_rounds else out
 
 
@@ -151,7 +153,7 @@ def cost_to_go_jacobi(free, goals, corner_cutting: bool = True, check_every: int
     a = np.full(fb.shape, np.inf, np.float32)
     b = np.empty_like(a)
     step = td_step_kernel(GridConfig(bool(corner_cutting)))
-    fu = _flat(_u8(fb))
+    fu = _u8(fb)
     while True:
         prev = a.copy()
         for _ in range(check_every):
@@ -184,7 +186,7 @@ def td_sweep(h, free, goals, steps: int = 3, corner_cutting: bool = True, kind: 
         raise ValueError(f"steps: must be >= 0, got {steps}")
     hb[~fb] = np.inf
     hb[np.arange(fb.shape[0]), g[:, 0], g[:, 1]] = np.where(fb[np.arange(fb.shape[0]), g[:, 0], g[:, 1]], 0.0, np.inf)
-    fu = _flat(_u8(fb))
+    fu = _u8(fb)
     if kind == "gauss-seidel":
         if steps:
             td_gauss_seidel_kernel(GridConfig(bool(corner_cutting)))(fu, g, _flat(hb), int(steps), *fb.shape)
