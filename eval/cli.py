@@ -39,6 +39,25 @@ FLAGS = {"backend": "--cnn-backend"}
 """Fields whose flag is not ``--field-name`` (the library's errors name fields; these commands name flags)."""
 
 
+def field_docs(cls) -> dict:
+    """Field docstrings of a config dataclass ``cls`` (the string literal under each field), with
+    ``%`` escaped for argparse's help formatting ("1% of lr" would otherwise read as a format)."""
+    import ast
+    import inspect
+
+    tree = ast.parse(inspect.getsource(cls))
+    body = tree.body[0].body
+    docs = {}
+    for a, b in zip(body, body[1:]):
+        if (
+            isinstance(a, ast.AnnAssign)
+            and isinstance(b, ast.Expr)
+            and isinstance(getattr(b, "value", None), ast.Constant)
+        ):
+            docs[a.target.id] = " ".join(str(b.value.value).split()).replace("%", "%%")
+    return docs
+
+
 def run_cli(main, prog: str, argv=None) -> int:
     """Run ``main(argv)``; turn bad input (ValueError) into a one-line error and exit code 2.
 

@@ -186,3 +186,75 @@ def test_a_field_written_in_braces_is_the_only_one_made_a_flag():
     braced = FieldError("model", "no shipped model for x; pass {model} PATH", "model")
     assert str(braced) == "model: no shipped model for x; pass model PATH"
     assert braced.as_flags() == "--model: no shipped model for x; pass --model PATH"
+
+
+def module_imports(sources: dict) -> dict:
+    """{module: set of the modules of ``sources`` it imports}, function-local imports included;
+    ``sources`` {dotted module name: text}. ``from pkg import name`` counts as importing ``pkg.name``
+    where that is a module of ``sources``, else ``pkg``."""
+    graph = {}
+    for module, text in sources.items():
+        deps = set()
+        for n in ast.walk(ast.parse(text)):
+            if isinstance(n, ast.Import):
+                deps |= {a.name for a in n.names}
+            elif isinstance(n, ast.ImportFrom) and n.module and not n.level:
+                deps |= {f"{n.module}.{a.name}" if f"{n.module}.{a.name}" in sources else n.module for a in n.names}
+        graph[module] = {d for d in deps if d in sources and d != module}
+    return graph
+
+
+def import_cycles(graph: dict) -> list:
+    """The import cycles of ``graph`` ({module: imported modules}): each strongly connected component
+    of more than one module, sorted (Tarjan's algorithm)."""
+    index, low, stack, on, out = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return sorted(out)
+
+
+def test_no_two_modules_import_each_other():
+    """No import cycle among the repo's own modules (tkheur, kernels, train, eval), function-local
+    imports included: a reader can take the files in an order where each uses only what came before."""
+    sources = {}
+    for folder in ("tkheur", "kernels", "train", "eval"):
+        for path in sorted((REPO / folder).rglob("*.py")):
+            parts = list(path.relative_to(REPO).with_suffix("").parts)
+            sources[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path.read_text()
+    assert import_cycles(module_imports(sources)) == []
+
+
+def test_the_cycle_check_finds_a_loop_through_a_local_import():
+    sources = {
+        "a": "import b\n",
+        "b": "def f():\n    from c import g\n",
+        "c": "from a import x\n",
+        "d": "import a\n",
+        "p": "",
+        "p.q": "from p import r\n",
+        "p.r": "from p import q\n",
+    }
+    assert import_cycles(module_imports(sources)) == [["a", "b", "c"], ["p.q", "p.r"]]

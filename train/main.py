@@ -8,7 +8,7 @@ from dataclasses import asdict, fields
 from pathlib import Path
 
 from eval import cli
-from eval.cli import UsageError
+from eval.cli import UsageError, field_docs
 from tkheur.core import recording, runtime
 from tkheur.core.files import absolute, check_writable
 from tkheur.learning import distributed
@@ -21,7 +21,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m train", description="Train the heuristic CNN (BD, Sparse or Sparse+TD)."
     )
-    docs = _field_docs()
+    docs = field_docs(TrainConfig)
     for f in fields(TrainConfig):
         flag = "--" + f.name.replace("_", "-")
         if f.type in (bool, "bool"):
@@ -81,25 +81,6 @@ def _parse_bool(text: str) -> bool:
     if t in ("0", "false", "no", "off"):
         return False
     raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
-
-
-def _field_docs(cls=TrainConfig) -> dict:
-    """Field docstrings of the config dataclass ``cls`` (the string literal under each field), with
-    ``%`` escaped for argparse's help formatting ("1% of lr" would otherwise read as a format)."""
-    import ast
-    import inspect
-
-    tree = ast.parse(inspect.getsource(cls))
-    body = tree.body[0].body
-    docs = {}
-    for a, b in zip(body, body[1:]):
-        if (
-            isinstance(a, ast.AnnAssign)
-            and isinstance(b, ast.Expr)
-            and isinstance(getattr(b, "value", None), ast.Constant)
-        ):
-            docs[a.target.id] = " ".join(str(b.value.value).split()).replace("%", "%%")
-    return docs
 
 
 def make_config(args) -> TrainConfig:

@@ -5,7 +5,7 @@ import sys
 from dataclasses import asdict, fields
 from pathlib import Path
 
-from eval.cli import UsageError
+from eval.cli import UsageError, field_docs
 from tkheur.core import runtime
 from tkheur.core.files import absolute, check_writable
 from tkheur.learning.sail import SailConfig, check_sail_config, run_dagger
@@ -13,13 +13,11 @@ from tkheur.learning.sail import SailConfig, check_sail_config, run_dagger
 
 def build_parser() -> argparse.ArgumentParser:
     """One flag per :class:`SailConfig` field, its docstring as the help; ``--resume``."""
-    from train.main import _field_docs
-
     p = argparse.ArgumentParser(
         prog="python -m train --method sail",
         description="Train SaIL's heuristic (Bhardwaj et al. 2017) by DAgger rounds under this project's protocol.",
     )
-    docs = _field_docs(SailConfig)
+    docs = field_docs(SailConfig)
     for f in fields(SailConfig):
         typ = {"int": int, "float": float}.get(
             f.type if isinstance(f.type, str) else getattr(f.type, "__name__", ""), str

@@ -251,14 +251,37 @@ def per_env_lines(fig: dict, paper: dict) -> list:
     return lines + [""]
 
 
+def sail_card(fig: dict) -> str:
+    """The Markdown card of a shipped SaIL model."""
+    e, s = fig["eval"], fig["selection"]
+    ratio = e["sail_search_cost"] / e["optimal_search_cost"] if e["optimal_search_cost"] else float("nan")
+    return "\n".join(
+        [
+            f"# {fig['name']}",
+            "",
+            f"SaIL (Bhardwaj et al. 2017) for {fig['env']}, trained by DAgger under this project's protocol "
+            "(`tkheur.learning.sail`): an MLP of per-vertex features, called by Algorithm 1 once per expansion.",
+            "",
+            f"- Command (with `TKHEUR_DATA` set to the dataset): `{fig['command']}`",
+            f"- Pick: round {fig['round']} of {fig['rounds']} ({fig['states']:,} aggregated states), the fewest "
+            f"expansions on the first {s['n_maps']} selection maps: {s['sail_search_cost']:,.1f}.",
+            f"- Validation ({e['n_maps']} maps, read once): search cost {e['sail_search_cost']:,.1f} "
+            f"({ratio:.2f}x optimal-greedy's {e['optimal_search_cost']:,.1f}; "
+            f"euclid-greedy {e['euclid_search_cost']:,.1f}), "
+            f"path {e['sail_path_quality']:.1f} (optimal {e['optimal_path_quality']:.1f}), "
+            f"{e['sail_solved']} solved; search {e['sail_search_ms_median']:.1f} ms median (CPU).",
+            f"- Evaluate: `python -m eval --methods sail-greedy,optimal-greedy --envs {fig['env']}`",
+            "",
+        ]
+    )
+
+
 def model_card(fig: dict) -> str:
     """The Markdown model card of one shipped model, from its figures (a SaIL model's:
-    :func:`tkheur.zoo.sailship.sail_card`)."""
+    :func:`sail_card`)."""
     from tkheur.evaluation.tables import paper_tables
 
     if fig.get("method") == "sail":
-        from tkheur.zoo.sailship import sail_card
-
         return sail_card(fig)
 
     paper = paper_tables()

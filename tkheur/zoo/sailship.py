@@ -13,6 +13,7 @@ from tkheur.core.files import atomic_write_json, atomic_write_text
 from tkheur.core.progress import LOG
 from tkheur.grid.maps import data_dir, dataset_files, load_map
 from tkheur.learning.checkpoint import CheckpointError, load_checkpoint
+from tkheur.zoo.cards import sail_card, write_index
 from tkheur.zoo.registry import sail_path
 from tkheur.zoo.ship import Shipped
 
@@ -65,31 +66,6 @@ def sail_command(cfg: dict, run: Path) -> str:
     return " ".join(parts + [f"--out {run}"])
 
 
-def sail_card(fig: dict) -> str:
-    """The Markdown card of a shipped SaIL model."""
-    e, s = fig["eval"], fig["selection"]
-    ratio = e["sail_search_cost"] / e["optimal_search_cost"] if e["optimal_search_cost"] else float("nan")
-    return "\n".join(
-        [
-            f"# {fig['name']}",
-            "",
-            f"SaIL (Bhardwaj et al. 2017) for {fig['env']}, trained by DAgger under this project's protocol "
-            "(`tkheur.learning.sail`): an MLP of per-vertex features, called by Algorithm 1 once per expansion.",
-            "",
-            f"- Command (with `TKHEUR_DATA` set to the dataset): `{fig['command']}`",
-            f"- Pick: round {fig['round']} of {fig['rounds']} ({fig['states']:,} aggregated states), the fewest "
-            f"expansions on the first {s['n_maps']} selection maps: {s['sail_search_cost']:,.1f}.",
-            f"- Validation ({e['n_maps']} maps, read once): search cost {e['sail_search_cost']:,.1f} "
-            f"({ratio:.2f}x optimal-greedy's {e['optimal_search_cost']:,.1f}; "
-            f"euclid-greedy {e['euclid_search_cost']:,.1f}), "
-            f"path {e['sail_path_quality']:.1f} (optimal {e['optimal_path_quality']:.1f}), "
-            f"{e['sail_solved']} solved; search {e['sail_search_ms_median']:.1f} ms median (CPU).",
-            f"- Evaluate: `python -m eval --methods sail-greedy,optimal-greedy --envs {fig['env']}`",
-            "",
-        ]
-    )
-
-
 def ship_sail(run: Path, root: Path, data: Optional[str] = None, limit: Optional[int] = None, say=LOG.info):
     """Ship the SaIL run ``run`` (its folder or its ``best.pt``) into ``root`` as ``<env>-sail.pt``,
     ``.json`` and ``.md``, after evaluating it once on the validation split."""
@@ -118,7 +94,6 @@ def ship_sail(run: Path, root: Path, data: Optional[str] = None, limit: Optional
     tmp.replace(dst)
     atomic_write_json(dst.with_suffix(".json"), fig)
     atomic_write_text(dst.with_suffix(".md"), sail_card(fig))
-    from tkheur.zoo.cards import write_index
 
     write_index(root)
     say(f"ship {fig['name']}: {dst}, card {dst.with_suffix('.md')}")
