@@ -369,14 +369,16 @@ def rapid(args) -> int:
     print(xo.format_rapid(rows))
     print("\nmedians over maps, after one untimed warm-up map per env; total = the sum of the stages per map")
     env = envs[0]
-    batch_line(queries[env][0][0], heuristics["learned-greedy"][env])
+    for label, per_env in heuristics.items():  # the batch API of every network shipped for the first env
+        if env in per_env:
+            batch_line(queries[env][0][0], per_env[env], label)
     return 0
 
 
-def batch_line(free, h, n: int = 32) -> None:
-    """The batch API's figure: ``n`` queries on one map (random free goals), the CNN run on batches of
-    8 (``plan_batch``'s default) and of 32, and the searches on kept buffers, against the same queries
-    one by one; each after one warm-up of its shape."""
+def batch_line(free, h, label: str = "learned-greedy", n: int = 32) -> None:
+    """The batch API's figure for the network ``h`` (named ``label``): ``n`` queries on one map (random
+    free goals), the CNN run on batches of 8 (``plan_batch``'s default) and of 32, and the searches on
+    kept buffers, against the same queries one by one; each after one warm-up of its shape."""
     from tkheur.learning.heuristic import plan_batch
 
     cells = np.argwhere(free)
@@ -389,7 +391,8 @@ def batch_line(free, h, n: int = 32) -> None:
         plan_batch(free, qs, h, batch_size=bs)
         per_query[bs] = (time.perf_counter() - t0) * 1e3 / n
     print(
-        f"batch API (tkheur.learning.heuristic.plan_batch): {n} queries on one map, ms per query: "
+        f"batch API (tkheur.learning.heuristic.plan_batch), {label} ({h.backend}): {n} queries on one map, "
+        "ms per query: "
         + ", ".join(f"batch {bs} {t:.2f} ({per_query[1] / t:.2f}x one by one)" for bs, t in per_query.items())
     )
 

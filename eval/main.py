@@ -273,17 +273,21 @@ def evaluate_envs(args, envs, methods, files, n_gen, env_providers, start, goal,
 
 
 def report_of(args, results: dict, models: dict, learned: dict, extremes) -> Path:
-    """``--report``: the report of this run, with each model's learning curve and the shipped
-    multi-environment models beside (when no ``--model`` was given)."""
+    """``--report``: the report of this run, with each model's learning curve, and the shipped
+    multi-environment models and the seeds records beside (when no ``--model`` was given)."""
     from tkheur.evaluation.report import write_report
     from tkheur.zoo.registry import models_dir
-    from tkheur.zoo.tables import multi_env_table
+    from tkheur.zoo.tables import multi_env_table, seeds_table
 
     curves = [f"{h.env} {h.target}={c}" for hs in models.values() for h in hs for c in [metrics_csv_of(h.path)] if c]
-    multi = multi_env_table(models_dir(args.models_dir)) if not args.model else None
+    shipped = None if args.model else models_dir(args.models_dir)  # the shipped models' own tables
+    multi = multi_env_table(shipped) if shipped else None
+    seeds = seeds_table(shipped) if shipped else None
     notes = Path(args.notes).read_text() if args.notes else None
     extra = list(dict.fromkeys(curves)) + args.train_csv
-    return write_report(args.report, results, learned, extra, sys.argv, extremes=extremes, notes=notes, multi_env=multi)
+    return write_report(
+        args.report, results, learned, extra, sys.argv, extremes=extremes, notes=notes, multi_env=multi, seeds=seeds
+    )
 
 
 def without_train_copies(root, files: dict, say) -> dict:

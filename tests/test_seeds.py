@@ -101,6 +101,39 @@ def test_the_command_reads_each_seed_as_eval_does(tmp_path, data_dir):
         m = re.search(rf"{split} \(2 maps\): ([\d.]+) ± ([\d.]+) over 2 seeds", p.stdout)
         assert m and float(m.group(1)) == pytest.approx(want, abs=5e-4) and float(m.group(2)) == 0.0
     assert saved["ships"] == 0
+    assert (saved["env"], saved["target"]) == ("forest", "sparse")
+    assert saved["command"] == " ".join(["python -m train.seeds", *map(str, runs), "--limit", "2"])
+    folder = tmp_path / "models" / "seeds"
+    folder.mkdir(parents=True)
+    (folder / "forest-sparse.json").write_text(out.read_text())
+    from tkheur.zoo.tables import seeds_table
+
+    line = seeds_table(tmp_path / "models").splitlines()[2]
+    assert line.startswith("| forest | sparse | 2 | ") and "| seed 0 |" in line
+
+
+def test_the_records_table_gives_mean_sd_and_the_shipped_seed():
+    def fig(ratio, worst):
+        return {"maps": 80, "ratio": ratio, "median": 1.0, "p90": 1.0, "worst": worst, "worst_map": "x.png"}
+
+    runs = [{"seed": k, "run": f"s{k}"} for k in (0, 1, 2)]
+    rec = {
+        "env": "mazes",
+        "target": "sparse",
+        "runs": runs,
+        "selection": [fig(1.4, 3.0), fig(1.2, 2.0), fig(1.9, 9.0)],
+        "validation": [fig(1.5, 4.0), fig(1.1, 2.0), fig(2.0, 6.0)],
+        "ships": 1,
+    }
+    one = dict(rec, env="forest", runs=runs[:1], selection=[fig(1.3, 2.0)], validation=[fig(1.25, 3.0)], ships=0)
+    lines = seeds.format_records([rec, one]).splitlines()
+    sd = lambda xs: f"{statistics.mean(xs):.3f} ± {statistics.stdev(xs):.3f}"  # noqa: E731
+    assert lines[2] == (
+        f"| mazes | sparse | 3 | {sd([1.4, 1.2, 1.9])} | {sd([1.5, 1.1, 2.0])} | {sd([4.0, 2.0, 6.0])}x "
+        "| seed 1 | 1.200 | 1.100 |"
+    )
+    assert lines[3] == "| forest | sparse | 1 | 1.300 | 1.250 | 3.000x | seed 0 | 1.300 | 1.250 |"
+    assert seeds.format_records([]) is None
 
 
 def test_the_command_needs_the_dataset(tmp_path):

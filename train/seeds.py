@@ -8,7 +8,7 @@ split) is evaluated with learned-greedy beside optimal-greedy on the selection s
 validation split of its env. Printed: per seed, both ratios (mean search cost over optimal-greedy's)
 and the validation tail (per-map median, 90th percentile and worst map); then mean ± sd over seeds
 on each split, and the seed that ships, chosen on the selection split alone. ``--out FILE.json``
-keeps the figures.
+keeps the figures; kept as ``models/seeds/ENV-TARGET.json``, they make RESULTS.md's table of seeds.
 """
 
 import argparse
@@ -51,14 +51,8 @@ def main(argv=None) -> int:
     print(f"{runs[0].env} {runs[0].target}, {len(runs)} seeds, learned-greedy under --cnn-backend {args.cnn_backend}")
     print(seeds.format_seeds(runs, table))
     if args.out:
-        atomic_write_json(
-            args.out,
-            {
-                "runs": [dict(r._asdict(), run=str(r.run), checkpoint=str(r.checkpoint)) for r in runs],
-                **{split: [f._asdict() for f in figs] for split, figs in table.items()},
-                "ships": runs[seeds.ship_choice(runs, table["selection"])].seed,
-            },
-        )
+        command = " ".join(["python -m train.seeds", *args.runs] + (["--limit", str(args.limit)] if args.limit else []))
+        atomic_write_json(args.out, seeds.seeds_record(runs, table, command))
     return 0
 
 

@@ -486,10 +486,20 @@ def section(title: str, intro: str, body: str) -> List[str]:
     return [f"## {title}", "", *([intro, ""] if intro else []), body, ""]
 
 
-def table_sections(rows, results: dict, proto: dict, multi_env: Optional[str] = None) -> List[str]:
-    """The report's tables, in order: Tables 2 and 1, the targets, the multi-environment models (when
-    given), the per-map spread, the repaired heuristics (when run) and the timing."""
+def table_sections(
+    rows, results: dict, proto: dict, multi_env: Optional[str] = None, seeds: Optional[str] = None
+) -> List[str]:
+    """The report's tables, in order: Tables 2 and 1, the targets, the seeds (when given), the
+    multi-environment models (when given), the per-map spread, the repaired heuristics (when run) and
+    the timing."""
     robust = format_robust(results)
+    seeds_intro = (
+        'One recipe per target, fixed before its runs, trained with several seeds (docs/models.md, "Seeds"; '
+        "`python -m train.seeds`, whose records are `models/seeds/*.json`). Mean ± sd over the seeds of each run's "
+        "pick, learned-greedy's search cost / optimal-greedy's on the whole selection and validation splits. The "
+        "shipped model is the seed lowest on selection; the tables above read it on validation. Every other "
+        "learned cell above is one hand-tuned run, picked on the validation split."
+    )
     multi_intro = (
         "Each shipped multi-environment model's learned-greedy search cost / optimal-greedy's on each env's whole "
         "validation split, from its figures in `models/` (`python -m train.ship`, the same protocol), beside the "
@@ -513,6 +523,7 @@ def table_sections(rows, results: dict, proto: dict, multi_env: Optional[str] = 
         *section("Table 2: search cost and path quality by heuristic", "", format_table2(rows)),
         *section("Table 1: learned heuristics by training target", "", format_table1(rows)),
         *section("Targets: Learned (Sparse) against optimal-greedy", "", format_targets(rows)),
+        *(section("Seeds: one recipe, several seeds", seeds_intro, seeds) if seeds else []),
         *(section("One model for several environments", multi_intro, multi_env) if multi_env else []),
         *section("Per-map spread: learned search cost / optimal-greedy's, map by map", spread_intro,
                  format_spread(results)),
@@ -531,11 +542,13 @@ def write_report(
     extremes: Optional[ExtremeMaps] = None,
     notes=None,
     multi_env: Optional[str] = None,
+    seeds: Optional[str] = None,
 ) -> Path:
     """Write the report (DIR/report.md, or FILE.md) and its PNGs; return the report's path.
 
     ``multi_env``: the shipped multi-environment models beside the per-environment ones
-    (:func:`tkheur.zoo.tables.multi_env_table`), shown as its own section when given.
+    (:func:`tkheur.zoo.tables.multi_env_table`), and ``seeds``: the seeds behind the shipped models
+    (:func:`tkheur.zoo.tables.seeds_table`), each shown as its own section when given.
 
     ``extremes`` holds the best and worst maps that evaluation produced (Fig. 4); nothing is searched here.
     """
@@ -563,7 +576,7 @@ def write_report(
         "",
         "Cells: ours (the paper's test-split figure) and the ratio to our optimal-greedy search cost.",
         "",
-        *table_sections(rows, results, proto, multi_env),
+        *table_sections(rows, results, proto, multi_env, seeds),
     ]
     if proto.get("models"):
         md += ["## Models", "", format_models(proto["models"]), ""]

@@ -427,9 +427,11 @@ def plan_batch(free: np.ndarray, queries: Sequence, heuristic, batch_size: int =
     (``tkheur.grid.planning.SearchBuffers``). ``search``: ``run_search``'s options (``max_expansions``,
     ``corner_cutting``, ``reopen``).
 
-    The default batch of 8 is where the CNN's time per query was lowest on a 2-core CPU: larger
-    batches outgrow the cache and cost more per query (``python -m eval.bench --rapid``'s batch line
-    prints batches of 1, 8 and 32)."""
+    Whether a batch saves time depends on whether its activations stay in cache: on a 2-core CPU the
+    fast student's time per query fell at batches of 8 and 32, while the paper's network, whose layers
+    run at full resolution, read faster at 8 in one sitting and slower in another; batches of 32
+    outgrew the cache. ``python -m eval.bench --rapid``'s batch lines print batches of 1, 8 and 32 for
+    every shipped network (docs/planning.md, "Batches")."""
     from tkheur.grid.planning import MODE_GREEDY, SearchBuffers, run_search
 
     free = np.asarray(free, bool)

@@ -158,3 +158,39 @@ def format_seeds(runs: Sequence[SeedRun], table: Dict[str, List[SeedFigures]]) -
         f"its validation figure {val[k].ratio:.3f}"
     )
     return "\n".join(lines)
+
+
+def seeds_record(runs: Sequence[SeedRun], table: Dict[str, List[SeedFigures]], command: str) -> dict:
+    """The figures file of one recipe's seeds (``python -m train.seeds --out``): its env and target,
+    the command that read it, every run, each split's figures per seed, and the seed that ships."""
+    return {
+        "env": runs[0].env,
+        "target": runs[0].target,
+        "command": command,
+        "runs": [dict(r._asdict(), run=str(r.run), checkpoint=str(r.checkpoint)) for r in runs],
+        **{split: [f._asdict() for f in figs] for split, figs in table.items()},
+        "ships": runs[ship_choice(runs, table["selection"])].seed,
+    }
+
+
+def format_records(records: Sequence[dict]) -> Optional[str]:
+    """A Markdown table of seeds records (:func:`seeds_record`), one line per (env, target): how many
+    seeds, mean ± sd of the ratio to optimal-greedy on selection and on validation, the worst
+    validation map's ratio (mean ± sd), and the shipped seed with both its figures. None when empty."""
+    if not records:
+        return None
+    lines = [
+        "| env | target | seeds | selection / optimal-greedy | validation / optimal-greedy | worst validation map "
+        "| ships | its selection | its validation |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    cell = lambda sp: f"{sp.mean:.3f} ± {sp.sd:.3f}" if sp.n > 1 else f"{sp.mean:.3f}"  # noqa: E731
+    for r in records:
+        sel, val = r["selection"], r["validation"]
+        k = [run["seed"] for run in r["runs"]].index(r["ships"])
+        lines.append(
+            f"| {r['env']} | {r['target']} | {len(r['runs'])} | {cell(spread([f['ratio'] for f in sel]))} "
+            f"| {cell(spread([f['ratio'] for f in val]))} | {cell(spread([f['worst'] for f in val]))}x "
+            f"| seed {r['ships']} | {sel[k]['ratio']:.3f} | {val[k]['ratio']:.3f} |"
+        )
+    return "\n".join(lines)

@@ -1,8 +1,10 @@
 """The README's tables from the shipped models' figures: the glance table, the 32 learned cells
-against the paper's ratios, and the multi-environment models beside the per-env ones."""
+against the paper's ratios, the multi-environment models beside the per-env ones, and the seeds
+behind the shipped models."""
 
 import json
 import math
+from pathlib import Path
 from typing import Optional, Tuple
 
 from tkheur.evaluation.tables import markdown_table
@@ -201,3 +203,16 @@ def sail_table(root) -> str:
             f"| {s['sail_path_quality']:.1f} | {s['optimal_path_quality']:.1f} | {win} |"
         )
     return "\n".join(lines)
+
+
+SEEDS_FOLDER = "seeds"
+"""The seeds records (``python -m train.seeds --out``) live in this folder of the models folder."""
+
+
+def seeds_table(root) -> Optional[str]:
+    """The seeds behind the shipped models: one line per record in ``root``/seeds/*.json
+    (:func:`tkheur.zoo.seeds.format_records`). None when there is none."""
+    from tkheur.zoo.seeds import format_records
+
+    folder = Path(root) / SEEDS_FOLDER
+    return format_records([json.loads(f.read_text()) for f in sorted(folder.glob("*.json"))])
