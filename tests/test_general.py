@@ -262,5 +262,5 @@ def test_general_table_against_each_envs_own_model(tmp_path):
     table = general_table(tmp_path)
     rows = {line.split(" | ")[0][2:]: line for line in table.splitlines()[2:]}
     assert set(rows) == {"forest", "mazes"}
-    assert f"| {gen['forest'] / own['forest']:.2f}x |" in rows["forest"]  # 1.10x: within the bar
-    assert f"| **{gen['mazes'] / own['mazes']:.2f}x** |" in rows["mazes"]  # 1.50x: over it, in bold
+    assert f"| {gen['forest'] / own['forest']:.3f}x |" in rows["forest"]  # 1.10x: within the bar
+    assert f"| **{gen['mazes'] / own['mazes']:.3f}x** |" in rows["mazes"]  # 1.50x: over it, in bold

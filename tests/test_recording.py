@@ -429,7 +429,7 @@ def test_robust_table_ratios_from_hand_made_rows():
     line = next(ln for ln in text.splitlines() if "learned-focal" in ln)
     cells = [c.strip() for c in line.strip("|").split("|")]
     assert cells[1] == "learned-focal (w=1.1)" and cells[2] == "2"
-    assert cells[3] == f"{450 / 400:.2f}x" and cells[4] == "1.50x" and cells[5] == f"{(1.05 + 1.0) / 2:.3f}x"
+    assert cells[3] == f"{450 / 400:.3f}x" and cells[4] == "1.500x" and cells[5] == f"{(1.05 + 1.0) / 2:.3f}x"
     assert format_robust({"maps": [row("a", "optimal-greedy", 1, 1.0, 1.0)]}) == ""
 
 

@@ -182,7 +182,7 @@ def test_table_2_shows_the_measured_sail_beside_the_papers():
                            row("euclid-astar", 20000.0, 310.0), row("sail-greedy", 300.0, 320.0)]}  # fmt: skip
     line = next(ln for ln in format_table2(table_rows(results, {})).splitlines() if ln.startswith("| Forest"))
     cells = [c.strip() for c in line.split("|")]
-    assert cells[6] == "300 (357) 1.20x" and cells[-2] == "320.0 (327)"  # ours (the paper's) and / optimal-greedy
+    assert cells[6] == "300 (357) 1.200x" and cells[-2] == "320.0 (327)"  # ours (the paper's) and / optimal-greedy
 
 
 def test_the_sail_table_names_the_winner_per_env(tmp_path):
@@ -209,7 +209,7 @@ def test_the_sail_table_names_the_winner_per_env(tmp_path):
         ln.split("|")[1].strip(): [c.strip() for c in ln.split("|")] for ln in sail_table(tmp_path).splitlines()[2:]
     }
     assert lines["forest"][-2] == "sail-greedy" and lines["mazes"][-2] == "learned-greedy"
-    assert lines["forest"][5] == f"{253 / 250:.2f}x" and lines["mazes"][6] == f"{1035 / 266:.2f}x"  # ours, the paper's
+    assert lines["forest"][5] == f"{253 / 250:.3f}x" and lines["mazes"][6] == f"{1035 / 266:.3f}x"  # ours, the paper's
 
 
 def test_eval_spread_reads_a_results_file(tmp_path):

@@ -355,7 +355,7 @@ def test_glance_table_takes_each_envs_best_shipped_model(tmp_path):
     rows = [ln for ln in glance_table(tmp_path).splitlines() if ln.startswith("| forest |")]
     assert len(rows) == 1
     cells = [c.strip() for c in rows[0].strip("|").split("|")]
-    assert cells[3] == "**300**" and cells[4] == f"{300 / 250:.2f}x" and cells[5] == f"{308 / 252:.2f}x"
+    assert cells[3] == "**300**" and cells[4] == f"{300 / 250:.3f}x" and cells[5] == f"{308 / 252:.3f}x"
     assert "forest-bd" in cells[6] and "(900)" in cells[6]
 
 
@@ -458,8 +458,8 @@ def test_cells_table_counts_the_cells_at_the_papers_ratio(tmp_path):
     assert (met, total) == (4, 32)
     forest = next(line for line in table.splitlines() if line.startswith("| forest |"))
     assert (
-        f"**{bar_sparse * 0.99:.2f}x** ({bar_sparse:.2f}x)" in forest
-        and f"| {bar_bd * 1.01:.2f}x ({bar_bd:.2f}x) |" in forest
+        f"**{bar_sparse * 0.99:.3f}x** ({bar_sparse:.2f}x)" in forest
+        and f"| {bar_bd * 1.01:.3f}x ({bar_bd:.2f}x) |" in forest
     )
     assert table.count("missing") == 32 - 5
 
@@ -496,10 +496,10 @@ def test_multi_env_table_puts_each_env_beside_its_own_models(tmp_path):
     bar = paper[("forest", "learned_bd_greedy")] / paper[("forest", "optimal_greedy")]
     assert (
         forest
-        == f"| forest+mazes-bd | 700 | forest | {300 / 250:.2f}x | {275 / 250:.2f}x | {260 / 250:.2f}x | {bar:.2f}x |"
+        == f"| forest+mazes-bd | 700 | forest | {300 / 250:.3f}x | {275 / 250:.3f}x | {260 / 250:.3f}x | {bar:.2f}x |"
     )
     mazes = next(line for line in table.splitlines() if "| mazes |" in line)
-    assert f"| {900 / 300:.2f}x | - | - |" in mazes  # mazes has no model of its own here
+    assert f"| {900 / 300:.3f}x | - | - |" in mazes  # mazes has no model of its own here
 
 
 def test_compare_prints_curves_at_common_steps(tmp_path):

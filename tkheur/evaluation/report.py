@@ -48,7 +48,7 @@ _fmt = fmt_grouped  # the report's number format (tkheur.evaluation.tables)
 def _ratio(x, base):
     if x is None or base is None or any(isinstance(v, float) and math.isnan(v) for v in (x, base)) or not base:
         return "-"
-    return f"{x / base:.2f}x"
+    return f"{x / base:.3f}x"
 
 
 def _cell(row, paper_pair, evaluated: bool = False) -> tuple:
@@ -415,8 +415,8 @@ def format_robust(results: dict) -> str:
             opt = np.array([max(v["optimal-greedy"]["expanded"], 1) for v in rs], float)
             path = np.array([v[m]["path_quality"] / v[m]["optimal_cost"] for v in rs])
             lines.append(
-                f"| {ENV_TITLES.get(env, env)} | {m}{_setting(m, proto)} | {len(rs)} | {cost.mean() / opt.mean():.2f}x "
-                f"| {(cost / opt).max():.2f}x | {path.mean():.3f}x |"
+                f"| {ENV_TITLES.get(env, env)} | {m}{_setting(m, proto)} | {len(rs)} | {cost.mean() / opt.mean():.3f}x "
+                f"| {(cost / opt).max():.3f}x | {path.mean():.3f}x |"
             )
     return "\n".join(lines)
 

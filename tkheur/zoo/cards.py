@@ -68,7 +68,7 @@ def write_index(root: Path) -> Path:
             sail.append(
                 f"| [{fig['name']}]({fig['name']}.md) | {fig['round']} of {fig['rounds']} "
                 f"| {_f(e['sail_search_cost'], 1)} "
-                f"| {e['sail_search_cost'] / e['optimal_search_cost']:.2f}x | "
+                f"| {e['sail_search_cost'] / e['optimal_search_cost']:.3f}x | "
                 f"{e['sail_path_quality'] / e['optimal_path_quality']:.3f}x | {_f(e['euclid_search_cost'], 0)} |"
             )
             continue
@@ -78,7 +78,7 @@ def write_index(root: Path) -> Path:
         rows.append(
             f"| [{fig['name']}]({fig['name']}.md) | {fig['step']} | {format_seconds(t['wall_s'])} | "
             f"{_f(t['val_mae'], 2)} "
-            f"| {_f(e['learned_search_cost'], 1)} | {r:.2f}x | {pq:.3f}x | {_f(e['euclid_search_cost'], 0)} | "
+            f"| {_f(e['learned_search_cost'], 1)} | {r:.3f}x | {pq:.3f}x | {_f(e['euclid_search_cost'], 0)} | "
             f"{fig['dtype']} |"
         )
     text = "\n".join(
@@ -134,8 +134,8 @@ def run_name(fig: dict) -> str:
 
 
 def _ratio(a, b) -> str:
-    """``a / b`` as ``1.23x``; "-" when either is missing."""
-    return "-" if not a or not b or math.isnan(a) or math.isnan(b) else f"{a / b:.2f}x"
+    """``a / b`` as ``1.234x``; "-" when either is missing."""
+    return "-" if not a or not b or math.isnan(a) or math.isnan(b) else f"{a / b:.3f}x"
 
 
 def _path_ratio(e: dict):
@@ -266,7 +266,7 @@ def sail_card(fig: dict) -> str:
             f"- Pick: round {fig['round']} of {fig['rounds']} ({fig['states']:,} aggregated states), the fewest "
             f"expansions on the first {s['n_maps']} selection maps: {s['sail_search_cost']:,.1f}.",
             f"- Validation ({e['n_maps']} maps, read once): search cost {e['sail_search_cost']:,.1f} "
-            f"({ratio:.2f}x optimal-greedy's {e['optimal_search_cost']:,.1f}; "
+            f"({ratio:.3f}x optimal-greedy's {e['optimal_search_cost']:,.1f}; "
             f"euclid-greedy {e['euclid_search_cost']:,.1f}), "
             f"path {e['sail_path_quality']:.1f} (optimal {e['optimal_path_quality']:.1f}), "
             f"{e['sail_solved']} solved; search {e['sail_search_ms_median']:.1f} ms median (CPU).",

@@ -35,11 +35,11 @@ def glance_table(root) -> str:
             paper.get((env, "learned_sparse_greedy"), (math.nan,))[0],
             paper.get((env, "optimal_greedy"), (math.nan,))[0],
         )
-        pr = "-" if math.isnan(ps) or math.isnan(po) else f"{ps / po:.2f}x"
+        pr = "-" if math.isnan(ps) or math.isnan(po) else f"{ps / po:.3f}x"
         lines.append(
             f"| {env} | {e['optimal_search_cost']:,.0f} | {e['euclid_search_cost']:,.0f} | "
             f"**{e['learned_search_cost']:,.0f}** "
-            f"| {e['learned_search_cost'] / e['optimal_search_cost']:.2f}x | {pr} "
+            f"| {e['learned_search_cost'] / e['optimal_search_cost']:.3f}x | {pr} "
             f"| [{fig['name']}](models/{fig['name']}.md) ({fig['step']}) |"
         )
     return "\n".join(lines)
@@ -90,7 +90,7 @@ def cells_table(root) -> Tuple[str, int, int]:
             ratio = e["learned_search_cost"] / e["optimal_search_cost"]
             ok = ratio <= bar
             met += ok
-            row.append(f"{'**' if ok else ''}{ratio:.2f}x{'**' if ok else ''} ({bar:.2f}x)")
+            row.append(f"{'**' if ok else ''}{ratio:.3f}x{'**' if ok else ''} ({bar:.2f}x)")
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines), met, total
 
@@ -129,7 +129,7 @@ def multi_env_table(root) -> Optional[str]:
                     _ratio_of(json.loads(best.with_suffix(".json").read_text())["eval"]) if best is not None else None
                 )
                 bar = _cell_bar(paper, env, column[target])
-                cell = lambda r: "-" if r is None else f"{r:.2f}x"  # noqa: E731
+                cell = lambda r: "-" if r is None else f"{r:.3f}x"  # noqa: E731
                 lines.append(
                     f"| {path.stem} | {f.get('step', '-')} | {env} | {cell(mine)} | {cell(own_r)} | {cell(best_r)} | "
                     f"{bar:.2f}x |"
@@ -167,7 +167,7 @@ def general_table(root, size: str = "paper") -> str:
             continue
         g, c = by_env[env], json.loads(own.with_suffix(".json").read_text())["eval"]
         r = g["learned_search_cost"] / c["learned_search_cost"]
-        mark = f"**{r:.2f}x**" if r > GENERAL_BAR else f"{r:.2f}x"
+        mark = f"**{r:.3f}x**" if r > GENERAL_BAR else f"{r:.3f}x"
         rows.append([env, f"{g['optimal_search_cost']:,.0f}", f"{c['learned_search_cost']:,.1f}",
                      f"{g['learned_search_cost']:,.1f}", mark, f"{c['learned_path_quality']:.1f}",
                      f"{g['learned_path_quality']:.1f}"])  # fmt: skip
@@ -194,12 +194,12 @@ def sail_table(root) -> str:
         s = json.loads(sp.with_suffix(".json").read_text())["eval"]
         c = json.loads(cnn.with_suffix(".json").read_text())["eval"]
         ps, po = paper.get((env, "sail"), (math.nan,))[0], paper.get((env, "optimal_greedy"), (math.nan,))[0]
-        pr = "-" if math.isnan(ps) or math.isnan(po) else f"{ps / po:.2f}x"
+        pr = "-" if math.isnan(ps) or math.isnan(po) else f"{ps / po:.3f}x"
         win = "sail-greedy" if s["sail_search_cost"] < c["learned_search_cost"] else "learned-greedy"
         lines.append(
             f"| {env} | {s['optimal_search_cost']:,.0f} | {c['learned_search_cost']:,.0f} "
             f"| {s['sail_search_cost']:,.0f} "
-            f"| {s['sail_search_cost'] / s['optimal_search_cost']:.2f}x | {pr} | {c['learned_path_quality']:.1f} "
+            f"| {s['sail_search_cost'] / s['optimal_search_cost']:.3f}x | {pr} | {c['learned_path_quality']:.1f} "
             f"| {s['sail_path_quality']:.1f} | {s['optimal_path_quality']:.1f} | {win} |"
         )
     return "\n".join(lines)
