@@ -141,3 +141,21 @@ def test_the_command_needs_the_dataset(tmp_path):
     p = run_module("train.seeds", [str(run)], tmp_path)
     assert p.returncode == 2 and "Traceback" not in p.stderr
     assert "train.seeds: error: --data-dir:" in p.stderr
+
+
+def test_the_report_shows_the_seeds_section_after_the_targets_only_when_given():
+    from tkheur.evaluation.report import table_rows, table_sections
+
+    def row(method, cost):
+        times = {f"{k}_ms_median": 0.1 for k in ("features", "cnn", "search")}
+        return {"env": "forest", "method": method, "search_cost_mean": cost, "evaluated_mean": 2 * cost,
+                "path_quality_mean": 310.0, **times}  # fmt: skip
+
+    results = {"results": [row("optimal-greedy", 250.0), row("euclid-greedy", 9000.0)], "maps": []}
+    rows = table_rows(results, {})
+    lines = table_sections(rows, results, {}, None, "| the seeds table |")
+    heads = [ln for ln in lines if ln.startswith("## ")]
+    at = heads.index("## Seeds: one recipe, several seeds")
+    assert heads[at - 1].startswith("## Targets") and heads[at + 1].startswith("## Per-map spread")
+    assert lines[lines.index(heads[at]) + 4] == "| the seeds table |"  # heading, blank, intro, blank, table
+    assert not [ln for ln in table_sections(rows, results, {}) if ln.startswith("## Seeds")]
