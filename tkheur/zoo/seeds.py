@@ -127,6 +127,11 @@ def spread(values: Sequence[float]) -> Spread:
     return Spread(statistics.fmean(vs), statistics.stdev(vs) if len(vs) > 1 else math.nan, len(vs))
 
 
+def format_spread(sp: Spread) -> str:
+    """``mean ± sd`` to 3 decimals; the mean alone for one seed."""
+    return f"{sp.mean:.3f} ± {sp.sd:.3f}" if sp.n > 1 else f"{sp.mean:.3f}"
+
+
 def ship_choice(runs: Sequence[SeedRun], on_selection: Sequence[SeedFigures]) -> int:
     """The index of the seed to ship: the lowest selection ratio (the earliest run of equal ones)."""
     return min(range(len(runs)), key=lambda i: (on_selection[i].ratio, i))
@@ -149,8 +154,8 @@ def format_seeds(runs: Sequence[SeedRun], table: Dict[str, List[SeedFigures]]) -
     for split, figs in (("selection", sel), ("validation", val)):
         sp = spread([f.ratio for f in figs])
         worst = spread([f.worst for f in figs])
-        over = f"{sp.mean:.3f} ± {sp.sd:.3f} over {sp.n} seeds" if sp.n > 1 else f"{sp.mean:.3f} (one seed)"
-        tail = f"{worst.mean:.3f} ± {worst.sd:.3f}" if sp.n > 1 else f"{worst.mean:.3f}"
+        over = format_spread(sp) + (f" over {sp.n} seeds" if sp.n > 1 else " (one seed)")
+        tail = format_spread(worst)
         lines.append(f"{split} ({figs[0].maps} maps): {over}; worst map {tail}")
     k = ship_choice(runs, sel)
     lines.append(
@@ -184,13 +189,13 @@ def format_records(records: Sequence[dict]) -> Optional[str]:
         "| ships | its selection | its validation |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    cell = lambda sp: f"{sp.mean:.3f} ± {sp.sd:.3f}" if sp.n > 1 else f"{sp.mean:.3f}"  # noqa: E731
     for r in records:
         sel, val = r["selection"], r["validation"]
         k = [run["seed"] for run in r["runs"]].index(r["ships"])
+        over = lambda figs, key: format_spread(spread([f[key] for f in figs]))  # noqa: E731
         lines.append(
-            f"| {r['env']} | {r['target']} | {len(r['runs'])} | {cell(spread([f['ratio'] for f in sel]))} "
-            f"| {cell(spread([f['ratio'] for f in val]))} | {cell(spread([f['worst'] for f in val]))}x "
+            f"| {r['env']} | {r['target']} | {len(r['runs'])} | {over(sel, 'ratio')} "
+            f"| {over(val, 'ratio')} | {over(val, 'worst')}x "
             f"| seed {r['ships']} | {sel[k]['ratio']:.3f} | {val[k]['ratio']:.3f} |"
         )
     return "\n".join(lines)
