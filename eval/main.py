@@ -277,17 +277,19 @@ def report_of(args, results: dict, models: dict, learned: dict, extremes) -> Pat
     multi-environment models and the seeds records beside (when no ``--model`` was given)."""
     from tkheur.evaluation.report import write_report
     from tkheur.zoo.registry import models_dir
-    from tkheur.zoo.tables import multi_env_table, seeds_table
+    from tkheur.zoo.tables import multi_env_table, seed_counts, seeds_table
 
     curves = [f"{h.env} {h.target}={c}" for hs in models.values() for h in hs for c in [metrics_csv_of(h.path)] if c]
     shipped = None if args.model else models_dir(args.models_dir)  # the shipped models' own tables
     multi = multi_env_table(shipped) if shipped else None
     seeds = seeds_table(shipped) if shipped else None
+    counts = seed_counts(shipped) if shipped else None
     notes = Path(args.notes).read_text() if args.notes else None
     extra = list(dict.fromkeys(curves)) + args.train_csv
     return write_report(
-        args.report, results, learned, extra, sys.argv, extremes=extremes, notes=notes, multi_env=multi, seeds=seeds
-    )
+        args.report, results, learned, extra, sys.argv, extremes=extremes, notes=notes, multi_env=multi, seeds=seeds,
+        seed_counts=counts,
+    )  # fmt: skip
 
 
 def without_train_copies(root, files: dict, say) -> dict:

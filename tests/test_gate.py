@@ -93,13 +93,17 @@ def _shipped_cnns():
 @pytest.mark.parametrize("name", _shipped_cnns())
 def test_every_shipped_model_holds_its_own_figure(name, data_dir):
     """Each shipped CNN under ``--cnn-backend auto`` (its recorded choice) on the first validation maps
-    of each of its envs: at most MODEL_MARGIN times the figure its shipping measured there, float16
-    weights in eager torch. A regression in the features, the model, a backend or the search fails it."""
+    of each of its envs: at most MODEL_MARGIN times the figure its shipping measured there under that
+    same backend (``first_learned``; ``eager_first_learned`` is eager torch's). A regression in the
+    features, the model, a backend or the search fails it."""
     from tkheur.zoo.gate import MODEL_MARGIN
 
     fig = json.loads((ROOT / f"{name}.json").read_text())
     per_env = fig.get("eval_by_env") or {fig["env"]: fig["eval"]}
     h = LearnedHeuristic(ROOT / f"{name}.pt", backend="auto")
+    same = lambda b: (b or "").removesuffix("-bf16")  # noqa: E731  (a CPU without bfloat16 runs the float32 form)
+    backends = {same(e.get("backend")) for e in per_env.values()}
+    assert backends == {same(h.backend)}, f"{name}: figures of {backends}, run under {h.backend}"
     for env, e in per_env.items():
         files = dataset_files(data_dir, env, "validation")[: e["first_maps"]]
         rows = evaluate_maps(

@@ -159,3 +159,28 @@ def test_the_report_shows_the_seeds_section_after_the_targets_only_when_given():
     assert heads[at - 1].startswith("## Targets") and heads[at + 1].startswith("## Per-map spread")
     assert lines[lines.index(heads[at]) + 4] == "| the seeds table |"  # heading, blank, intro, blank, table
     assert not [ln for ln in table_sections(rows, results, {}) if ln.startswith("## Seeds")]
+
+
+def test_tables_1_and_2_say_how_many_seeds_stand_behind_each_cell(tmp_path):
+    from tkheur.evaluation.report import format_table1, format_table2, table_rows
+    from tkheur.zoo.tables import seed_counts
+
+    (tmp_path / "seeds").mkdir()
+    for env, target, n in (("forest", "sparse", 3), ("forest", "sparse-td", 4), ("mazes", "bd", 2)):
+        rec = {"env": env, "target": target, "runs": [{"seed": k} for k in range(n)]}
+        (tmp_path / "seeds" / f"{env}-{target}.json").write_text(json.dumps(rec))
+    counts = seed_counts(tmp_path)
+    assert counts == {("forest", "sparse"): 3, ("forest", "sparse-td"): 4, ("mazes", "bd"): 2}
+
+    def row(env, method, cost):
+        return {"env": env, "method": method, "search_cost_mean": cost, "evaluated_mean": cost,
+                "path_quality_mean": 1.0}  # fmt: skip
+
+    results = {"results": [row(e, m, c) for e in ("forest", "mazes")
+                           for m, c in (("optimal-greedy", 250.0), ("learned-greedy", 300.0))]}  # fmt: skip
+    rows = table_rows(results, {"forest": "sparse", "mazes": "bd"})
+    t1 = {ln.split(" | ")[0]: ln for ln in format_table1(rows, counts).splitlines()[2:]}
+    assert t1["| Forest"].endswith("| 1 / 3 / 4 |") and t1["| Mazes"].endswith("| 2 / 1 / 1 |")
+    t2 = format_table2(rows, counts)
+    assert "[sparse, 3 seeds]" in t2 and "[bd, 2 seeds]" in t2
+    assert "seeds" not in format_table1(rows) and "seed" not in format_table2(rows)  # no counts: no column

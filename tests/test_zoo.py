@@ -169,7 +169,11 @@ def test_ship_writes_weights_card_figures_and_gate(tmp_path, data_dir, monkeypat
     assert "python -m train --env forest --target sparse --steps 7" in card and "3.50 cells" in card
     gate = json.loads((tmp_path / "models" / "gate.json").read_text())
     g = gate["envs"]["forest"]
-    assert g["threshold"] == gate_threshold(fig["eval"]["first_learned"], fig["eval"]["first_euclid"])
+    # the gate's tests run eager torch: its threshold comes from the eager figure of the weights that ship
+    assert e["eager_search_cost"] == pytest.approx(
+        e["fp16_search_cost" if fig["dtype"] == "float16" else "fp32_search_cost"]
+    )
+    assert g["threshold"] == gate_threshold(e["eager_first_learned"], e["first_euclid"])
     assert (tmp_path / "models" / "forest-sparse.csv").exists()
     # --cnn-backend auto: aot-bf16 only at most 1% above eager's search cost on the selection maps, measured again
     c = fig["cnn_backend"]
@@ -196,6 +200,56 @@ def test_ship_writes_weights_card_figures_and_gate(tmp_path, data_dir, monkeypat
 
     monkeypatch.setattr(heuristic, "cpu_has_bf16", lambda: True)  # the record as it is (see the next test)
     assert LearnedHeuristic(shipped.weights).backend == c["backend"] and "--cnn-backend auto" in card
+    # the validation figures are the default backend's, as python -m eval runs it, searched again here
+    assert e["backend"] == c["backend"]
+    h = LearnedHeuristic(shipped.weights, backend=c["backend"])
+    found = []
+    for f in dataset_files(data_dir, "forest", "validation")[:3]:
+        m = load_map(f)
+        s, g = default_query("forest", m.shape)
+        res = run_search(m, s, g, MODE_GREEDY, h(m, s, g)[0])
+        found.append(res.expanded if res.found else None)
+    solved = [x for x in found if x is not None]
+    assert e["learned_search_cost"] == pytest.approx(float(np.mean(solved))) and e["learned_solved"] == len(solved)
+    assert e["first_learned"] == pytest.approx(float(np.mean(solved)))  # fewer than 10 maps: all of them
+    assert f"learned-greedy (this model, {fig['dtype']}, {c['backend']})" in card and "Under eager torch" in card
+    # a model shipped before: its learned figures were eager's; reading it again moves them to eager_*
+    from tkheur.zoo.ship import restamp_default_backend
+
+    old = {k: v for k, v in fig.items() if k != "eval"}
+    old["eval"] = {k: v for k, v in e.items() if k != "backend" and not k.startswith("eager_")}
+    old["eval"].update(learned_search_cost=e["eager_search_cost"], first_learned=e["eager_first_learned"])
+    (tmp_path / "models" / "forest-sparse.json").write_text(json.dumps(old))
+    again = restamp_default_backend(shipped.weights, str(data_dir), say=lambda m: None)["eval"]
+    assert again["eager_search_cost"] == e["eager_search_cost"] and again["backend"] == c["backend"]
+    assert again["learned_search_cost"] == pytest.approx(float(np.mean(solved)))
+    twice = restamp_default_backend(shipped.weights, str(data_dir), say=lambda m: None)["eval"]
+    assert twice["eager_search_cost"] == e["eager_search_cost"]  # a second reading keeps eager's
+    assert json.loads((tmp_path / "models" / "gate.json").read_text()) == gate  # the gate stays as it was
+    # a model shipped before the selection split: its selection figures read later, on maps its run saw
+    from tkheur.zoo.ship import WorseThanShipped, read_selection, refuse_if_worse
+
+    with pytest.raises(ValueError, match="has selection figures already"):
+        read_selection(shipped.weights, str(data_dir), say=lambda m: None, limit=2)
+    bare = json.loads((tmp_path / "models" / "forest-sparse.json").read_text())
+    bare.pop("selection")
+    (tmp_path / "models" / "forest-sparse.json").write_text(json.dumps(bare))
+    sel = read_selection(shipped.weights, str(data_dir), say=lambda m: None, limit=2)["selection"]
+    h = LearnedHeuristic(shipped.weights, backend="eager")
+    got = []
+    for f in dataset_files(data_dir, "forest", "selection")[:2]:
+        m = load_map(f)
+        s, g = default_query("forest", m.shape)
+        res = run_search(m, s, g, MODE_GREEDY, h(m, s, g)[0])
+        got += [res.expanded] if res.found else []
+    assert sel["n_maps"] == 2 and sel["seen_in_training"] and sel["split"] == "selection"
+    assert sel["learned_search_cost"] == pytest.approx(float(np.mean(got)))
+    assert "run trained on them" in (tmp_path / "models" / "forest-sparse.md").read_text()
+    refuse_if_worse(tmp_path / "models", "forest-sparse", 2, 1e9, shipped.weights, 7)  # not comparable: no refusal
+    bare["selection"] = {**sel, "seen_in_training": False}
+    (tmp_path / "models" / "forest-sparse.json").write_text(json.dumps(bare))
+    with pytest.raises(WorseThanShipped):  # the same figures, held out: a worse run is refused
+        refuse_if_worse(tmp_path / "models", "forest-sparse", 2, 1e9, shipped.weights, 7)
 
 
 def test_the_exact_fallback_is_the_faster_float32_backend_as_timed(tmp_path):

@@ -49,6 +49,20 @@ def build_parser() -> argparse.ArgumentParser:
         "and record the --cnn-backend auto choice in each model, its figures and its card (shipping "
         "does this itself)",
     )
+    p.add_argument(
+        "--default-figures",
+        action="store_true",
+        help="the given paths are shipped models (models/NAME.pt): read their validation figures again under "
+        "--cnn-backend auto (the backend each records) and write their figures, cards and the index with them, "
+        "the eager figures beside (shipping does this itself)",
+    )
+    p.add_argument(
+        "--selection-figures",
+        action="store_true",
+        help="the given paths are shipped models without selection figures (shipped before the split): read "
+        "them on the selection split (eager torch), which their runs trained on, so that learned-greedy's "
+        "choice among an env's targets reads the selection split; writes their figures and cards",
+    )
     p.add_argument("--cards", action="store_true", help="only render every model card again from its figures file")
     p.add_argument(
         "--general-glance",
@@ -115,6 +129,8 @@ def main(argv=None) -> int:
         raise UsageError(f"--limit: must be >= 1, got {args.limit}")
     if args.pick_backend:
         return _pick_backends(args)
+    if args.default_figures or args.selection_figures:
+        return _read_again(args)
     for r in args.runs:
         src = Path(r) / "model.pt" if Path(r).is_dir() else Path(r)
         if Path(r).is_dir() and (Path(r) / "best.pt").is_file() and not src.exists():
@@ -163,6 +179,37 @@ def is_sail_run(run: Path) -> bool:
     if not src.is_file():
         return False
     return load_checkpoint(src)["config"].get("method") == "sail"
+
+
+def _read_again(args) -> int:
+    """``--default-figures MODEL ...``: the validation figures of shipped models under the default backend
+    (``zoo.ship.restamp_default_backend``); ``--selection-figures MODEL ...``: their selection figures
+    (``zoo.ship.read_selection``)."""
+    from tkheur.zoo.ship import read_selection, restamp_default_backend
+
+    flag = "--default-figures" if args.default_figures else "--selection-figures"
+    if data_dir(args.data_dir) is None:
+        raise UsageError(f"--data-dir: {flag} evaluates on the real dataset; pass --data-dir or set $TKHEUR_DATA")
+    for m in args.runs:
+        if not Path(m).is_file() or not Path(m).with_suffix(".json").is_file():
+            raise UsageError(f"{m}: not a shipped model (expected the file and its .json beside it)")
+    runtime.init("cpu")
+    say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
+    for m in args.runs:
+        if args.selection_figures:
+            sel = read_selection(Path(m), args.data_dir, say, args.limit)["selection"]
+            print(
+                f"{Path(m).stem}: selection search cost {sel['learned_search_cost']:.1f} "
+                f"({sel['learned_search_cost'] / sel['optimal_search_cost']:.3f}x), its run trained on these maps"
+            )
+            continue
+        e = restamp_default_backend(Path(m), args.data_dir, say)["eval"]
+        print(
+            f"{Path(m).stem}: {e['backend']} search cost {e['learned_search_cost']:.1f} "
+            f"({e['learned_search_cost'] / e['optimal_search_cost']:.3f}x), eager {e['eager_search_cost']:.1f} "
+            f"({e['eager_search_cost'] / e['optimal_search_cost']:.3f}x)"
+        )
+    return 0
 
 
 def _pick_backends(args) -> int:

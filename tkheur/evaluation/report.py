@@ -90,7 +90,14 @@ def table_rows(results: dict, learned_targets: dict):
     return out
 
 
-def format_table2(rows) -> str:
+def _seeds(seeds: Optional[dict], env: str, target: Optional[str]) -> int:
+    """How many seeds stand behind the cell of (``env``, ``target``): a seeds record's count, else 1."""
+    return int((seeds or {}).get((env, (target or "sparse").replace("_", "-")), 1))
+
+
+def format_table2(rows, seeds: Optional[dict] = None) -> str:
+    """Table 2 (one row per env); with ``seeds`` ({(env, target): n}, :func:`tkheur.zoo.tables.seed_counts`)
+    the Learned cell names how many seeds stand behind its model."""
     head = (
         "| env | Optimal | Euclid | Learned (paper: same target) | A* Euclid (exp / eval) | SaIL (sail-greedy) "
         "| path: Optimal | Euclid | Learned | SaIL |\n"
@@ -103,6 +110,9 @@ def format_table2(rows) -> str:
         sa = c["sail"]
         cell = lambda v, ref, paper: f"{_fmt(v)} ({_fmt(paper)}) {_ratio(v, ref)}"  # noqa: E731
         which = f" [{c['learned_target']}]" if c.get("learned_target") else ""
+        if seeds is not None:
+            n = _seeds(seeds, env, c.get("learned_target"))
+            which = f" [{c.get('learned_target') or 'sparse'}, {n} seed{'s' if n > 1 else ''}]"
         lines.append(
             f"| {ENV_TITLES.get(env, env)} | {_fmt(o[0])} ({_fmt(o[3])}) | {cell(e[0], o[0], e[3])} | "
             f"{cell(lr[0], o[0], lr[3])}{which} "
@@ -114,10 +124,14 @@ def format_table2(rows) -> str:
     return "\n".join(lines)
 
 
-def format_table1(rows) -> str:
+def format_table1(rows, seeds: Optional[dict] = None) -> str:
+    """Table 1 (one row per env); with ``seeds`` ({(env, target): n}) a last column gives how many seeds
+    stand behind each of its three cells."""
     head = (
-        "| env | Learned(BD) | Learned(Sparse) | Learned(Sparse+TD) | path: BD | Sparse | Sparse+TD |\n"
-        "|---|---|---|---|---|---|---|"
+        "| env | Learned(BD) | Learned(Sparse) | Learned(Sparse+TD) | path: BD | Sparse | Sparse+TD |"
+        + (" seeds: BD / Sparse / Sparse+TD |" if seeds is not None else "")
+        + "\n|---|---|---|---|---|---|---|"
+        + ("---|" if seeds is not None else "")
     )
     lines = [head]
     for env, c in rows.items():
@@ -127,6 +141,8 @@ def format_table1(rows) -> str:
             for k in ("learned_bd", "learned_sparse", "learned_sparse_td")
         ]
         paths = [f"{_fmt(c[k][1], 1)} ({_fmt(c[k][4])})" for k in ("learned_bd", "learned_sparse", "learned_sparse_td")]
+        if seeds is not None:
+            paths.append(" / ".join(str(_seeds(seeds, env, t)) for t in ("bd", "sparse", "sparse-td")))
         lines.append(f"| {ENV_TITLES.get(env, env)} | " + " | ".join(cells + paths) + " |")
     return "\n".join(lines)
 
@@ -487,11 +503,17 @@ def section(title: str, intro: str, body: str) -> List[str]:
 
 
 def table_sections(
-    rows, results: dict, proto: dict, multi_env: Optional[str] = None, seeds: Optional[str] = None
+    rows,
+    results: dict,
+    proto: dict,
+    multi_env: Optional[str] = None,
+    seeds: Optional[str] = None,
+    seed_counts: Optional[dict] = None,
 ) -> List[str]:
     """The report's tables, in order: Tables 2 and 1, the targets, the seeds (when given), the
     multi-environment models (when given), the per-map spread, the repaired heuristics (when run) and
-    the timing."""
+    the timing. ``seed_counts`` ({(env, target): n}): Tables 1 and 2 say how many seeds stand behind
+    each learned cell."""
     robust = format_robust(results)
     seeds_intro = (
         'One recipe per target, fixed before its runs, trained with several seeds (docs/models.md, "Seeds"; '
@@ -519,9 +541,15 @@ def table_sections(
         "Compare totals. "
         f"CNN backend: `--cnn-backend {proto.get('cnn_backend', 'auto')}` (each model's, in the Models table below)."
     )
+    seeds_note = (
+        "Seeds: how many training seeds of one fixed recipe stand behind a learned cell's model (the Seeds "
+        "section below); 1 is one hand-tuned run, picked on the validation split."
+        if seed_counts is not None
+        else ""
+    )
     return [
-        *section("Table 2: search cost and path quality by heuristic", "", format_table2(rows)),
-        *section("Table 1: learned heuristics by training target", "", format_table1(rows)),
+        *section("Table 2: search cost and path quality by heuristic", seeds_note, format_table2(rows, seed_counts)),
+        *section("Table 1: learned heuristics by training target", seeds_note, format_table1(rows, seed_counts)),
         *section("Targets: Learned (Sparse) against optimal-greedy", "", format_targets(rows)),
         *(section("Seeds: one recipe, several seeds", seeds_intro, seeds) if seeds else []),
         *(section("One model for several environments", multi_intro, multi_env) if multi_env else []),
@@ -543,12 +571,14 @@ def write_report(
     notes=None,
     multi_env: Optional[str] = None,
     seeds: Optional[str] = None,
+    seed_counts: Optional[dict] = None,
 ) -> Path:
     """Write the report (DIR/report.md, or FILE.md) and its PNGs; return the report's path.
 
     ``multi_env``: the shipped multi-environment models beside the per-environment ones
     (:func:`tkheur.zoo.tables.multi_env_table`), and ``seeds``: the seeds behind the shipped models
-    (:func:`tkheur.zoo.tables.seeds_table`), each shown as its own section when given.
+    (:func:`tkheur.zoo.tables.seeds_table`), each shown as its own section when given; ``seed_counts``
+    (:func:`tkheur.zoo.tables.seed_counts`) puts the number of seeds in each learned cell of Tables 1 and 2.
 
     ``extremes`` holds the best and worst maps that evaluation produced (Fig. 4); nothing is searched here.
     """
@@ -576,7 +606,7 @@ def write_report(
         "",
         "Cells: ours (the paper's test-split figure) and the ratio to our optimal-greedy search cost.",
         "",
-        *table_sections(rows, results, proto, multi_env, seeds),
+        *table_sections(rows, results, proto, multi_env, seeds, seed_counts),
     ]
     if proto.get("models"):
         md += ["## Models", "", format_models(proto["models"]), ""]

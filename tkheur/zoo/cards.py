@@ -193,7 +193,8 @@ def evaluation_lines(fig: dict, paper: dict) -> list:
         "",
         "| method | search cost | path quality | search cost / optimal-greedy |",
         "|---|---|---|---|",
-        f"| learned-greedy (this model, {fig['dtype']}) | {_f(e['learned_search_cost'], 1)} | "
+        f"| learned-greedy (this model, {fig['dtype']}{', ' + e['backend'] if e.get('backend') else ''}) "
+        f"| {_f(e['learned_search_cost'], 1)} | "
         f"{_f(e['learned_path_quality'], 1)} | {_ratio(e['learned_search_cost'], e['optimal_search_cost'])} |",
         f"| optimal-greedy | {_f(e['optimal_search_cost'], 1)} | {_f(e['optimal_path_quality'], 1)} | 1.00x |",
         f"| euclid-greedy | {_f(e['euclid_search_cost'], 1)} | {_f(e['euclid_path_quality'], 1)} "
@@ -201,7 +202,9 @@ def evaluation_lines(fig: dict, paper: dict) -> list:
         f"| the paper's Learned ({fig['target']}), test split | {_f(p_cost)} | {_f(p_path)} "
         f"| {_ratio(p_cost, p_opt)} |",
         "",
-        f"- float32 weights: search cost {_f(e['fp32_search_cost'], 1)}, path {_f(e['fp32_path_quality'], 1)}; "
+        *([eager_line(e, fig["dtype"])] if e.get("backend") else []),
+        f"- float32 weights{' under eager torch' if e.get('backend') else ''}: search cost "
+        f"{_f(e['fp32_search_cost'], 1)}, path {_f(e['fp32_path_quality'], 1)}; "
         f"float16: {_f(e['fp16_search_cost'], 1)}, path {_f(e['fp16_path_quality'], 1)}. " + shipped,
         *([backend_line(fig["cnn_backend"])] if fig.get("cnn_backend") else []),
         *([selection_line(fig["selection"])] if fig.get("selection") else []),
@@ -214,12 +217,35 @@ def evaluation_lines(fig: dict, paper: dict) -> list:
     ]
 
 
+def eager_line(e: dict, dtype: str) -> str:
+    """The card's line on the shipped weights under eager torch, beside the default backend's figure
+    that the table gives (``python -m eval``'s, under ``--cnn-backend auto``)."""
+    pct = 100 * (e["learned_search_cost"] / e["eager_search_cost"] - 1) if e.get("eager_search_cost") else math.nan
+    return (
+        f"- The table's figure is the default backend's (`--cnn-backend auto` ran {e['backend']}), the one "
+        f"`python -m eval` gives. Under eager torch (`--cnn-backend eager`) the {dtype} weights read search cost "
+        f"{_f(e['eager_search_cost'], 1)} ({_ratio(e['eager_search_cost'], e['optimal_search_cost'])}), path "
+        f"{_f(e['eager_path_quality'], 1)}: the default backend is {pct:+.2f}% against eager."
+    )
+
+
 def selection_line(sel: dict) -> str:
-    """The card's line on the selection split, where float16, the backend and the ship were decided."""
+    """The card's line on the selection split, where float16, the backend and the ship were decided (for
+    a model shipped before the split, read later on maps its run trained on: what learned-greedy's choice
+    of target reads)."""
+    if sel.get("seen_in_training"):
+        return (
+            f"- Selection split ({sel['n_maps']} maps, the last tenth of the train maps): this model's run trained "
+            "on them (it was shipped before the split), so they are not held out for it. Read after its ship "
+            "(`python -m train.ship --selection-figures`) for learned-greedy's choice among the env's targets, "
+            f"which compares selection figures: learned-greedy (eager torch) {_f(sel['learned_search_cost'], 1)} "
+            f"against optimal-greedy's {_f(sel['optimal_search_cost'], 1)} "
+            f"({_ratio(sel['learned_search_cost'], sel['optimal_search_cost'])})."
+        )
     return (
         f"- Selection split ({sel['n_maps']} maps, the last tenth of the train maps, never trained on), where "
-        f"float16, the backend and the ship were decided: learned-greedy {_f(sel['learned_search_cost'], 1)} against "
-        f"optimal-greedy's {_f(sel['optimal_search_cost'], 1)} "
+        f"float16, the backend and the ship were decided: learned-greedy (eager torch) "
+        f"{_f(sel['learned_search_cost'], 1)} against optimal-greedy's {_f(sel['optimal_search_cost'], 1)} "
         f"({_ratio(sel['learned_search_cost'], sel['optimal_search_cost'])}). The validation figures above were "
         "read once, after."
     )
@@ -313,7 +339,8 @@ def model_card(fig: dict) -> str:
         "",
         "```bash",
         f"python -m eval --envs {','.join(fig.get('envs') or [fig['env']])} --methods optimal-greedy,euclid-greedy,"
-        f"learned-greedy --model models/{fig['name']}.pt --cnn-backend eager",
+        f"learned-greedy --model models/{fig['name']}.pt"
+        + ("" if fig["eval"].get("backend") else " --cnn-backend eager"),
         "```",
         "",
         f"The run behind it is the row `{run_name(fig)}` of `checkpoints/LEDGER.md`.",

@@ -32,14 +32,15 @@ def update_gate(root: Path, fig: dict) -> Path:
     path = Path(root) / "gate.json"
     gate = json.loads(path.read_text()) if path.exists() else {"maps": GATE_MAPS, "margin": GATE_MARGIN, "envs": {}}
     e = fig["eval"]
-    threshold = gate_threshold(e["first_learned"], e["first_euclid"])
+    measured = e.get("eager_first_learned", e["first_learned"])  # the gate's tests run eager torch
+    threshold = gate_threshold(measured, e["first_euclid"])
     gate["envs"][fig["env"]] = {
         "model": f"{fig['name']}.pt",
         "threshold": threshold,
-        "measured": e["first_learned"],
+        "measured": measured,
         "euclid": e["first_euclid"],
         "optimal": e["first_optimal"],
-        "meets_floor": bool(e["first_learned"] <= threshold),  # False: the model itself is above euclid / 3
+        "meets_floor": bool(measured <= threshold),  # False: the model itself is above euclid / 3
     }
     gate["envs"] = dict(sorted(gate["envs"].items()))
     atomic_write_json(path, gate)

@@ -12,7 +12,7 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import NamedTuple, Optional
+from typing import NamedTuple, Optional, Tuple
 
 import numpy as np
 
@@ -59,15 +59,18 @@ def with_raw_batchnorm(ckpt: dict) -> dict:
     return {**ckpt, "model": model}
 
 
+def _first(rows, method: str, n: int = GATE_MAPS) -> float:
+    """Mean expanded vertices of ``method`` over its first ``n`` solved maps of ``rows`` (the gate's sample)."""
+    vals = [r.expanded for r in rows if r.method == method and r.solvable and r.found][:n]
+    return float(np.mean(vals)) if vals else math.nan
+
+
 def eval_figures(rows, name: str, shipped: str, summary=None, split: str = "validation") -> dict:
     """The ``eval`` (or ``selection``) figures of one shipped model from its evaluation ``rows`` on
     ``split`` (one env's, or every env's; ``summary`` their summary if already made); ``shipped`` is the
     method of the weights that ship ("fp16" or "fp32")."""
     sm = summary if summary is not None else summarize([r._replace(env=name) for r in rows])
-
-    def first(method, n=GATE_MAPS):
-        vals = [r.expanded for r in rows if r.method == method and r.solvable and r.found][:n]
-        return float(np.mean(vals)) if vals else math.nan
+    first = lambda method: _first(rows, method)  # noqa: E731
 
     def mean(method, key="search_cost_mean"):
         return summary_value(sm, method, key)
@@ -93,6 +96,144 @@ def eval_figures(rows, name: str, shipped: str, summary=None, split: str = "vali
         "first_euclid": first("euclid-greedy"),
         "first_optimal": first("optimal-greedy"),
     }
+
+
+DEFAULT_METHOD = "default"
+"""The method name of the shipped weights under ``--cnn-backend auto`` in the ship's evaluation rows."""
+
+LEARNED_KEYS = ("search_cost", "path_quality", "solved", "cnn_ms_median", "first_learned")
+"""The learned figures of an ``eval`` block that depend on the CNN backend: ``learned_<key>`` (the default
+backend's, with ``backend`` beside them) and ``eager_<key>`` (eager torch's, where float16 and the
+backend were decided)."""
+
+
+def _learned_key(k: str) -> str:
+    return k if k in ("cnn_ms_median", "first_learned") else f"learned_{k}"
+
+
+def with_default_backend(block: dict, rows, backend: str) -> dict:
+    """One ``eval`` figures block with its learned figures read under the default backend: ``rows`` are
+    the shipped weights' rows under ``--cnn-backend auto`` (method :data:`DEFAULT_METHOD`, the maps of
+    ``block``), ``backend`` what auto ran. The eager figures move to ``eager_*`` (on a block that has
+    them already, they stay: a second reading replaces only the default backend's)."""
+    out = dict(block)
+    if "backend" not in block:  # the block's learned figures are eager torch's
+        out.update({f"eager_{k}": block.get(_learned_key(k), math.nan) for k in LEARNED_KEYS})
+    sm = summarize([r._replace(env="all") for r in rows if r.method == DEFAULT_METHOD])
+    out.update(
+        {
+            "backend": backend,
+            "learned_search_cost": summary_value(sm, DEFAULT_METHOD, "search_cost_mean"),
+            "learned_path_quality": summary_value(sm, DEFAULT_METHOD, "path_quality_mean"),
+            "learned_solved": summary_value(sm, DEFAULT_METHOD, "n_solved"),
+            "cnn_ms_median": summary_value(sm, DEFAULT_METHOD, "cnn_ms_median"),
+            "first_learned": _first(rows, DEFAULT_METHOD),
+        }
+    )
+    return out
+
+
+def default_backend_rows(weights: Path, files: dict, say=LOG.info) -> Tuple[list, str]:
+    """(rows, backend): learned-greedy with the shipped ``weights`` under ``--cnn-backend auto`` (the
+    backend recorded in the file) on ``files`` ({env: [map files]}), each env under its own query."""
+    from tkheur.learning.heuristic import LearnedHeuristic
+
+    h = LearnedHeuristic(weights, backend="auto")
+    say(f"ship {Path(weights).name}: learned-greedy under {h.backend} on {sum(len(f) for f in files.values())} maps")
+    method = Method(DEFAULT_METHOD, "greedy", DEFAULT_METHOD)
+    rows = []
+    for e, fs in files.items():
+        rows += evaluate_maps(
+            e, [load_map(f) for f in fs], [f.name for f in fs], [method], providers={DEFAULT_METHOD: h}, progress=False
+        )
+    return rows, h.backend
+
+
+def read_default_backend(figures: dict, rows, backend: str) -> dict:
+    """``figures`` with every ``eval`` block (the whole split's, and each env's for a model of several)
+    read under the default backend (:func:`with_default_backend`)."""
+    out = dict(figures)
+    out["eval"] = with_default_backend(figures["eval"], rows, backend)
+    if figures.get("eval_by_env"):
+        by_env = figures["eval_by_env"]
+        out["eval_by_env"] = {
+            e: with_default_backend(b, [r for r in rows if r.env == e], backend) for e, b in by_env.items()
+        }
+    return out
+
+
+def validation_files(dataset, figures: dict) -> dict:
+    """{env: [map files]}: the validation maps a shipped model's ``figures`` were measured on (the first
+    ``n_maps`` of each of its envs)."""
+    blocks = figures.get("eval_by_env") or {figures["env"]: figures["eval"]}
+    return {e: dataset_files(dataset, e, "validation")[: int(b["n_maps"])] for e, b in blocks.items()}
+
+
+def restamp_default_backend(model: Path, data: Optional[str] = None, say=LOG.info) -> dict:
+    """Read a shipped ``model`` (``models/NAME.pt``) on the validation maps of its figures again under
+    ``--cnn-backend auto``, and write its figures, card and the index with those (the eager figures kept
+    beside them); the weights, the selection figures and the gate stay as they are. Returns the new
+    figures. For models shipped before :func:`ship` read validation under the default backend itself."""
+    model = Path(model)
+    dataset = data_dir(data)
+    if dataset is None:
+        raise FieldError("data_dir", "the figures are read on the real validation split; set $TKHEUR_DATA", "data_dir")
+    path = model.with_suffix(".json")
+    figures = _shipped_cnn_figures(model)
+    rows, backend = default_backend_rows(model, validation_files(dataset, figures), say)
+    figures = read_default_backend(figures, rows, backend)
+    atomic_write_json(path, figures)
+    atomic_write_text(model.with_suffix(".md"), model_card(figures))
+    write_index(model.parent)
+    return figures
+
+
+def read_selection(model: Path, data: Optional[str] = None, say=LOG.info, limit: Optional[int] = None) -> dict:
+    """Give a shipped ``model`` that has no selection figures (shipped before the selection split) its
+    figures on the whole selection split of each of its envs: optimal-greedy, euclid-greedy and the
+    shipped weights under eager torch, as :func:`ship` reads them. Its run trained on those maps (the
+    split did not exist yet): the block says so (``seen_in_training``), :func:`refuse_if_worse` never
+    compares against it, and the card names it. With them learned-greedy's choice among an env's
+    targets (:func:`tkheur.zoo.registry.best_shipped`) reads the selection split, not the validation
+    split it reports. ``limit``: the first maps of each env only. Writes the figures, the card and the
+    index; returns the figures."""
+    from tkheur.learning.heuristic import LearnedHeuristic
+
+    model = Path(model)
+    path = model.with_suffix(".json")
+    figures = _shipped_cnn_figures(model)
+    if figures.get("selection"):
+        raise FieldError(None, f"{model}: has selection figures already (its ship read the selection split)")
+    dataset = data_dir(data)
+    if dataset is None:
+        raise FieldError("data_dir", "the selection split is read from the dataset; set $TKHEUR_DATA", "data_dir")
+    envs = list((figures.get("eval_by_env") or {figures["env"]: None}).keys())
+    picks = {e: dataset_files(dataset, e, "selection")[:limit] for e in envs}
+    shipped = "fp16" if figures["dtype"] == "float16" else "fp32"
+    h = LearnedHeuristic(model, backend="eager")
+    methods = [METHODS["optimal-greedy"], METHODS["euclid-greedy"], Method(shipped, "greedy", shipped)]
+    say(f"selection {model.name}: {sum(len(f) for f in picks.values())} maps, eager torch")
+    rows = []
+    for e, fs in picks.items():
+        rows += evaluate_maps(
+            e, [load_map(f) for f in fs], [f.name for f in fs], methods, providers={shipped: h}, progress=False
+        )
+    figures["selection"] = {**eval_figures(rows, figures["name"], shipped, split="selection"), "seen_in_training": True}
+    atomic_write_json(path, figures)
+    atomic_write_text(model.with_suffix(".md"), model_card(figures))
+    write_index(model.parent)
+    return figures
+
+
+def _shipped_cnn_figures(model: Path) -> dict:
+    """The figures of a shipped CNN ``model`` (``models/NAME.pt`` with ``NAME.json`` beside it)."""
+    path = model.with_suffix(".json")
+    if not model.is_file() or not path.is_file():
+        raise FieldError(None, f"{model}: not a shipped model (expected the file and {path.name} beside it)")
+    figures = json.loads(path.read_text())
+    if figures.get("method") == "sail" or "eval" not in figures:
+        raise FieldError(None, f"{model}: has no CNN figures (a SaIL model runs no CNN)")
+    return figures
 
 
 def train_figures(run: Path, ckpt: dict) -> dict:
@@ -256,7 +397,13 @@ def ship(
     except BaseException:
         staged.unlink(missing_ok=True)
         raise
+    try:
+        rows_default, backend = default_backend_rows(staged, files, say)  # validation, as a user runs it
+    except BaseException:
+        staged.unlink(missing_ok=True)
+        raise
     figures = shipped_figures(name, run, ckpt, envs, rows, summary, shipped, staged, choice)
+    figures = read_default_backend(figures, rows_default, backend)
     figures["selection"] = eval_figures(rows_sel, name, shipped, picked, split="selection")
     os.replace(staged, dst)
     write_shipped_files(root, figures, run)
@@ -290,7 +437,8 @@ def refuse_if_worse(root: Path, name: str, n_maps: int, cost: float, src: Path, 
     """Raise :class:`WorseThanShipped` when ``root`` ships ``name`` with figures on ``n_maps``
     selection maps and a lower mean search cost than ``cost`` (the new model's on the same maps).
     Figures on other maps (another ``--limit``, or a model shipped before the selection split, which
-    has none) are not comparable and never block; nor does ``force``."""
+    has none, or whose figures were read later on maps its run trained on: ``seen_in_training``) are
+    not comparable and never block; nor does ``force``."""
     path = Path(root) / f"{name}.json"
     if force or not path.exists():
         return
@@ -299,6 +447,8 @@ def refuse_if_worse(root: Path, name: str, n_maps: int, cost: float, src: Path, 
         old_cost, old_maps = float(old["learned_search_cost"]), int(old["n_maps"])
     except (ValueError, KeyError, TypeError):
         return  # no readable figures: nothing to compare against
+    if old.get("seen_in_training"):
+        return  # its run trained on those maps: not comparable with a run that never saw them
     if old_maps == n_maps and cost > old_cost:
         raise WorseThanShipped(
             None,

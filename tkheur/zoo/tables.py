@@ -216,3 +216,14 @@ def seeds_table(root) -> Optional[str]:
 
     folder = Path(root) / SEEDS_FOLDER
     return format_records([json.loads(f.read_text()) for f in sorted(folder.glob("*.json"))])
+
+
+def seed_counts(root) -> dict:
+    """{(env, target): number of seeds} of the seeds records in ``root``/seeds/*.json; a cell with no
+    record stands on one run."""
+    folder = Path(root) / SEEDS_FOLDER
+    out = {}
+    for f in sorted(folder.glob("*.json")):
+        r = json.loads(f.read_text())
+        out[(r["env"], r["target"])] = len(r["runs"])
+    return out
