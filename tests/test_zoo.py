@@ -214,7 +214,7 @@ def test_ship_writes_weights_card_figures_and_gate(tmp_path, data_dir, monkeypat
     assert e["first_learned"] == pytest.approx(float(np.mean(solved)))  # fewer than 10 maps: all of them
     assert f"learned-greedy (this model, {fig['dtype']}, {c['backend']})" in card and "Under eager torch" in card
     # a model shipped before: its learned figures were eager's; reading it again moves them to eager_*
-    from tkheur.zoo.ship import restamp_default_backend
+    from tkheur.zoo.reread import restamp_default_backend
 
     old = {k: v for k, v in fig.items() if k != "eval"}
     old["eval"] = {k: v for k, v in e.items() if k != "backend" and not k.startswith("eager_")}
@@ -227,7 +227,8 @@ def test_ship_writes_weights_card_figures_and_gate(tmp_path, data_dir, monkeypat
     assert twice["eager_search_cost"] == e["eager_search_cost"]  # a second reading keeps eager's
     assert json.loads((tmp_path / "models" / "gate.json").read_text()) == gate  # the gate stays as it was
     # a model shipped before the selection split: its selection figures read later, on maps its run saw
-    from tkheur.zoo.ship import WorseThanShipped, read_selection, refuse_if_worse
+    from tkheur.zoo.reread import read_selection
+    from tkheur.zoo.ship import refuse_if_worse
 
     with pytest.raises(ValueError, match="has selection figures already"):
         read_selection(shipped.weights, str(data_dir), say=lambda m: None, limit=2)
@@ -319,13 +320,18 @@ def test_auto_backend_reads_the_shipped_choice(tmp_path, monkeypatch):
         (["/nonexistent/run"], "/nonexistent/run: no checkpoint"),
         (["RUN"], "--data-dir: shipping evaluates on the real validation split"),
         (["RUN", "--limit", "0"], "--limit: must be >= 1"),
+        (["RUN", "--default-figures"], "--data-dir: --default-figures evaluates on the real dataset"),
+        (["RUN", "--selection-figures"], "--data-dir: --selection-figures evaluates on the real dataset"),
+        (["RUN", "--default-figures", "--data-dir", "TMP"], "run: not a shipped model"),
+        (["RUN/model.pt", "--selection-figures", "--data-dir", "TMP"], "model.pt: not a shipped model"),
     ],
 )
 def test_ship_bad_input_one_line_error(tmp_path, args, needle):
     (tmp_path / "run").mkdir()
     save_checkpoint(tmp_path / "run" / "model.pt", _training_ckpt())
     env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
-    argv = [str(tmp_path / "run") if a == "RUN" else a for a in args]
+    where = {"RUN": str(tmp_path / "run"), "RUN/model.pt": str(tmp_path / "run" / "model.pt"), "TMP": str(tmp_path)}
+    argv = [where.get(a, a) for a in args]
     p = subprocess.run(
         [sys.executable, "-m", "train.ship", *argv, "--models-dir", str(tmp_path / "m")],
         cwd=tmp_path,

@@ -185,7 +185,7 @@ def _read_again(args) -> int:
     """``--default-figures MODEL ...``: the validation figures of shipped models under the default backend
     (``zoo.ship.restamp_default_backend``); ``--selection-figures MODEL ...``: their selection figures
     (``zoo.ship.read_selection``)."""
-    from tkheur.zoo.ship import read_selection, restamp_default_backend
+    from tkheur.zoo.reread import read_selection, restamp_default_backend
 
     flag = "--default-figures" if args.default_figures else "--selection-figures"
     if data_dir(args.data_dir) is None:
