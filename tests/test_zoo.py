@@ -666,6 +666,24 @@ def test_shipped_cards_are_their_figures_rendered():
     assert not stale, f"cards that differ from their figures: {stale}"
 
 
+def test_the_readme_tables_are_the_shipped_figures():
+    """The README's glance and SaIL tables are what ``python -m train.ship --glance`` and
+    ``--sail-glance`` print from the shipped figures: a model shipped, or its figures read again,
+    without the README written again fails here."""
+    from pathlib import Path
+
+    from tkheur.zoo.tables import glance_table, sail_table
+
+    repo = Path(zoo.__file__).resolve().parents[2]
+    readme = repo / "README.md"
+    if not readme.exists():
+        pytest.skip("not a checkout: no README.md")
+    text = readme.read_text()
+    for table in (glance_table(repo / "models"), sail_table(repo / "models")):
+        assert table.splitlines()[0] in text, "a README table is missing"
+        assert table in text, f"the README's table differs from the shipped figures:\n{table}"
+
+
 def test_aot_packages_are_kept_on_disk_and_read_by_a_later_process(tmp_path):
     """The first process that runs a model under ``aot`` compiles it and keeps the package in
     $TKHEUR_CACHE; a second process loads it without compiling and gives the same heuristic, bit for
