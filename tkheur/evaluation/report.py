@@ -358,7 +358,7 @@ def format_targets(rows) -> str:
         pq = lr[1] / o[1]
         vs_paper = "-" if math.isnan(paper) else ok(ours <= paper)
         lines.append(
-            f"| {ENV_TITLES.get(env, env)} | {ours:.2f} | {_fmt(paper, 2)} | {vs_paper} | {ok(ours <= 1.3)} | "
+            f"| {ENV_TITLES.get(env, env)} | {ours:.3f} | {_fmt(paper, 3)} | {vs_paper} | {ok(ours <= 1.3)} | "
             f"{pq:.3f} | {ok(pq <= 1.1)} |"
         )
     return "\n".join(lines)
