@@ -152,6 +152,21 @@ def test_eval_without_model_uses_the_shipped_models(tmp_path):
     assert p.returncode == 2 and "no shipped model" in p.stderr and "learned-bd-greedy" in p.stderr
 
 
+def _greedy_expansions(h, data_dir, split: str, n: int) -> list:
+    """Expanded vertices of greedy search with heuristic ``h`` on the first ``n`` forest maps of ``split``
+    under the protocol's query, for the maps it solves: the figures a ship must agree with."""
+    from tkheur.grid.maps import dataset_files, default_query, load_map
+    from tkheur.grid.planning import MODE_GREEDY, run_search
+
+    out = []
+    for f in dataset_files(data_dir, "forest", split)[:n]:
+        m = load_map(f)
+        s, g = default_query("forest", m.shape)
+        res = run_search(m, s, g, MODE_GREEDY, h(m, s, g)[0])
+        out += [res.expanded] if res.found else []
+    return out
+
+
 def test_ship_writes_weights_card_figures_and_gate(tmp_path, data_dir, monkeypatch):
     run = tmp_path / "runs" / "forest-sparse"
     run.mkdir(parents=True)
@@ -178,18 +193,8 @@ def test_ship_writes_weights_card_figures_and_gate(tmp_path, data_dir, monkeypat
     # --cnn-backend auto: aot-bf16 only at most 1% above eager's search cost on the selection maps, measured again
     c = fig["cnn_backend"]
     assert c["eager_search_cost"] == pytest.approx(fig["selection"]["learned_search_cost"])  # chosen on selection
-    from tkheur.grid.maps import dataset_files, default_query, load_map
-    from tkheur.grid.planning import MODE_GREEDY, run_search
-
     assert c["candidate"] == "aot-bf16"
-    h = LearnedHeuristic(shipped.weights, backend="aot-bf16")
-    costs = []
-    for f in dataset_files(data_dir, "forest", "selection")[:3]:
-        m = load_map(f)
-        s, g = default_query("forest", m.shape)
-        res = run_search(m, s, g, MODE_GREEDY, h(m, s, g)[0])
-        if res.found:
-            costs.append(res.expanded)
+    costs = _greedy_expansions(LearnedHeuristic(shipped.weights, backend="aot-bf16"), data_dir, "selection", 3)
     assert c["bf16_search_cost"] == pytest.approx(float(np.mean(costs)))
     if c["bf16_search_cost"] <= 1.01 * c["eager_search_cost"]:
         assert c["backend"] == "aot-bf16" and c["exact_ms"] == []
@@ -202,14 +207,7 @@ def test_ship_writes_weights_card_figures_and_gate(tmp_path, data_dir, monkeypat
     assert LearnedHeuristic(shipped.weights).backend == c["backend"] and "--cnn-backend auto" in card
     # the validation figures are the default backend's, as python -m eval runs it, searched again here
     assert e["backend"] == c["backend"]
-    h = LearnedHeuristic(shipped.weights, backend=c["backend"])
-    found = []
-    for f in dataset_files(data_dir, "forest", "validation")[:3]:
-        m = load_map(f)
-        s, g = default_query("forest", m.shape)
-        res = run_search(m, s, g, MODE_GREEDY, h(m, s, g)[0])
-        found.append(res.expanded if res.found else None)
-    solved = [x for x in found if x is not None]
+    solved = _greedy_expansions(LearnedHeuristic(shipped.weights, backend=c["backend"]), data_dir, "validation", 3)
     assert e["learned_search_cost"] == pytest.approx(float(np.mean(solved))) and e["learned_solved"] == len(solved)
     assert e["first_learned"] == pytest.approx(float(np.mean(solved)))  # fewer than 10 maps: all of them
     assert f"learned-greedy (this model, {fig['dtype']}, {c['backend']})" in card and "Under eager torch" in card
@@ -236,13 +234,7 @@ def test_ship_writes_weights_card_figures_and_gate(tmp_path, data_dir, monkeypat
     bare.pop("selection")
     (tmp_path / "models" / "forest-sparse.json").write_text(json.dumps(bare))
     sel = read_selection(shipped.weights, str(data_dir), say=lambda m: None, limit=2)["selection"]
-    h = LearnedHeuristic(shipped.weights, backend="eager")
-    got = []
-    for f in dataset_files(data_dir, "forest", "selection")[:2]:
-        m = load_map(f)
-        s, g = default_query("forest", m.shape)
-        res = run_search(m, s, g, MODE_GREEDY, h(m, s, g)[0])
-        got += [res.expanded] if res.found else []
+    got = _greedy_expansions(LearnedHeuristic(shipped.weights, backend="eager"), data_dir, "selection", 2)
     assert sel["n_maps"] == 2 and sel["seen_in_training"] and sel["split"] == "selection"
     assert sel["learned_search_cost"] == pytest.approx(float(np.mean(got)))
     assert "run trained on them" in (tmp_path / "models" / "forest-sparse.md").read_text()

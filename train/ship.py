@@ -183,16 +183,15 @@ def is_sail_run(run: Path) -> bool:
 
 def _read_again(args) -> int:
     """``--default-figures MODEL ...``: the validation figures of shipped models under the default backend
-    (``zoo.ship.restamp_default_backend``); ``--selection-figures MODEL ...``: their selection figures
-    (``zoo.ship.read_selection``)."""
-    from tkheur.zoo.reread import read_selection, restamp_default_backend
+    (``zoo.reread.restamp_default_backend``); ``--selection-figures MODEL ...``: their selection figures
+    (``zoo.reread.read_selection``). Every model is checked before the first is read."""
+    from tkheur.zoo.reread import read_selection, restamp_default_backend, shipped_cnn_figures
 
     flag = "--default-figures" if args.default_figures else "--selection-figures"
     if data_dir(args.data_dir) is None:
         raise UsageError(f"--data-dir: {flag} evaluates on the real dataset; pass --data-dir or set $TKHEUR_DATA")
     for m in args.runs:
-        if not Path(m).is_file() or not Path(m).with_suffix(".json").is_file():
-            raise UsageError(f"{m}: not a shipped model (expected the file and its .json beside it)")
+        shipped_cnn_figures(Path(m))
     runtime.init("cpu")
     say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
     for m in args.runs:

@@ -14,7 +14,7 @@ import numpy as np
 from tkheur.core.errors import FieldError
 from tkheur.core.progress import Progress
 from tkheur.grid.fields import cost_to_go_batch
-from tkheur.grid.maps import default_query
+from tkheur.grid.maps import default_query, load_map
 from tkheur.grid.planning import PLANNERS, SearchBuffers, heuristic_map, refine_heuristic, run_search, trace_search
 
 
@@ -259,6 +259,16 @@ def evaluate_maps(
         if on_map is not None:
             on_map(outcome)
         prog.update()
+    return rows
+
+
+def evaluate_files(files: Dict[str, Sequence], methods: Sequence[Method], providers=None) -> List[MapRow]:
+    """:func:`evaluate_maps` over ``files`` ({env: [map files]}), each env under its own query, without
+    progress lines: the rows of every env, in order."""
+    rows = []
+    for env, fs in files.items():
+        maps = [load_map(f) for f in fs]
+        rows += evaluate_maps(env, maps, [f.name for f in fs], methods, providers=providers, progress=False)
     return rows
 
 

@@ -90,9 +90,9 @@ def table_rows(results: dict, learned_targets: dict):
     return out
 
 
-def _seeds(seeds: Optional[dict], env: str, target: Optional[str]) -> int:
+def _seeds(seeds: dict, env: str, target: str) -> int:
     """How many seeds stand behind the cell of (``env``, ``target``): a seeds record's count, else 1."""
-    return int((seeds or {}).get((env, (target or "sparse").replace("_", "-")), 1))
+    return int(seeds.get((env, target), 1))
 
 
 def format_table2(rows, seeds: Optional[dict] = None) -> str:
@@ -109,10 +109,11 @@ def format_table2(rows, seeds: Optional[dict] = None) -> str:
         lr = c["learned"]
         sa = c["sail"]
         cell = lambda v, ref, paper: f"{_fmt(v)} ({_fmt(paper)}) {_ratio(v, ref)}"  # noqa: E731
-        which = f" [{c['learned_target']}]" if c.get("learned_target") else ""
-        if seeds is not None:
-            n = _seeds(seeds, env, c.get("learned_target"))
-            which = f" [{c.get('learned_target') or 'sparse'}, {n} seed{'s' if n > 1 else ''}]"
+        target = c.get("learned_target")
+        which = f" [{target}]" if target else ""
+        if seeds is not None and target:
+            n = _seeds(seeds, env, target)
+            which = f" [{target}, {n} seed{'s' if n > 1 else ''}]"
         lines.append(
             f"| {ENV_TITLES.get(env, env)} | {_fmt(o[0])} ({_fmt(o[3])}) | {cell(e[0], o[0], e[3])} | "
             f"{cell(lr[0], o[0], lr[3])}{which} "

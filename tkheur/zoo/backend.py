@@ -5,8 +5,7 @@ from pathlib import Path
 from typing import Dict, NamedTuple, Optional, Sequence
 
 from tkheur.core.progress import LOG
-from tkheur.evaluation.protocol import Method, evaluate_maps, summarize, summary_value
-from tkheur.grid.maps import load_map
+from tkheur.evaluation.protocol import Method, evaluate_files, summarize, summary_value
 from tkheur.learning.checkpoint import load_checkpoint, save_checkpoint
 
 FP16_TOLERANCE = 0.01
@@ -51,11 +50,7 @@ def pick_backend(model: Path, files: Dict[str, list], eager_rows: Sequence = (),
         providers["eager"] = LearnedHeuristic(model, backend="eager")
         methods.append(Method("eager", "greedy", "eager"))
     say(f"backend {model.name}: {BF16_CANDIDATE} against eager on {sum(len(f) for f in files.values())} maps")
-    rows = [r._replace(method="eager") for r in eager_rows]
-    for e, fs in files.items():
-        rows += evaluate_maps(
-            e, [load_map(f) for f in fs], [f.name for f in fs], methods, providers=providers, progress=False
-        )
+    rows = [r._replace(method="eager") for r in eager_rows] + evaluate_files(files, methods, providers)
     sm = summarize([r._replace(env="all") for r in rows])
     bf16 = summary_value(sm, "bf16", "search_cost_mean")
     eager = summary_value(sm, "eager", "search_cost_mean")

@@ -11,10 +11,10 @@ from typing import Optional
 from tkheur.core.errors import FieldError
 from tkheur.core.files import atomic_write_json, atomic_write_text
 from tkheur.core.progress import LOG
-from tkheur.evaluation.protocol import METHODS, Method, evaluate_maps
-from tkheur.grid.maps import data_dir, dataset_files, load_map
+from tkheur.evaluation.protocol import METHODS, Method, evaluate_files
+from tkheur.grid.maps import data_dir, dataset_files
 from tkheur.zoo.cards import model_card, write_index
-from tkheur.zoo.ship import default_backend_rows, eval_figures, read_default_backend
+from tkheur.zoo.ship import default_backend_rows, eval_figures, read_default_backend, shipped_name
 
 
 def validation_files(dataset, figures: dict) -> dict:
@@ -34,7 +34,7 @@ def restamp_default_backend(model: Path, data: Optional[str] = None, say=LOG.inf
     if dataset is None:
         raise FieldError("data_dir", "the figures are read on the real validation split; set $TKHEUR_DATA", "data_dir")
     path = model.with_suffix(".json")
-    figures = _shipped_cnn_figures(model)
+    figures = shipped_cnn_figures(model)
     rows, backend = default_backend_rows(model, validation_files(dataset, figures), say)
     figures = read_default_backend(figures, rows, backend)
     atomic_write_json(path, figures)
@@ -56,23 +56,18 @@ def read_selection(model: Path, data: Optional[str] = None, say=LOG.info, limit:
 
     model = Path(model)
     path = model.with_suffix(".json")
-    figures = _shipped_cnn_figures(model)
+    figures = shipped_cnn_figures(model)
     if figures.get("selection"):
         raise FieldError(None, f"{model}: has selection figures already (its ship read the selection split)")
     dataset = data_dir(data)
     if dataset is None:
         raise FieldError("data_dir", "the selection split is read from the dataset; set $TKHEUR_DATA", "data_dir")
-    envs = list((figures.get("eval_by_env") or {figures["env"]: None}).keys())
+    envs = shipped_name(figures["env"], figures["target"])[0]  # general: the dataset's 8 envs
     picks = {e: dataset_files(dataset, e, "selection")[:limit] for e in envs}
     shipped = "fp16" if figures["dtype"] == "float16" else "fp32"
-    h = LearnedHeuristic(model, backend="eager")
     methods = [METHODS["optimal-greedy"], METHODS["euclid-greedy"], Method(shipped, "greedy", shipped)]
     say(f"selection {model.name}: {sum(len(f) for f in picks.values())} maps, eager torch")
-    rows = []
-    for e, fs in picks.items():
-        rows += evaluate_maps(
-            e, [load_map(f) for f in fs], [f.name for f in fs], methods, providers={shipped: h}, progress=False
-        )
+    rows = evaluate_files(picks, methods, {shipped: LearnedHeuristic(model, backend="eager")})
     figures["selection"] = {**eval_figures(rows, figures["name"], shipped, split="selection"), "seen_in_training": True}
     atomic_write_json(path, figures)
     atomic_write_text(model.with_suffix(".md"), model_card(figures))
@@ -80,8 +75,10 @@ def read_selection(model: Path, data: Optional[str] = None, say=LOG.info, limit:
     return figures
 
 
-def _shipped_cnn_figures(model: Path) -> dict:
-    """The figures of a shipped CNN ``model`` (``models/NAME.pt`` with ``NAME.json`` beside it)."""
+def shipped_cnn_figures(model: Path) -> dict:
+    """The figures of a shipped CNN ``model`` (``models/NAME.pt`` with ``NAME.json`` beside it); a
+    :class:`FieldError` naming it for anything else."""
+    model = Path(model)
     path = model.with_suffix(".json")
     if not model.is_file() or not path.is_file():
         raise FieldError(None, f"{model}: not a shipped model (expected the file and {path.name} beside it)")

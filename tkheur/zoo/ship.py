@@ -20,8 +20,8 @@ from tkheur.core.errors import FieldError
 from tkheur.core.files import atomic_write_json, atomic_write_text
 from tkheur.core.progress import LOG
 from tkheur.core.runtime import machine_info
-from tkheur.evaluation.protocol import METHODS, Method, evaluate_maps, summarize, summary_value
-from tkheur.grid.maps import ENVS, FAMILIES, GENERAL, data_dir, dataset_files, load_map, parse_envs
+from tkheur.evaluation.protocol import METHODS, Method, evaluate_files, summarize, summary_value
+from tkheur.grid.maps import ENVS, FAMILIES, GENERAL, data_dir, dataset_files, parse_envs
 from tkheur.learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from tkheur.learning.config import train_command
 from tkheur.learning.runstate import read_metrics
@@ -65,12 +65,29 @@ def _first(rows, method: str, n: int = GATE_MAPS) -> float:
     return float(np.mean(vals)) if vals else math.nan
 
 
+LEARNED_FIGURES = {
+    "learned_search_cost": "search_cost_mean",
+    "learned_path_quality": "path_quality_mean",
+    "learned_solved": "n_solved",
+    "cnn_ms_median": "cnn_ms_median",
+}
+"""The learned figures of an ``eval`` block that depend on the CNN backend (with ``first_learned``), and
+the summary key each is read from. :func:`with_default_backend` keeps eager torch's beside the default
+backend's as ``eager_<name without learned_>``."""
+
+
+def learned_figures(rows, method: str, summary) -> dict:
+    """The backend-dependent learned figures (:data:`LEARNED_FIGURES` and ``first_learned``) of ``method``
+    from its ``rows`` and their ``summary``."""
+    out = {k: summary_value(summary, method, key) for k, key in LEARNED_FIGURES.items()}
+    return {**out, "first_learned": _first(rows, method)}
+
+
 def eval_figures(rows, name: str, shipped: str, summary=None, split: str = "validation") -> dict:
     """The ``eval`` (or ``selection``) figures of one shipped model from its evaluation ``rows`` on
     ``split`` (one env's, or every env's; ``summary`` their summary if already made); ``shipped`` is the
     method of the weights that ship ("fp16" or "fp32")."""
     sm = summary if summary is not None else summarize([r._replace(env=name) for r in rows])
-    first = lambda method: _first(rows, method)  # noqa: E731
 
     def mean(method, key="search_cost_mean"):
         return summary_value(sm, method, key)
@@ -79,9 +96,7 @@ def eval_figures(rows, name: str, shipped: str, summary=None, split: str = "vali
         "split": split,
         "n_maps": sum(1 for r in rows if r.method == "optimal-greedy"),
         "n_solvable": int(mean("optimal-greedy", "n_solvable")),
-        "learned_search_cost": mean(shipped),
-        "learned_path_quality": mean(shipped, "path_quality_mean"),
-        "learned_solved": mean(shipped, "n_solved"),
+        **learned_figures(rows, shipped, sm),
         "fp32_search_cost": mean("fp32"),
         "fp16_search_cost": mean("fp16"),
         "fp32_path_quality": mean("fp32", "path_quality_mean"),
@@ -90,25 +105,14 @@ def eval_figures(rows, name: str, shipped: str, summary=None, split: str = "vali
         "optimal_path_quality": mean("optimal-greedy", "path_quality_mean"),
         "euclid_search_cost": mean("euclid-greedy"),
         "euclid_path_quality": mean("euclid-greedy", "path_quality_mean"),
-        "cnn_ms_median": mean(shipped, "cnn_ms_median"),
         "first_maps": GATE_MAPS,
-        "first_learned": first(shipped),
-        "first_euclid": first("euclid-greedy"),
-        "first_optimal": first("optimal-greedy"),
+        "first_euclid": _first(rows, "euclid-greedy"),
+        "first_optimal": _first(rows, "optimal-greedy"),
     }
 
 
 DEFAULT_METHOD = "default"
 """The method name of the shipped weights under ``--cnn-backend auto`` in the ship's evaluation rows."""
-
-LEARNED_KEYS = ("search_cost", "path_quality", "solved", "cnn_ms_median", "first_learned")
-"""The learned figures of an ``eval`` block that depend on the CNN backend: ``learned_<key>`` (the default
-backend's, with ``backend`` beside them) and ``eager_<key>`` (eager torch's, where float16 and the
-backend were decided)."""
-
-
-def _learned_key(k: str) -> str:
-    return k if k in ("cnn_ms_median", "first_learned") else f"learned_{k}"
 
 
 def with_default_backend(block: dict, rows, backend: str) -> dict:
@@ -118,19 +122,11 @@ def with_default_backend(block: dict, rows, backend: str) -> dict:
     them already, they stay: a second reading replaces only the default backend's)."""
     out = dict(block)
     if "backend" not in block:  # the block's learned figures are eager torch's
-        out.update({f"eager_{k}": block.get(_learned_key(k), math.nan) for k in LEARNED_KEYS})
-    sm = summarize([r._replace(env="all") for r in rows if r.method == DEFAULT_METHOD])
-    out.update(
-        {
-            "backend": backend,
-            "learned_search_cost": summary_value(sm, DEFAULT_METHOD, "search_cost_mean"),
-            "learned_path_quality": summary_value(sm, DEFAULT_METHOD, "path_quality_mean"),
-            "learned_solved": summary_value(sm, DEFAULT_METHOD, "n_solved"),
-            "cnn_ms_median": summary_value(sm, DEFAULT_METHOD, "cnn_ms_median"),
-            "first_learned": _first(rows, DEFAULT_METHOD),
-        }
-    )
-    return out
+        keys = [*LEARNED_FIGURES, "first_learned"]
+        out.update({"eager_" + k.removeprefix("learned_"): block.get(k, math.nan) for k in keys})
+    rows = [r for r in rows if r.method == DEFAULT_METHOD]
+    sm = summarize([r._replace(env="all") for r in rows])
+    return {**out, "backend": backend, **learned_figures(rows, DEFAULT_METHOD, sm)}
 
 
 def default_backend_rows(weights: Path, files: dict, say=LOG.info) -> Tuple[list, str]:
@@ -140,12 +136,7 @@ def default_backend_rows(weights: Path, files: dict, say=LOG.info) -> Tuple[list
 
     h = LearnedHeuristic(weights, backend="auto")
     say(f"ship {Path(weights).name}: learned-greedy under {h.backend} on {sum(len(f) for f in files.values())} maps")
-    method = Method(DEFAULT_METHOD, "greedy", DEFAULT_METHOD)
-    rows = []
-    for e, fs in files.items():
-        rows += evaluate_maps(
-            e, [load_map(f) for f in fs], [f.name for f in fs], [method], providers={DEFAULT_METHOD: h}, progress=False
-        )
+    rows = evaluate_files(files, [Method(DEFAULT_METHOD, "greedy", DEFAULT_METHOD)], {DEFAULT_METHOD: h})
     return rows, h.backend
 
 
@@ -212,12 +203,7 @@ def _evaluate_precisions(name: str, src: Path, fp16_file: Path, files: dict, say
         Method("fp16", "greedy", "fp16"),
     ]
     say(f"ship {name}: evaluating float32 and float16 weights on {sum(len(f) for f in files.values())} {split} maps")
-    rows = []
-    for e, fs in files.items():
-        rows += evaluate_maps(
-            e, [load_map(f) for f in fs], [f.name for f in fs], methods, providers=providers, progress=False
-        )
-    return rows
+    return evaluate_files(files, methods, providers)
 
 
 def shipped_figures(name: str, run: Path, ckpt: dict, envs, rows, summary, shipped: str, staged: Path, choice) -> dict:
@@ -320,10 +306,6 @@ def ship(
         refuse_if_worse(root, name, n_picks, cost, src, int(ckpt["step"]), force)
         eager_rows = [r for r in rows_sel if r.method == shipped]  # the staged weights under eager torch
         choice = pick_backend(staged, picks, eager_rows=eager_rows, say=say)
-    except BaseException:
-        staged.unlink(missing_ok=True)
-        raise
-    try:
         rows_default, backend = default_backend_rows(staged, files, say)  # validation, as a user runs it
     except BaseException:
         staged.unlink(missing_ok=True)

@@ -209,21 +209,20 @@ SEEDS_FOLDER = "seeds"
 """The seeds records (``python -m train.seeds --out``) live in this folder of the models folder."""
 
 
+def seed_records(root) -> list:
+    """The seeds records in ``root``/seeds/*.json (``python -m train.seeds --out``), by file name."""
+    return [json.loads(f.read_text()) for f in sorted((Path(root) / SEEDS_FOLDER).glob("*.json"))]
+
+
 def seeds_table(root) -> Optional[str]:
     """The seeds behind the shipped models: one line per record in ``root``/seeds/*.json
     (:func:`tkheur.zoo.seeds.format_records`). None when there is none."""
     from tkheur.zoo.seeds import format_records
 
-    folder = Path(root) / SEEDS_FOLDER
-    return format_records([json.loads(f.read_text()) for f in sorted(folder.glob("*.json"))])
+    return format_records(seed_records(root))
 
 
 def seed_counts(root) -> dict:
     """{(env, target): number of seeds} of the seeds records in ``root``/seeds/*.json; a cell with no
     record stands on one run."""
-    folder = Path(root) / SEEDS_FOLDER
-    out = {}
-    for f in sorted(folder.glob("*.json")):
-        r = json.loads(f.read_text())
-        out[(r["env"], r["target"])] = len(r["runs"])
-    return out
+    return {(r["env"], r["target"]): len(r["runs"]) for r in seed_records(root)}
