@@ -11,6 +11,7 @@ import torch
 from PIL import Image
 
 import tkheur
+from tests.helpers import run_eval
 from tkheur.grid.maps import MapError
 from tkheur.learning.checkpoint import FORMAT_VERSION, CheckpointError, load_checkpoint, save_checkpoint
 from tkheur.learning.config import TrainConfig
@@ -87,13 +88,6 @@ def test_map_with_no_free_cell(tmp_path):
         tkheur.load_map(tmp_path / "black.png")
 
 
-def _eval(args, cwd):
-    env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
-    return subprocess.run(
-        [sys.executable, "-m", "eval", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=600
-    )
-
-
 @pytest.mark.parametrize("kind", ["torn", "other", "dir"])
 def test_eval_bad_model_one_line_error(tmp_path, ckpt_path, kind):
     if kind == "torn":
@@ -104,7 +98,7 @@ def test_eval_bad_model_one_line_error(tmp_path, ckpt_path, kind):
         torch.save([1, 2, 3], path)
     else:
         path = tmp_path
-    p = _eval(
+    p = run_eval(
         [
             "--methods",
             "learned-greedy",
@@ -133,7 +127,7 @@ def test_other_sizes_work_everywhere(tmp_path, ckpt_path):
         img[0, 0] = img[-1, -1] = 255
         Image.fromarray(img).save(root / "forest" / "validation" / f"{i}.png")
     out = tmp_path / "r.json"
-    p = _eval(
+    p = run_eval(
         [
             "--data-dir",
             str(root),

@@ -1,14 +1,12 @@
 """The crossover benchmark (``python -m eval.bench --sizes``): its rows, its invariants and its CLI."""
 
 import math
-import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 import torch
 
+from tests.helpers import run_module
 from tkheur.learning.model import HeuristicNet
 
 
@@ -72,15 +70,10 @@ def test_bench_sizes_cli_writes_the_table_and_the_plot(tmp_path):
     from tkheur.learning.checkpoint import save_checkpoint
 
     save_checkpoint(ck, {**_untrained(), "optimizer": {}, "rng": {}})
-    env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
-    run = lambda *a: subprocess.run(
-        [sys.executable, "-m", "eval.bench", *a],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,  # noqa: E731
-        text=True,
-        timeout=600,
-    )
+
+    def run(*a):
+        return run_module("eval.bench", a, tmp_path, timeout=600)
+
     p = run("--sizes", "24,32", "--maps", "1", "--model", str(ck), "--plot", str(tmp_path / "x.png"))
     assert p.returncode == 0, p.stderr
     assert (tmp_path / "x.png").stat().st_size > 5_000
@@ -104,15 +97,7 @@ def test_scale_benchmark_runs_every_stage_and_its_figures_agree(tmp_path):
     from tkheur.grid import reference as ref
     from tkheur.grid.generators import generate_map
 
-    env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
-    p = subprocess.run(
-        [sys.executable, "-m", "eval.scale", "--size", "48"],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    p = run_module("eval.scale", ["--size", "48"], tmp_path, timeout=600)
     assert p.returncode == 0, p.stderr
     lines = {
         ln.split()[0]: ln
@@ -147,15 +132,7 @@ def test_bench_backends_cli_times_every_available_backend(tmp_path):
     skipped), eager's own ratio 1.00x and +0.00%, the auto choice and the batched throughput."""
     from tkheur.learning.heuristic import BACKENDS
 
-    env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
-    p = subprocess.run(
-        [sys.executable, "-m", "eval.bench", "--backends", "--maps", "2", "--repeats", "1"],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
+    p = run_module("eval.bench", ["--backends", "--maps", "2", "--repeats", "1"], tmp_path)
     assert p.returncode == 0, p.stderr
     for b in BACKENDS:
         assert f"cnn {b:13s}:" in p.stdout or f"{b}: skipped" in p.stdout, b

@@ -7,7 +7,7 @@ import statistics
 import numpy as np
 import torch
 
-from tests.test_learning import TINY, _tiny_cfg, run_module
+from tests.helpers import TINY, run_module, tiny_cfg
 from tkheur.learning.data import TrainingData
 from tkheur.learning.ema import recompute_bn
 from tkheur.learning.model import HeuristicNet, ModelConfig
@@ -88,7 +88,7 @@ def test_protocol_batches_present_train_maps_as_validation_does(tmp_path, monkey
     """Each row of a protocol batch is one train map exactly as a ValSet presents a map (the
     protocol's goal, mazes' included, and the centred placement), and no map repeats."""
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
-    cfg = _tiny_cfg(tmp_path, env="forest,mazes", batch_size=3, generated_maps=4, val_maps=1)
+    cfg = tiny_cfg(tmp_path, env="forest,mazes", batch_size=3, generated_maps=4, val_maps=1)
     data = TrainingData(cfg, say=lambda msg: None, with_validation=False)
     batches = data.protocol_batches(np.random.default_rng(0), 2)
     assert [tuple(b.shape) for b in batches] == [(3, 3, *data.canvas)] * 2  # (B, 3, S, S)

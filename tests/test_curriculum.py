@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from tests.test_learning import TINY, _tiny_cfg, run_module
+from tests.helpers import TINY, run_module, tiny_cfg
 from tkheur.core.errors import FieldError
 from tkheur.grid.generators import generate_maps
 from tkheur.grid.reference import cost_to_go as reference_cost_to_go
@@ -71,7 +71,7 @@ def test_reach_grows_to_the_whole_map_and_a_run_uses_it(tmp_path, monkeypatch):
     the batch of step 0 has its starts within reach, and a run with it trains and checkpoints."""
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
     t = Trainer(
-        _tiny_cfg(tmp_path, target="sparse", curriculum=10, curriculum_start=0.1, batch_size=4), say=lambda *_: None
+        tiny_cfg(tmp_path, target="sparse", curriculum=10, curriculum_start=0.1, batch_size=4), say=lambda *_: None
     )
     D = math.hypot(*t.shape)
     assert t.reach_at(0) == pytest.approx(0.1 * D)
@@ -80,7 +80,7 @@ def test_reach_grows_to_the_whole_map_and_a_run_uses_it(tmp_path, monkeypatch):
     batch, _, _ = t.sample_batch()
     assert all(_dist(s, g) <= 0.1 * D for s, g in zip(batch.starts, batch.goals))
     assert t.run() == 0
-    off = Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "off"), target="sparse"), say=lambda *_: None)
+    off = Trainer(tiny_cfg(tmp_path, out=str(tmp_path / "off"), target="sparse"), say=lambda *_: None)
     assert off.reach_at(0) is None
 
 

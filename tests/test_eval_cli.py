@@ -2,12 +2,11 @@
 
 import json
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
+from tests.helpers import run_eval, run_module
 from tkheur.evaluation.protocol import METHODS
 
 CLASSICAL = [m for m in METHODS if not METHODS[m].heuristic.startswith("learned")]
@@ -24,16 +23,6 @@ ROW_KEYS = {
     "search_ms_median",
     "total_ms_median",
 }
-
-
-def run_eval(args, cwd, data=False):
-    """Run ``python -m eval`` in ``cwd``; without ``data`` it does not see $TKHEUR_DATA."""
-    env = dict(os.environ)
-    if not data:
-        env.pop("TKHEUR_DATA", None)
-    return subprocess.run(
-        [sys.executable, "-m", "eval", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=600
-    )
 
 
 def test_eval_generated_maps(tmp_path):
@@ -164,35 +153,11 @@ def test_relative_paths_mean_the_folder_they_were_typed_in(tmp_path):
     work = tmp_path / "work"
     work.mkdir()
     _tiny_dataset(work / "data")
-    env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
-    env["RERUN"] = "off"
-    tr = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "train",
-            "--env",
-            "forest",
-            "--steps",
-            "2",
-            "--batch-size",
-            "2",
-            "--val-maps",
-            "2",
-            "--eval-every",
-            "2",
-            "--device",
-            "cpu",
-            "--out",
-            "run",
-            "--data-dir",
-            "data",
-        ],
-        cwd=work,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
+    tr = run_module(
+        "train",
+        ["--env", "forest", "--steps", "2", "--batch-size", "2", "--val-maps", "2", "--eval-every", "2"]
+        + ["--device", "cpu", "--out", "run", "--data-dir", "data"],
+        work,
     )
     assert tr.returncode == 0, tr.stderr
     assert "2 maps of " + str(work / "data") in tr.stderr  # 3 train maps, the last one held out for selection
@@ -207,14 +172,10 @@ def test_relative_paths_mean_the_folder_they_were_typed_in(tmp_path):
             "--out",
             f"r-{how}.json",
         ]
-        e = dict(env)
         if how == "variable":
-            e["TKHEUR_DATA"] = "data"
+            p = run_eval(args, work, TKHEUR_DATA="data")
         else:
-            args += ["--data-dir", "data"]
-        p = subprocess.run(
-            [sys.executable, "-m", "eval", *args], cwd=work, env=e, capture_output=True, text=True, timeout=600
-        )
+            p = run_eval([*args, "--data-dir", "data"], work)
         assert p.returncode == 0, p.stderr
         res = json.loads((work / f"r-{how}.json").read_text())
         rows = {r["method"]: r for r in res["results"]}
@@ -222,14 +183,7 @@ def test_relative_paths_mean_the_folder_they_were_typed_in(tmp_path):
             rows["optimal-greedy"]["n_maps"] == 3 and rows["learned-greedy"]["n_solved"] == 3
         )  # the real (tiny) split, not generated maps
         assert "generated" not in p.stderr
-    p = subprocess.run(
-        [sys.executable, "-m", "eval", "--envs", "forest", "--limit", "1", "--models-dir", "nowhere"],
-        cwd=work,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    p = run_eval(["--envs", "forest", "--limit", "1", "--models-dir", "nowhere"], work)
     assert p.returncode == 2 and str(work / "nowhere") in p.stderr
 
 

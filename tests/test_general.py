@@ -9,7 +9,7 @@ import pytest
 import torch
 from scipy import ndimage
 
-from tests.test_eval_cli import run_eval
+from tests.helpers import run_eval, run_module
 from tkheur.grid.families import FAMILIES, generate_family_map, generate_family_maps
 from tkheur.grid.maps import ENVS, GENERAL, MapError, parse_envs
 from tkheur.learning.config import TrainConfig
@@ -111,17 +111,14 @@ def test_model_config_of_the_targets():
 def test_train_cf_on_families_then_eval_it(tmp_path):
     """The train entry point on two generated families and the cf target, then ``--movingai`` on maps
     written in Moving AI's format, with lengths from an independent Dijkstra."""
-    import subprocess
-    import sys
 
     out = tmp_path / "run"
-    env = {k: v for k, v in __import__("os").environ.items() if k != "TKHEUR_DATA"}
-    env["RERUN"] = "off"
-    p = subprocess.run(
-        [sys.executable, "-m", "train", "--env", "rooms,street", "--target", "cf", "--goal-feature", "bounded",
+    p = run_module(
+        "train",
+        ["--env", "rooms,street", "--target", "cf", "--goal-feature", "bounded",
          "--steps", "2", "--batch-size", "2", "--generated-maps", "3", "--val-maps", "1", "--eval-every", "2",
          "--model-size", "small", "--compile", "off", "--corner-cutting", "false", "--out", str(out)],
-        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600,
+        tmp_path, timeout=600,
     )  # fmt: skip
     assert p.returncode == 0, p.stderr
     assert "generated rooms maps" in p.stderr and "street validation MAE" in p.stderr

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from tests.test_learning import TINY, _tiny_cfg, run_module
+from tests.helpers import TINY, run_module, tiny_cfg
 from tkheur.core.errors import FieldError
 from tkheur.grid.maps import default_query
 from tkheur.grid.planning import MODE_GREEDY, run_search
@@ -47,7 +47,7 @@ def test_scores_are_search_cost_ratios_to_optimal_greedy(tmp_path, monkeypatch):
     greedy search with a flat heuristic expands over what it expands with the exact field."""
     from tkheur.grid.generators import generate_maps
 
-    cfg = _tiny_cfg(tmp_path, env="single_bugtrap", target_scale=1.0)
+    cfg = tiny_cfg(tmp_path, env="single_bugtrap", target_scale=1.0)
     maps = generate_maps("single_bugtrap", 5, seed=4)
     hm = HardMaps(maps, "single_bugtrap", cfg)
     shape = maps[0].shape
@@ -92,7 +92,7 @@ def test_hard_maps_run_scores_draws_and_resumes(tmp_path, monkeypatch):
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
     say = lambda *_: None  # noqa: E731
     t = Trainer(
-        _tiny_cfg(tmp_path, env="single_bugtrap", batch_size=4, steps=4, hard_maps=0.5, hard_every=2, hard_top=0.34),
+        tiny_cfg(tmp_path, env="single_bugtrap", batch_size=4, steps=4, hard_maps=0.5, hard_every=2, hard_top=0.34),
         say=say,
     )
     assert t.data.hard is None
@@ -111,7 +111,7 @@ def test_hard_maps_run_scores_draws_and_resumes(tmp_path, monkeypatch):
         "hard maps: optimal-greedy on 6 train maps" in p.stderr
     )  # the resumed run scores with the restored pool in force
     r = Trainer(
-        _tiny_cfg(
+        tiny_cfg(
             tmp_path,
             env="single_bugtrap",
             batch_size=4,
@@ -160,11 +160,11 @@ def test_hard_maps_resume_matches_an_unbroken_run(tmp_path, monkeypatch):
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
     say = lambda *_: None  # noqa: E731
     kw = dict(env="single_bugtrap", batch_size=4, steps=4, hard_maps=0.5, hard_every=2, hard_top=0.34)
-    full = Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "full"), **kw), say=say)
+    full = Trainer(tiny_cfg(tmp_path, out=str(tmp_path / "full"), **kw), say=say)
     assert full.run() == 0
-    part = Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "part"), **kw), say=say)
+    part = Trainer(tiny_cfg(tmp_path, out=str(tmp_path / "part"), **kw), say=say)
     assert part.run(stop_at=2) == 0
-    again = Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "part"), **kw), say=say)
+    again = Trainer(tiny_cfg(tmp_path, out=str(tmp_path / "part"), **kw), say=say)
     again.restore(load_checkpoint(tmp_path / "part" / "model.pt"))
     assert again.data.hard is not None
     assert again.run() == 0
@@ -172,7 +172,7 @@ def test_hard_maps_resume_matches_an_unbroken_run(tmp_path, monkeypatch):
     for k in a:
         torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-5)
     # and the pool matters: the same run drawing uniformly after step 2 ends elsewhere
-    plain = Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "plain"), **{**kw, "hard_maps": 0.0}), say=say)
+    plain = Trainer(tiny_cfg(tmp_path, out=str(tmp_path / "plain"), **{**kw, "hard_maps": 0.0}), say=say)
     assert plain.run() == 0
     assert any(
         not torch.allclose(a[k], plain.model.state_dict()[k], rtol=1e-4, atol=1e-5)
@@ -216,7 +216,7 @@ def test_hard_starts_draw_the_protocol_goal_and_visited_starts(tmp_path, monkeyp
         augment="d8",
         sparse_paths=3,
     )
-    t = Trainer(_tiny_cfg(tmp_path, **kw), say=lambda *_: None)
+    t = Trainer(tiny_cfg(tmp_path, **kw), say=lambda *_: None)
     assert t.run(stop_at=2) == 0
     hard, visited = t.data.hard, t.data.visited
     assert visited is not None and visited.shape == (len(hard), *t.shape)
@@ -254,7 +254,7 @@ def test_hard_starts_draw_the_protocol_goal_and_visited_starts(tmp_path, monkeyp
             ctg = reference_cost_to_go(d.free[b], tuple(int(x) for x in batch.goals[b]))
             np.testing.assert_allclose(batch.target[b][batch.mask[b]], ctg[batch.mask[b]], rtol=1e-5)
     ck = load_checkpoint(tmp_path / "run" / "model.pt")
-    r = Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "other"), **kw), say=lambda *_: None)
+    r = Trainer(tiny_cfg(tmp_path, out=str(tmp_path / "other"), **kw), say=lambda *_: None)
     r.restore(ck)
     assert np.array_equal(r.data.visited, visited) and r.data.hard.tolist() == hard.tolist()
 
@@ -274,7 +274,7 @@ def test_bd_hard_starts_take_the_protocol_goal(tmp_path, monkeypatch):
         hard_starts=True,
         augment="d8",
     )
-    t = Trainer(_tiny_cfg(tmp_path, **kw), say=lambda *_: None)
+    t = Trainer(tiny_cfg(tmp_path, **kw), say=lambda *_: None)
     assert t.run(stop_at=2) == 0
     assert t.data.hard is not None and len(t.data.hard) and t.data.visited is None
     H, W = t.shape
@@ -302,7 +302,7 @@ def test_bd_hard_starts_take_the_protocol_goal(tmp_path, monkeypatch):
             assert np.array_equal(batch.mask[b], np.isfinite(ctg))
             np.testing.assert_allclose(batch.target[b][batch.mask[b]], ctg[batch.mask[b]], rtol=1e-5)
     # without --hard-starts the same run's hard maps draw their goals uniformly
-    u = Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "uniform"), **{**kw, "hard_starts": False}), say=lambda *_: None)
+    u = Trainer(tiny_cfg(tmp_path, out=str(tmp_path / "uniform"), **{**kw, "hard_starts": False}), say=lambda *_: None)
     assert u.run(stop_at=2) == 0
     assert u.draw_maps(np.random.default_rng(0)).goal_masks is None
 
@@ -326,7 +326,7 @@ def test_bd_visit_weight_weighs_the_cells_the_learned_search_closed(tmp_path, mo
         augment="d8",
         visit_weight=w,
     )
-    t = Trainer(_tiny_cfg(tmp_path, **kw), say=lambda *_: None)
+    t = Trainer(tiny_cfg(tmp_path, **kw), say=lambda *_: None)
     assert t.run(stop_at=2) == 0
     hard, visited = t.data.hard, t.data.visited
     assert visited is not None and visited.shape == (len(hard), *t.shape)
@@ -351,7 +351,7 @@ def test_bd_visit_weight_weighs_the_cells_the_learned_search_closed(tmp_path, mo
     plain = float((err * m).sum() / m.sum())
     assert abs(float(main) - expect) <= 1e-5 * expect and abs(expect - plain) > 1e-3 * plain
     ck = load_checkpoint(tmp_path / "run" / "model.pt")
-    r = Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "other"), **kw), say=lambda *_: None)
+    r = Trainer(tiny_cfg(tmp_path, out=str(tmp_path / "other"), **kw), say=lambda *_: None)
     r.restore(ck)
     assert np.array_equal(r.data.visited, visited)
 

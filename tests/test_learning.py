@@ -1,9 +1,6 @@
 """Features, model, targets, losses and the training/eval entry points (tiny budgets)."""
 
 import json
-import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -11,6 +8,7 @@ import torch
 
 import tkheur
 from eval.cli import FLAGS
+from tests.helpers import TINY, run_module, tiny_cfg
 from tkheur.core.errors import FieldError
 from tkheur.grid import reference as ref
 from tkheur.grid.generators import generate_maps
@@ -212,28 +210,10 @@ def test_td_mask_leaves_out_a_closed_off_pocket(rng, corner_cutting):
         assert m[0][reach & ~b.mask[0]].sum() > 0.9 * (reach & ~b.mask[0]).sum()  # the rest keeps its TD term
 
 
-def _tiny_cfg(tmp_path, **kw):
-    base = dict(
-        env="forest",
-        steps=3,
-        batch_size=2,
-        val_maps=2,
-        eval_every=2,
-        ckpt_every=2,
-        log_every=1,
-        generated_maps=6,
-        device="cpu",
-        out=str(tmp_path / "run"),
-        threads=1,
-    )
-    base.update(kw)
-    return TrainConfig(**base)
-
-
 @pytest.mark.parametrize("target", ["bd", "sparse", "sparse-td"])
 def test_loss_falls_on_a_fixed_batch(tmp_path, target, monkeypatch):
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
-    t = Trainer(_tiny_cfg(tmp_path, target=target, lr=0.003), say=lambda *_: None)
+    t = Trainer(tiny_cfg(tmp_path, target=target, lr=0.003), say=lambda *_: None)
     batch, offsets, x = t.sample_batch()
     losses = []
     for _ in range(40):
@@ -243,30 +223,6 @@ def test_loss_falls_on_a_fixed_batch(tmp_path, target, monkeypatch):
         t.opt.step()
         losses.append(float(main.detach()))
     assert np.median(losses[-5:]) < 0.3 * losses[0], losses[::8]
-
-
-def run_module(mod, args, cwd, **env_extra):
-    env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
-    env.update(RERUN="off", **env_extra)
-    return subprocess.run(
-        [sys.executable, "-m", mod, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=900
-    )
-
-
-TINY = [
-    "--steps",
-    "3",
-    "--batch-size",
-    "2",
-    "--val-maps",
-    "2",
-    "--eval-every",
-    "2",
-    "--generated-maps",
-    "6",
-    "--device",
-    "cpu",
-]
 
 
 def test_train_then_eval_smoke(tmp_path):
@@ -307,9 +263,9 @@ def test_resume_continues_and_matches_uninterrupted(tmp_path, monkeypatch):
     """Stop after 2 of 4 steps, resume from the checkpoint: the same weights as an unbroken run."""
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
     say = lambda *_: None  # noqa: E731
-    full = Trainer(_tiny_cfg(tmp_path, steps=4, out=str(tmp_path / "full")), say=say)
+    full = Trainer(tiny_cfg(tmp_path, steps=4, out=str(tmp_path / "full")), say=say)
     assert full.run() == 0
-    part = Trainer(_tiny_cfg(tmp_path, steps=4, out=str(tmp_path / "part")), say=say)
+    part = Trainer(tiny_cfg(tmp_path, steps=4, out=str(tmp_path / "part")), say=say)
     part.train_step()
     part.train_step()
     part.save()  # as if the run had been stopped here
@@ -363,7 +319,7 @@ def test_ema_batchnorm_statistics_belong_to_the_ema_weights(tmp_path, monkeypatc
     import copy
 
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
-    t = Trainer(_tiny_cfg(tmp_path, steps=4, ema=0.5, amp="off", ema_bn_batches=2), say=lambda *_: None)
+    t = Trainer(tiny_cfg(tmp_path, steps=4, ema=0.5, amp="off", ema_bn_batches=2), say=lambda *_: None)
     for _ in range(3):
         t.train_step()
     want = copy.deepcopy(t.ema_model)
@@ -390,7 +346,7 @@ def test_resume_keeps_the_planned_schedule_and_extending_is_explicit(tmp_path, m
 
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
     say = lambda *_: None  # noqa: E731
-    cfg = _tiny_cfg(tmp_path, steps=4, lr=0.01, lr_schedule="cosine")
+    cfg = tiny_cfg(tmp_path, steps=4, lr=0.01, lr_schedule="cosine")
     t = Trainer(cfg, say=say)
     t.train_step()
     t.train_step()
@@ -430,7 +386,7 @@ def test_anneal_ends_a_long_schedule_early_from_the_current_lr(tmp_path, monkeyp
 
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
     say = lambda *_: None  # noqa: E731
-    cfg = _tiny_cfg(tmp_path, steps=20, lr=0.01, lr_schedule="cosine")
+    cfg = tiny_cfg(tmp_path, steps=20, lr=0.01, lr_schedule="cosine")
     t = Trainer(cfg, say=say)
     for _ in range(3):
         t.train_step()
@@ -484,7 +440,7 @@ def test_corner_goals_put_goals_in_the_corners(tmp_path, monkeypatch):
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
     for target in ("bd", "sparse"):
         t = Trainer(
-            _tiny_cfg(tmp_path, target=target, batch_size=8, corner_goals=1.0, corner_box=12, augment="d8"),
+            tiny_cfg(tmp_path, target=target, batch_size=8, corner_goals=1.0, corner_box=12, augment="d8"),
             say=lambda *_: None,
         )
         batch, _, _ = t.sample_batch()
@@ -492,7 +448,7 @@ def test_corner_goals_put_goals_in_the_corners(tmp_path, monkeypatch):
         for r, c in batch.goals:
             assert min(r, H - 1 - r) < 12 and min(c, W - 1 - c) < 12, (r, c)
         assert all(batch.free[i, r, c] for i, (r, c) in enumerate(batch.goals))
-    t = Trainer(_tiny_cfg(tmp_path, batch_size=16), say=lambda *_: None)
+    t = Trainer(tiny_cfg(tmp_path, batch_size=16), say=lambda *_: None)
     goals = t.sample_batch()[0].goals
     H = t.shape[0]
     near = [min(r, H - 1 - r) < 12 and min(c, H - 1 - c) < 12 for r, c in goals]
@@ -501,7 +457,7 @@ def test_corner_goals_put_goals_in_the_corners(tmp_path, monkeypatch):
 
 def test_multi_environment_training_mixes_envs_and_validates_each(tmp_path, monkeypatch):
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
-    t = Trainer(_tiny_cfg(tmp_path, env="forest,mazes", batch_size=16, val_maps=1), say=lambda *_: None)
+    t = Trainer(tiny_cfg(tmp_path, env="forest,mazes", batch_size=16, val_maps=1), say=lambda *_: None)
     assert t.envs == ["forest", "mazes"] and set(t.vals) == {"forest", "mazes"}
     free = t.draw_maps(np.random.default_rng(0)).free
     pools = {e: {m.tobytes() for m in t.pools[e]} for e in t.envs}
@@ -642,7 +598,7 @@ def test_cnn_backends_agree_with_eager(tmp_path, monkeypatch):
     from tkheur.learning.heuristic import BACKENDS, LearnedHeuristic
 
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
-    t = Trainer(_tiny_cfg(tmp_path, steps=2), say=lambda *_: None)
+    t = Trainer(tiny_cfg(tmp_path, steps=2), say=lambda *_: None)
     t.train_step()
     t.save()
     free = generate_maps("forest", 2, seed=11)
@@ -683,9 +639,7 @@ def test_compiled_training_step_matches_eager(tmp_path, monkeypatch):
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
     runs = {}
     for mode in ("off", "on"):
-        t = Trainer(
-            _tiny_cfg(tmp_path, steps=2, amp="off", compile=mode, out=str(tmp_path / mode)), say=lambda *_: None
-        )
+        t = Trainer(tiny_cfg(tmp_path, steps=2, amp="off", compile=mode, out=str(tmp_path / mode)), say=lambda *_: None)
         assert t.compiled == (mode == "on")
         main, td, _ = t.loss(*t.sample_batch())
         (main + td).backward()
@@ -702,7 +656,7 @@ def test_warm_up_runs_once_per_input_shape_before_any_timing(tmp_path, monkeypat
     from tkheur.learning.heuristic import LearnedHeuristic
 
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
-    t = Trainer(_tiny_cfg(tmp_path, steps=2), say=lambda *_: None)
+    t = Trainer(tiny_cfg(tmp_path, steps=2), say=lambda *_: None)
     t.save()
     h = LearnedHeuristic(tmp_path / "run" / "model.pt", backend="eager")
     calls = []
@@ -746,7 +700,7 @@ def test_best_checkpoint_holds_the_lowest_validation_search_cost(tmp_path, monke
     from tkheur.learning.heuristic import LearnedHeuristic
 
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
-    cfg = _tiny_cfg(tmp_path, steps=6, eval_every=1, ckpt_every=3, lr=0.01, val_maps=3)
+    cfg = tiny_cfg(tmp_path, steps=6, eval_every=1, ckpt_every=3, lr=0.01, val_maps=3)
     t = Trainer(cfg, say=lambda *_: None)
     assert t.run() == 0
     rows = list(csv.DictReader(open(tmp_path / "run" / "metrics.csv")))
@@ -871,7 +825,7 @@ def test_monitoring_counts_the_searches_it_stopped_at_the_cap(tmp_path, monkeypa
     from tkheur.grid.planning import MODE_GREEDY, run_search
 
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
-    t = Trainer(_tiny_cfg(tmp_path, val_maps=3), say=lambda *_: None)
+    t = Trainer(tiny_cfg(tmp_path, val_maps=3), say=lambda *_: None)
     (val,) = t.vals.values()
     model = t.model.eval()
     with torch.inference_mode():
@@ -926,7 +880,7 @@ def test_cell_losses_against_their_formulas(rng):
 def test_robust_losses_train(tmp_path, loss, monkeypatch):
     """The loss falls on a fixed batch under l1 and huber too (the per-cell loss is wired into eq. 4)."""
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
-    t = Trainer(_tiny_cfg(tmp_path, loss=loss, huber_delta=1.0, lr=0.003), say=lambda *_: None)
+    t = Trainer(tiny_cfg(tmp_path, loss=loss, huber_delta=1.0, lr=0.003), say=lambda *_: None)
     batch, offsets, x = t.sample_batch()
     losses = []
     for _ in range(30):
@@ -968,21 +922,52 @@ def test_a_resume_keeps_a_newer_better_best_pt(tmp_path, monkeypatch):
     """A run killed after it wrote best.pt but before its next model.pt resumes from an older record:
     the best.pt on disk, better under the same monitor, must be the bar, never replaced by a worse one."""
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
-    t = Trainer(_tiny_cfg(tmp_path, steps=2, eval_every=1), say=lambda *a: None)
+    t = Trainer(tiny_cfg(tmp_path, steps=2, eval_every=1), say=lambda *a: None)
     t.run()
     best = load_checkpoint(tmp_path / "run" / "best.pt")["best"]
     ck = load_checkpoint(tmp_path / "run" / "model.pt")
     ck["best"] = {"step": 0, "val_search_cost": best["val_search_cost"] + 1000.0}  # an older, worse record
-    r = Trainer(_tiny_cfg(tmp_path, steps=2, eval_every=1), say=lambda *a: None)
+    r = Trainer(tiny_cfg(tmp_path, steps=2, eval_every=1), say=lambda *a: None)
     r.restore(ck)
     assert r.best == best
     before = (tmp_path / "run" / "best.pt").read_bytes()
     worse = {"val_search_cost": best["val_search_cost"] + 1.0, "val_search_ratio": best["val_search_ratio"] * 1.01}
     assert not r.keep_if_best(worse)  # worse than best.pt: kept as is
     assert (tmp_path / "run" / "best.pt").read_bytes() == before
-    other = Trainer(_tiny_cfg(tmp_path, steps=2, eval_every=1, val_maps=1), say=lambda *a: None)
+    other = Trainer(tiny_cfg(tmp_path, steps=2, eval_every=1, val_maps=1), say=lambda *a: None)
     other.restore(ck)  # a new monitor: best.pt's figure is of other maps, and best restarts
     assert other.best is None
+
+
+def test_a_resume_with_only_model_pt_writes_best_pt_again(tmp_path, monkeypatch):
+    """A run that goes on across sittings keeps model.pt alone: a resume in a checkout without its
+    best.pt writes best.pt again, the weights of the best validation (kept here before the loss) and
+    its record, and the run goes on from there; a checkpoint without the copy says so and writes none."""
+    monkeypatch.delenv("TKHEUR_DATA", raising=False)
+    out = tmp_path / "run"
+    flags = ["--steps", "4", "--stop-at", "3", "--eval-every", "1", "--lr", "0.01"]
+    p = run_module("train", ["--out", str(out), "--env", "forest", *TINY, *flags], tmp_path)
+    assert p.returncode == 0, p.stderr
+    kept = load_checkpoint(out / "best.pt")
+    (out / "best.pt").unlink()  # what a fresh checkout of the committed model.pt has
+    from tkheur.learning.config import config_from_dict
+
+    ck = load_checkpoint(out / "model.pt")
+    t = Trainer(config_from_dict(ck["config"]), say=lambda *a: None)  # the run's own config, as --resume reads it
+    t.restore(ck)
+    back = load_checkpoint(out / "best.pt")
+    assert back["best"] == kept["best"] and back["step"] == kept["step"] and back["eval_only"]
+    assert back["model"].keys() == kept["model"].keys()
+    assert all(torch.equal(back["model"][k], kept["model"][k]) for k in kept["model"])
+    assert back["metrics"] == kept["metrics"] and back["sessions"] == kept["sessions"]
+    (out / "best.pt").unlink()
+    old = load_checkpoint(out / "model.pt")
+    del old["best_ckpt"]  # a model.pt written before it carried best.pt
+    said = []
+    t = Trainer(config_from_dict(old["config"]), say=said.append)
+    t.restore(old)
+    assert not (out / "best.pt").exists() and t.best == kept["best"]
+    assert any("not in" in m and f"step {kept['best']['step']}" in m for m in said)
 
 
 def test_best_pt_is_picked_on_the_configs_pick(tmp_path, monkeypatch):
@@ -997,16 +982,16 @@ def test_best_pt_is_picked_on_the_configs_pick(tmp_path, monkeypatch):
     first = {"val_search_cost": 5000.0, "val_search_ratio": 3.0}
     second = {"val_search_cost": 5200.0, "val_search_ratio": 2.0}
     for pick, kept in (("ratio", second), ("cost", first)):
-        t = Trainer(_tiny_cfg(tmp_path, pick=pick, out=str(tmp_path / pick)), say=lambda *a: None)
+        t = Trainer(tiny_cfg(tmp_path, pick=pick, out=str(tmp_path / pick)), say=lambda *a: None)
         assert t.keep_if_best(first)
         assert t.keep_if_best(second) == (kept is second)
         assert {k: t.best[k] for k in kept} == kept
         assert load_checkpoint(tmp_path / pick / "best.pt")["best"] == t.best
-    saved = asdict(_tiny_cfg(tmp_path))
+    saved = asdict(tiny_cfg(tmp_path))
     del saved["pick"]
-    assert config_from_dict(saved).pick == "cost" and _tiny_cfg(tmp_path).pick == "ratio"
+    assert config_from_dict(saved).pick == "cost" and tiny_cfg(tmp_path).pick == "ratio"
     with pytest.raises(ValueError, match="pick: unknown value 'best'"):
-        check_config(_tiny_cfg(tmp_path, pick="best"))
+        check_config(tiny_cfg(tmp_path, pick="best"))
 
 
 def test_features_of_one_map_and_many_goals_equal_those_of_its_copies():

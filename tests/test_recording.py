@@ -2,24 +2,21 @@
 
 import json
 import math
-import os
 import re
-import subprocess
-import sys
 from collections import Counter
 
 import numpy as np
 import pytest
 from PIL import Image
 
+from tests.helpers import run_module
+
 rc = pytest.importorskip("rerun.chunk")
 
 
 def _run(mod, args, cwd):
-    env = {k: v for k, v in os.environ.items() if k not in ("TKHEUR_DATA", "RERUN")}
-    return subprocess.run(
-        [sys.executable, "-m", mod, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=900
-    )
+    """An entry point with rerun at its defaults (no RERUN variable), on generated maps."""
+    return run_module(mod, args, cwd, RERUN=None)
 
 
 def _scalars(path, entity):

@@ -2,15 +2,13 @@
 
 import heapq
 import math
-import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 from eval.reexpansions import Reexpansions, count_reexpansions, distinct_vertices, format_report
 from kernels.common import COSTS, OFFSETS
+from tests.helpers import run_module
 from tkheur.evaluation.protocol import METHODS
 from tkheur.grid.generators import generate_maps
 from tkheur.grid.maps import default_query
@@ -19,15 +17,7 @@ from tkheur.learning.heuristic import Timing
 
 
 def _run(args, cwd):
-    env = {k: v for k, v in os.environ.items() if k not in ("TKHEUR_DATA", "RERUN")}
-    return subprocess.run(
-        [sys.executable, "-m", "eval.reexpansions", *args],
-        cwd=cwd,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    return run_module("eval.reexpansions", args, cwd, RERUN=None, timeout=600)
 
 
 def greedy_closings(free, start, goal, h):

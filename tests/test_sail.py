@@ -9,7 +9,7 @@ import torch
 from scipy import ndimage
 
 from tests.conftest import random_map
-from tests.test_learning import run_module
+from tests.helpers import run_module
 from tkheur.grid import reference as ref
 from tkheur.grid.planning import PLANNERS, run_search
 from tkheur.learning.checkpoint import load_checkpoint

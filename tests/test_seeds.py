@@ -7,7 +7,7 @@ import statistics
 
 import pytest
 
-from tests.test_learning import run_module
+from tests.helpers import run_module
 from tests.test_zoo import _training_ckpt
 from tkheur.core.errors import FieldError
 from tkheur.evaluation.protocol import MapRow

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from tests.helpers import run_eval
 from tkheur.grid.maps import dataset_files, grid_digest, load_map, train_copies
 from tkheur.learning.config import TrainConfig, config_from_dict, train_command
 from tkheur.learning.data import TrainingData
@@ -85,9 +86,5 @@ def test_train_copies_are_found_by_grid(tmp_path):
 
 @pytest.mark.parametrize("bad", [["--split", "test"], ["--split", "selection", "--no-train-copies"]])
 def test_eval_split_flags_are_checked(tmp_path, bad):
-    import subprocess
-    import sys
-
-    p = subprocess.run([sys.executable, "-m", "eval", "--envs", "forest", "--limit", "1", *bad], cwd=tmp_path,
-                       capture_output=True, text=True)  # fmt: skip
+    p = run_eval(["--envs", "forest", "--limit", "1", *bad], tmp_path, data=True)
     assert p.returncode == 2 and "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) == 1

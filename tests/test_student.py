@@ -5,7 +5,7 @@ import json
 import pytest
 import torch
 
-from tests.test_learning import TINY, _tiny_cfg, run_module
+from tests.helpers import TINY, run_module, tiny_cfg
 from tkheur.learning.checkpoint import CheckpointError, build_model, load_checkpoint
 from tkheur.learning.features import crop
 from tkheur.learning.model import SIZES, HeuristicNet, gflops, sized_config
@@ -51,11 +51,11 @@ def test_the_students_fit_the_budget_and_the_paper_size_is_the_papers():
 
 def test_teacher_loss_is_the_masked_error_against_the_teachers_map(tmp_path, monkeypatch):
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
-    teacher = Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "t"), target_scale=50.0), say=lambda *_: None)
+    teacher = Trainer(tiny_cfg(tmp_path, out=str(tmp_path / "t"), target_scale=50.0), say=lambda *_: None)
     teacher.train_step()
     teacher.save()
     path = tmp_path / "t" / "model.pt"
-    cfg = _tiny_cfg(tmp_path, model_size="small", teacher=str(path), amp="off")
+    cfg = tiny_cfg(tmp_path, model_size="small", teacher=str(path), amp="off")
     t = Trainer(cfg, say=lambda *_: None)
     assert t.model.cfg.encoder_channels == SIZES["small"]["encoder_channels"]
     batch, offsets, x = t.sample_batch()
@@ -137,7 +137,7 @@ def test_the_fast_network_folds_blocks_into_channels():
 def test_teacher_errors_name_the_field(tmp_path, monkeypatch):
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
     with pytest.raises(CheckpointError) as e:
-        Trainer(_tiny_cfg(tmp_path, teacher=str(tmp_path / "missing.pt")), say=lambda *_: None)
+        Trainer(tiny_cfg(tmp_path, teacher=str(tmp_path / "missing.pt")), say=lambda *_: None)
     assert e.value.field == "teacher"
 
 

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from tests.helpers import TINY, run_eval, run_module
 from tkheur.grid.fields import cost_to_go
 from tkheur.grid.generators import generate_maps
 from tkheur.grid.maps import dataset_files, default_query, load_map
@@ -64,15 +65,7 @@ def test_fp16_export_is_half_the_size_and_gives_the_same_heuristic(tmp_path):
 def test_shipped_model_cannot_resume(tmp_path):
     (tmp_path / "run").mkdir()
     save_checkpoint(tmp_path / "run" / "model.pt", export(_training_ckpt()))
-    env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
-    p = subprocess.run(
-        [sys.executable, "-m", "train", "--resume", "--out", str(tmp_path / "run")],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    p = run_module("train", ["--resume", "--out", str(tmp_path / "run")], tmp_path, timeout=300)
     assert p.returncode == 2 and "is a shipped model" in p.stderr and "Traceback" not in p.stderr
 
 
@@ -98,29 +91,12 @@ def test_eval_without_model_uses_the_shipped_models(tmp_path):
     models = tmp_path / "models"
     models.mkdir()
     save_checkpoint(zoo.shipped_path(models, "forest", "sparse"), export(_training_ckpt("forest", "sparse")))
-    env = {k: v for k, v in os.environ.items() if k not in ("TKHEUR_DATA", "TKHEUR_MODELS")}
     out = tmp_path / "r.json"
-    p = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "eval",
-            "--envs",
-            "forest,mazes",
-            "--generated",
-            "1",
-            "--methods",
-            "optimal-greedy,learned-greedy",
-            "--models-dir",
-            str(models),
-            "--out",
-            str(out),
-        ],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
+    p = run_eval(
+        ["--envs", "forest,mazes", "--generated", "1", "--methods", "optimal-greedy,learned-greedy"]
+        + ["--models-dir", str(models), "--out", str(out)],
+        tmp_path,
+        TKHEUR_MODELS=None,
     )
     assert p.returncode == 0, p.stderr
     assert "learned-greedy: no shipped model for mazes; left out there" in p.stderr
@@ -129,25 +105,10 @@ def test_eval_without_model_uses_the_shipped_models(tmp_path):
     methods = {(r["env"], r["method"]) for r in res["results"]}
     assert ("forest", "learned-greedy") in methods and ("mazes", "learned-greedy") not in methods
     # with TKHEUR_MODELS instead of the flag, and no shipped model of the asked target at all
-    p = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "eval",
-            "--envs",
-            "forest",
-            "--generated",
-            "1",
-            "--methods",
-            "learned-bd-greedy",
-            "--out",
-            str(out),
-        ],
-        cwd=tmp_path,
-        env={**env, "TKHEUR_MODELS": str(models)},
-        capture_output=True,
-        text=True,
-        timeout=600,
+    p = run_eval(
+        ["--envs", "forest", "--generated", "1", "--methods", "learned-bd-greedy", "--out", str(out)],
+        tmp_path,
+        TKHEUR_MODELS=models,
     )
     assert p.returncode == 2 and "no shipped model" in p.stderr and "learned-bd-greedy" in p.stderr
 
@@ -280,29 +241,14 @@ def test_auto_backend_reads_the_shipped_choice(tmp_path, monkeypatch):
         ckpt = {"shipped": {"cnn_backend": record}}
         assert heuristic.resolve_backend("auto", ckpt) == cpu
         assert heuristic.resolve_backend("auto", ckpt, "cuda") == record
-    env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
     for argv, needle in (
         (["--pick-backend", str(tmp_path / "run.pt")], "not a shipped model"),
         (["--pick-backend", str(tmp_path / "bf16.pt")], "not a shipped model"),
     ):
-        p = subprocess.run(
-            [sys.executable, "-m", "train.ship", *argv],
-            cwd=tmp_path,
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=300,
-        )
+        p = run_module("train.ship", argv, tmp_path, timeout=300)
         assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr
     (tmp_path / "bf16.json").write_text("{}")
-    p = subprocess.run(
-        [sys.executable, "-m", "train.ship", "--pick-backend", str(tmp_path / "bf16.pt")],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    p = run_module("train.ship", ["--pick-backend", str(tmp_path / "bf16.pt")], tmp_path, timeout=300)
     assert p.returncode == 2 and "--data-dir" in p.stderr and "Traceback" not in p.stderr
 
 
@@ -321,17 +267,9 @@ def test_auto_backend_reads_the_shipped_choice(tmp_path, monkeypatch):
 def test_ship_bad_input_one_line_error(tmp_path, args, needle):
     (tmp_path / "run").mkdir()
     save_checkpoint(tmp_path / "run" / "model.pt", _training_ckpt())
-    env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
     where = {"RUN": str(tmp_path / "run"), "RUN/model.pt": str(tmp_path / "run" / "model.pt"), "TMP": str(tmp_path)}
     argv = [where.get(a, a) for a in args]
-    p = subprocess.run(
-        [sys.executable, "-m", "train.ship", *argv, "--models-dir", str(tmp_path / "m")],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    p = run_module("train.ship", [*argv, "--models-dir", str(tmp_path / "m")], tmp_path, timeout=300)
     assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr
     assert not (tmp_path / "m").exists()
 
@@ -415,56 +353,18 @@ def test_ship_a_multi_environment_model_per_environment(tmp_path, data_dir):
     """A model trained on forest and mazes ships as forest+mazes-<target> with figures per env: each
     env's optimal-greedy figure is greedy search on that env's BD field (tkheur.plan here) under
     its own query, the totals cover both, and eval's shipped lookup serves both envs with it."""
-    import json
-    import os
-    import subprocess
-    import sys
-
-    import numpy as np
-
     import tkheur
-    from tkheur.grid.maps import dataset_files, default_query, load_map
 
-    env = {k: v for k, v in os.environ.items() if k != "TKHEUR_DATA"}
-    env["RERUN"] = "off"
-    p = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "train",
-            "--env",
-            "forest,mazes",
-            "--steps",
-            "2",
-            "--batch-size",
-            "2",
-            "--val-maps",
-            "2",
-            "--eval-every",
-            "2",
-            "--generated-maps",
-            "6",
-            "--device",
-            "cpu",
-            "--out",
-            str(tmp_path / "run"),
-        ],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    tiny = ["--steps", "2", *TINY[2:]]  # the smoke budget, in 2 steps
+    p = run_module("train", ["--env", "forest,mazes", *tiny, "--out", str(tmp_path / "run")], tmp_path, timeout=600)
     assert p.returncode == 0, p.stderr
     out = tmp_path / "models"
-    env["TKHEUR_DATA"] = str(data_dir)
-    p = subprocess.run(
-        [sys.executable, "-m", "train.ship", str(tmp_path / "run"), "--models-dir", str(out), "--limit", "2"],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
+    p = run_module(
+        "train.ship",
+        [str(tmp_path / "run"), "--models-dir", str(out), "--limit", "2"],
+        tmp_path,
         timeout=600,
+        TKHEUR_DATA=data_dir,
     )
     assert p.returncode == 0, p.stderr
     fig = json.loads((out / "forest+mazes-bd.json").read_text())
@@ -563,24 +463,12 @@ def test_compare_prints_curves_at_common_steps(tmp_path):
     vb = {100: 800.0, 200: 600.0, 300: 400.0, 400: 100.0}  # step 400 is b's alone
     for d, v in ((a, va), (b, vb)):
         (d / "metrics.csv").write_text("step,loss,val_search_cost\n" + "".join(f"{s},0.1,{x}\n" for s, x in v.items()))
-    p = subprocess.run(
-        [sys.executable, "-m", "train.compare", str(a), str(b)],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    p = run_module("train.compare", [str(a), str(b)], tmp_path, timeout=300)
     assert p.returncode == 0, p.stderr
     assert "| 300 | 700.0 | 400.0 |" in p.stdout and "| 400 |" not in p.stdout
     assert "a: best 500.0 at step 200; median 700.0 over the 3 common steps (100-300)" in p.stdout
     assert "b: best 400.0 at step 300; median 600.0" in p.stdout
-    p = subprocess.run(
-        [sys.executable, "-m", "train.compare", str(a), str(b), "--column", "nope"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    p = run_module("train.compare", [str(a), str(b), "--column", "nope"], tmp_path, timeout=300)
     assert p.returncode == 2 and "--column: " in p.stderr and "Traceback" not in p.stderr
 
 
@@ -614,24 +502,11 @@ def test_ship_refuses_to_replace_a_better_shipped_model(tmp_path, data_dir):
     fig["selection"]["learned_search_cost"] = cost / 2
     (models / "forest-sparse.json").write_text(json.dumps(fig))
     before = {p.name: p.read_bytes() for p in models.iterdir()}
-    env = {k: v for k, v in os.environ.items() if k != "TKHEUR_MODELS"}
-    p = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "train.ship",
-            str(run),
-            "--models-dir",
-            str(models),
-            "--limit",
-            "2",
-            "--data-dir",
-            str(data_dir),
-        ],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
+    p = run_module(
+        "train.ship",
+        [str(run), "--models-dir", str(models), "--limit", "2", "--data-dir", str(data_dir)],
+        tmp_path,
+        drop=("TKHEUR_MODELS",),
         timeout=600,
     )
     assert p.returncode == 1, p.stderr

@@ -1,6 +1,8 @@
 """A training run's files beside its checkpoint: ``metrics.csv`` (one row per validation),
 ``best.pt`` (eval weights of the best validation figure, by the config's ``pick``) and the clean-up of killed
-writes."""
+writes. ``model.pt`` also carries ``best.pt``'s content (``best_ckpt``), so that a run resumed where only
+its ``model.pt`` travelled (the one file a run that goes on across sittings keeps) gets its ``best.pt``
+back."""
 
 import csv
 import io
@@ -57,24 +59,31 @@ def write_metrics(path: Path, metrics: List[dict]) -> None:
     atomic_write_text(path, buf.getvalue())
 
 
-def write_best(path: Path, state: dict, metrics_row: dict) -> None:
-    """``best.pt``: the eval weights of ``state`` (a full training state) with the validation row that
-    chose them; no optimizer or rng, marked ``eval_only`` (it ships, it does not resume)."""
+def best_payload(state: dict, metrics_row: dict) -> dict:
+    """``best.pt``'s content: the eval weights of ``state`` (a full training state; copied, so that
+    training on does not change them) with the validation row that chose them; no optimizer or rng,
+    marked ``eval_only`` (it ships, it does not resume)."""
     keep = {k: state[k] for k in BEST_KEYS}
-    save_checkpoint(
-        path, {**keep, "metrics": metrics_row, "sessions": [dict(x) for x in state["sessions"]], "eval_only": True}
-    )
+    keep["model"] = {k: v.detach().clone() for k, v in state["model"].items()}
+    return {**keep, "metrics": metrics_row, "sessions": [dict(x) for x in state["sessions"]], "eval_only": True}
+
+
+def read_best(path: Path) -> Optional[dict]:
+    """The ``best.pt`` at ``path``, or None where there is none or it does not load."""
+    if not path.exists():
+        return None
+    try:
+        return load_checkpoint(path)
+    except CheckpointError:
+        return None
 
 
 def newest_best(record, path: Path, cfg) -> Optional[dict]:
     """The best figure a resumed run keeps: its checkpoint's ``record``, or the ``best.pt`` at ``path``
     when that one is better under the same monitor (a run killed after writing best.pt but before its
     next model.pt), so that a resume never replaces a better best.pt with a worse one."""
-    if not path.exists():
-        return record
-    try:
-        best = load_checkpoint(path)
-    except CheckpointError:
+    best = read_best(path)
+    if best is None:
         return record
     theirs = config_from_dict(best.get("config") or {})
     if any(getattr(theirs, k) != getattr(cfg, k) for k in MONITOR_FIELDS) or not best.get("best"):
@@ -85,7 +94,7 @@ def newest_best(record, path: Path, cfg) -> Optional[dict]:
     return record
 
 
-__all__ = ["remove_stale_temp_files", "read_metrics", "write_metrics", "write_best", "newest_best"]
+__all__ = ["remove_stale_temp_files", "read_metrics", "write_metrics", "best_payload", "read_best", "newest_best"]
 
 
 class RunState:
@@ -108,6 +117,7 @@ class RunState:
             "sessions": self.sessions,
             "schedule": self.schedule,
             "best": self.best,
+            **({"best_ckpt": self.best_ckpt} if self.best_ckpt is not None else {}),  # best.pt, for a resume without it
             "init": self.init,
             "hard": None if self.data.hard is None else [int(i) for i in self.data.hard],
             **(
@@ -139,8 +149,33 @@ class RunState:
         ):
             return False
         self.best = {"step": self.step, **{k: float(m[k]) for k in PICKS.values() if k in m}}
-        write_best(self.out / "best.pt", self.state(), m)
+        self.best_ckpt = best_payload(self.state(), m)
+        save_checkpoint(self.out / "best.pt", self.best_ckpt)
         return True
+
+    def restore_best(self, ckpt: dict) -> None:
+        """After a resume has set ``self.best``: hold the weights behind it (``self.best_ckpt``), from
+        the ``best.pt`` on disk where it holds that record, else from ``ckpt``'s copy, which then
+        rewrites ``best.pt`` (a resume where only model.pt travelled). A checkpoint written before
+        model.pt carried that copy cannot give it back: said, and the next better validation writes
+        ``best.pt``."""
+        path = self.out / "best.pt"
+        on_disk, carried = read_best(path), ckpt.get("best_ckpt")
+        self.best_ckpt = None
+        if self.best is None:
+            return
+        if on_disk is not None and on_disk.get("best") == self.best:
+            self.best_ckpt = {k: v for k, v in on_disk.items() if k not in ("format", "format_version")}
+        elif carried is not None and carried.get("best") == self.best:
+            self.best_ckpt = carried
+            if self.world.is_writer:
+                save_checkpoint(path, carried)
+            self.say(f"best.pt: step {self.best['step']}'s weights written again from {self.out / 'model.pt'}")
+        else:
+            self.say(
+                f"best.pt: the weights of step {self.best['step']}, the best validation so far, are not in "
+                f"{path} nor in model.pt (written before it carried them); the next better validation writes best.pt"
+            )
 
     def _session(self, start: int, end: int) -> dict:
         """One invocation's entry of ``sessions`` (its world size when several processes ran it)."""
@@ -161,6 +196,7 @@ class RunState:
         changed = [k for k in RESUMABLE_FIELDS if getattr(old, k) != getattr(self.cfg, k)]
         monitor = [k for k in changed if k in MONITOR_FIELDS]
         self.best = None if monitor else newest_best(ckpt.get("best"), self.out / "best.pt", self.cfg)
+        self.restore_best(ckpt)
         planned = ckpt.get("schedule") or [schedule_segment(0, old.steps, old.lr_schedule, old.lr)]
         self.schedule = extend_schedule(planned, self.step, self.cfg.steps, extend, self.cfg)
         session = self._session(self.step, self.cfg.steps)

@@ -141,6 +141,7 @@ class Trainer(RunState, EvalWeights):
         self.sessions = [self._session(0, cfg.steps)]  # one entry per invocation; --resume appends one
         self.schedule = [schedule_segment(0, cfg.steps, cfg.lr_schedule, cfg.lr, cfg.warmup)]  # lr segments; see lr_at
         self.best: Optional[dict] = None  # {"step", "val_search_cost", "val_search_ratio"} of best.pt
+        self.best_ckpt: Optional[dict] = None  # best.pt's content, carried in model.pt (RunState.restore_best)
         if cfg.threads:
             torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)  # the same initial weights on every rank
