@@ -184,3 +184,37 @@ def test_tables_1_and_2_say_how_many_seeds_stand_behind_each_cell(tmp_path):
     t2 = format_table2(rows, counts)
     assert "[sparse, 3 seeds]" in t2 and "[bd, 2 seeds]" in t2
     assert "seeds" not in format_table1(rows) and "seed" not in format_table2(rows)  # no counts: no column
+
+
+def test_a_seed_of_a_later_sitting_adds_to_the_record_as_if_read_with_the_others(tmp_path, data_dir):
+    """--add: the record of seed 0 plus seed 1 read later is the record of both read at once (figures,
+    spread, shipped seed), with the chain of both commands; the earlier seed's best.pt need not be
+    there. A seed already in it, another recipe, other maps or no record are one-line errors."""
+    runs = [_run(tmp_path, "a0", seed=0), _run(tmp_path, "a1", seed=1)]
+    common = ["--data-dir", str(data_dir), "--limit", "2"]
+    both, rec = tmp_path / "both.json", tmp_path / "rec.json"
+    p = run_module("train.seeds", [*map(str, runs), *common, "--out", str(both)], tmp_path)
+    assert p.returncode == 0, p.stderr
+    p = run_module("train.seeds", [str(runs[0]), *common, "--out", str(rec)], tmp_path)
+    assert p.returncode == 0, p.stderr
+    (runs[0] / "best.pt").rename(tmp_path / "gone.pt")  # a later sitting's checkout has no best.pt of seed 0
+    p = run_module("train.seeds", [str(runs[1]), *common, "--add", str(rec)], tmp_path)
+    assert p.returncode == 0, p.stderr
+    a, b = json.loads(rec.read_text()), json.loads(both.read_text())
+    for key in ("env", "target", "recipe", "limit", "runs", "ships", *seeds.SPLITS):
+        assert a[key] == b[key], key
+    assert a["command"] == (
+        " ".join(["python -m train.seeds", str(runs[0]), "--limit", "2"])
+        + " && "
+        + " ".join(["python -m train.seeds", str(runs[1]), "--limit", "2", "--add", str(rec)])
+    )
+    assert "over 2 seeds" in p.stdout
+    for args, needle in (
+        ([str(runs[1]), *common, "--add", str(rec)], "seed 1 already in the record"),
+        ([str(_run(tmp_path, "lr", seed=2, lr=0.01)), *common, "--add", str(rec)], "differs in lr"),
+        ([str(_run(tmp_path, "a2", seed=2)), "--data-dir", str(data_dir), "--add", str(rec)], "limit: None here, 2"),
+        ([str(runs[1]), *common, "--add", str(tmp_path / "none.json")], "--add: cannot read a seeds record"),
+    ):
+        q = run_module("train.seeds", args, tmp_path)
+        assert q.returncode == 2 and needle in q.stderr and "Traceback" not in q.stderr, (needle, q.stderr)
+    assert json.loads(rec.read_text()) == a  # a refused --add leaves the record as it was

@@ -10,7 +10,7 @@ selection split (``--selection true``); the validation split is read once per se
 import math
 import statistics
 from pathlib import Path
-from typing import Dict, List, NamedTuple, Optional, Sequence
+from typing import Dict, List, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -53,10 +53,25 @@ class Spread(NamedTuple):
     n: int
 
 
-def read_runs(runs: Sequence) -> List[SeedRun]:
+def recipe_of(cfg: dict) -> dict:
+    """A run's recipe: its config less what may differ between seeds (:data:`NOT_RECIPE`)."""
+    return {k: v for k, v in cfg.items() if k not in NOT_RECIPE}
+
+
+def run_recipe(run: SeedRun) -> dict:
+    """The recipe of ``run``, read from its pick."""
+    return recipe_of(load_checkpoint(run.checkpoint)["config"])
+
+
+def _differs(a: dict, b: dict) -> str:
+    return ", ".join(sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k)))
+
+
+def read_runs(runs: Sequence, against: Optional[Tuple[str, dict]] = None) -> List[SeedRun]:
     """The runs of one recipe, each with its ``best.pt``; :class:`FieldError` (naming the run) when a
-    run has no pick, picked on validation, or differs from the first run in more than its seed."""
-    out, first = [], None
+    run has no pick, picked on validation, or differs from the first run (or from ``against``'s
+    recipe, ``(where it is from, recipe)``) in more than its seed."""
+    out, first = [], against
     for run in map(Path, runs):
         ckpt_path = run / "best.pt"
         if not ckpt_path.is_file():
@@ -65,12 +80,11 @@ def read_runs(runs: Sequence) -> List[SeedRun]:
         cfg = ckpt["config"]
         if not cfg.get("selection", False):
             raise FieldError("selection", f"false in {run}: it picked on the validation split; seeds pick on selection")
-        recipe = {k: v for k, v in cfg.items() if k not in NOT_RECIPE}
+        recipe = recipe_of(cfg)
         if first is None:
             first = (run, recipe)
         elif recipe != first[1]:
-            diff = sorted(k for k in set(recipe) | set(first[1]) if recipe.get(k) != first[1].get(k))
-            raise FieldError(None, f"{run}: not the recipe of {first[0]} (differs in {', '.join(diff)})")
+            raise FieldError(None, f"{run}: not the recipe of {first[0]} (differs in {_differs(recipe, first[1])})")
         out.append(SeedRun(run, int(cfg["seed"]), cfg["env"], cfg["target"], int(ckpt["step"]), ckpt_path))
     seeds = [r.seed for r in out]
     if len(set(seeds)) != len(seeds):
@@ -165,17 +179,68 @@ def format_seeds(runs: Sequence[SeedRun], table: Dict[str, List[SeedFigures]]) -
     return "\n".join(lines)
 
 
-def seeds_record(runs: Sequence[SeedRun], table: Dict[str, List[SeedFigures]], command: str) -> dict:
+def seeds_record(
+    runs: Sequence[SeedRun], table: Dict[str, List[SeedFigures]], command: str, recipe: dict, limit: Optional[int]
+) -> dict:
     """The figures file of one recipe's seeds (``python -m train.seeds --out``): its env and target,
-    the command that read it, every run, each split's figures per seed, and the seed that ships."""
+    the command that read it, the recipe, the maps (``limit``: the first of each split, None for
+    all), every run, each split's figures per seed, and the seed that ships."""
     return {
         "env": runs[0].env,
         "target": runs[0].target,
         "command": command,
+        "recipe": recipe,
+        "limit": limit,
         "runs": [dict(r._asdict(), run=str(r.run), checkpoint=str(r.checkpoint)) for r in runs],
         **{split: [f._asdict() for f in figs] for split, figs in table.items()},
         "ships": runs[ship_choice(runs, table["selection"])].seed,
     }
+
+
+def record_runs(record: dict) -> Tuple[List[SeedRun], Dict[str, List[SeedFigures]]]:
+    """A seeds record's runs and figures, as :func:`read_runs` and :func:`evaluate_seed` gave them."""
+    runs = [SeedRun(Path(r["run"]), int(r["seed"]), r["env"], r["target"], int(r["step"]), Path(r["checkpoint"]))
+            for r in record["runs"]]  # fmt: skip
+    return runs, {split: [SeedFigures(**f) for f in record[split]] for split in SPLITS}
+
+
+def record_recipe(record: dict, where: str) -> Tuple[str, dict]:
+    """``(where, recipe)`` of a seeds record read from ``where``, for :func:`read_runs`'s ``against``;
+    :class:`FieldError` when the record predates kept recipes (its seeds must all be read again)."""
+    if "recipe" not in record:
+        raise FieldError(
+            None, f"{where}: a record without its recipe (written before records kept it); read every seed again"
+        )
+    return where, record["recipe"]
+
+
+def check_addable(record: dict, runs: Sequence[SeedRun], limit: Optional[int]) -> None:
+    """:class:`FieldError` unless ``runs`` can join ``record`` (:func:`add_to_record`): new seeds, read
+    on the record's maps (``limit``, the first maps of each split or None for all). Their recipe is
+    :func:`read_runs`'s check against :func:`record_recipe`."""
+    have = {int(r["seed"]) for r in record["runs"]}
+    again = sorted(r.seed for r in runs if r.seed in have)
+    if again:
+        raise FieldError(
+            None, f"runs: seed {', '.join(map(str, again))} already in the record; each run must be its own seed"
+        )
+    if record.get("limit") != limit:
+        raise FieldError("limit", f"{limit} here, {record.get('limit')} in the record: read the new seeds on the "
+                         "record's maps")  # fmt: skip
+
+
+def add_to_record(
+    record: dict, runs: Sequence[SeedRun], table: Dict[str, List[SeedFigures]], command: str, limit: Optional[int]
+) -> dict:
+    """``record`` with the seeds ``runs`` (read by ``command`` on the first ``limit`` maps, checked by
+    :func:`check_addable`) added: each split's figures per seed, the spread over all of them and the
+    seed that ships, chosen again on selection over all. The record's command becomes the chain of
+    both."""
+    check_addable(record, runs, limit)
+    old_runs, old_table = record_runs(record)
+    all_runs = [*old_runs, *runs]
+    all_table = {split: [*old_table[split], *table[split]] for split in SPLITS}
+    return seeds_record(all_runs, all_table, f"{record['command']} && {command}", record["recipe"], limit)
 
 
 def format_records(records: Sequence[dict]) -> Optional[str]:
