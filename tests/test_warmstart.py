@@ -5,7 +5,7 @@ import hashlib
 import pytest
 import torch
 
-from tests.test_learning import TINY, _tiny_cfg, run_module
+from tests.helpers import TINY, run_module, tiny_cfg
 from tkheur.learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from tkheur.learning.config import train_command
 from tkheur.learning.training import Trainer
@@ -17,7 +17,7 @@ SAY = lambda *_: None  # noqa: E731
 
 def _donor(tmp_path, **kw):
     """A 2-step run whose model.pt the tests start from."""
-    t = Trainer(_tiny_cfg(tmp_path, steps=2, out=str(tmp_path / "donor"), **kw), say=SAY)
+    t = Trainer(tiny_cfg(tmp_path, steps=2, out=str(tmp_path / "donor"), **kw), say=SAY)
     assert t.run() == 0
     return tmp_path / "donor" / "model.pt"
 
@@ -32,9 +32,9 @@ def test_init_starts_the_model_and_the_ema_from_the_checkpoint_eval_weights(tmp_
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
     path = _donor(tmp_path, ema=0.9)
     saved = torch.load(path, map_location="cpu", weights_only=True)["model"]  # the donor's eval (EMA) weights
-    fresh = Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "fresh"), seed=5, ema=0.9), say=SAY)
+    fresh = Trainer(tiny_cfg(tmp_path, out=str(tmp_path / "fresh"), seed=5, ema=0.9), say=SAY)
     assert not _same(fresh.model, saved)  # a random init differs: the check below can fail
-    t = Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "warm"), seed=5, ema=0.9, init=str(path)), say=SAY)
+    t = Trainer(tiny_cfg(tmp_path, out=str(tmp_path / "warm"), seed=5, ema=0.9, init=str(path)), say=SAY)
     assert _same(t.model, saved) and _same(t.ema_model, saved)
     assert t.init["sha256"] == hashlib.sha256(path.read_bytes()).hexdigest() and t.init["step"] == 2
     assert t.run() == 0
@@ -53,7 +53,7 @@ def test_init_from_a_shipped_float16_model(tmp_path, monkeypatch):
     ck = load_checkpoint(_donor(tmp_path))
     shipped = tmp_path / "shipped.pt"
     save_checkpoint(shipped, export(ck, fp16=True))
-    t = Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "warm"), init=str(shipped)), say=SAY)
+    t = Trainer(tiny_cfg(tmp_path, out=str(tmp_path / "warm"), init=str(shipped)), say=SAY)
     half = {k: (v.half().float() if v.is_floating_point() else v) for k, v in ck["model"].items()}
     assert _same(t.model, half)
 
@@ -62,9 +62,9 @@ def test_init_with_hard_maps_scores_the_train_maps_before_the_first_step(tmp_pat
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
     path = _donor(tmp_path, env="single_bugtrap")
     kw = dict(env="single_bugtrap", steps=2, batch_size=4, hard_maps=0.5, hard_every=100, hard_top=0.34)
-    cold = Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "cold"), **kw), say=SAY)
+    cold = Trainer(tiny_cfg(tmp_path, out=str(tmp_path / "cold"), **kw), say=SAY)
     assert cold.run(stop_at=1) == 0 and cold.data.hard is None  # random weights: the first scoring waits for hard_every
-    warm = Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "warm"), init=str(path), **kw), say=SAY)
+    warm = Trainer(tiny_cfg(tmp_path, out=str(tmp_path / "warm"), init=str(path), **kw), say=SAY)
     assert warm.run(stop_at=1) == 0
     assert warm.data.hard is not None and len(warm.data.hard) == 3  # ceil(0.34 * 6)
 
@@ -73,7 +73,7 @@ def test_init_of_another_architecture_is_a_one_line_error(tmp_path, monkeypatch)
     monkeypatch.delenv("TKHEUR_DATA", raising=False)
     path = _donor(tmp_path, residual=False)
     with pytest.raises(CheckpointError) as e:
-        Trainer(_tiny_cfg(tmp_path, out=str(tmp_path / "warm"), init=str(path)), say=SAY)
+        Trainer(tiny_cfg(tmp_path, out=str(tmp_path / "warm"), init=str(path)), say=SAY)
     assert e.value.field == "init" and "goal_residual" in str(e.value) and "\n" not in str(e.value)
     assert e.value.as_flags().startswith("--init: ") and "match its --residual and --target-scale" in e.value.as_flags()
 
