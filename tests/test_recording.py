@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from tests.helpers import run_module
+from tests.helpers import TINY, run_module
 
 rc = pytest.importorskip("rerun.chunk")
 
@@ -43,28 +43,7 @@ def _contents(path):
 @pytest.fixture(scope="module")
 def tiny_model(tmp_path_factory):
     d = tmp_path_factory.mktemp("model")
-    p = _run(
-        "train",
-        [
-            "--env",
-            "forest",
-            "--steps",
-            "4",
-            "--batch-size",
-            "2",
-            "--val-maps",
-            "2",
-            "--eval-every",
-            "2",
-            "--generated-maps",
-            "6",
-            "--device",
-            "cpu",
-            "--out",
-            str(d),
-        ],
-        d,
-    )
+    p = _run("train", ["--env", "forest", "--steps", "4", *TINY[2:], "--out", str(d)], d)
     assert p.returncode == 0, p.stderr
     return d
 
@@ -232,30 +211,8 @@ def test_report_as_a_file_with_notes_and_spread(tmp_path, tiny_model, data_dir):
 def test_eval_models_per_target(tmp_path, tiny_model):
     """Table 1: one model per target for the same env, each as its own method."""
     sparse = tmp_path / "sparse"
-    p = _run(
-        "train",
-        [
-            "--env",
-            "forest",
-            "--target",
-            "sparse",
-            "--steps",
-            "2",
-            "--batch-size",
-            "2",
-            "--val-maps",
-            "2",
-            "--eval-every",
-            "2",
-            "--generated-maps",
-            "6",
-            "--device",
-            "cpu",
-            "--out",
-            str(sparse),
-        ],
-        tmp_path,
-    )
+    flags = ["--env", "forest", "--target", "sparse", "--steps", "2", *TINY[2:]]
+    p = _run("train", [*flags, "--out", str(sparse)], tmp_path)
     assert p.returncode == 0, p.stderr
     out = tmp_path / "r.json"
     args = [

@@ -67,7 +67,7 @@ def main(argv=None) -> int:
         out = seeds.add_to_record(record, runs, table, command, args.limit)
         runs, table = seeds.record_runs(out)
     else:
-        out = seeds.seeds_record(runs, table, command, seeds.run_recipe(runs[0]), args.limit)
+        out = seeds.seeds_record(runs, table, command, args.limit)
     print(f"{runs[0].env} {runs[0].target}, {len(runs)} seeds, learned-greedy under --cnn-backend {args.cnn_backend}")
     print(seeds.format_seeds(runs, table))
     if args.out or args.add:

@@ -78,11 +78,11 @@ def read_best(path: Path) -> Optional[dict]:
         return None
 
 
-def newest_best(record, path: Path, cfg) -> Optional[dict]:
-    """The best figure a resumed run keeps: its checkpoint's ``record``, or the ``best.pt`` at ``path``
-    when that one is better under the same monitor (a run killed after writing best.pt but before its
-    next model.pt), so that a resume never replaces a better best.pt with a worse one."""
-    best = read_best(path)
+def newest_best(record, best: Optional[dict], cfg) -> Optional[dict]:
+    """The best figure a resumed run keeps: its checkpoint's ``record``, or that of ``best`` (the run's
+    ``best.pt`` as :func:`read_best` read it) when that one is better under the same monitor (a run
+    killed after writing best.pt but before its next model.pt), so that a resume never replaces a
+    better best.pt with a worse one."""
     if best is None:
         return record
     theirs = config_from_dict(best.get("config") or {})
@@ -153,19 +153,18 @@ class RunState:
         save_checkpoint(self.out / "best.pt", self.best_ckpt)
         return True
 
-    def restore_best(self, ckpt: dict) -> None:
+    def restore_best(self, ckpt: dict, on_disk: Optional[dict]) -> None:
         """After a resume has set ``self.best``: hold the weights behind it (``self.best_ckpt``), from
-        the ``best.pt`` on disk where it holds that record, else from ``ckpt``'s copy, which then
-        rewrites ``best.pt`` (a resume where only model.pt travelled). A checkpoint written before
-        model.pt carried that copy cannot give it back: said, and the next better validation writes
-        ``best.pt``."""
-        path = self.out / "best.pt"
-        on_disk, carried = read_best(path), ckpt.get("best_ckpt")
+        ``on_disk`` (the run's ``best.pt``, None where there is none) where it holds that record, else
+        from ``ckpt``'s copy, which then rewrites ``best.pt`` (a resume where only model.pt travelled).
+        A checkpoint written before model.pt carried that copy cannot give it back: said, and the next
+        better validation writes ``best.pt``."""
+        path, carried = self.out / "best.pt", ckpt.get("best_ckpt")
         self.best_ckpt = None
         if self.best is None:
             return
         if on_disk is not None and on_disk.get("best") == self.best:
-            self.best_ckpt = {k: v for k, v in on_disk.items() if k not in ("format", "format_version")}
+            self.best_ckpt = on_disk
         elif carried is not None and carried.get("best") == self.best:
             self.best_ckpt = carried
             if self.world.is_writer:
@@ -195,8 +194,9 @@ class RunState:
         old = config_from_dict(ckpt["config"])
         changed = [k for k in RESUMABLE_FIELDS if getattr(old, k) != getattr(self.cfg, k)]
         monitor = [k for k in changed if k in MONITOR_FIELDS]
-        self.best = None if monitor else newest_best(ckpt.get("best"), self.out / "best.pt", self.cfg)
-        self.restore_best(ckpt)
+        on_disk = None if monitor else read_best(self.out / "best.pt")  # read once, for both
+        self.best = None if monitor else newest_best(ckpt.get("best"), on_disk, self.cfg)
+        self.restore_best(ckpt, on_disk)
         planned = ckpt.get("schedule") or [schedule_segment(0, old.steps, old.lr_schedule, old.lr)]
         self.schedule = extend_schedule(planned, self.step, self.cfg.steps, extend, self.cfg)
         session = self._session(self.step, self.cfg.steps)

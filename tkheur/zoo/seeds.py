@@ -24,7 +24,7 @@ SPLITS = ("selection", "validation")
 
 
 class SeedRun(NamedTuple):
-    """One run of a recipe: its folder, its seed, env, target and the checkpoint it picked."""
+    """One run of a recipe: its folder, its seed, env, target, the checkpoint it picked and its recipe."""
 
     run: Path
     seed: int
@@ -32,6 +32,7 @@ class SeedRun(NamedTuple):
     target: str
     step: int  # the picked checkpoint's step
     checkpoint: Path
+    recipe: Optional[dict] = None  # its config less NOT_RECIPE (recipe_of), read with it
 
 
 class SeedFigures(NamedTuple):
@@ -58,11 +59,6 @@ def recipe_of(cfg: dict) -> dict:
     return {k: v for k, v in cfg.items() if k not in NOT_RECIPE}
 
 
-def run_recipe(run: SeedRun) -> dict:
-    """The recipe of ``run``, read from its pick."""
-    return recipe_of(load_checkpoint(run.checkpoint)["config"])
-
-
 def _differs(a: dict, b: dict) -> str:
     return ", ".join(sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k)))
 
@@ -85,7 +81,7 @@ def read_runs(runs: Sequence, against: Optional[Tuple[str, dict]] = None) -> Lis
             first = (run, recipe)
         elif recipe != first[1]:
             raise FieldError(None, f"{run}: not the recipe of {first[0]} (differs in {_differs(recipe, first[1])})")
-        out.append(SeedRun(run, int(cfg["seed"]), cfg["env"], cfg["target"], int(ckpt["step"]), ckpt_path))
+        out.append(SeedRun(run, int(cfg["seed"]), cfg["env"], cfg["target"], int(ckpt["step"]), ckpt_path, recipe))
     seeds = [r.seed for r in out]
     if len(set(seeds)) != len(seeds):
         raise FieldError(None, f"runs: seed repeated ({', '.join(map(str, seeds))}); each run must be its own seed")
@@ -180,27 +176,33 @@ def format_seeds(runs: Sequence[SeedRun], table: Dict[str, List[SeedFigures]]) -
 
 
 def seeds_record(
-    runs: Sequence[SeedRun], table: Dict[str, List[SeedFigures]], command: str, recipe: dict, limit: Optional[int]
+    runs: Sequence[SeedRun], table: Dict[str, List[SeedFigures]], command: str, limit: Optional[int]
 ) -> dict:
     """The figures file of one recipe's seeds (``python -m train.seeds --out``): its env and target,
-    the command that read it, the recipe, the maps (``limit``: the first of each split, None for
+    the command that read it, the recipe (the first run's), the maps (``limit``: the first of each split, None for
     all), every run, each split's figures per seed, and the seed that ships."""
     return {
         "env": runs[0].env,
         "target": runs[0].target,
         "command": command,
-        "recipe": recipe,
+        "recipe": runs[0].recipe,
         "limit": limit,
-        "runs": [dict(r._asdict(), run=str(r.run), checkpoint=str(r.checkpoint)) for r in runs],
+        "runs": [_run_entry(r) for r in runs],
         **{split: [f._asdict() for f in figs] for split, figs in table.items()},
         "ships": runs[ship_choice(runs, table["selection"])].seed,
     }
 
 
+def _run_entry(r: SeedRun) -> dict:
+    """One run of a record: its fields as JSON, less the recipe (the record keeps it once)."""
+    entry = {k: v for k, v in r._asdict().items() if k != "recipe"}
+    return {**entry, "run": str(r.run), "checkpoint": str(r.checkpoint)}
+
+
 def record_runs(record: dict) -> Tuple[List[SeedRun], Dict[str, List[SeedFigures]]]:
     """A seeds record's runs and figures, as :func:`read_runs` and :func:`evaluate_seed` gave them."""
-    runs = [SeedRun(Path(r["run"]), int(r["seed"]), r["env"], r["target"], int(r["step"]), Path(r["checkpoint"]))
-            for r in record["runs"]]  # fmt: skip
+    runs = [SeedRun(Path(r["run"]), int(r["seed"]), r["env"], r["target"], int(r["step"]), Path(r["checkpoint"]),
+                    record.get("recipe")) for r in record["runs"]]  # fmt: skip
     return runs, {split: [SeedFigures(**f) for f in record[split]] for split in SPLITS}
 
 
@@ -240,7 +242,7 @@ def add_to_record(
     old_runs, old_table = record_runs(record)
     all_runs = [*old_runs, *runs]
     all_table = {split: [*old_table[split], *table[split]] for split in SPLITS}
-    return seeds_record(all_runs, all_table, f"{record['command']} && {command}", record["recipe"], limit)
+    return seeds_record(all_runs, all_table, f"{record['command']} && {command}", limit)
 
 
 def format_records(records: Sequence[dict]) -> Optional[str]:
